@@ -1,0 +1,1 @@
+"""Relational reinforcement learning: relational state, graph matching, instance-based Q."""

@@ -1,0 +1,1 @@
+"""Push primitives, arm motion (IK, ruckig trajectories) and target-configuration planning."""
