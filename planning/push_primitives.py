@@ -1,0 +1,357 @@
+"""The six push/pull primitives of the relational planner (thesis section 11.2).
+
+The thesis's action atom ``A(L, alpha)`` pushes or pulls a link ``L`` either
+along its major axes or at forty-five degrees to them: six actions. This module
+turns the 3-D points of one perceived link into those six actions as
+:class:`~perception.evidence.PushCommand` values for the push controller.
+
+Geometry (all world frame, metres):
+
+* The link lies on the table. Its points are projected onto the table plane and
+  the principal axes of the projection are its *major* and *minor* axes (PCA of
+  the robust inliers; points far from the median are dropped as outliers).
+* A *push* moves the link away from the arm (the arm stands at ``arm_position_W``,
+  by default the world origin); a *pull*, made with a fingertip and no gripper,
+  moves it toward the arm, so the fingertip goes to the link's far side.
+* The contact point is on the link's boundary on the side opposite the motion
+  direction, on the line through the link centre along the direction (a robust
+  low quantile of the points in a band around that line), lifted to fingertip
+  height above the table. It is the point on the link the fingertip touches; the
+  fingertip *centre* sits one fingertip radius further back (the controller's job).
+
+Pure numpy: no pydrake here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from perception.evidence import PushCommand
+
+__all__ = [
+    "ACTIONS",
+    "LinkAxes",
+    "PushPrimitiveConfig",
+    "link_axes_in_plane",
+    "push_primitive",
+    "push_primitives",
+]
+
+#: The six action names, in the order :func:`push_primitives` returns them.
+ACTIONS = (
+    "push_major",
+    "push_minor",
+    "push_diag",
+    "pull_major",
+    "pull_minor",
+    "pull_diag",
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PushPrimitiveConfig:
+    """Parameters of the push primitives.
+
+    Fields:
+        distance: how far each action moves the contact point past first touch, m.
+        max_force: the contact-force cap put on each command, N.
+        min_contact_height: lowest height of the contact point above the table, m
+            (a 15 mm fingertip sphere centred here clears the table by 5 mm).
+        contact_height_fraction: the contact height as a fraction of the link's
+            height above the table (used when that is above ``min_contact_height``).
+        outlier_factor: points farther from the in-plane median than this many
+            times the median distance are outliers (dropped before the PCA).
+        band_half_width: half width of the band around the line through the link
+            centre in which the boundary is searched, m.
+        boundary_quantile: the quantile of the band points' coordinates along the
+            direction taken as the boundary (robust to a few outliers).
+        min_band_points: fewer points than this in the band widen the band to all points.
+    """
+
+    distance: float = 0.05
+    max_force: float = 15.0
+    min_contact_height: float = 0.02
+    contact_height_fraction: float = 0.5
+    outlier_factor: float = 3.0
+    band_half_width: float = 0.01
+    boundary_quantile: float = 0.02
+    min_band_points: int = 3
+
+    def __post_init__(self):
+        for name in (
+            "distance",
+            "max_force",
+            "min_contact_height",
+            "contact_height_fraction",
+            "outlier_factor",
+            "band_half_width",
+        ):
+            value = float(getattr(self, name))
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}: expected a finite positive value, got {value}")
+        if not 0.0 <= float(self.boundary_quantile) < 0.5:
+            raise ValueError(
+                f"boundary_quantile: expected a value in [0, 0.5), got {self.boundary_quantile}"
+            )
+        if int(self.min_band_points) < 1:
+            raise ValueError(f"min_band_points: expected >= 1, got {self.min_band_points}")
+
+
+@dataclass(frozen=True)
+class LinkAxes:
+    """A link's footprint on the table plane.
+
+    Fields:
+        centre_W: (3,) centre of the inlier points projected on the table plane, m.
+        major_W: (3,) unit major axis in the table plane, signed to point away from the arm.
+        minor_W: (3,) unit minor axis in the table plane, signed to point away from the arm.
+        normal_W: (3,) unit table normal.
+        extents: (2,) standard deviations of the inliers along the major and minor axes, m.
+        height: the link's height above the table (a high quantile of the inliers), m.
+        inliers: (N,) bool mask of the points used.
+    """
+
+    centre_W: np.ndarray
+    major_W: np.ndarray
+    minor_W: np.ndarray
+    normal_W: np.ndarray
+    extents: np.ndarray
+    height: float
+    inliers: np.ndarray
+
+
+def _check_vector(name: str, value, *, unit: bool) -> np.ndarray:
+    v = np.asarray(value, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{name}: expected a finite 3-vector, got {value!r}")
+    if unit:
+        n = float(np.linalg.norm(v))
+        if n < 1e-12:
+            raise ValueError(f"{name}: expected a non-zero vector, got {value!r}")
+        v = v / n
+    return v
+
+
+def _check_points(points_W) -> np.ndarray:
+    try:
+        p = np.asarray(points_W, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"points_W: cannot convert to a float array: {e}") from e
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points_W: expected shape (N, 3), got {p.shape}")
+    if p.shape[0] < 3:
+        raise ValueError(f"points_W: expected at least 3 points, got {p.shape[0]}")
+    if not np.all(np.isfinite(p)):
+        bad = int(np.count_nonzero(~np.all(np.isfinite(p), axis=1)))
+        raise ValueError(f"points_W: expected finite values, got {bad} rows with NaN or inf")
+    return p
+
+
+def _plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors spanning the plane orthogonal to ``normal`` (x-ish first)."""
+    seed = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    a = seed - normal * float(seed @ normal)
+    a /= np.linalg.norm(a)
+    b = np.cross(normal, a)
+    return a, b
+
+
+def link_axes_in_plane(
+    points_W,
+    *,
+    table_normal_W=(0.0, 0.0, 1.0),
+    table_point_W=(0.0, 0.0, 0.0),
+    arm_position_W=(0.0, 0.0, 0.0),
+    config: PushPrimitiveConfig | None = None,
+) -> LinkAxes:
+    """Finds a link's centre and principal axes on the table plane.
+
+    Args:
+        points_W: (N, 3) points of the link in the world frame, m (N >= 3).
+        table_normal_W: the table's normal (normalized here).
+        table_point_W: any point on the table plane, m.
+        arm_position_W: the arm base position, m; the axes are signed away from it.
+        config: the primitive parameters (outlier rejection, height quantile).
+
+    Returns:
+        The :class:`LinkAxes`.
+
+    Raises:
+        ValueError: fewer than 3 points, NaN or inf, a bad normal, or all points
+            at the same place on the table plane (no axes).
+    """
+    config = config or PushPrimitiveConfig()
+    p = _check_points(points_W)
+    n = _check_vector("table_normal_W", table_normal_W, unit=True)
+    o = _check_vector("table_point_W", table_point_W, unit=False)
+    arm = _check_vector("arm_position_W", arm_position_W, unit=False)
+    a, b = _plane_basis(n)
+    rel = p - o
+    xy = np.stack([rel @ a, rel @ b], axis=1)
+    heights = rel @ n
+
+    median = np.median(xy, axis=0)
+    dist = np.linalg.norm(xy - median, axis=1)
+    scale = float(np.median(dist))
+    if scale < 1e-9:
+        # Over half the points coincide in the plane: the spread must come from the rest.
+        scale = float(np.max(dist))
+    if scale < 1e-9:
+        raise ValueError(
+            "points_W: all points project onto the same place on the table plane; "
+            "expected a link with an extent in the plane"
+        )
+    inliers = dist <= config.outlier_factor * scale
+    if np.count_nonzero(inliers) < 3:
+        inliers = np.ones(len(xy), dtype=bool)
+    q = xy[inliers]
+    centre = q.mean(axis=0)
+    _, s, vt = np.linalg.svd(q - centre, full_matrices=False)
+    e1 = vt[0]
+    e2 = np.array([-e1[1], e1[0]])
+    extents = s / np.sqrt(max(len(q), 1))
+    if extents[0] < 1e-9:
+        raise ValueError(
+            "points_W: the inlier points coincide on the table plane; "
+            "expected a link with an extent in the plane"
+        )
+
+    away = centre - np.array([(arm - o) @ a, (arm - o) @ b])
+    if np.linalg.norm(away) < 1e-9:
+        away = np.array([1.0, 0.0])
+    if e1 @ away < 0:
+        e1 = -e1
+    if e2 @ away < 0:
+        e2 = -e2
+
+    def lift(v2):
+        return v2[0] * a + v2[1] * b
+
+    height = float(np.quantile(heights[inliers], 0.98))
+    return LinkAxes(
+        centre_W=o + lift(centre),
+        major_W=lift(e1),
+        minor_W=lift(e2),
+        normal_W=n,
+        extents=extents,
+        height=height,
+        inliers=inliers,
+    )
+
+
+def _direction_for(action: str, axes: LinkAxes) -> np.ndarray:
+    kind, along = action.split("_", 1)
+    if along == "major":
+        d = axes.major_W
+    elif along == "minor":
+        d = axes.minor_W
+    else:
+        # Of the two diagonals, the one (with its sign) that points most away from the arm:
+        # both axes are signed away from the arm, so their sum is that diagonal.
+        d = axes.major_W + axes.minor_W
+        d = d / np.linalg.norm(d)
+    return d if kind == "push" else -d
+
+
+def push_primitive(
+    points_W,
+    action: str,
+    *,
+    link: int = -1,
+    table_normal_W=(0.0, 0.0, 1.0),
+    table_point_W=(0.0, 0.0, 0.0),
+    arm_position_W=(0.0, 0.0, 0.0),
+    config: PushPrimitiveConfig | None = None,
+) -> PushCommand:
+    """One of the six primitives on a link.
+
+    Args:
+        points_W: (N, 3) points of the link in the world frame, m (N >= 3).
+        action: one of :data:`ACTIONS`.
+        link: the perceived body id, stored on the command.
+        table_normal_W: the table's normal.
+        table_point_W: a point on the table plane, m.
+        arm_position_W: the arm base position, m (pushes go away from it, pulls toward it).
+        config: the primitive parameters.
+
+    Returns:
+        A :class:`PushCommand` with the contact point on the link's boundary at the
+        side opposite the direction, at contact height, and a direction in the table plane.
+
+    Raises:
+        ValueError: an unknown action, or bad points (see :func:`link_axes_in_plane`).
+    """
+    if action not in ACTIONS:
+        raise ValueError(f"action: expected one of {ACTIONS}, got {action!r}")
+    config = config or PushPrimitiveConfig()
+    axes = link_axes_in_plane(
+        points_W,
+        table_normal_W=table_normal_W,
+        table_point_W=table_point_W,
+        arm_position_W=arm_position_W,
+        config=config,
+    )
+    return _command(np.asarray(points_W, dtype=float), action, axes, link, table_point_W, config)
+
+
+def _command(
+    p: np.ndarray,
+    action: str,
+    axes: LinkAxes,
+    link: int,
+    table_point_W,
+    config: PushPrimitiveConfig,
+) -> PushCommand:
+    d = _direction_for(action, axes)
+    side = np.cross(axes.normal_W, d)
+    rel = p[axes.inliers] - axes.centre_W
+    s = rel @ d
+    t = rel @ side
+    band = np.abs(t) <= config.band_half_width
+    if np.count_nonzero(band) < config.min_band_points:
+        band = np.ones(len(s), dtype=bool)
+    s_contact = float(np.quantile(s[band], config.boundary_quantile))
+    height = max(config.min_contact_height, config.contact_height_fraction * axes.height)
+    o = np.asarray(table_point_W, dtype=float)
+    # The centre lies on the table plane; move along d to the boundary, then up.
+    contact = axes.centre_W + s_contact * d
+    contact = contact - axes.normal_W * float((contact - o) @ axes.normal_W)
+    contact = contact + height * axes.normal_W
+    return PushCommand(
+        contact_point_W=contact,
+        direction_W=d,
+        distance=config.distance,
+        max_force=config.max_force,
+        link=link,
+        action=action,
+    )
+
+
+def push_primitives(
+    points_W,
+    *,
+    link: int = -1,
+    table_normal_W=(0.0, 0.0, 1.0),
+    table_point_W=(0.0, 0.0, 0.0),
+    arm_position_W=(0.0, 0.0, 0.0),
+    config: PushPrimitiveConfig | None = None,
+) -> list[PushCommand]:
+    """The six primitives on one link, in the order of :data:`ACTIONS`.
+
+    Args and raises: as :func:`push_primitive` (without ``action``).
+
+    Returns:
+        Six :class:`PushCommand`s, one per action name.
+    """
+    config = config or PushPrimitiveConfig()
+    axes = link_axes_in_plane(
+        points_W,
+        table_normal_W=table_normal_W,
+        table_point_W=table_point_W,
+        arm_position_W=arm_position_W,
+        config=config,
+    )
+    p = np.asarray(points_W, dtype=float)
+    return [_command(p, action, axes, link, table_point_W, config) for action in ACTIONS]

@@ -1,0 +1,154 @@
+"""Tests of the six push/pull primitives on synthetic link point sets."""
+
+import numpy as np
+import pytest
+
+from perception.evidence import PushCommand
+from planning.push_primitives import (
+    ACTIONS,
+    PushPrimitiveConfig,
+    link_axes_in_plane,
+    push_primitive,
+    push_primitives,
+)
+
+
+def _rectangle(centre, yaw, length, width, height, n, rng):
+    """Points filling a box lying on the table (z in [0, height])."""
+    local = rng.uniform(-0.5, 0.5, size=(n, 3)) * [length, width, height]
+    local[:, 2] += height / 2
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    return local @ R.T + np.asarray(centre, dtype=float)
+
+
+def _angle_between_lines(a, b):
+    return np.degrees(np.arccos(min(1.0, abs(float(a @ b)))))
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 30.0, -65.0, 90.0])
+def test_axes_of_a_rotated_rectangle(yaw_deg):
+    rng = np.random.default_rng(0)
+    yaw = np.radians(yaw_deg)
+    pts = _rectangle((0.6, 0.1, 0.0), yaw, 0.20, 0.05, 0.01, 2000, rng)
+    axes = link_axes_in_plane(pts)
+    true_major = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    assert _angle_between_lines(axes.major_W, true_major) < 2.0
+    assert abs(axes.major_W @ axes.minor_W) < 1e-9
+    np.testing.assert_allclose(axes.centre_W, [0.6, 0.1, 0.0], atol=0.005)
+    # Signed away from the arm at the origin.
+    assert axes.major_W @ axes.centre_W >= 0
+    assert axes.minor_W @ axes.centre_W >= 0
+    assert axes.height == pytest.approx(0.01, abs=0.001)
+
+
+def test_six_actions_on_an_axis_aligned_rectangle():
+    rng = np.random.default_rng(1)
+    # 20 cm along x, 4 cm along y, centred on (0.6, 0): major axis = x, away = +x.
+    pts = _rectangle((0.6, 0.0, 0.0), 0.0, 0.20, 0.04, 0.01, 4000, rng)
+    cmds = push_primitives(pts, link=3)
+    assert [c.action for c in cmds] == list(ACTIONS)
+    assert all(isinstance(c, PushCommand) and c.link == 3 for c in cmds)
+    by = {c.action: c for c in cmds}
+    # Push along the major axis: away from the arm (+x), contact at the near end x = 0.5.
+    np.testing.assert_allclose(by["push_major"].direction_W, [1, 0, 0], atol=0.01)
+    np.testing.assert_allclose(by["push_major"].contact_point_W[:2], [0.5, 0.0], atol=0.006)
+    # Pull along the major axis: toward the arm (-x), contact at the far end x = 0.7.
+    np.testing.assert_allclose(by["pull_major"].direction_W, [-1, 0, 0], atol=0.01)
+    np.testing.assert_allclose(by["pull_major"].contact_point_W[:2], [0.7, 0.0], atol=0.006)
+    # Minor axis: +-y, contact on the long side at y = -+0.02.
+    assert abs(by["push_minor"].direction_W[1]) == pytest.approx(1.0, abs=0.01)
+    y_side = by["push_minor"].contact_point_W[1]
+    assert y_side == pytest.approx(-0.02 * np.sign(by["push_minor"].direction_W[1]), abs=0.004)
+    # Diagonals at 45 degrees to the axes, pull opposite to push.
+    for name in ("push_diag", "pull_diag"):
+        d = by[name].direction_W
+        assert _angle_between_lines(d, np.array([1.0, 0, 0])) == pytest.approx(45.0, abs=2.0)
+    np.testing.assert_allclose(by["pull_diag"].direction_W, -by["push_diag"].direction_W)
+    assert by["push_diag"].direction_W[0] > 0
+    for c in cmds:
+        # In the table plane, at the minimum contact height (the link is only 1 cm tall).
+        assert abs(c.direction_W[2]) < 1e-12
+        assert c.contact_point_W[2] == pytest.approx(0.02)
+        # The contact is behind the link centre along the direction: the link is in front.
+        assert (np.array([0.6, 0.0, 0.0]) - c.contact_point_W) @ c.direction_W > 0
+
+
+def test_contact_height_follows_a_tall_link():
+    rng = np.random.default_rng(2)
+    pts = _rectangle((0.5, 0.2, 0.0), 0.3, 0.15, 0.10, 0.12, 3000, rng)
+    cmd = push_primitive(pts, "push_major")
+    assert cmd.contact_point_W[2] == pytest.approx(0.06, abs=0.004)
+
+
+def test_noise_and_outliers_do_not_move_the_answer():
+    rng = np.random.default_rng(3)
+    yaw = np.radians(20.0)
+    pts = _rectangle((0.6, -0.1, 0.0), yaw, 0.25, 0.05, 0.01, 3000, rng)
+    pts = pts + rng.normal(scale=0.002, size=pts.shape)
+    outliers = rng.uniform([-0.5, -1.0, 0.0], [1.5, 1.0, 0.3], size=(60, 3))
+    noisy = np.vstack([pts, outliers])
+    clean = push_primitives(pts)
+    dirty = push_primitives(noisy)
+    for a, b in zip(clean, dirty, strict=True):
+        assert _angle_between_lines(a.direction_W, b.direction_W) < 3.0
+        assert np.linalg.norm(a.contact_point_W - b.contact_point_W) < 0.01
+    major = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    push_major = dirty[ACTIONS.index("push_major")]
+    assert _angle_between_lines(push_major.direction_W, major) < 3.0
+    # Near end of the link along the major axis.
+    near_end = np.array([0.6, -0.1, 0.0]) - 0.125 * major
+    assert np.linalg.norm(push_major.contact_point_W[:2] - near_end[:2]) < 0.01
+
+
+def test_thin_collinear_link_is_fine():
+    t = np.linspace(-0.1, 0.1, 50)
+    pts = np.stack([0.6 + t * np.cos(0.4), t * np.sin(0.4), np.full_like(t, 0.005)], axis=1)
+    cmds = push_primitives(pts)
+    minor = cmds[ACTIONS.index("push_minor")]
+    assert abs(minor.direction_W @ np.array([np.cos(0.4), np.sin(0.4), 0])) < 1e-6
+    # A line has no width: the contact on the minor axis is at the line itself (the centre).
+    np.testing.assert_allclose(minor.contact_point_W[:2], [0.6, 0.0], atol=1e-6)
+
+
+def test_tilted_table_normal():
+    rng = np.random.default_rng(4)
+    pts = _rectangle((0.0, 0.0, 0.0), 0.0, 0.2, 0.04, 0.01, 1000, rng)
+    # The "table" is the plane x = 0.5 here, normal +x: all directions must lie in it.
+    R = np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], dtype=float)
+    pts_t = pts @ R.T + [0.5, 0.3, 0.0]
+    for c in push_primitives(pts_t, table_normal_W=(1, 0, 0), table_point_W=(0.5, 0, 0)):
+        assert abs(c.direction_W[0]) < 1e-9
+        assert c.contact_point_W[0] == pytest.approx(0.52)
+
+
+def test_config_values_reach_the_command():
+    rng = np.random.default_rng(5)
+    pts = _rectangle((0.6, 0.0, 0.0), 0.0, 0.2, 0.04, 0.01, 500, rng)
+    cmd = push_primitive(pts, "pull_minor", config=PushPrimitiveConfig(distance=0.08, max_force=7))
+    assert cmd.distance == 0.08 and cmd.max_force == 7.0 and cmd.action == "pull_minor"
+
+
+@pytest.mark.parametrize(
+    "points, match",
+    [
+        (np.zeros((2, 3)), "at least 3"),
+        (np.zeros((5, 2)), "shape"),
+        (np.array([[0, 0, 0], [1, 0, 0], [np.nan, 0, 0]]), "finite"),
+        (np.tile([0.6, 0.0, 0.01], (10, 1)), "same place"),
+        (np.array([[0.6, 0, 0], [0.6, 0, 0.1], [0.6, 0, 0.2]]), "same place"),
+    ],
+)
+def test_bad_points_raise(points, match):
+    with pytest.raises(ValueError, match=match):
+        push_primitives(points)
+
+
+def test_bad_arguments_raise():
+    pts = np.array([[0.5, 0, 0], [0.7, 0, 0], [0.6, 0.02, 0]])
+    with pytest.raises(ValueError, match="action"):
+        push_primitive(pts, "poke")
+    with pytest.raises(ValueError, match="table_normal_W"):
+        push_primitives(pts, table_normal_W=(0, 0, 0))
+    with pytest.raises(ValueError, match="distance"):
+        PushPrimitiveConfig(distance=-1)
