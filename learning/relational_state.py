@@ -23,6 +23,7 @@ import networkx as nx
 import numpy as np
 
 from perception.evidence import DiscoveredBody, KinematicModel
+from planning.push_primitives import ACTIONS as PRIMITIVE_ACTIONS
 
 __all__ = [
     "ACTIONS",
@@ -34,15 +35,8 @@ __all__ = [
 ]
 
 #: The thesis's six actions A(L, alpha): push or pull along the link's two major
-#: axes, or at 45 degrees to them. The names match ``planning.push_primitives``.
-ACTIONS = (
-    "push_major",
-    "pull_major",
-    "push_minor",
-    "pull_minor",
-    "push_diagonal",
-    "pull_diagonal",
-)
+#: axes, or at 45 degrees to them (the primitives of ``planning.push_primitives``).
+ACTIONS = PRIMITIVE_ACTIONS
 
 #: Edge labels of the relational graph, by perceived joint type.
 JOINT_LABELS = {"revolute": "R", "prismatic": "P", "disconnected": "D"}

@@ -78,10 +78,10 @@ def test_thesis_worked_example_binds_v3_to_f3():
     assert match.exact and match.dropped == 1  # the size had to be ignored
     assert match.mapping[3] == 3
     q = InstanceQFunction()
-    q.update(stored, 3, "push_diagonal", 2.1)
+    q.update(stored, 3, "push_diag", 2.1)
     values = q.values(current)
-    assert set(values) == {(3, "push_diagonal")}
-    assert values[(3, "push_diagonal")].q == pytest.approx(2.1)
+    assert set(values) == {(3, "push_diag")}
+    assert values[(3, "push_diag")].q == pytest.approx(2.1)
 
 
 def test_partial_match_by_monomorphism_both_ways():
@@ -144,12 +144,12 @@ def test_exploration_probability_and_choice():
 def test_save_load_round_trip_and_corrupt_files(tmp_path):
     s = RelationalState.from_edges({0: {"size": "s"}, 1: {"size": "l"}}, [(0, 1, "P")])
     q = InstanceQFunction(config=QConfig(discount=0.3))
-    q.update(s, 0, "pull_diagonal", 2.5)
+    q.update(s, 0, "pull_diag", 2.5)
     path = tmp_path / "exp.json"
     q.save(path)
     back = InstanceQFunction.load(path)
     assert back.config == q.config
-    assert back.values(s)[(0, "pull_diagonal")].q == pytest.approx(2.5)
+    assert back.values(s)[(0, "pull_diag")].q == pytest.approx(2.5)
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
     with pytest.raises(ValueError, match="bad.json: not valid JSON"):
