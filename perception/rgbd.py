@@ -1,0 +1,295 @@
+"""Metric shape and motion of one rigid body from RGB-D feature tracks ("rgbd" mode).
+
+With depth, each tracked feature has a metric 3-D position in the camera frame of
+every frame (``FeatureTracks.xyz``). The body's motion is then a rigid
+registration problem per frame (thesis section 9.2.1), and the scale is known.
+
+Depth measurements are unreliable at depth discontinuities: a feature on the
+silhouette of a body can take the depth of the background in some frames, and a
+tracker can drift onto another surface. Such features break the rigidity of
+the body, so they are found the same way the body is: per frame, a robust
+registration (RANSAC over triples, :func:`perception.registration.robust_kabsch`)
+of the body's structure to the observed points marks the features that do not
+move with the majority as outliers in that frame. A feature that is an outlier
+in too many of its frames is dropped from the body.
+
+The algorithm (:func:`estimate_rgbd_motion`):
+
+1. the structure ``S`` starts as the features' first-frame positions;
+2. frame by frame, robust registration of ``S`` to the observed positions gives
+   the pose and the per-frame inliers; a feature first seen later is added to ``S``
+   by mapping its position back with the current pose;
+3. the structure is re-estimated as the per-feature median of the inlier
+   positions mapped back to the first frame (which averages the depth noise
+   over the whole interaction), poses are refit by least squares on the
+   inliers, and this is repeated ``refinement_iterations`` times;
+4. features whose inlier ratio is below ``min_inlier_ratio`` are dropped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from perception.evidence import BodyMotion
+from perception.registration import _solve, robust_kabsch, to_transform
+
+__all__ = ["RgbdConfig", "estimate_rgbd_motion"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class RgbdConfig:
+    """Parameters of the RGB-D shape-and-motion estimate.
+
+    Fields:
+        min_features: fewest features a body needs (thesis 9.2.1: 6 for a
+            reliable closed-form registration).
+        min_points_per_frame: fewest inlier points for a pose in one frame.
+        inlier_threshold: RANSAC inlier distance, metres (a few times the depth
+            noise; 1 cm suits the 1-2 mm noise of a simulated or structured-light
+            sensor at < 1.5 m).
+        ransac_iterations: random triples per frame.
+        refinement_iterations: structure/pose alternations after the first pass.
+        refine_threshold: inlier distance for the refined structure, metres (the
+            refined structure is much less noisy than a single frame).
+        min_inlier_ratio: a feature that is an inlier in fewer than this share of
+            the frames where it is seen is dropped from the body.
+        max_depth: positions farther than this from the camera are ignored, metres.
+    """
+
+    min_features: int = 6
+    min_points_per_frame: int = 6
+    inlier_threshold: float = 0.01
+    ransac_iterations: int = 100
+    refinement_iterations: int = 2
+    refine_threshold: float = 0.006
+    min_inlier_ratio: float = 0.6
+    max_depth: float = 10.0
+
+    def __post_init__(self):
+        if int(self.min_features) < 3:
+            raise ValueError(f"min_features: expected >= 3, got {self.min_features}")
+        if int(self.min_points_per_frame) < 3:
+            raise ValueError(
+                f"min_points_per_frame: expected >= 3, got {self.min_points_per_frame}"
+            )
+        for name in ("inlier_threshold", "refine_threshold", "max_depth"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}: expected a positive distance in m, got {value}")
+        if int(self.ransac_iterations) < 1:
+            raise ValueError(f"ransac_iterations: expected >= 1, got {self.ransac_iterations}")
+        if int(self.refinement_iterations) < 0:
+            raise ValueError(
+                f"refinement_iterations: expected >= 0, got {self.refinement_iterations}"
+            )
+        if not 0.0 <= self.min_inlier_ratio <= 1.0:
+            raise ValueError(f"min_inlier_ratio: expected in [0, 1], got {self.min_inlier_ratio}")
+
+
+def _failed(body: int, rows: np.ndarray, num_t: int, message: str) -> BodyMotion:
+    return BodyMotion(
+        body=body,
+        feature_rows=rows,
+        points=np.full((rows.shape[0], 3), np.nan),
+        poses=np.full((num_t, 4, 4), np.nan),
+        scale_known=True,
+        ok=False,
+        message=message,
+    )
+
+
+def estimate_rgbd_motion(
+    xyz,
+    valid,
+    *,
+    body: int,
+    feature_rows,
+    rng: np.random.Generator,
+    config: RgbdConfig = RgbdConfig(),
+) -> BodyMotion:
+    """Estimates a body's metric structure and per-frame pose from 3-D feature tracks.
+
+    Args:
+        xyz: (M, T, 3) the body's feature positions in the (static) camera frame of
+            each frame, metres; NaN where unknown.
+        valid: (M, T) bool, True where the feature was tracked.
+        body: the body index, copied into the result.
+        feature_rows: (M,) rows of these features in the full ``FeatureTracks``.
+        rng: random generator for RANSAC.
+        config: the parameters.
+
+    Returns:
+        A ``BodyMotion`` (``scale_known=True``) whose ``feature_rows`` keep only the
+        features consistent with a rigid motion, ``points`` their refined
+        first-frame positions and ``poses`` the per-frame motion (identity in
+        frame 0, NaN where a frame had too few inliers). ``ok=False`` with a message
+        when the body has fewer than ``config.min_features`` usable features or too
+        few in the first frame.
+
+    Raises:
+        ValueError: on malformed input (shapes, infinite values, missing rng).
+    """
+    xyz = np.array(xyz, dtype=np.float64)
+    if xyz.ndim != 3 or xyz.shape[2] != 3:
+        raise ValueError(f"xyz: expected shape (M, T, 3), got {xyz.shape}")
+    m, num_t, _ = xyz.shape
+    valid = np.asarray(valid, dtype=bool)
+    if valid.shape != (m, num_t):
+        raise ValueError(f"valid: expected shape {(m, num_t)}, got {valid.shape}")
+    rows = np.asarray(feature_rows, dtype=np.int64)
+    if rows.shape != (m,):
+        raise ValueError(f"feature_rows: expected shape ({m},), got {rows.shape}")
+    if np.any(np.isinf(xyz)):
+        raise ValueError("xyz: infinite values are not allowed (use NaN for missing)")
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+    if num_t == 0:
+        raise ValueError("xyz: expected at least one frame, got 0")
+
+    # Usable observations: tracked, finite, in front of the camera and not too far.
+    seen = valid & np.all(np.isfinite(xyz), axis=2)
+    depth = np.where(seen, xyz[..., 2], np.nan)
+    with np.errstate(invalid="ignore"):
+        seen &= (depth > 1e-6) & (depth < config.max_depth)
+    xyz[~seen] = np.nan
+    if m < config.min_features:
+        return _failed(
+            body, rows, num_t, f"{m} features, at least {config.min_features} are needed"
+        )
+    if seen[:, 0].sum() < config.min_features:
+        return _failed(
+            body,
+            rows,
+            num_t,
+            f"{int(seen[:, 0].sum())} features with depth in the first frame, "
+            f"at least {config.min_features} are needed",
+        )
+
+    structure = xyz[:, 0].copy()  # (M, 3), NaN for features not seen in frame 0
+    poses = np.full((num_t, 4, 4), np.nan)
+    inlier = np.zeros((m, num_t), dtype=bool)
+    poses[0] = np.eye(4)
+    # Pass 1: sequential robust registration; late features join the structure.
+    for k in range(num_t):
+        known = np.all(np.isfinite(structure), axis=1)
+        common = known & seen[:, k]
+        if common.sum() < config.min_points_per_frame:
+            continue
+        try:
+            res = robust_kabsch(
+                structure[common],
+                xyz[common, k],
+                rng=rng,
+                threshold=config.inlier_threshold,
+                iterations=config.ransac_iterations,
+                min_inliers=config.min_points_per_frame,
+            )
+        except ValueError:
+            continue
+        if k == 0:
+            # Frame 0 is the reference by definition; its outliers show up later.
+            X = np.eye(4)
+            inlier[common, 0] = True
+        else:
+            X = to_transform(res.R, res.t)
+            inlier[np.flatnonzero(common)[res.inliers], k] = True
+        poses[k] = X
+        new = seen[:, k] & ~known
+        if np.any(new):
+            Xinv = np.linalg.inv(X)
+            structure[new] = xyz[new, k] @ Xinv[:3, :3].T + Xinv[:3, 3]
+
+    # Refinement: structure as the median of the inliers mapped back, then a
+    # robust re-registration of every frame to it with a tighter threshold.
+    threshold = config.refine_threshold
+    for _ in range(int(config.refinement_iterations)):
+        structure = _median_structure(xyz, inlier, poses, structure)
+        known = np.all(np.isfinite(structure), axis=1)
+        for k in range(num_t):
+            obs = known & seen[:, k]
+            inlier[:, k] = False
+            if k == 0:
+                r = np.linalg.norm(structure[obs] - xyz[obs, 0], axis=1)
+                inlier[obs, 0] = r < threshold
+                continue
+            poses[k] = np.nan
+            if obs.sum() < config.min_points_per_frame:
+                continue
+            try:
+                res = robust_kabsch(
+                    structure[obs],
+                    xyz[obs, k],
+                    rng=rng,
+                    threshold=threshold,
+                    iterations=config.ransac_iterations,
+                    min_inliers=config.min_points_per_frame,
+                )
+            except ValueError:
+                continue
+            poses[k] = to_transform(res.R, res.t)
+            inlier[np.flatnonzero(obs)[res.inliers], k] = True
+    structure = _median_structure(xyz, inlier, poses, structure)
+
+    n_seen = seen.sum(axis=1)
+    ratio = inlier.sum(axis=1) / np.maximum(n_seen, 1)
+    keep = (ratio >= config.min_inlier_ratio) & np.all(np.isfinite(structure), axis=1)
+    if keep.sum() < config.min_features:
+        return _failed(
+            body,
+            rows,
+            num_t,
+            f"{int(keep.sum())} features move rigidly with the body, "
+            f"at least {config.min_features} are needed",
+        )
+    # Final pose refit on the kept features only.
+    for k in range(1, num_t):
+        if not np.all(np.isfinite(poses[k])):
+            continue
+        use = keep & seen[:, k] & inlier[:, k]
+        if use.sum() < config.min_points_per_frame:
+            poses[k] = np.nan
+            continue
+        try:
+            _, R, t = _solve(structure[use], xyz[use, k], np.ones(use.sum()), False)
+        except ValueError:
+            poses[k] = np.nan
+            continue
+        poses[k] = to_transform(R, t)
+    dropped = int(m - keep.sum())
+    missing = int(np.sum(~np.all(np.isfinite(poses), axis=(1, 2))))
+    message = f"{int(keep.sum())} features, {dropped} dropped as depth/track outliers"
+    if missing:
+        message += f"; no pose in {missing} of {num_t} frames"
+    return BodyMotion(
+        body=body,
+        feature_rows=rows[keep],
+        points=structure[keep],
+        poses=poses,
+        scale_known=True,
+        ok=True,
+        message=message,
+    )
+
+
+def _median_structure(xyz, inlier, poses, fallback):
+    """Per-feature median of the inlier positions mapped back to the first frame."""
+    m, num_t, _ = xyz.shape
+    good_t = np.all(np.isfinite(poses), axis=(1, 2))
+    inv = np.full_like(poses, np.nan)
+    inv[good_t] = np.linalg.inv(poses[good_t])
+    back = np.einsum("tij,mtj->mti", inv[:, :3, :3], xyz) + inv[None, :, :3, 3]
+    observed = np.all(np.isfinite(back), axis=2) & good_t[None, :]
+    use = inlier & observed
+    # A feature that is an outlier in most of its frames may have had a bad
+    # first-frame depth: take the median over all its observations instead, so
+    # the next inlier test can recover it.
+    mostly_out = use.sum(axis=1) < 0.5 * observed.sum(axis=1)
+    use[mostly_out] = observed[mostly_out]
+    back[~use] = np.nan
+    out = fallback.copy()
+    has = use.any(axis=1)
+    if np.any(has):
+        out[has] = np.nanmedian(back[has], axis=1)
+    return out
