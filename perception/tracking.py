@@ -1,0 +1,352 @@
+"""Pyramidal Lucas-Kanade feature tracking (thesis 6.2.1 and 7.2) with OpenCV.
+
+:class:`FeatureTrackerCore` detects up to 500 good features to track (Shi-Tomasi,
+``cv2.goodFeaturesToTrack``) in the first image of an interaction, tracks them
+frame to frame with pyramidal LK (``cv2.calcOpticalFlowPyrLK``), and checks
+every step forward and backward: a feature whose backward-tracked position
+misses its start by more than ``fb_threshold_px`` is *lost* from that frame
+on. A lost feature is never reused or re-detected: its id stays retired.
+
+A boolean mask (True = pixels to ignore, e.g. the robot arm seen in the label
+image) keeps detection off those pixels, and a feature that enters the mask
+during tracking is lost, since the arm's motion is no evidence about the object.
+
+Per feature and frame the tracker records the image position ``(u, v)``, the
+RGB colour under it and, given a depth image and the intrinsics ``K``, the
+camera-frame 3-D point ``xyz`` (NaN where the depth is missing).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from perception.evidence import FeatureTracks, as_frozen_array
+
+__all__ = ["FeatureTrackerCore", "TrackerConfig", "backproject"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackerConfig:
+    """Parameters of the LK tracker (defaults: thesis 6.4, 500 features at 640x480).
+
+    Fields:
+        max_features: features detected in the first frame (thesis: 500).
+        quality_level: Shi-Tomasi quality relative to the best corner (OpenCV).
+        min_distance_px: minimum distance between detected features, pixels.
+        block_size: corner detection window, pixels.
+        window_size: LK search window, pixels (odd).
+        pyramid_levels: LK pyramid levels above the base image.
+        max_iterations: LK iterations per level.
+        epsilon: LK convergence threshold, pixels.
+        fb_threshold_px: forward-backward error above which a feature is lost, pixels.
+        mask_dilation_px: the ignore mask is grown by this many pixels, so that
+            features right at its edge are not used either.
+        min_eig_threshold: OpenCV's minimum eigenvalue threshold for LK.
+    """
+
+    max_features: int = 500
+    quality_level: float = 0.01
+    min_distance_px: float = 5.0
+    block_size: int = 7
+    window_size: int = 21
+    pyramid_levels: int = 3
+    max_iterations: int = 30
+    epsilon: float = 0.01
+    fb_threshold_px: float = 1.0
+    mask_dilation_px: int = 3
+    min_eig_threshold: float = 1e-4
+
+    def __post_init__(self):
+        if self.max_features < 1:
+            raise ValueError(f"max_features: expected >= 1, got {self.max_features}")
+        if not 0 < self.quality_level < 1:
+            raise ValueError(f"quality_level: expected in (0, 1), got {self.quality_level}")
+        if self.window_size < 3 or self.window_size % 2 == 0:
+            raise ValueError(f"window_size: expected an odd size >= 3, got {self.window_size}")
+        if self.fb_threshold_px <= 0:
+            raise ValueError(f"fb_threshold_px: expected > 0, got {self.fb_threshold_px}")
+        if self.pyramid_levels < 0 or self.mask_dilation_px < 0:
+            raise ValueError("pyramid_levels, mask_dilation_px: expected >= 0")
+
+
+def backproject(K: np.ndarray, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """Camera-frame 3-D points of pixels ``uv`` at depths ``depth``.
+
+    Args:
+        K: (3, 3) intrinsics.
+        uv: (N, 2) pixel positions.
+        depth: (N,) depth along the optical axis, metres (NaN, 0 or inf = missing).
+
+    Returns:
+        (N, 3) points in the camera frame (+z forward, +x right, +y down),
+        metres; NaN rows where the depth is missing.
+    """
+    K = np.asarray(K, dtype=float)
+    uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+    z = np.asarray(depth, dtype=float).reshape(-1).copy()
+    z[~np.isfinite(z) | (z <= 0)] = np.nan
+    y = (uv[:, 1] - K[1, 2]) / K[1, 1]
+    x = (uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    return np.column_stack([x * z, y * z, z])
+
+
+def _as_rgb(name: str, image: np.ndarray) -> np.ndarray:
+    image = np.asarray(image)
+    if image.dtype != np.uint8:
+        raise ValueError(f"{name}: expected a uint8 image, got dtype {image.dtype}")
+    if image.ndim == 2:
+        return np.repeat(image[:, :, None], 3, axis=2)
+    if image.ndim == 3 and image.shape[2] in (3, 4):
+        return np.ascontiguousarray(image[:, :, :3])
+    raise ValueError(f"{name}: expected (H, W), (H, W, 3) or (H, W, 4), got shape {image.shape}")
+
+
+class FeatureTrackerCore:
+    """Stateful LK tracker for one interaction at a time.
+
+    Usage: ``start(image)`` on the first frame, ``step(image, t)`` on each
+    following frame, ``tracks()`` for the result so far. ``start`` again begins
+    a new interaction with fresh ids (ids keep increasing across interactions).
+
+    Args:
+        K: (3, 3) camera intrinsics (for ``FeatureTracks.K`` and depth back-projection).
+        config: tracker parameters.
+        X_WC: optional (4, 4) pose of the (static) camera, copied into the tracks.
+    """
+
+    def __init__(
+        self,
+        K: np.ndarray,
+        *,
+        config: TrackerConfig = TrackerConfig(),  # noqa: B008 (frozen dataclass)
+        X_WC: np.ndarray | None = None,
+    ):
+        self._K = as_frozen_array("K", K, shape=(3, 3), finite=True)
+        self._config = config
+        self._X_WC = None if X_WC is None else as_frozen_array("X_WC", X_WC, shape=(4, 4))
+        self._next_id = 0
+        self._started = False
+
+    @property
+    def started(self) -> bool:
+        """True once ``start`` was called."""
+        return self._started
+
+    @property
+    def num_frames(self) -> int:
+        """Frames recorded in the current interaction (0 before ``start``)."""
+        return len(self._t) if self._started else 0
+
+    # ------------------------------------------------------------------ helpers
+    def _check(self, name: str, image: np.ndarray) -> np.ndarray:
+        rgb = _as_rgb(name, image)
+        if self._started and rgb.shape[:2] != self._shape:
+            raise ValueError(
+                f"{name}: expected an image of {self._shape[1]}x{self._shape[0]} (WxH) like the "
+                f"first frame, got {rgb.shape[1]}x{rgb.shape[0]}"
+            )
+        return rgb
+
+    def _check_mask(self, mask: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray | None:
+        if mask is None:
+            return None
+        m = np.asarray(mask)
+        if m.shape != shape:
+            raise ValueError(f"mask: expected shape {shape}, got {m.shape}")
+        m = m.astype(bool)
+        d = self._config.mask_dilation_px
+        if d > 0 and m.any():
+            kernel = np.ones((2 * d + 1, 2 * d + 1), np.uint8)
+            m = cv2.dilate(m.astype(np.uint8), kernel).astype(bool)
+        return m
+
+    def _check_depth(self, depth: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray | None:
+        if depth is None:
+            return None
+        d = np.asarray(depth)
+        if d.ndim == 3 and d.shape[2] == 1:
+            d = d[:, :, 0]
+        if d.shape != shape or not np.issubdtype(d.dtype, np.floating):
+            raise ValueError(
+                f"depth: expected a float (H, W) = {shape} depth image in metres, "
+                f"got shape {d.shape} dtype {d.dtype}"
+            )
+        return d
+
+    def _record(
+        self,
+        rgb: np.ndarray,
+        t: float,
+        pts: np.ndarray,
+        alive: np.ndarray,
+        depth: np.ndarray | None,
+    ) -> None:
+        n = pts.shape[0]
+        uv = np.full((n, 2), np.nan)
+        uv[alive] = pts[alive]
+        colors = np.zeros((n, 3), np.uint8)
+        xyz = np.full((n, 3), np.nan)
+        if alive.any():
+            ij = np.rint(pts[alive]).astype(int)
+            colors[alive] = rgb[ij[:, 1], ij[:, 0]]
+            if depth is not None:
+                xyz[alive] = backproject(self._K, pts[alive], depth[ij[:, 1], ij[:, 0]])
+        self._uv.append(uv)
+        self._valid.append(alive.copy())
+        self._colors.append(colors)
+        self._xyz.append(xyz)
+        self._t.append(float(t))
+        self._any_depth = self._any_depth or depth is not None
+
+    # ------------------------------------------------------------------ API
+    def start(
+        self,
+        image: np.ndarray,
+        *,
+        t: float = 0.0,
+        mask: np.ndarray | None = None,
+        depth: np.ndarray | None = None,
+    ) -> int:
+        """Begins an interaction: detects features in ``image`` outside ``mask``.
+
+        Args:
+            image: (H, W, 3) RGB, (H, W, 4) RGBA or (H, W) grey uint8 image.
+            t: timestamp of the frame, seconds.
+            mask: optional (H, W) bool, True where features must not be (the arm).
+            depth: optional (H, W) float depth image, metres.
+
+        Returns:
+            The number of features detected.
+
+        Raises:
+            ValueError: for a wrong image dtype/shape or a mask/depth of another size.
+        """
+        self._started = False
+        rgb = self._check("image", image)
+        shape = rgb.shape[:2]
+        m = self._check_mask(mask, shape)
+        d = self._check_depth(depth, shape)
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        c = self._config
+        detect_mask = None if m is None else (~m).astype(np.uint8) * 255
+        corners = cv2.goodFeaturesToTrack(
+            gray,
+            maxCorners=c.max_features,
+            qualityLevel=c.quality_level,
+            minDistance=c.min_distance_px,
+            mask=detect_mask,
+            blockSize=c.block_size,
+        )
+        pts = np.zeros((0, 2)) if corners is None else corners.reshape(-1, 2).astype(np.float64)
+        self._shape = shape
+        self._ids = np.arange(self._next_id, self._next_id + pts.shape[0], dtype=np.int64)
+        self._next_id += pts.shape[0]
+        self._pts = pts
+        self._alive = np.ones(pts.shape[0], dtype=bool)
+        self._gray = gray
+        self._uv, self._valid, self._colors, self._xyz, self._t = [], [], [], [], []
+        self._any_depth = False
+        self._first_image = rgb.copy()
+        self._started = True
+        self._record(rgb, t, pts, self._alive, d)
+        return int(pts.shape[0])
+
+    def step(
+        self,
+        image: np.ndarray,
+        t: float,
+        *,
+        mask: np.ndarray | None = None,
+        depth: np.ndarray | None = None,
+    ) -> int:
+        """Tracks the live features into ``image``.
+
+        Args:
+            image: the next frame (same size and kind as in ``start``).
+            t: its timestamp, seconds, later than the previous frame's.
+            mask: optional (H, W) bool, True where features are dropped (the arm).
+            depth: optional (H, W) float depth image, metres.
+
+        Returns:
+            The number of features still alive.
+
+        Raises:
+            ValueError: before ``start``, for a wrong image, or a timestamp not
+                after the previous one.
+        """
+        if not self._started:
+            raise ValueError("step: call start(image) first")
+        rgb = self._check("image", image)
+        if not np.isfinite(t) or t <= self._t[-1]:
+            raise ValueError(f"t: expected a time after {self._t[-1]} s, got {t}")
+        m = self._check_mask(mask, self._shape)
+        d = self._check_depth(depth, self._shape)
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        live = np.flatnonzero(self._alive)
+        if live.size:
+            c = self._config
+            lk = dict(
+                winSize=(c.window_size, c.window_size),
+                maxLevel=c.pyramid_levels,
+                criteria=(
+                    cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT,
+                    c.max_iterations,
+                    c.epsilon,
+                ),
+                minEigThreshold=c.min_eig_threshold,
+            )
+            p0 = self._pts[live].astype(np.float32).reshape(-1, 1, 2)
+            p1, st1, _ = cv2.calcOpticalFlowPyrLK(self._gray, gray, p0, None, **lk)
+            p0b, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self._gray, p1, None, **lk)
+            p1 = p1.reshape(-1, 2).astype(np.float64)
+            fb = np.linalg.norm(p0b.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
+            h, w = self._shape
+            ok = (
+                (st1.ravel() == 1)
+                & (st2.ravel() == 1)
+                & (fb <= c.fb_threshold_px)
+                & np.all(np.isfinite(p1), axis=1)
+                & (p1[:, 0] >= 0)
+                & (p1[:, 0] <= w - 1)
+                & (p1[:, 1] >= 0)
+                & (p1[:, 1] <= h - 1)
+            )
+            if m is not None and ok.any():
+                ij = np.rint(p1[ok]).astype(int)
+                inside = m[ij[:, 1], ij[:, 0]]
+                idx = np.flatnonzero(ok)
+                ok[idx[inside]] = False
+            self._pts[live[ok]] = p1[ok]
+            self._alive[live[~ok]] = False
+        self._gray = gray
+        self._record(rgb, t, self._pts, self._alive, d)
+        return int(self._alive.sum())
+
+    def tracks(self) -> FeatureTracks:
+        """The tracks of the current interaction so far.
+
+        Raises:
+            ValueError: before ``start``.
+        """
+        if not self._started:
+            raise ValueError("tracks: call start(image) first")
+        h, w = self._shape
+        n = self._ids.shape[0]
+        stack = lambda frames, tail: (  # noqa: E731
+            np.stack(frames, axis=1) if n else np.zeros((0, len(frames)) + tail)
+        )
+        return FeatureTracks(
+            ids=self._ids,
+            uv=stack(self._uv, (2,)),
+            valid=stack(self._valid, ()).astype(bool),
+            colors=stack(self._colors, (3,)).astype(np.uint8),
+            t=np.array(self._t),
+            K=self._K,
+            image_size=(w, h),
+            xyz=stack(self._xyz, (3,)) if self._any_depth else None,
+            first_image=self._first_image,
+            X_WC=self._X_WC,
+        )

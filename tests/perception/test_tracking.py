@@ -1,0 +1,142 @@
+"""Tests of the LK feature tracker on synthetic images with known motion."""
+
+import cv2
+import numpy as np
+import pytest
+
+from perception.tracking import FeatureTrackerCore, TrackerConfig, backproject
+
+W, H = 320, 240
+K = np.array([[300.0, 0, W / 2 - 0.5], [0, 300.0, H / 2 - 0.5], [0, 0, 1]])
+
+
+def _texture(seed=0):
+    """A grey image with a 100x100 textured patch at (110..210, 70..170)."""
+    rng = np.random.default_rng(seed)
+    img = np.full((H, W), 128, np.uint8)
+    noise = cv2.GaussianBlur(rng.uniform(0, 255, (100, 100)).astype(np.float32), (0, 0), 1.5)
+    noise = cv2.normalize(noise, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    img[70:170, 110:210] = noise
+    return np.dstack([img, img // 2, 255 - img])
+
+
+def _warp(img, M):
+    return cv2.warpAffine(img, M, (W, H), flags=cv2.INTER_LINEAR, borderValue=(128, 64, 127))
+
+
+def test_translation_is_tracked():
+    base = _texture()
+    tracker = FeatureTrackerCore(K, config=TrackerConfig(max_features=200))
+    n = tracker.start(base)
+    assert 50 < n <= 200
+    for k in range(1, 6):
+        M = np.float32([[1, 0, 2.0 * k], [0, 1, -1.5 * k]])
+        tracker.step(_warp(base, M), t=k / 30.0)
+    tr = tracker.tracks()
+    assert tr.num_frames == 6 and tr.num_features == n
+    ok = tr.valid[:, -1]
+    assert ok.mean() > 0.8
+    d = tr.uv[ok, -1] - tr.uv[ok, 0]
+    np.testing.assert_allclose(np.median(d, axis=0), [10.0, -7.5], atol=0.1)
+    assert np.percentile(np.linalg.norm(d - [10.0, -7.5], axis=1), 90) < 0.3
+    # Colours are sampled from the image under the feature.
+    ij = np.rint(tr.uv[ok, 0]).astype(int)
+    np.testing.assert_array_equal(tr.colors[ok, 0], base[ij[:, 1], ij[:, 0]])
+    np.testing.assert_array_equal(tr.first_image, base)
+
+
+def test_rotation_is_tracked():
+    base = _texture(1)
+    tracker = FeatureTrackerCore(K)
+    tracker.start(base)
+    centre = (160.0, 120.0)
+    for k in range(1, 5):
+        tracker.step(_warp(base, cv2.getRotationMatrix2D(centre, 2.0 * k, 1.0)), t=float(k))
+    tr = tracker.tracks()
+    ok = tr.valid[:, -1]
+    assert ok.sum() > 30
+    M = cv2.getRotationMatrix2D(centre, 8.0, 1.0)
+    expected = tr.uv[ok, 0] @ M[:, :2].T + M[:, 2]
+    err = np.linalg.norm(tr.uv[ok, -1] - expected, axis=1)
+    assert np.median(err) < 0.5
+    assert np.percentile(err, 80) < 1.0
+
+
+def test_occlusion_marks_lost_and_lost_stays_lost():
+    base = _texture(2)
+    tracker = FeatureTrackerCore(K)
+    tracker.start(base)
+    occluded = base.copy()
+    occluded[70:170, 110:160] = (128, 64, 127)  # A plain board covers the left half.
+    tracker.step(occluded, t=1.0)
+    tracker.step(base, t=2.0)  # The texture comes back; lost features do not.
+    tr = tracker.tracks()
+    left = tr.uv[:, 0, 0] < 155
+    right = tr.uv[:, 0, 0] > 165
+    assert left.sum() > 10 and right.sum() > 10
+    assert tr.valid[left, 1].mean() < 0.1
+    assert tr.valid[right, 1].mean() > 0.9
+    np.testing.assert_array_equal(tr.valid[:, 2], tr.valid[:, 1])
+    assert np.all(np.isnan(tr.uv[~tr.valid]))
+
+
+def test_mask_blocks_detection_and_drops_entering_features():
+    base = _texture(3)
+    mask = np.zeros((H, W), bool)
+    mask[:, :160] = True
+    tracker = FeatureTrackerCore(K, config=TrackerConfig(mask_dilation_px=0))
+    tracker.start(base, mask=mask)
+    tr = tracker.tracks()
+    assert tr.num_features > 10
+    assert np.all(tr.uv[:, 0, 0] >= 160)
+    # The arm moves in: everything left of u = 185 is now masked.
+    mask2 = np.zeros((H, W), bool)
+    mask2[:, :185] = True
+    tracker.step(base, t=1.0, mask=mask2)
+    tr = tracker.tracks()
+    inside = tr.uv[:, 0, 0] < 184
+    assert inside.any() and not tr.valid[inside, 1].any()
+    assert tr.valid[tr.uv[:, 0, 0] > 186, 1].all()
+
+
+def test_depth_sampling_gives_camera_frame_points():
+    base = _texture(4)
+    depth = np.full((H, W), 0.8, np.float32)
+    depth[:, :150] = np.nan  # Missing depth on the left.
+    tracker = FeatureTrackerCore(K)
+    tracker.start(base, depth=depth)
+    tr = tracker.tracks()
+    xyz = tr.xyz[:, 0]
+    right = tr.uv[:, 0, 0] > 151
+    np.testing.assert_allclose(xyz[right, 2], 0.8, rtol=1e-6)
+    np.testing.assert_allclose(
+        xyz[right, 0], (tr.uv[right, 0, 0] - K[0, 2]) / K[0, 0] * 0.8, rtol=1e-6
+    )
+    assert np.all(np.isnan(xyz[tr.uv[:, 0, 0] < 149]))
+    np.testing.assert_allclose(backproject(K, [[K[0, 2], K[1, 2]]], [2.0]), [[0, 0, 2.0]])
+
+
+def test_ids_keep_increasing_across_interactions():
+    base = _texture(5)
+    tracker = FeatureTrackerCore(K)
+    n1 = tracker.start(base)
+    tracker.start(base)
+    assert tracker.tracks().ids.min() == n1
+
+
+def test_bad_inputs_raise():
+    tracker = FeatureTrackerCore(K)
+    base = _texture(6)
+    with pytest.raises(ValueError, match="start"):
+        tracker.step(base, t=1.0)
+    with pytest.raises(ValueError, match="uint8"):
+        tracker.start(base.astype(np.float32))
+    tracker.start(base)
+    with pytest.raises(ValueError, match="320x240"):
+        tracker.step(base[:100], t=1.0)
+    with pytest.raises(ValueError, match="t:"):
+        tracker.step(base, t=0.0)
+    with pytest.raises(ValueError, match="mask"):
+        tracker.step(base, t=1.0, mask=np.zeros((10, 10), bool))
+    with pytest.raises(ValueError, match="window_size"):
+        TrackerConfig(window_size=4)
