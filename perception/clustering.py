@@ -80,6 +80,9 @@ class ClusteringConfig:
         num_eigenvectors: how many non-trivial eigenvectors of the normalized
             Laplacian each split sweeps (several bodies of similar strength make
             the second eigenvalue nearly degenerate).
+        polish_passes: passes that move each kept vertex to the cluster with
+            the largest mean weight to it, correcting early mistakes of the
+            recursion (0 disables).
         max_depth: safety bound on the recursion depth.
     """
 
@@ -87,6 +90,7 @@ class ClusteringConfig:
     stop_fraction: float = 0.5
     refine_passes: int = 10
     num_eigenvectors: int = 4
+    polish_passes: int = 3
     max_depth: int = 64
 
     def __post_init__(self):
@@ -98,6 +102,8 @@ class ClusteringConfig:
             raise ValueError(f"refine_passes: expected >= 0, got {self.refine_passes}")
         if int(self.num_eigenvectors) < 1:
             raise ValueError(f"num_eigenvectors: expected >= 1, got {self.num_eigenvectors}")
+        if int(self.polish_passes) < 0:
+            raise ValueError(f"polish_passes: expected >= 0, got {self.polish_passes}")
         if int(self.max_depth) < 1:
             raise ValueError(f"max_depth: expected >= 1, got {self.max_depth}")
 
@@ -301,9 +307,45 @@ def cluster_affinity(W: Any, *, config: ClusteringConfig | None = None) -> np.nd
         stack.append((nodes[in_a], depth + 1))
         stack.append((nodes[~in_a], depth + 1))
     clusters = [c for c in clusters if c.size >= min_size]
-    clusters.sort(key=lambda c: (-c.size, int(c.min())))
     for i, c in enumerate(clusters):
         labels[c] = i
+    labels = _polish(W, labels, int(config.polish_passes))
+    # Largest first, ties by smallest vertex.
+    kept = [np.flatnonzero(labels == c) for c in range(len(clusters))]
+    kept = [c for c in kept if c.size >= min_size]
+    kept.sort(key=lambda c: (-c.size, int(c.min())))
+    labels = np.full(n, -1, dtype=np.int64)
+    for i, c in enumerate(kept):
+        labels[c] = i
+    return labels
+
+
+def _polish(W: np.ndarray, labels: np.ndarray, passes: int) -> np.ndarray:
+    """Moves kept vertices to the cluster they are most strongly tied to.
+
+    A recursion commits each vertex at the first split; a vertex on the wrong
+    side of an early cut can never come back. These passes reassign each kept
+    vertex to the cluster with the largest mean weight to it (its own cluster's
+    mean excludes itself). Dropped vertices stay dropped.
+    """
+    kept = labels >= 0
+    num = int(labels.max()) + 1 if kept.any() else 0
+    if num < 2:
+        return labels
+    rows = np.flatnonzero(kept)
+    for _ in range(passes):
+        onehot = np.zeros((labels.size, num))
+        onehot[rows, labels[rows]] = 1.0
+        sizes = onehot.sum(axis=0)
+        sums = W[rows] @ onehot  # (kept, num) weight to each cluster
+        counts = np.broadcast_to(sizes, sums.shape).copy()
+        counts[np.arange(rows.size), labels[rows]] -= 1.0  # exclude the vertex itself
+        mean = np.where(counts > 0, sums / np.maximum(counts, 1.0), -np.inf)
+        best = np.argmax(mean, axis=1)
+        if np.all(best == labels[rows]):
+            break
+        labels = labels.copy()
+        labels[rows] = best
     return labels
 
 

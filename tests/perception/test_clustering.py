@@ -40,6 +40,7 @@ def _same_partition(labels, truth):
         ([150, 100, 50], 0.6, 0.1, False),  # unequal bodies, unweighted, noise edges
         ([60, 60, 60, 60, 60], 0.9, 0.2, True),  # five bodies
         ([40, 40], 0.5, 0.05, False),
+        ([30] * 8, 0.8, 0.1, False),  # eight small bodies: needs the final polish
     ],
 )
 def test_planted_partitions_are_recovered(sizes, p_in, q_out, weighted):
