@@ -1,0 +1,343 @@
+"""A fast simulated world for learning experiments: planar articulated objects in Drake.
+
+The thesis ran its learning experiments (chapter 11) on planar chains in a
+physics simulator, perceived by the planar skill. This module is that world:
+a :class:`~perception.synthetic.SyntheticScene` (bodies as feature points,
+revolute joints about the table normal, prismatic joints in the table plane)
+becomes a Drake ``MultibodyPlant`` with the same joints; a push is a force
+applied at a point of the body found at the contact point, for a while, in the
+table plane; the resulting joint trajectories are seen by a pinhole camera
+through :func:`perception.synthetic.generate` (noise, lost features). No arm,
+no rendering, no contact: thousands of pushes run in minutes.
+
+Physics: gravity is off (the object lies on the table; table friction on the
+links is modelled as linear damping of each free link and the joints have
+viscous damping and limits), so a push moves the joints that the force has
+leverage on, as pushing a chain on a table does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import ExternallyAppliedSpatialForce, MultibodyPlant
+from pydrake.multibody.tree import (
+    FixedOffsetFrame,
+    PlanarJoint,
+    PrismaticJoint,
+    RevoluteJoint,
+    SpatialInertia,
+    UnitInertia,
+)
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+
+from perception.synthetic import (
+    SyntheticCamera,
+    SyntheticMotion,
+    SyntheticScene,
+    SyntheticSequence,
+    generate,
+)
+
+__all__ = ["JointFriction", "PlanarWorld", "PlanarWorldConfig"]
+
+
+class JointFriction(LeafSystem):
+    """Regularized Coulomb friction on every joint: tau = -tau_max * tanh(v / v_s).
+
+    Drake's joints have viscous damping only; a chain lying on a table also
+    sticks, so a push moves only the joints it has enough leverage on.
+
+    Input ``state`` (q, v); output ``tau`` (generalized forces, one per velocity).
+    """
+
+    def __init__(self, num_positions: int, tau_max: np.ndarray, v_s: float):
+        super().__init__()
+        self._nq = num_positions
+        self._tau_max = np.asarray(tau_max, dtype=float)
+        self._v_s = float(v_s)
+        nv = self._tau_max.shape[0]
+        self.DeclareVectorInputPort("state", num_positions + nv)
+        self.DeclareVectorOutputPort("tau", nv, self._calc)
+
+    def _calc(self, context, output: BasicVector):
+        v = self.get_input_port(0).Eval(context)[self._nq :]
+        output.SetFromVector(-self._tau_max * np.tanh(v / self._v_s))
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanarWorldConfig:
+    """Physical and observation parameters of the planar world.
+
+    Attributes:
+        link_mass: mass of each moving link, kg.
+        revolute_friction: Coulomb friction of revolute joints, N*m.
+        prismatic_friction: Coulomb friction of prismatic joints, N.
+        friction_velocity: regularization velocity of the friction (rad/s or m/s).
+        revolute_damping: viscous damping of revolute joints, N*m*s/rad.
+        prismatic_damping: viscous damping of prismatic joints, N*s/m.
+        free_damping: damping of a free base's planar motion (table friction), N*s/m.
+        revolute_limit: |q| limit of revolute joints, rad.
+        prismatic_limit: |q| limit of prismatic joints, m.
+        push_force: magnitude of a push, N.
+        push_duration: how long the force acts, s.
+        settle_duration: simulated time after the push before the next one, s.
+        frames_per_push: camera frames recorded per push (evenly spaced).
+        time_step: discrete plant step, s.
+        noise_px: pixel noise of the observed tracks, px.
+        lost_fraction: share of features lost during a push.
+    """
+
+    link_mass: float = 0.02
+    revolute_friction: float = 0.006
+    prismatic_friction: float = 0.12
+    friction_velocity: float = 0.02
+    revolute_damping: float = 2e-4
+    prismatic_damping: float = 0.4
+    free_damping: float = 2.0
+    revolute_limit: float = 1.3
+    prismatic_limit: float = 0.04
+    push_force: float = 0.3
+    push_duration: float = 0.15
+    settle_duration: float = 0.1
+    frames_per_push: int = 8
+    time_step: float = 1e-3
+    noise_px: float = 0.5
+    lost_fraction: float = 0.05
+
+    def __post_init__(self):
+        for name in (
+            "link_mass",
+            "push_force",
+            "push_duration",
+            "time_step",
+            "revolute_limit",
+            "prismatic_limit",
+        ):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}: expected a finite positive value, got {value}")
+        if self.frames_per_push < 2:
+            raise ValueError(f"frames_per_push: expected >= 2, got {self.frames_per_push}")
+
+
+class PlanarWorld:
+    """A planar scene simulated in Drake and observed as feature tracks.
+
+    Args:
+        scene: a planar synthetic scene (``scene.planar`` True); static bodies
+            stay put, "free" joints become planar joints in the table plane.
+        camera: the camera that observes the scene.
+        rng: random generator for observation noise and lost features.
+        config: physical and observation parameters.
+    """
+
+    def __init__(
+        self,
+        scene: SyntheticScene,
+        camera: SyntheticCamera,
+        rng: np.random.Generator,
+        *,
+        config: PlanarWorldConfig = PlanarWorldConfig(),
+    ):
+        if not scene.planar:
+            raise ValueError("scene: expected a planar scene (scene.planar is False)")
+        self.scene = scene
+        self.camera = camera
+        self.config = config
+        self._rng = rng
+        self._plant, self._joints, self._bodies = self._build()
+        self._diagram = self._add_friction()
+        self._simulator = Simulator(self._diagram)
+        self._simulator.Initialize()
+        self._context = self._plant.GetMyMutableContextFromRoot(
+            self._simulator.get_mutable_context()
+        )
+        self.pushes = 0
+
+    # -- model --------------------------------------------------------------------------------
+    def _build(self):
+        cfg = self.config
+        plant = MultibodyPlant(time_step=cfg.time_step)
+        plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
+        bodies = {}
+        for i, b in enumerate(self.scene.bodies):
+            if b.static:
+                continue
+            com = b.points_W.mean(axis=0)
+            extent = np.ptp(b.points_W, axis=0) + 1e-3
+            unit = UnitInertia.SolidBox(*extent)
+            inertia = SpatialInertia(cfg.link_mass, com, unit.ShiftFromCenterOfMass(-com))
+            bodies[i] = plant.AddRigidBody(f"body{i}", inertia)
+        joints = {}
+        for j in self.scene.joints:
+            child = bodies[j.child]
+            if j.type == "free":
+                joint = plant.AddJoint(
+                    PlanarJoint(
+                        j.name,
+                        plant.world_frame(),
+                        child.body_frame(),
+                        damping=[cfg.free_damping, cfg.free_damping, cfg.free_damping * 0.01],
+                    )
+                )
+                joints[j.name] = joint
+                continue
+            parent = plant.world_body() if j.parent < 0 else bodies.get(j.parent)
+            if parent is None:
+                parent = plant.world_body()
+            if j.type == "revolute":
+                X = RigidTransform(j.point_W)
+                frame_p = plant.AddFrame(FixedOffsetFrame(f"{j.name}_F", parent.body_frame(), X))
+                frame_c = plant.AddFrame(FixedOffsetFrame(f"{j.name}_M", child.body_frame(), X))
+                joint = plant.AddJoint(
+                    RevoluteJoint(j.name, frame_p, frame_c, j.axis_W, damping=cfg.revolute_damping)
+                )
+                joint.set_position_limits([-cfg.revolute_limit], [cfg.revolute_limit])
+            elif j.type == "prismatic":
+                joint = plant.AddJoint(
+                    PrismaticJoint(
+                        j.name,
+                        parent.body_frame(),
+                        child.body_frame(),
+                        j.axis_W,
+                        damping=cfg.prismatic_damping,
+                    )
+                )
+                joint.set_position_limits([-cfg.prismatic_limit], [cfg.prismatic_limit])
+            else:  # rigid
+                plant.WeldFrames(parent.body_frame(), child.body_frame())
+                continue
+            joints[j.name] = joint
+        for i, body in bodies.items():
+            if not any(j.child == i for j in self.scene.joints):
+                plant.WeldFrames(plant.world_frame(), body.body_frame())
+        plant.Finalize()
+        return plant, joints, bodies
+
+    def _add_friction(self):
+        cfg = self.config
+        plant = self._plant
+        tau_max = np.zeros(plant.num_velocities())
+        for joint in self._joints.values():
+            start, n = joint.velocity_start(), joint.num_velocities()
+            if isinstance(joint, RevoluteJoint):
+                tau_max[start] = cfg.revolute_friction
+            elif isinstance(joint, PrismaticJoint):
+                tau_max[start] = cfg.prismatic_friction
+            else:  # A free base slides on the table.
+                tau_max[start : start + n] = [cfg.prismatic_friction] * 2 + [cfg.revolute_friction]
+        builder = DiagramBuilder()
+        builder.AddSystem(plant)
+        friction = builder.AddSystem(
+            JointFriction(plant.num_positions(), tau_max, cfg.friction_velocity)
+        )
+        builder.Connect(plant.get_state_output_port(), friction.get_input_port(0))
+        builder.Connect(
+            friction.get_output_port(0), plant.get_applied_generalized_force_input_port()
+        )
+        builder.ExportInput(plant.get_applied_spatial_force_input_port(), "push")
+        return builder.Build()
+
+    # -- queries ------------------------------------------------------------------------------
+    @property
+    def num_pushes(self) -> int:
+        return self.pushes
+
+    def body_at(self, point_W: np.ndarray) -> int:
+        """Index of the movable body whose current points lie nearest ``point_W``.
+
+        This is physics, not perception: the simulator knows what the finger hits.
+        """
+        best, best_d = -1, np.inf
+        for i, body in self._bodies.items():
+            X = self._plant.EvalBodyPoseInWorld(self._context, body).GetAsMatrix4()
+            pts = self.scene.bodies[i].points_W @ X[:3, :3].T + X[:3, 3]
+            d = float(np.min(np.linalg.norm(pts[:, :2] - np.asarray(point_W)[:2], axis=1)))
+            if d < best_d:
+                best, best_d = i, d
+        return best
+
+    def joint_positions(self) -> dict[str, float]:
+        """Current joint coordinates (revolute rad, prismatic m) by joint name."""
+        out = {}
+        for name, joint in self._joints.items():
+            if isinstance(joint, PlanarJoint):
+                continue
+            if isinstance(joint, PrismaticJoint):
+                out[name] = float(joint.get_translation(self._context))
+            else:
+                out[name] = float(joint.get_angle(self._context))
+        return out
+
+    # -- action -------------------------------------------------------------------------------
+    def push(self, point_W, direction_W) -> SyntheticSequence:
+        """Pushes at ``point_W`` along ``direction_W`` (projected into the table plane).
+
+        Returns the observed tracks of this push (``frames_per_push`` frames from
+        the configuration before the push to the one after it settles).
+
+        Raises:
+            ValueError: for a non-finite point or a direction without a table-plane part.
+        """
+        p = np.asarray(point_W, dtype=float).reshape(3)
+        d = np.asarray(direction_W, dtype=float).reshape(3).copy()
+        if not np.all(np.isfinite(p)) or not np.all(np.isfinite(d)):
+            raise ValueError(f"point_W, direction_W: expected finite values, got {p}, {d}")
+        d[2] = 0.0
+        if np.linalg.norm(d) < 1e-9:
+            raise ValueError(f"direction_W: expected a direction in the table plane, got {d}")
+        d /= np.linalg.norm(d)
+        cfg = self.config
+        target = self.body_at(p)
+        body = self._bodies[target]
+        X_WB = self._plant.EvalBodyPoseInWorld(self._context, body)
+        force = ExternallyAppliedSpatialForce()
+        force.body_index = body.index()
+        force.p_BoBq_B = X_WB.inverse() @ p
+        force.F_Bq_W = SpatialForce(np.zeros(3), cfg.push_force * d)
+        port = self._diagram.get_input_port(0)
+        root = self._simulator.get_mutable_context()
+        total = cfg.push_duration + cfg.settle_duration
+        times = np.linspace(0.0, total, cfg.frames_per_push)
+        t0 = self._context.get_time()
+        q = {name: [] for name in self._joints}
+        poses = {name: [] for name, j in self._joints.items() if isinstance(j, PlanarJoint)}
+        for k, t in enumerate(times):
+            if k > 0:
+                # Integrate to t; the force acts until push_duration, exactly.
+                if times[k - 1] < cfg.push_duration:
+                    port.FixValue(root, [force])
+                    self._simulator.AdvanceTo(t0 + min(t, cfg.push_duration))
+                port.FixValue(root, [])
+                self._simulator.AdvanceTo(t0 + t)
+            for name, joint in self._joints.items():
+                if isinstance(joint, PlanarJoint):
+                    X = self._plant.EvalBodyPoseInWorld(
+                        self._context, joint.child_body()
+                    ).GetAsMatrix4()
+                    poses[name].append(X)
+                elif isinstance(joint, PrismaticJoint):
+                    q[name].append(float(joint.get_translation(self._context)))
+                else:
+                    q[name].append(float(joint.get_angle(self._context)))
+        port.FixValue(root, [])
+        self.pushes += 1
+        motion = SyntheticMotion(
+            t=t0 + times,
+            q={k: np.array(v) for k, v in q.items() if v},
+            poses={k: np.array(v) for k, v in poses.items()},
+        )
+        return generate(
+            self.scene,
+            motion,
+            self.camera,
+            self._rng,
+            noise_px=cfg.noise_px,
+            lost_fraction=cfg.lost_fraction,
+            with_xyz=False,
+        )
