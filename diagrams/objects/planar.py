@@ -1,0 +1,553 @@
+"""Planar tools lying flat on the table, and planar chains (thesis chapters 6, 11).
+
+The thesis's real tools (scissors, shears, pliers, stapler, a 90 cm wooden toy)
+are scaled to table-top objects that a camera about 1 m away sees with enough
+texture on every link: each link is at least 6 cm wide and 18-32 cm long, as
+listed in each factory's defaults. Every object lies with its long axis along
+world x (across the image) around the workspace centre (0.6, 0, 0); every body
+is free (the whole tool slides on the table), and links stack in thin layers so
+that crossing links do not interpenetrate.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+
+from diagrams.objects.catalog import CatalogObject, register
+from diagrams.objects.sdf_builder import Box, JointSpec, LinkSpec, model_sdf, pose
+
+__all__ = [
+    "THESIS_CHAINS",
+    "planar_chain",
+    "pliers",
+    "scissors",
+    "shears",
+    "stapler",
+    "wooden_toy",
+]
+
+#: The chains of the thesis's learning experiments (chapter 11).
+THESIS_CHAINS = ("PRPRPRP", "RPRPRPR", "RRRRRRRR", "RRPRPRRPR")
+
+_CENTRE = (0.6, 0.0, 0.0)
+
+
+def _positive(**values: float) -> None:
+    for name, value in values.items():
+        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name}: expected a positive number, got {value!r}")
+
+
+def _default_pose(x: float, y: float, yaw: float) -> RigidTransform:
+    return RigidTransform(RotationMatrix.MakeZRotation(yaw), np.array([x, y, 0.0]))
+
+
+def _crossing_tool(
+    *,
+    name: str,
+    description: str,
+    length: float,
+    width: float,
+    thickness: float,
+    pivot_fraction: float,
+    opening: float,
+    mass: float,
+    textures: tuple[str, str],
+    x: float,
+    y: float,
+    yaw: float,
+    params: dict,
+) -> CatalogObject:
+    """Two flat links crossing at a pivot with a vertical revolute axis."""
+    _positive(length=length, width=width, thickness=thickness, mass=mass)
+    if not 0.05 <= pivot_fraction <= 0.95:
+        raise ValueError(f"pivot_fraction: expected a value in [0.05, 0.95], got {pivot_fraction}")
+    if not 0 <= opening < math.pi / 2:
+        raise ValueError(f"opening: expected radians in [0, pi/2), got {opening}")
+    # Both links pivot at the model origin; link a turned by +opening/2, b by -opening/2.
+    centre_offset = (0.5 - pivot_fraction) * length
+
+    def build(model_name: str, X_WO: RigidTransform):
+        links = []
+        for k, (sign, texture) in enumerate(zip((1.0, -1.0), textures, strict=True)):
+            yaw_k = sign * opening / 2
+            X_OL = RigidTransform(RotationMatrix.MakeZRotation(yaw_k), [0, 0, k * thickness])
+            part = Box(
+                size=(length, width, thickness),
+                X_LG=pose((centre_offset, 0, thickness / 2)),
+                texture=texture,
+            )
+            links.append(
+                LinkSpec(name=f"{name}_link_{'ab'[k]}", X_OL=X_OL, mass=mass, parts=(part,))
+            )
+        joint = JointSpec(
+            name=f"{name}_pivot",
+            type="revolute",
+            parent=links[0].name,
+            child=links[1].name,
+            X_OJ=pose((0, 0, thickness)),
+            axis_O=(0, 0, -1),
+            lower=-opening,
+            upper=math.pi - opening,
+            damping=0.02,
+        )
+        return [
+            (model_name, model_sdf(model_name=model_name, X_WO=X_WO, links=links, joints=[joint]))
+        ]
+
+    return CatalogObject(
+        name=name,
+        default_pose=_default_pose(x, y, yaw),
+        params=params,
+        description=description,
+        builder=build,
+    )
+
+
+@register("scissors")
+def scissors(
+    *,
+    length: float = 0.30,
+    width: float = 0.07,
+    thickness: float = 0.008,
+    pivot_fraction: float = 0.45,
+    opening: float = math.radians(30),
+    mass: float = 0.1,
+    x: float = 0.6,
+    y: float = 0.0,
+    yaw: float = 0.0,
+) -> CatalogObject:
+    """Scissors: two 30 x 7 cm blades crossing near their middle, opened 30 degrees.
+
+    Args:
+        length, width, thickness: one blade's size, metres.
+        pivot_fraction: where the pivot sits along a blade, from its handle end.
+        opening: the initial angle between the blades, radians (q = 0 there;
+            q > 0 opens them further).
+        mass: one blade's mass, kg.
+        x, y, yaw: the default pose on the table (m, m, rad).
+    """
+    return _crossing_tool(
+        name="scissors",
+        description="scissors scaled to 30 cm blades; one vertical revolute joint",
+        length=length,
+        width=width,
+        thickness=thickness,
+        pivot_fraction=pivot_fraction,
+        opening=opening,
+        mass=mass,
+        textures=("red", "blue"),
+        x=x,
+        y=y,
+        yaw=yaw,
+        params=dict(locals()),
+    )
+
+
+@register("shears")
+def shears(
+    *,
+    length: float = 0.34,
+    width: float = 0.08,
+    thickness: float = 0.01,
+    pivot_fraction: float = 0.6,
+    opening: float = math.radians(25),
+    mass: float = 0.15,
+    x: float = 0.6,
+    y: float = 0.0,
+    yaw: float = 0.0,
+) -> CatalogObject:
+    """Garden shears: long handles, the pivot 60 % along, opened 25 degrees.
+
+    Args:
+        length, width, thickness: one arm's size, metres.
+        pivot_fraction: the pivot position along an arm, from its handle end.
+        opening: the initial angle between the arms, radians.
+        mass: one arm's mass, kg.
+        x, y, yaw: the default pose on the table (m, m, rad).
+    """
+    return _crossing_tool(
+        name="shears",
+        description="garden shears scaled to 34 cm arms; one vertical revolute joint",
+        length=length,
+        width=width,
+        thickness=thickness,
+        pivot_fraction=pivot_fraction,
+        opening=opening,
+        mass=mass,
+        textures=("green", "orange"),
+        x=x,
+        y=y,
+        yaw=yaw,
+        params=dict(locals()),
+    )
+
+
+@register("pliers")
+def pliers(
+    *,
+    length: float = 0.26,
+    width: float = 0.08,
+    thickness: float = 0.012,
+    pivot_fraction: float = 0.72,
+    opening: float = math.radians(20),
+    mass: float = 0.15,
+    x: float = 0.6,
+    y: float = 0.0,
+    yaw: float = 0.0,
+) -> CatalogObject:
+    """Pliers: short jaws, the pivot 72 % along from the handle end, opened 20 degrees.
+
+    Args:
+        length, width, thickness: one arm's size, metres.
+        pivot_fraction: the pivot position along an arm, from its handle end.
+        opening: the initial angle between the arms, radians.
+        mass: one arm's mass, kg.
+        x, y, yaw: the default pose on the table (m, m, rad).
+    """
+    return _crossing_tool(
+        name="pliers",
+        description="pliers scaled to 26 cm arms; one vertical revolute joint",
+        length=length,
+        width=width,
+        thickness=thickness,
+        pivot_fraction=pivot_fraction,
+        opening=opening,
+        mass=mass,
+        textures=("purple", "yellow"),
+        x=x,
+        y=y,
+        yaw=yaw,
+        params=dict(locals()),
+    )
+
+
+@register("stapler")
+def stapler(
+    *,
+    length: float = 0.30,
+    width: float = 0.08,
+    base_height: float = 0.025,
+    arm_height: float = 0.03,
+    opening: float = math.radians(15),
+    base_mass: float = 0.3,
+    arm_mass: float = 0.15,
+    x: float = 0.6,
+    y: float = 0.0,
+    yaw: float = 0.0,
+) -> CatalogObject:
+    """Stapler: a base and a top arm hinged at the back; the arm opens upward.
+
+    The hinge axis is horizontal, across the stapler (model -y), at the back end
+    (model x = -length/2) on top of the base; q > 0 lifts the arm.
+
+    Args:
+        length, width: the footprint, metres.
+        base_height, arm_height: the two parts' heights, metres.
+        opening: the arm's initial angle above the base, radians (q = 0 there).
+        base_mass, arm_mass: kg.
+        x, y, yaw: the default pose on the table (m, m, rad).
+    """
+    _positive(length=length, width=width, base_height=base_height, arm_height=arm_height)
+    _positive(base_mass=base_mass, arm_mass=arm_mass)
+    if not 0 <= opening < math.pi / 3:
+        raise ValueError(f"opening: expected radians in [0, pi/3), got {opening}")
+    params = dict(locals())
+
+    def build(model_name: str, X_WO: RigidTransform):
+        base = LinkSpec(
+            name="stapler_base",
+            mass=base_mass,
+            parts=(
+                Box(
+                    size=(length, width, base_height),
+                    X_LG=pose((0, 0, base_height / 2)),
+                    texture="gray",
+                ),
+            ),
+        )
+        hinge = np.array([-length / 2, 0.0, base_height])
+        # The arm frame sits at the hinge, turned up by `opening` about -y.
+        X_OA = RigidTransform(RotationMatrix.MakeYRotation(-opening), hinge)
+        arm = LinkSpec(
+            name="stapler_arm",
+            X_OL=X_OA,
+            mass=arm_mass,
+            parts=(
+                Box(
+                    size=(0.95 * length, 0.9 * width, arm_height),
+                    X_LG=pose((0.475 * length, 0, arm_height / 2 + 0.002)),
+                    texture="pink",
+                ),
+            ),
+        )
+        joint = JointSpec(
+            name="stapler_hinge",
+            type="revolute",
+            parent=base.name,
+            child=arm.name,
+            X_OJ=RigidTransform(hinge),
+            axis_O=(0, -1, 0),
+            lower=-opening,
+            upper=math.radians(100) - opening,
+            damping=0.02,
+        )
+        text = model_sdf(model_name=model_name, X_WO=X_WO, links=[base, arm], joints=[joint])
+        return [(model_name, text)]
+
+    return CatalogObject(
+        name="stapler",
+        default_pose=_default_pose(x, y, yaw),
+        params=params,
+        description="stapler scaled to 30 x 8 cm; one horizontal revolute hinge (opens upward)",
+        builder=build,
+    )
+
+
+def _chain_links_and_joints(
+    spec: str,
+    *,
+    link_length: float,
+    link_width: float,
+    thickness: float,
+    turn: float,
+    mass: float,
+    first_fixed: bool,
+    textures: tuple[str, ...],
+    prefix: str,
+) -> tuple[list[LinkSpec], list[JointSpec]]:
+    """Lays a chain out as a zig-zag: R joints turn alternately by +-turn."""
+    heading = 0.0
+    start = np.zeros(2)  # where the current link's back end is
+    links: list[LinkSpec] = []
+    joints: list[JointSpec] = []
+    sign = 1.0
+    layer = 0
+    for i in range(len(spec) + 1):
+        X_OL = RigidTransform(
+            RotationMatrix.MakeZRotation(heading), [start[0], start[1], layer * thickness]
+        )
+        part = Box(
+            size=(link_length, link_width, thickness),
+            X_LG=pose((link_length / 2, 0, thickness / 2)),
+            texture=textures[i % len(textures)],
+        )
+        links.append(
+            LinkSpec(
+                name=f"{prefix}link_{i}",
+                X_OL=X_OL,
+                mass=mass,
+                parts=(part,),
+                welded_to_world=first_fixed and i == 0,
+            )
+        )
+        if i == len(spec):
+            break
+        kind = spec[i]
+        direction = np.array([math.cos(heading), math.sin(heading)])
+        layer = 1 - layer
+        if kind == "R":
+            # Pivot 0.4 link widths before the end so the links overlap there.
+            pivot = start + direction * (link_length - 0.5 * link_width)
+            joints.append(
+                JointSpec(
+                    name=f"{prefix}joint_{i}",
+                    type="revolute",
+                    parent=links[-1].name,
+                    child=f"{prefix}link_{i + 1}",
+                    X_OJ=RigidTransform([pivot[0], pivot[1], layer * thickness]),
+                    axis_O=(0, 0, 1),
+                    lower=-math.radians(100),
+                    upper=math.radians(100),
+                    damping=0.02,
+                )
+            )
+            heading += sign * turn
+            sign = -sign
+            new_direction = np.array([math.cos(heading), math.sin(heading)])
+            start = pivot - new_direction * 0.5 * link_width
+        else:
+            # The child overlaps the parent by a quarter length and slides along it.
+            start = start + direction * 0.75 * link_length
+            joints.append(
+                JointSpec(
+                    name=f"{prefix}joint_{i}",
+                    type="prismatic",
+                    parent=links[-1].name,
+                    child=f"{prefix}link_{i + 1}",
+                    X_OJ=RigidTransform(
+                        RotationMatrix.MakeZRotation(heading),
+                        [start[0], start[1], layer * thickness],
+                    ),
+                    axis_O=(direction[0], direction[1], 0.0),
+                    lower=-0.2 * link_length,
+                    upper=0.25 * link_length,
+                    damping=0.5,
+                )
+            )
+    return links, joints
+
+
+_CHAIN_TEXTURES = ("red", "blue", "green", "orange", "purple", "cyan", "yellow", "pink", "wood")
+
+
+@register("planar_chain")
+def planar_chain(
+    *,
+    spec: str = "PRPRPRP",
+    link_length: float = 0.16,
+    link_width: float = 0.08,
+    thickness: float = 0.01,
+    turn: float = math.radians(50),
+    mass: float = 0.05,
+    first_fixed: bool = False,
+    x: float | None = None,
+    y: float = -0.05,
+    yaw: float = 0.0,
+) -> CatalogObject:
+    """A planar chain of flat links from a joint string such as "PRPRPRP".
+
+    ``spec`` lists the joints from the first link on: "R" a revolute joint with
+    a vertical axis, "P" a prismatic joint along the parent link. The chain is
+    laid out as a zig-zag (revolute joints turn alternately by ``turn``) so that
+    a long chain stays in the camera's view; its first link's back end is at the
+    model origin.
+
+    Args:
+        spec: the joint string, letters R and P, 1 to 12 joints.
+        link_length, link_width, thickness: each link's size, metres.
+        turn: the zig-zag angle at each revolute joint, radians.
+        mass: each link's mass, kg.
+        first_fixed: weld the first link to the world instead of leaving it free.
+        x: the model origin's x, metres; None centres the chain's extent on 0.6.
+        y, yaw: the rest of the default pose (m, rad).
+
+    Raises:
+        ValueError: for a bad spec or size.
+    """
+    if not isinstance(spec, str) or not re.fullmatch(r"[RP]{1,12}", spec):
+        raise ValueError(f"spec: expected 1 to 12 letters R or P, got {spec!r}")
+    _positive(link_length=link_length, link_width=link_width, thickness=thickness, mass=mass)
+    params = dict(locals())
+    name = f"chain_{spec}"
+    layout, _ = _chain_links_and_joints(
+        spec,
+        link_length=link_length,
+        link_width=link_width,
+        thickness=thickness,
+        turn=turn,
+        mass=mass,
+        first_fixed=first_fixed,
+        textures=_CHAIN_TEXTURES,
+        prefix="",
+    )
+    ends = [link.X_OL.translation()[0] for link in layout]
+    ends += [(link.X_OL @ RigidTransform([link_length, 0, 0])).translation()[0] for link in layout]
+    x0 = 0.6 - 0.5 * (min(ends) + max(ends)) if x is None else x
+
+    def build(model_name: str, X_WO: RigidTransform):
+        links, joints = _chain_links_and_joints(
+            spec,
+            link_length=link_length,
+            link_width=link_width,
+            thickness=thickness,
+            turn=turn,
+            mass=mass,
+            first_fixed=first_fixed,
+            textures=_CHAIN_TEXTURES,
+            prefix="",
+        )
+        return [
+            (model_name, model_sdf(model_name=model_name, X_WO=X_WO, links=links, joints=joints))
+        ]
+
+    return CatalogObject(
+        name=name,
+        default_pose=_default_pose(x0, y, yaw),
+        params=params,
+        description=f"planar chain {spec}: {len(spec) + 1} links of "
+        f"{link_length * 100:.0f} x {link_width * 100:.0f} cm",
+        builder=build,
+    )
+
+
+def _register_thesis_chain(spec: str) -> None:
+    def factory(*, first_fixed: bool = False, link_length: float = 0.16) -> CatalogObject:
+        return planar_chain(spec=spec, first_fixed=first_fixed, link_length=link_length)
+
+    factory.__doc__ = f"The thesis's planar chain {spec} (see planar_chain)."
+    register(f"chain_{spec}")(factory)
+
+
+for _spec in THESIS_CHAINS:
+    _register_thesis_chain(_spec)
+
+
+@register("wooden_toy")
+def wooden_toy(
+    *,
+    bar_length: float = 0.18,
+    bar_width: float = 0.08,
+    thickness: float = 0.015,
+    mass: float = 0.08,
+    x: float | None = None,
+    y: float = -0.05,
+    yaw: float = 0.0,
+) -> CatalogObject:
+    """The thesis's wooden toy (90 cm, fig. 6.1) scaled to about 50 cm.
+
+    Four flat bars: bar 0 -R- bar 1 -P- bar 2 -R- bar 3 (one prismatic and two
+    revolute joints, all in the table plane), in wood-like colour palettes.
+
+    Args:
+        bar_length, bar_width, thickness: each bar's size, metres.
+        mass: each bar's mass, kg.
+        x, y, yaw: the default pose (m, m, rad); x None centres it on 0.6.
+    """
+    base = planar_chain(
+        spec="RPR",
+        link_length=bar_length,
+        link_width=bar_width,
+        thickness=thickness,
+        mass=mass,
+        x=x,
+        y=y,
+        yaw=yaw,
+    )
+    textures = ("wood", "orange", "yellow", "red")
+
+    def build(model_name: str, X_WO: RigidTransform):
+        links, joints = _chain_links_and_joints(
+            "RPR",
+            link_length=bar_length,
+            link_width=bar_width,
+            thickness=thickness,
+            turn=math.radians(50),
+            mass=mass,
+            first_fixed=False,
+            textures=textures,
+            prefix="toy_",
+        )
+        return [
+            (model_name, model_sdf(model_name=model_name, X_WO=X_WO, links=links, joints=joints))
+        ]
+
+    return CatalogObject(
+        name="wooden_toy",
+        default_pose=base.default_pose,
+        params=dict(
+            bar_length=bar_length,
+            bar_width=bar_width,
+            thickness=thickness,
+            mass=mass,
+            x=x,
+            y=y,
+            yaw=yaw,
+        ),
+        description="wooden toy scaled to ~50 cm: revolute, prismatic, revolute",
+        builder=build,
+    )
