@@ -140,6 +140,22 @@ class FeatureTrackerCore:
         """Frames recorded in the current interaction (0 before ``start``)."""
         return len(self._t) if self._started else 0
 
+    @property
+    def last_time(self) -> float:
+        """Timestamp of the last recorded frame, seconds (-inf before ``start``)."""
+        return self._t[-1] if self._started else -np.inf
+
+    def __deepcopy__(self, memo):
+        """A cheap independent copy: recorded frames are read-only and shared."""
+        other = object.__new__(FeatureTrackerCore)
+        other.__dict__.update(self.__dict__)
+        if self._started:
+            for name in ("_uv", "_valid", "_colors", "_xyz", "_t"):
+                setattr(other, name, list(getattr(self, name)))
+            other._pts = self._pts.copy()
+            other._alive = self._alive.copy()
+        return other
+
     # ------------------------------------------------------------------ helpers
     def _check(self, name: str, image: np.ndarray) -> np.ndarray:
         rgb = _as_rgb(name, image)
@@ -194,8 +210,11 @@ class FeatureTrackerCore:
             colors[alive] = rgb[ij[:, 1], ij[:, 0]]
             if depth is not None:
                 xyz[alive] = backproject(self._K, pts[alive], depth[ij[:, 1], ij[:, 0]])
+        valid = alive.copy()
+        for a in (uv, valid, colors, xyz):
+            a.setflags(write=False)
         self._uv.append(uv)
-        self._valid.append(alive.copy())
+        self._valid.append(valid)
         self._colors.append(colors)
         self._xyz.append(xyz)
         self._t.append(float(t))
@@ -246,10 +265,12 @@ class FeatureTrackerCore:
         self._next_id += pts.shape[0]
         self._pts = pts
         self._alive = np.ones(pts.shape[0], dtype=bool)
+        gray.setflags(write=False)
         self._gray = gray
         self._uv, self._valid, self._colors, self._xyz, self._t = [], [], [], [], []
         self._any_depth = False
         self._first_image = rgb.copy()
+        self._first_image.setflags(write=False)
         self._started = True
         self._record(rgb, t, pts, self._alive, d)
         return int(pts.shape[0])
@@ -321,6 +342,7 @@ class FeatureTrackerCore:
                 ok[idx[inside]] = False
             self._pts[live[ok]] = p1[ok]
             self._alive[live[~ok]] = False
+        gray.setflags(write=False)
         self._gray = gray
         self._record(rgb, t, self._pts, self._alive, d)
         return int(self._alive.sum())
