@@ -72,8 +72,10 @@ def test_trial_records_rewards_and_states():
     result = run_trial(env, RandomPolicy(), np.random.default_rng(0), max_pushes=200)
     assert result.solved
     assert result.pushes == len(result.rewards) == len(result.states) - 1
-    # Each joint found adds a link, its property and the joint: 3 per joint.
-    assert sum(result.rewards) == 6
+    # Each joint found adds a link, the joint and at least the new link's property;
+    # pushes that reveal nothing earn nothing.
+    positive = [r for r in result.rewards if r > 0]
+    assert len(positive) == 2 and min(positive) >= 3
     assert result.states[-1].startswith(("R(", "P("))
     with pytest.raises(ValueError, match="max_pushes"):
         run_trial(env, RandomPolicy(), np.random.default_rng(0), max_pushes=0)
