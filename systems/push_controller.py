@@ -1,0 +1,541 @@
+"""The force-limited push controller: approach, push, retract (one interaction per command).
+
+A thin shell around :mod:`planning.arm_motion` (IK, ruckig) and :mod:`planning.impedance`
+(the control laws). For each new :class:`~perception.evidence.PushCommand` it
+
+1. checks the command (finite, the fingertip path above the table, within reach) and
+   solves the IK for a *hover* pose above the pre-push point, the *pre-push* pose a few
+   centimetres behind the contact point (opposite the push direction) and the pose at
+   the end of the push; any failure rejects the command with the reason on ``status``
+   and the arm holds still;
+2. **approach**: follows a ruckig trajectory (current state -> hover -> pre-push) with
+   joint-space PD shaped by the mass matrix plus gravity compensation;
+3. **push**: Cartesian impedance at the fingertip, the spring's set point moving along
+   the push direction at a fixed speed, the force's norm capped at the command's
+   ``max_force``, a null-space posture term toward the pre-push configuration; it ends
+   when the fingertip has covered the distance or at a timeout;
+4. **retract**: the impedance set point moves up and back; then **done** (holds).
+
+The phase machine lives in abstract state changed only in a periodic unrestricted
+update event; the torque output is computed from that state, the time and the arm
+state. The controller keeps its own plant context (``plant.CreateDefaultContext()``)
+and never writes into the diagram's plant context. Nothing throws inside a simulation:
+a bad command is reported on ``status``. A command equal to the last one seen is
+ignored (so a command held on the input runs once); a new command arriving while an
+interaction is under way waits until it is done.
+
+.. pydrake_system::
+
+    name: PushController
+    input_ports:
+    - arm.state
+    - command
+    output_ports:
+    - torque
+    - phase
+    - phase_name
+    - done
+    - status
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable, ModelInstanceIndex
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from perception.evidence import PushCommand
+from planning.arm_motion import (
+    FingertipIkConfig,
+    JointTrajectory,
+    TrajectoryConfig,
+    arm_joint_indices,
+    arm_limits,
+    plan_joint_trajectory,
+    solve_fingertip_ik,
+)
+from planning.impedance import (
+    cartesian_impedance_force,
+    clip_torque,
+    impedance_torque,
+    joint_pd_torque,
+)
+
+__all__ = ["Phase", "PushController", "PushControllerConfig"]
+
+
+class Phase(enum.IntEnum):
+    """The controller's phases (the value on the ``phase`` output)."""
+
+    IDLE = 0
+    APPROACH = 1
+    PUSH = 2
+    RETRACT = 3
+    DONE = 4
+    REJECTED = 5
+
+
+@dataclass(frozen=True, kw_only=True)
+class PushControllerConfig:
+    """Parameters of the push controller.
+
+    Fields:
+        update_period: period of the phase-machine update event, s.
+        tip_frame: the fingertip frame of the arm model (at the sphere centre).
+        fingertip_radius: radius of the fingertip sphere, m.
+        pre_push_offset: gap between the fingertip surface and the contact point at the
+            pre-push pose, m.
+        hover_height: the approach passes this far above the pre-push point, m.
+        travel_height: lowest fingertip height of the hover pose above the table, m.
+        min_tip_height: lowest allowed fingertip-centre height above the table, m.
+        table_height: z of the table top, m.
+        min_reach, max_reach: allowed horizontal distance of the fingertip path from the
+            arm's base axis, m.
+        q_nominal: the posture the IK prefers, rad.
+        joint_kp, joint_kd: joint PD gains, shaped by the mass matrix, 1/s^2 and 1/s.
+        cartesian_stiffness: fingertip spring stiffness, N/m.
+        cartesian_damping: fingertip damping, N*s/m.
+        posture_kp, posture_kd: null-space posture gains, shaped by the mass matrix
+            (explicit joint damping is unstable on the light wrist links), 1/s^2 and 1/s.
+        push_speed: speed of the spring set point along the push, m/s.
+        push_tolerance: the push ends when the fingertip is this close to its goal, m.
+        push_timeout_margin: extra time allowed beyond distance / speed, s.
+        approach_tolerance: fingertip distance to the pre-push point that starts the push, m.
+        approach_timeout_margin: extra time allowed beyond the trajectory duration, s.
+        retract_height, retract_back: how far the retract lifts and backs off, m.
+        retract_duration: time of the retract motion, s.
+        retract_max_force: force cap during the retract, N.
+        ik: the IK parameters.
+        trajectory: the ruckig limits.
+    """
+
+    update_period: float = 0.01
+    tip_frame: str = "pusher_tip"
+    fingertip_radius: float = 0.015
+    pre_push_offset: float = 0.03
+    hover_height: float = 0.08
+    travel_height: float = 0.12
+    min_tip_height: float = 0.017
+    table_height: float = 0.0
+    min_reach: float = 0.25
+    max_reach: float = 0.9
+    q_nominal: tuple[float, ...] = (0.0, 0.6, 0.0, -1.6, 0.0, 0.9, 0.0)
+    joint_kp: float = 150.0
+    joint_kd: float = 25.0
+    cartesian_stiffness: float = 600.0
+    cartesian_damping: float = 40.0
+    posture_kp: float = 25.0
+    posture_kd: float = 10.0
+    push_speed: float = 0.04
+    push_tolerance: float = 0.005
+    push_timeout_margin: float = 2.0
+    approach_tolerance: float = 0.01
+    approach_timeout_margin: float = 2.0
+    retract_height: float = 0.08
+    retract_back: float = 0.03
+    retract_duration: float = 1.0
+    retract_max_force: float = 30.0
+    ik: FingertipIkConfig = field(default_factory=FingertipIkConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float | int) and not isinstance(value, bool):
+                if f.name == "table_height":
+                    ok = np.isfinite(value)
+                else:
+                    ok = np.isfinite(value) and value > 0
+                if not ok:
+                    raise ValueError(f"{f.name}: expected a finite positive value, got {value}")
+        if self.min_reach >= self.max_reach:
+            raise ValueError(
+                f"min_reach: expected less than max_reach ({self.max_reach}), got {self.min_reach}"
+            )
+        q = np.asarray(self.q_nominal, dtype=float)
+        if q.ndim != 1 or not np.all(np.isfinite(q)):
+            raise ValueError(f"q_nominal: expected finite joint positions, got {self.q_nominal}")
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """What an accepted command turns into (all world frame)."""
+
+    command: PushCommand
+    trajectory: JointTrajectory
+    q_pre: np.ndarray
+    p_pre: np.ndarray
+    push_length: float
+
+
+@dataclass(frozen=True)
+class _State:
+    """The controller's abstract state (replaced, never mutated)."""
+
+    phase: Phase = Phase.IDLE
+    t_phase: float = 0.0
+    last_seen: object = None
+    plan: _Plan | None = None
+    q_hold: np.ndarray | None = None
+    p_from: np.ndarray | None = None
+    status: str = ""
+
+
+def _same_command(a, b) -> bool:
+    if a is b:
+        return True
+    if not isinstance(a, PushCommand) or not isinstance(b, PushCommand):
+        return False
+    return (
+        np.array_equal(a.contact_point_W, b.contact_point_W)
+        and np.array_equal(a.direction_W, b.direction_W)
+        and a.distance == b.distance
+        and a.max_force == b.max_force
+        and a.link == b.link
+        and a.action == b.action
+    )
+
+
+class PushController(LeafSystem):
+    """Executes one :class:`PushCommand` at a time on a torque-controlled arm.
+
+    Ports:
+        arm.state (input, 2n vector): arm joint positions (rad) then velocities (rad/s).
+        command (input, abstract): a :class:`PushCommand` or None (nothing to do).
+        torque (output, n vector): joint torques, N*m, within the effort limits.
+        phase (output, 1 vector): the :class:`Phase` as a number.
+        phase_name (output, abstract str): the phase's name in lower case.
+        done (output, abstract bool): True once an interaction is over (done or rejected).
+        status (output, abstract str): why the last command was rejected or cut short;
+            empty when all went well.
+
+    Args:
+        plant: the finalized plant the arm lives in (the station's); only read.
+        arm_instance: the arm's model instance.
+        config: the controller parameters.
+
+    Raises:
+        ValueError: a plant that is not finalized, or an arm without the fingertip frame.
+    """
+
+    def __init__(
+        self,
+        plant: MultibodyPlant,
+        arm_instance: ModelInstanceIndex,
+        *,
+        config: PushControllerConfig | None = None,
+    ):
+        super().__init__()
+        if not plant.is_finalized():
+            raise ValueError("plant: expected a finalized MultibodyPlant")
+        config = config or PushControllerConfig()
+        if not plant.HasFrameNamed(config.tip_frame, arm_instance):
+            raise ValueError(f"config.tip_frame: the arm has no frame named {config.tip_frame!r}")
+        self._plant = plant
+        self._arm = arm_instance
+        self._config = config
+        self._context = plant.CreateDefaultContext()
+        self._ik_context = plant.CreateDefaultContext()
+        self._q_idx, self._v_idx = arm_joint_indices(plant, arm_instance)
+        self._n = len(self._q_idx)
+        self._limits = arm_limits(plant, arm_instance)
+        self._tip = plant.GetFrameByName(config.tip_frame, arm_instance)
+        self._q_nominal = np.asarray(config.q_nominal, dtype=float)
+        if self._q_nominal.shape != (self._n,):
+            raise ValueError(
+                f"config.q_nominal: expected {self._n} joint positions, got {config.q_nominal}"
+            )
+
+        n = self._n
+        self._state_port = self.DeclareVectorInputPort("arm.state", 2 * n)
+        self._command_port = self.DeclareAbstractInputPort("command", AbstractValue.Make(object()))
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(_State()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(config.update_period, 0.0, self._update)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
+        state_ticket = self.abstract_state_ticket(self._state_index)
+        self._torque_port = self.DeclareVectorOutputPort(
+            "torque",
+            n,
+            self._calc_torque,
+            prerequisites_of_calc={
+                state_ticket,
+                self.input_port_ticket(self._state_port.get_index()),
+                self.time_ticket(),
+            },
+        )
+        self.DeclareVectorOutputPort(
+            "phase", 1, self._calc_phase, prerequisites_of_calc={state_ticket}
+        )
+        self.DeclareAbstractOutputPort(
+            "phase_name",
+            lambda: AbstractValue.Make(""),
+            self._calc_phase_name,
+            prerequisites_of_calc={state_ticket},
+        )
+        self.DeclareAbstractOutputPort(
+            "done",
+            lambda: AbstractValue.Make(False),
+            self._calc_done,
+            prerequisites_of_calc={state_ticket},
+        )
+        self.DeclareAbstractOutputPort(
+            "status",
+            lambda: AbstractValue.Make(""),
+            self._calc_status,
+            prerequisites_of_calc={state_ticket},
+        )
+
+    # ------------------------------------------------------------------ helpers
+
+    @property
+    def config(self) -> PushControllerConfig:
+        """The controller's parameters."""
+        return self._config
+
+    def get_state(self, context) -> _State:
+        """The phase-machine state in ``context`` (for logging and tests)."""
+        return context.get_abstract_state(self._state_index).get_value()
+
+    def _read(self, context) -> tuple[np.ndarray, np.ndarray]:
+        x = np.asarray(self._state_port.Eval(context), dtype=float)
+        return x[: self._n], x[self._n :]
+
+    def _command(self, context):
+        if not self._command_port.HasValue(context):
+            return None
+        return self._command_port.Eval(context)
+
+    def _set_arm(self, q, v=None):
+        self._plant.SetPositions(self._context, self._arm, q)
+        if v is not None:
+            self._plant.SetVelocities(self._context, self._arm, v)
+
+    def _tip_position(self, q) -> np.ndarray:
+        self._set_arm(q)
+        return self._plant.CalcRelativeTransform(
+            self._context, self._plant.world_frame(), self._tip
+        ).translation()
+
+    # ------------------------------------------------------------------ planning
+
+    def _plan(self, command, q, v) -> tuple[_Plan | None, str]:
+        """Turns a command into a plan, or returns (None, reason)."""
+        c = self._config
+        if not isinstance(command, PushCommand):
+            return None, f"command: expected a PushCommand, got {type(command).__name__}"
+        p_c = np.asarray(command.contact_point_W, dtype=float)
+        d = np.asarray(command.direction_W, dtype=float)
+        if not (np.all(np.isfinite(p_c)) and np.all(np.isfinite(d))):
+            return None, "command: non-finite contact point or direction"
+        if not (np.isfinite(command.distance) and np.isfinite(command.max_force)):
+            return None, "command: non-finite distance or max_force"
+        norm = float(np.linalg.norm(d))
+        if norm < 1e-9:
+            return None, "command: zero push direction"
+        d = d / norm
+        p_pre = p_c - (c.fingertip_radius + c.pre_push_offset) * d
+        p_end = p_c + (command.distance - c.fingertip_radius) * d
+        z_min = c.table_height + c.min_tip_height
+        for name, p in (("pre-push point", p_pre), ("push end point", p_end)):
+            if p[2] < z_min - 1e-9:
+                return None, (
+                    f"command: the fingertip {name} {np.round(p, 3).tolist()} is below the "
+                    f"lowest fingertip height {z_min:.3f} m"
+                )
+            r = float(np.hypot(p[0], p[1]))
+            if not c.min_reach <= r <= c.max_reach:
+                return None, (
+                    f"command: unreachable, the fingertip {name} is {r:.3f} m from the arm's "
+                    f"base axis (allowed {c.min_reach}..{c.max_reach} m)"
+                )
+        p_hover = p_pre.copy()
+        p_hover[2] = max(p_pre[2] + c.hover_height, c.table_height + c.travel_height)
+        ik = c.ik
+        seeds = q
+        solutions = []
+        for name, p in (("hover", p_hover), ("pre-push", p_pre), ("push end", p_end)):
+            result = solve_fingertip_ik(
+                self._plant,
+                self._ik_context,
+                self._arm,
+                p,
+                q_seed=seeds,
+                q_nominal=self._q_nominal if not solutions else solutions[-1],
+                config=ik,
+            )
+            if not result.success:
+                return None, f"{name} pose: {result.reason}"
+            solutions.append(result.q)
+            seeds = result.q
+        q_hover, q_pre, _ = solutions
+        try:
+            trajectory = plan_joint_trajectory(
+                q,
+                v,
+                [q_hover, q_pre],
+                velocity_limits=self._limits.velocity,
+                config=c.trajectory,
+            )
+        except ValueError as e:
+            return None, f"trajectory: {e}"
+        plan = _Plan(
+            command=command,
+            trajectory=trajectory,
+            q_pre=q_pre,
+            p_pre=p_pre,
+            push_length=float(np.dot(p_end - p_pre, d)),
+        )
+        return plan, ""
+
+    # ------------------------------------------------------------------ events
+
+    def _update(self, context, state) -> EventStatus:
+        s = self.get_state(context)
+        new = self._next_state(s, context)
+        if new is not s:
+            state.get_mutable_abstract_state(self._state_index).set_value(new)
+        return EventStatus.Succeeded()
+
+    def _next_state(self, s: _State, context) -> _State:
+        c = self._config
+        t = context.get_time()
+        q, v = self._read(context)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            return s
+        elapsed = t - s.t_phase
+        replace = dataclasses.replace
+        if s.phase in (Phase.IDLE, Phase.DONE, Phase.REJECTED):
+            if s.q_hold is None:
+                s = replace(s, q_hold=q.copy())
+            command = self._command(context)
+            if command is None or _same_command(command, s.last_seen):
+                return s
+            plan, reason = self._plan(command, q, v)
+            if plan is None:
+                return replace(
+                    s,
+                    phase=Phase.REJECTED,
+                    t_phase=t,
+                    last_seen=command,
+                    plan=None,
+                    q_hold=q.copy(),
+                    status=reason,
+                )
+            return _State(
+                phase=Phase.APPROACH, t_phase=t, last_seen=command, plan=plan, q_hold=None
+            )
+        plan = s.plan
+        if s.phase == Phase.APPROACH:
+            p = self._tip_position(q)
+            reached = np.linalg.norm(p - plan.p_pre) <= c.approach_tolerance
+            if elapsed >= plan.trajectory.duration and reached:
+                return replace(s, phase=Phase.PUSH, t_phase=t, p_from=plan.p_pre.copy())
+            if elapsed > plan.trajectory.duration + c.approach_timeout_margin:
+                return replace(
+                    s,
+                    phase=Phase.RETRACT,
+                    t_phase=t,
+                    p_from=p,
+                    status=(
+                        f"approach: the fingertip stayed {np.linalg.norm(p - plan.p_pre):.3f} m "
+                        "from the pre-push point"
+                    ),
+                )
+            return s
+        if s.phase == Phase.PUSH:
+            p = self._tip_position(q)
+            d = plan.command.direction_W
+            progress = float(np.dot(p - s.p_from, d))
+            if progress >= plan.push_length - c.push_tolerance:
+                return replace(s, phase=Phase.RETRACT, t_phase=t, p_from=p)
+            if elapsed > plan.push_length / c.push_speed + c.push_timeout_margin:
+                return replace(
+                    s,
+                    phase=Phase.RETRACT,
+                    t_phase=t,
+                    p_from=p,
+                    status=(
+                        f"push: timed out after {progress:.3f} of {plan.push_length:.3f} m "
+                        "(blocked or force-capped)"
+                    ),
+                )
+            return s
+        if s.phase == Phase.RETRACT and elapsed >= c.retract_duration + 0.2:
+            return replace(s, phase=Phase.DONE, t_phase=t, q_hold=q.copy())
+        return s
+
+    # ------------------------------------------------------------------ outputs
+
+    def _calc_torque(self, context, output):
+        c = self._config
+        s = self.get_state(context)
+        q, v = self._read(context)
+        n = self._n
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            output.SetFromVector(np.zeros(n))
+            return
+        plant, ctx = self._plant, self._context
+        self._set_arm(q, v)
+        g = -plant.CalcGravityGeneralizedForces(ctx)[self._v_idx]
+        M = plant.CalcMassMatrix(ctx)[np.ix_(self._v_idx, self._v_idx)]
+        t = context.get_time() - s.t_phase
+        if s.phase == Phase.APPROACH:
+            q_d, v_d, a_d = s.plan.trajectory.value(t)
+            tau = joint_pd_torque(
+                q, v, q_d, v_d, kp=c.joint_kp, kd=c.joint_kd, gravity_torque=g, M=M, a_desired=a_d
+            )
+        elif s.phase in (Phase.PUSH, Phase.RETRACT):
+            world = plant.world_frame()
+            J = plant.CalcJacobianTranslationalVelocity(
+                ctx, JacobianWrtVariable.kV, self._tip, np.zeros(3), world, world
+            )[:, self._v_idx]
+            p = plant.CalcRelativeTransform(ctx, world, self._tip).translation()
+            v_tip = J @ v
+            d = s.plan.command.direction_W
+            if s.phase == Phase.PUSH:
+                travel = min(c.push_speed * t, s.plan.push_length)
+                p_d = s.p_from + travel * d
+                v_d = d * c.push_speed if travel < s.plan.push_length else np.zeros(3)
+                max_force = s.plan.command.max_force
+            else:
+                w = float(np.clip(t / c.retract_duration, 0.0, 1.0))
+                w = w * w * (3 - 2 * w)
+                offset = np.array([0.0, 0.0, c.retract_height]) - c.retract_back * d
+                p_d = s.p_from + w * offset
+                v_d = np.zeros(3)
+                max_force = c.retract_max_force
+            F = cartesian_impedance_force(
+                p,
+                v_tip,
+                p_d,
+                stiffness=c.cartesian_stiffness,
+                damping=c.cartesian_damping,
+                max_force=max_force,
+                v_desired_W=v_d,
+            )
+            posture = M @ (c.posture_kp * (s.plan.q_pre - q) - c.posture_kd * v)
+            tau = impedance_torque(J, F, g, posture_torque=posture, M=M)
+        else:
+            q_hold = q if s.q_hold is None else s.q_hold
+            tau = joint_pd_torque(
+                q, v, q_hold, np.zeros(n), kp=c.joint_kp, kd=c.joint_kd, gravity_torque=g, M=M
+            )
+        output.SetFromVector(clip_torque(tau, self._limits.effort))
+
+    def _calc_phase(self, context, output: BasicVector):
+        output.SetAtIndex(0, float(int(self.get_state(context).phase)))
+
+    def _calc_phase_name(self, context, output):
+        output.set_value(self.get_state(context).phase.name.lower())
+
+    def _calc_done(self, context, output):
+        output.set_value(self.get_state(context).phase in (Phase.DONE, Phase.REJECTED))
+
+    def _calc_status(self, context, output):
+        output.set_value(self.get_state(context).status)

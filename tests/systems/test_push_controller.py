@@ -1,0 +1,251 @@
+"""System tests of the PushController: fixed input ports, and a short closed loop."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from perception.evidence import PushCommand
+from planning.arm_motion import arm_limits, solve_fingertip_ik
+from systems.push_controller import Phase, PushController, PushControllerConfig
+
+PACKAGE_XML = Path(__file__).resolve().parents[2] / "diagrams" / "models" / "package.xml"
+Q_HOME = np.array([0.0, 0.6, 0.0, -1.6, 0.0, 0.9, 0.0])
+GOOD = PushCommand(
+    contact_point_W=[0.6, 0.0, 0.03],
+    direction_W=[1, 0, 0],
+    distance=0.05,
+    max_force=10.0,
+    action="push_major",
+)
+
+
+def _add_arm(plant):
+    parser = Parser(plant)
+    parser.package_map().AddPackageXml(str(PACKAGE_XML))
+    arm = parser.AddModelsFromUrl("package://ipm_models/iiwa14/iiwa14.sdf")[0]
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("iiwa_link_0", arm))
+    return arm
+
+
+@pytest.fixture(scope="module")
+def arm_plant():
+    plant = MultibodyPlant(0.001)
+    arm = _add_arm(plant)
+    plant.Finalize()
+    return plant, arm
+
+
+def _gravity(plant, arm, q):
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, arm, q)
+    return -plant.CalcGravityGeneralizedForces(ctx)
+
+
+class _Bench:
+    """The controller alone with fixed inputs, advanced by its own simulator."""
+
+    def __init__(self, plant, arm, config=None):
+        self.dut = PushController(plant, arm, config=config or PushControllerConfig())
+        self.context = self.dut.CreateDefaultContext()
+        self.sim = Simulator(self.dut, self.context)
+        self.set_state(Q_HOME)
+
+    def set_state(self, q, v=None):
+        v = np.zeros(7) if v is None else v
+        self.dut.GetInputPort("arm.state").FixValue(self.context, np.concatenate([q, v]))
+
+    def command(self, value):
+        self.dut.GetInputPort("command").FixValue(self.context, value)
+
+    def advance(self, dt):
+        self.sim.AdvanceTo(self.context.get_time() + dt)
+
+    def out(self, name):
+        return self.dut.GetOutputPort(name).Eval(self.context)
+
+    @property
+    def phase(self):
+        return Phase(int(self.out("phase")[0]))
+
+
+def test_ports(arm_plant):
+    dut = PushController(*arm_plant)
+    assert [dut.get_input_port(i).get_name() for i in range(dut.num_input_ports())] == [
+        "arm.state",
+        "command",
+    ]
+    names = [dut.get_output_port(i).get_name() for i in range(dut.num_output_ports())]
+    assert names == ["torque", "phase", "phase_name", "done", "status"]
+    assert dut.GetOutputPort("torque").size() == 7
+
+
+def test_idle_holds_against_gravity(arm_plant):
+    plant, arm = arm_plant
+    bench = _Bench(plant, arm)
+    bench.advance(0.05)
+    assert bench.phase == Phase.IDLE and bench.out("phase_name") == "idle"
+    assert bench.out("done") is False
+    np.testing.assert_allclose(bench.out("torque"), _gravity(plant, arm, Q_HOME), atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "command, reason",
+    [
+        (
+            PushCommand(contact_point_W=[1.5, 0.0, 0.03], direction_W=[1, 0, 0], distance=0.05),
+            "unreachable",
+        ),
+        (
+            PushCommand(contact_point_W=[0.6, 0.0, -0.05], direction_W=[1, 0, 0], distance=0.05),
+            "below",
+        ),
+        (
+            PushCommand(contact_point_W=[0.5, 0.0, 1.2], direction_W=[1, 0, 0], distance=0.05),
+            "IK failed",
+        ),
+        ("not a command", "expected a PushCommand"),
+    ],
+)
+def test_bad_command_is_rejected_with_a_reason(arm_plant, command, reason):
+    plant, arm = arm_plant
+    bench = _Bench(plant, arm)
+    bench.advance(0.02)
+    bench.command(command)
+    bench.advance(0.02)
+    assert bench.phase == Phase.REJECTED
+    assert reason in bench.out("status")
+    assert bench.out("done") is True
+    # The arm holds still where it is: only gravity compensation at rest.
+    np.testing.assert_allclose(bench.out("torque"), _gravity(plant, arm, Q_HOME), atol=1e-6)
+    # A good command afterwards is accepted.
+    bench.command(GOOD)
+    bench.advance(0.02)
+    assert bench.phase == Phase.APPROACH and bench.out("status") == ""
+
+
+def test_torque_limits_respected(arm_plant):
+    plant, arm = arm_plant
+    effort = arm_limits(plant, arm).effort
+    bench = _Bench(plant, arm)
+    bench.command(GOOD)
+    bench.advance(0.02)
+    assert bench.phase == Phase.APPROACH
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        bench.set_state(rng.uniform(-2, 2, 7), rng.uniform(-5, 5, 7))
+        tau = bench.out("torque")
+        assert np.all(np.abs(tau) <= effort + 1e-9)
+    bench.set_state(Q_HOME, np.full(7, np.nan))
+    assert np.all(bench.out("torque") == 0.0)
+
+
+def test_phase_transitions_with_fixed_states(arm_plant):
+    plant, arm = arm_plant
+    config = PushControllerConfig()
+    bench = _Bench(plant, arm, config)
+    bench.command(GOOD)
+    bench.advance(0.02)
+    assert bench.phase == Phase.APPROACH
+    state = bench.dut.get_state(bench.context)
+    plan = state.plan
+    # Staying at home past the trajectory's end: no push yet (not at the pre-push pose).
+    bench.advance(plan.trajectory.duration + 0.05)
+    assert bench.phase == Phase.APPROACH
+    # At the pre-push pose: the push starts.
+    bench.set_state(plan.q_pre)
+    bench.advance(0.02)
+    assert bench.phase == Phase.PUSH
+    tau_push = bench.out("torque")
+    # At the push end: retract.
+    ctx = plant.CreateDefaultContext()
+    end = solve_fingertip_ik(
+        plant, ctx, arm, GOOD.contact_point_W + [0.035, 0, 0], q_seed=plan.q_pre
+    )
+    assert end.success
+    bench.set_state(end.q)
+    bench.advance(0.02)
+    assert bench.phase == Phase.RETRACT
+    bench.advance(config.retract_duration + 0.3)
+    assert bench.phase == Phase.DONE and bench.out("done") is True
+    assert bench.out("status") == ""
+    # The same command again is not repeated; a new one is.
+    bench.command(GOOD)
+    bench.advance(0.05)
+    assert bench.phase == Phase.DONE
+    bench.command(
+        PushCommand(contact_point_W=[0.6, 0.1, 0.03], direction_W=[0, 1, 0], distance=0.04)
+    )
+    bench.advance(0.02)
+    assert bench.phase == Phase.APPROACH
+    # While pushing from the pre-push pose at rest, the fingertip force is at most the cap:
+    # tau - g = J^T F, so |F| = |pinv(J^T) (tau - g)| <= max_force.
+    plant.SetPositions(ctx, arm, plan.q_pre)
+    J = plant.CalcJacobianTranslationalVelocity(
+        ctx,
+        JacobianWrtVariable.kV,
+        plant.GetFrameByName("pusher_tip"),
+        np.zeros(3),
+        plant.world_frame(),
+        plant.world_frame(),
+    )
+    F = np.linalg.lstsq(J.T, tau_push - _gravity(plant, arm, plan.q_pre), rcond=None)[0]
+    assert np.linalg.norm(F) <= GOOD.max_force + 1e-6
+
+
+def test_push_times_out_when_blocked(arm_plant):
+    plant, arm = arm_plant
+    config = PushControllerConfig(push_timeout_margin=0.5)
+    bench = _Bench(plant, arm, config)
+    bench.command(GOOD)
+    bench.advance(0.02)
+    plan = bench.dut.get_state(bench.context).plan
+    bench.set_state(plan.q_pre)
+    bench.advance(plan.trajectory.duration + 0.05)
+    assert bench.phase == Phase.PUSH
+    # Held at the pre-push pose (blocked): the push gives up after distance/speed + margin.
+    bench.advance(plan.push_length / config.push_speed + 0.6)
+    assert bench.phase in (Phase.RETRACT, Phase.DONE)
+    assert "timed out" in bench.out("status")
+
+
+def test_closed_loop_push_on_the_arm():
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlantSceneGraph(builder, 0.001)
+    arm = _add_arm(plant)
+    plant.Finalize()
+    ctrl = builder.AddSystem(PushController(plant, arm))
+    builder.Connect(plant.get_state_output_port(arm), ctrl.GetInputPort("arm.state"))
+    builder.Connect(ctrl.GetOutputPort("torque"), plant.get_actuation_input_port(arm))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    root = sim.get_mutable_context()
+    plant_ctx = plant.GetMyContextFromRoot(root)
+    ctrl_ctx = ctrl.GetMyContextFromRoot(root)
+    plant.SetPositions(plant_ctx, arm, Q_HOME)
+    ctrl.GetInputPort("command").FixValue(ctrl_ctx, GOOD)
+    tip = plant.GetFrameByName("pusher_tip")
+    seen = []
+    xs = []
+    while root.get_time() < 8.0:
+        sim.AdvanceTo(root.get_time() + 0.05)
+        phase = ctrl.GetOutputPort("phase_name").Eval(ctrl_ctx)
+        if not seen or seen[-1] != phase:
+            seen.append(phase)
+        p = plant.CalcRelativeTransform(plant_ctx, plant.world_frame(), tip).translation()
+        if phase == "push":
+            xs.append(p)
+        if phase == "done":
+            break
+    assert seen == ["approach", "push", "retract", "done"]
+    xs = np.array(xs)
+    # The fingertip pushed along +x from behind the contact point past it, at contact height.
+    assert xs[0, 0] < 0.6 - 0.03 and xs[-1, 0] > 0.6 + 0.02
+    assert np.all(np.abs(xs[:, 1]) < 0.01) and np.all(np.abs(xs[:, 2] - 0.03) < 0.01)
+    p_end = plant.CalcRelativeTransform(plant_ctx, plant.world_frame(), tip).translation()
+    assert p_end[2] > 0.08
