@@ -8,6 +8,7 @@ catalog name from :func:`object_names` or a user ``.sdf``/``.urdf`` path);
 """
 
 from diagrams.objects import planar as _planar  # noqa: F401  (registers objects)
+from diagrams.objects import scenes as _scenes  # noqa: F401  (registers objects)
 from diagrams.objects.catalog import CatalogObject, get_object, object_names, register
 from diagrams.objects.ground_truth import (
     BodyGroundTruth,

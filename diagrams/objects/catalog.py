@@ -73,6 +73,8 @@ class CatalogObject:
         description: what the object is and how it is scaled.
         builder: writes the object's SDFormat models (None for a user file).
         file_path: the user model file (None for a generated object).
+        default_positions: joint name -> default position (rad or m) set on the
+            main model after parsing (e.g. a laptop screen opened 100 degrees).
     """
 
     name: str
@@ -81,9 +83,13 @@ class CatalogObject:
     description: str = ""
     builder: ModelBuilder | None = None
     file_path: Path | None = None
+    default_positions: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self):
         object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
+        object.__setattr__(
+            self, "default_positions", MappingProxyType(dict(self.default_positions))
+        )
         if (self.builder is None) == (self.file_path is None):
             raise ValueError("builder, file_path: expected exactly one of them to be set")
 
@@ -147,6 +153,8 @@ class CatalogObject:
                 instances += _parser(plant).AddModelsFromString(text, "sdf")
             except RuntimeError as e:
                 raise ValueError(f"{self.name}: Drake failed to parse model {name!r}: {e}") from e
+        for joint_name, q in self.default_positions.items():
+            plant.GetJointByName(joint_name, instances[0]).set_default_positions([float(q)])
         return instances
 
     def _add_file(
