@@ -29,6 +29,7 @@ __all__ = [
     "eight_point",
     "normalize_points",
     "sampson_distances",
+    "sampson_inliers",
 ]
 
 #: Solutions of the f_9 = 1 system with a larger norm are recomputed with eigh.
@@ -117,13 +118,13 @@ def eight_point(x1: np.ndarray, x2: np.ndarray, *, enforce_rank2: bool = True) -
     n2, T2 = normalize_points(x2)
     A = _design(n1, n2)
     if k == 8:
-        f = np.empty(A.shape[:1] + (9,))
-        f[:, 8] = 1.0
-        bad = np.zeros(A.shape[0], dtype=bool)
-        try:
-            f[:, :8] = np.linalg.solve(A[:, :, :8], -A[:, :, 8:])[..., 0]
-        except np.linalg.LinAlgError:
-            bad[:] = True  # some system is exactly singular: use eigh for all
+        f = np.ones(A.shape[:1] + (9,))
+        # Exactly singular systems (repeated points) would make the batched
+        # solve raise: find them with the (cheap, batched LU) determinant.
+        det = np.linalg.det(A[:, :, :8])
+        bad = ~(np.isfinite(det) & (det != 0.0))
+        good = ~bad
+        f[good, :8] = np.linalg.solve(A[good, :, :8], -A[good, :, 8:])[..., 0]
         bad |= ~np.all(np.isfinite(f), axis=1) | (np.abs(f).max(axis=1) > _MAX_SOLUTION_NORM)
         if np.any(bad):
             f[bad] = _null_vectors_eigh(A[bad])
@@ -139,19 +140,54 @@ def eight_point(x1: np.ndarray, x2: np.ndarray, *, enforce_rank2: bool = True) -
     return F[0] if single else F
 
 
-def _homogeneous(x: np.ndarray, dtype) -> np.ndarray:
-    return np.concatenate([x, np.ones(x.shape[:-1] + (1,))], axis=-1).astype(dtype)
+def _lifted(x: np.ndarray) -> np.ndarray:
+    """(N, 3) homogeneous points."""
+    return np.concatenate([x, np.ones((x.shape[0], 1))], axis=1)
 
 
-def _epipolar_terms(F: np.ndarray, x1: np.ndarray, x2: np.ndarray, dtype):
-    """Fx1 and F^T x2 for all hypotheses and points: (M, 3, N) each."""
-    X1 = _homogeneous(x1, dtype).T  # (3, N)
-    X2 = _homogeneous(x2, dtype).T
-    Fd = F.astype(dtype)
-    m = Fd.shape[0]
-    Fx1 = (Fd.reshape(m * 3, 3) @ X1).reshape(m, 3, -1)
-    Ftx2 = (np.swapaxes(Fd, 1, 2).reshape(m * 3, 3) @ X2).reshape(m, 3, -1)
-    return X2, Fx1, Ftx2
+def _point_matrices(x1: np.ndarray, x2: np.ndarray, dtype):
+    """The (9, N) point matrices of ``_sampson_terms`` in a common normalized frame.
+
+    Both views are mapped by one similarity ``T`` (centroid of all points to
+    the origin, mean distance sqrt(2)), so that every entry is O(1) and float32
+    GEMMs lose nothing; distances in that frame are ``scale`` times the pixel
+    distances.
+    """
+    both = np.concatenate([x1, x2], axis=0)
+    centre = both.mean(axis=0)
+    spread = np.sqrt(((both - centre) ** 2).sum(axis=1)).mean()
+    scale = np.sqrt(2.0) / spread if spread > 1e-12 else 1.0
+    T = np.array([[scale, 0, -scale * centre[0]], [0, scale, -scale * centre[1]], [0, 0, 1.0]])
+    h1 = _lifted((x1 - centre) * scale)
+    h2 = _lifted((x2 - centre) * scale)
+    z = np.einsum("ni,nj->ijn", h2, h1).reshape(9, -1).astype(dtype)  # vec(x2 x1^T)
+    q1 = np.einsum("ni,nj->ijn", h1, h1).reshape(9, -1).astype(dtype)
+    q2 = np.einsum("ni,nj->ijn", h2, h2).reshape(9, -1).astype(dtype)
+    return T, scale, z, q1, q2
+
+
+def _sampson_terms(F: np.ndarray, T: np.ndarray, z, q1, q2, dtype):
+    """Numerator and denominator of the squared Sampson distance, (M, N) each.
+
+    Both are bilinear in the hypothesis and the point, so each is one GEMM of
+    an (M, 9) hypothesis matrix with a (9, N) point matrix:
+
+    * ``x2^T F x1 = vec(F) . vec(x2 x1^T)``;
+    * ``(F x1)_r^2 = vec(F_r F_r^T) . vec(x1 x1^T)`` for the rows ``F_r`` and
+      ``(F^T x2)_c^2 = vec(G_c G_c^T) . vec(x2 x2^T)`` for the columns ``G_c``.
+
+    ``F`` is first expressed in the normalized frame: ``T^-T F T^-1``.
+    """
+    Tinv = np.linalg.inv(T)
+    F = np.einsum("ji,mjk,kl->mil", Tinv, F, Tinv)
+    F /= np.linalg.norm(F, axis=(1, 2), keepdims=True)
+    m = F.shape[0]
+    rows = np.einsum("mri,mrj->mij", F[:, :2, :], F[:, :2, :]).reshape(m, 9).astype(dtype)
+    cols = np.einsum("mic,mjc->mij", F[:, :, :2], F[:, :, :2]).reshape(m, 9).astype(dtype)
+    num = F.reshape(m, 9).astype(dtype) @ z
+    den = rows @ q1
+    den += cols @ q2
+    return num, den
 
 
 def algebraic_residuals(
@@ -162,15 +198,14 @@ def algebraic_residuals(
     Args:
         F: (M, 3, 3) fundamental matrices.
         x1, x2: (N, 2) pixel positions in the two views.
-        dtype: computation dtype (float32 is accurate enough for thresholding
-            pixel-scale residuals of unit-norm F and halves the memory traffic).
+        dtype: output dtype.
 
     Returns:
         (M, N) algebraic residuals.
     """
     F, x1, x2 = _check_residual_args(F, x1, x2)
-    X2, Fx1, _ = _epipolar_terms(F, x1, x2, dtype)
-    return np.abs(np.einsum("min,in->mn", Fx1, X2))
+    z = np.einsum("ni,nj->ijn", _lifted(x2), _lifted(x1)).reshape(9, -1)
+    return np.abs(F.reshape(-1, 9) @ z).astype(dtype)
 
 
 def sampson_distances(
@@ -180,18 +215,20 @@ def sampson_distances(
 
     ``d = |x2^T F x1| / sqrt((F x1)_1^2 + (F x1)_2^2 + (F^T x2)_1^2 + (F^T x2)_2^2)``,
     in pixels: approximately the distance the correspondence must move to
-    satisfy the epipolar constraint.
+    satisfy the epipolar constraint. The bilinear terms are computed in float64
+    by GEMMs (see ``_sampson_terms``); only the result is stored as ``dtype``.
 
     Args:
         F: (M, 3, 3) fundamental matrices (or one (3, 3)).
         x1, x2: (N, 2) pixel positions of N points in the two views.
-        dtype: computation dtype (float32 by default: residuals are compared
-            with thresholds of about a pixel, far above its rounding).
+        dtype: output dtype (float32 by default: residuals are compared with
+            thresholds of about a pixel, far above its rounding).
         chunk: hypotheses per vectorized block (bounds the memory to about
-            ``chunk * N * 40`` bytes).
+            ``chunk * N * 24`` bytes).
 
     Returns:
-        (M, N) distances in pixels (``dtype``); (N,) for a single F.
+        (M, N) distances in pixels; (N,) for a single F. A hypothesis that is
+        zero on a point's epipolar terms gives ``inf``.
 
     Raises:
         ValueError: for mismatched shapes or non-finite positions.
@@ -201,17 +238,53 @@ def sampson_distances(
     if int(chunk) < 1:
         raise ValueError(f"chunk: expected >= 1, got {chunk}")
     out = np.empty((F.shape[0], x1.shape[0]), dtype=dtype)
+    T, scale, z, q1, q2 = _point_matrices(x1, x2, dtype)
     for start in range(0, F.shape[0], int(chunk)):
-        block = F[start : start + int(chunk)]
-        X2, Fx1, Ftx2 = _epipolar_terms(block, x1, x2, dtype)
-        num = np.einsum("min,in->mn", Fx1, X2)
-        den = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
+        num, den = _sampson_terms(F[start : start + int(chunk)], T, z, q1, q2, dtype)
         with np.errstate(divide="ignore", invalid="ignore"):
-            np.divide(np.abs(num), np.sqrt(den, out=den), out=out[start : start + block.shape[0]])
-    bad = ~np.isfinite(out)
-    if np.any(bad):
-        out[bad] = np.inf  # an F that is zero on a point's epipolar terms explains nothing
+            d = np.abs(num) / (np.sqrt(den) * scale)
+        d[~np.isfinite(d)] = np.inf
+        out[start : start + num.shape[0]] = d
     return out[0] if single else out
+
+
+def sampson_inliers(
+    F: np.ndarray, x1: np.ndarray, x2: np.ndarray, threshold: float, *, chunk: int = 4096
+) -> np.ndarray:
+    """Which points each hypothesis explains: Sampson distance <= ``threshold``.
+
+    Equivalent to ``sampson_distances(F, x1, x2) <= threshold`` but compares
+    ``num^2 <= threshold^2 den`` without the square root and division.
+
+    Args:
+        F: (M, 3, 3) fundamental matrices.
+        x1, x2: (N, 2) pixel positions in the two views.
+        threshold: the inlier threshold, pixels (> 0).
+        chunk: hypotheses per vectorized block.
+
+    Returns:
+        (M, N) bool.
+
+    Raises:
+        ValueError: for mismatched shapes, non-finite positions or a
+            non-positive threshold.
+    """
+    F, x1, x2 = _check_residual_args(F, x1, x2)
+    threshold = float(threshold)
+    if not np.isfinite(threshold) or threshold <= 0:
+        raise ValueError(f"threshold: expected a positive number of pixels, got {threshold}")
+    if int(chunk) < 1:
+        raise ValueError(f"chunk: expected >= 1, got {chunk}")
+    out = np.empty((F.shape[0], x1.shape[0]), dtype=bool)
+    T, scale, z, q1, q2 = _point_matrices(x1, x2, np.float32)
+    t2 = (threshold * scale) ** 2
+    for start in range(0, F.shape[0], int(chunk)):
+        num, den = _sampson_terms(F[start : start + int(chunk)], T, z, q1, q2, np.float32)
+        np.multiply(num, num, out=num)
+        den *= t2
+        np.less_equal(num, den, out=out[start : start + num.shape[0]])
+        out[start : start + num.shape[0]] &= den > 0
+    return out
 
 
 def _check_residual_args(F, x1, x2):

@@ -8,6 +8,7 @@ from perception.eight_point import (
     eight_point,
     normalize_points,
     sampson_distances,
+    sampson_inliers,
 )
 
 K = np.array([[580.0, 0.0, 320.0], [0.0, 580.0, 240.0], [0.0, 0.0, 1.0]])
@@ -134,3 +135,18 @@ def test_degenerate_samples_do_not_raise():
 def test_bad_input_is_refused(x1, x2, match):
     with pytest.raises(ValueError, match=match):
         eight_point(x1, x2)
+
+
+def test_inlier_test_matches_distances():
+    rng = np.random.default_rng(5)
+    x1, x2, _ = _scene(rng, n=100)
+    x2 = x2 + rng.normal(0, 1.0, x2.shape)
+    idx = np.stack([rng.choice(len(x1), 8, replace=False) for _ in range(40)])
+    F = eight_point(x1[idx], x2[idx])
+    d = sampson_distances(F, x1, x2, dtype=np.float64)
+    inl = sampson_inliers(F, x1, x2, 1.5, chunk=9)
+    near = np.abs(d - 1.5) < 1e-3  # float32 may round either way right at the threshold
+    assert np.array_equal(inl[~near], (d <= 1.5)[~near])
+    assert 0.05 < inl.mean() < 0.95
+    with pytest.raises(ValueError, match="threshold"):
+        sampson_inliers(F, x1, x2, 0.0)
