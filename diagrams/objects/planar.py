@@ -111,17 +111,17 @@ def _crossing_tool(
 @register("scissors")
 def scissors(
     *,
-    length: float = 0.30,
-    width: float = 0.07,
+    length: float = 0.38,
+    width: float = 0.11,
     thickness: float = 0.008,
     pivot_fraction: float = 0.45,
-    opening: float = math.radians(30),
+    opening: float = math.radians(45),
     mass: float = 0.1,
     x: float = 0.6,
     y: float = 0.0,
     yaw: float = 0.0,
 ) -> CatalogObject:
-    """Scissors: two 30 x 7 cm blades crossing near their middle, opened 30 degrees.
+    """Scissors: two 38 x 11 cm blades crossing near their middle, opened 45 degrees.
 
     Args:
         length, width, thickness: one blade's size, metres.
@@ -133,7 +133,7 @@ def scissors(
     """
     return _crossing_tool(
         name="scissors",
-        description="scissors scaled to 30 cm blades; one vertical revolute joint",
+        description="scissors scaled to 38 cm blades; one vertical revolute joint",
         length=length,
         width=width,
         thickness=thickness,
@@ -151,17 +151,17 @@ def scissors(
 @register("shears")
 def shears(
     *,
-    length: float = 0.34,
-    width: float = 0.08,
+    length: float = 0.38,
+    width: float = 0.10,
     thickness: float = 0.01,
     pivot_fraction: float = 0.6,
-    opening: float = math.radians(25),
+    opening: float = math.radians(40),
     mass: float = 0.15,
     x: float = 0.6,
     y: float = 0.0,
     yaw: float = 0.0,
 ) -> CatalogObject:
-    """Garden shears: long handles, the pivot 60 % along, opened 25 degrees.
+    """Garden shears: 38 x 10 cm arms, the pivot 60 % along, opened 40 degrees.
 
     Args:
         length, width, thickness: one arm's size, metres.
@@ -172,7 +172,7 @@ def shears(
     """
     return _crossing_tool(
         name="shears",
-        description="garden shears scaled to 34 cm arms; one vertical revolute joint",
+        description="garden shears scaled to 38 cm arms; one vertical revolute joint",
         length=length,
         width=width,
         thickness=thickness,
@@ -190,17 +190,17 @@ def shears(
 @register("pliers")
 def pliers(
     *,
-    length: float = 0.26,
-    width: float = 0.08,
+    length: float = 0.34,
+    width: float = 0.11,
     thickness: float = 0.012,
     pivot_fraction: float = 0.72,
-    opening: float = math.radians(20),
+    opening: float = math.radians(40),
     mass: float = 0.15,
     x: float = 0.6,
     y: float = 0.0,
     yaw: float = 0.0,
 ) -> CatalogObject:
-    """Pliers: short jaws, the pivot 72 % along from the handle end, opened 20 degrees.
+    """Pliers: 34 x 11 cm arms, the pivot 72 % along from the handle end, opened 40 degrees.
 
     Args:
         length, width, thickness: one arm's size, metres.
@@ -211,7 +211,7 @@ def pliers(
     """
     return _crossing_tool(
         name="pliers",
-        description="pliers scaled to 26 cm arms; one vertical revolute joint",
+        description="pliers scaled to 34 cm arms; one vertical revolute joint",
         length=length,
         width=width,
         thickness=thickness,
@@ -308,88 +308,156 @@ def stapler(
     )
 
 
+#: How far a revolute pivot sits from the ends of both links, as a share of a link width.
+_R_INSET = 0.3
+
+#: The overlap of a prismatic child on its parent at q = 0, as a share of a link length.
+_P_OVERLAP = 0.15
+
+
+def _chain_layout(
+    spec: str,
+    *,
+    link_length: float,
+    link_width: float,
+    max_turn: float,
+    half_extent: tuple[float, float],
+) -> list[tuple[np.ndarray, float]]:
+    """Lays out a chain's links on the table, greedily.
+
+    Each revolute joint picks the turn (from +-max_turn/3 to +-max_turn) that
+    keeps the next links (the run of prismatic links after it included) inside
+    a box of ``half_extent`` around the origin and farthest from the links
+    already placed; prismatic joints go straight.
+
+    Returns:
+        (back-end point (2,), heading rad) of each link, in the model frame.
+    """
+    L, w = link_length, link_width
+
+    def direction(h):
+        return np.array([math.cos(h), math.sin(h)])
+
+    def centre(p, h):
+        return p + direction(h) * L / 2
+
+    def outside(c):
+        return float(np.sum(np.maximum(np.abs(c) - np.asarray(half_extent), 0.0)))
+
+    placed = [(np.array([-half_extent[0] + 0.02, -half_extent[1] + w]), 0.0)]
+    candidates = [k * max_turn / 3 * sgn for k in (1, 2, 3) for sgn in (1, -1)]
+    for i, kind in enumerate(spec):
+        p, h = placed[-1]
+        if kind == "P":
+            placed.append((p + direction(h) * (1 - _P_OVERLAP) * L, h))
+            continue
+        run = len(spec[i + 1 :]) - len(spec[i + 1 :].lstrip("P")) + 1
+        pivot = p + direction(h) * (L - _R_INSET * w)
+        best = None
+        for turn in candidates:
+            h2 = h + turn
+            q = pivot - direction(h2) * _R_INSET * w
+            centres = [centre(q + direction(h2) * k * (1 - _P_OVERLAP) * L, h2) for k in range(run)]
+            previous = [centre(pp, hh) for pp, hh in placed[:-1]] or [centre(p, h)]
+            gap = min(np.linalg.norm(c - d) for c in centres for d in previous)
+            score = min(gap, 1.2 * L) - 10.0 * sum(outside(c) for c in centres)
+            score -= 0.01 * abs(turn)
+            if best is None or score > best[0]:
+                best = (score, q, h2)
+        placed.append((best[1], best[2]))
+    return placed
+
+
 def _chain_links_and_joints(
     spec: str,
     *,
     link_length: float,
     link_width: float,
     thickness: float,
-    turn: float,
+    max_turn: float,
     mass: float,
     first_fixed: bool,
     textures: tuple[str, ...],
     prefix: str,
+    half_extent: tuple[float, float] = (0.4, 0.26),
 ) -> tuple[list[LinkSpec], list[JointSpec]]:
-    """Lays a chain out as a zig-zag: R joints turn alternately by +-turn."""
-    heading = 0.0
-    start = np.zeros(2)  # where the current link's back end is
+    """The links and joints of a chain laid out by :func:`_chain_layout`.
+
+    Consecutive links alternate between two layers (heights 0 and
+    ``thickness``) so that overlapping neighbours do not interpenetrate.
+    """
+    L, w = link_length, link_width
+    layout = _chain_layout(
+        spec, link_length=L, link_width=w, max_turn=max_turn, half_extent=half_extent
+    )
     links: list[LinkSpec] = []
     joints: list[JointSpec] = []
-    sign = 1.0
-    layer = 0
-    for i in range(len(spec) + 1):
-        X_OL = RigidTransform(
-            RotationMatrix.MakeZRotation(heading), [start[0], start[1], layer * thickness]
-        )
-        part = Box(
-            size=(link_length, link_width, thickness),
-            X_LG=pose((link_length / 2, 0, thickness / 2)),
-            texture=textures[i % len(textures)],
-        )
+    for i, (p, h) in enumerate(layout):
+        z = (i % 2) * thickness
         links.append(
             LinkSpec(
                 name=f"{prefix}link_{i}",
-                X_OL=X_OL,
+                X_OL=RigidTransform(RotationMatrix.MakeZRotation(h), [p[0], p[1], z]),
                 mass=mass,
-                parts=(part,),
+                parts=(
+                    Box(
+                        size=(L, w, thickness),
+                        X_LG=pose((L / 2, 0, thickness / 2)),
+                        texture=textures[i % len(textures)],
+                    ),
+                ),
                 welded_to_world=first_fixed and i == 0,
             )
         )
-        if i == len(spec):
-            break
-        kind = spec[i]
-        direction = np.array([math.cos(heading), math.sin(heading)])
-        layer = 1 - layer
+    for i, kind in enumerate(spec):
+        p, h = layout[i]
+        child_p, child_h = layout[i + 1]
+        z = ((i + 1) % 2) * thickness
+        d = np.array([math.cos(h), math.sin(h)])
         if kind == "R":
-            # Pivot 0.4 link widths before the end so the links overlap there.
-            pivot = start + direction * (link_length - 0.5 * link_width)
+            pivot = p + d * (L - _R_INSET * w)
             joints.append(
                 JointSpec(
                     name=f"{prefix}joint_{i}",
                     type="revolute",
-                    parent=links[-1].name,
-                    child=f"{prefix}link_{i + 1}",
-                    X_OJ=RigidTransform([pivot[0], pivot[1], layer * thickness]),
+                    parent=links[i].name,
+                    child=links[i + 1].name,
+                    X_OJ=RigidTransform([pivot[0], pivot[1], z]),
                     axis_O=(0, 0, 1),
                     lower=-math.radians(100),
                     upper=math.radians(100),
                     damping=0.02,
                 )
             )
-            heading += sign * turn
-            sign = -sign
-            new_direction = np.array([math.cos(heading), math.sin(heading)])
-            start = pivot - new_direction * 0.5 * link_width
         else:
-            # The child overlaps the parent by a quarter length and slides along it.
-            start = start + direction * 0.75 * link_length
             joints.append(
                 JointSpec(
                     name=f"{prefix}joint_{i}",
                     type="prismatic",
-                    parent=links[-1].name,
-                    child=f"{prefix}link_{i + 1}",
+                    parent=links[i].name,
+                    child=links[i + 1].name,
                     X_OJ=RigidTransform(
-                        RotationMatrix.MakeZRotation(heading),
-                        [start[0], start[1], layer * thickness],
+                        RotationMatrix.MakeZRotation(child_h), [child_p[0], child_p[1], z]
                     ),
-                    axis_O=(direction[0], direction[1], 0.0),
-                    lower=-0.2 * link_length,
-                    upper=0.25 * link_length,
+                    axis_O=(d[0], d[1], 0.0),
+                    lower=-0.2 * L,
+                    upper=0.1 * L,
                     damping=0.5,
                 )
             )
     return links, joints
+
+
+def _centred_x(links: list[LinkSpec], link_length: float) -> float:
+    ends = [link.X_OL.translation()[0] for link in links]
+    ends += [(link.X_OL @ RigidTransform([link_length, 0, 0])).translation()[0] for link in links]
+    return 0.6 - 0.5 * (min(ends) + max(ends))
+
+
+def _centred_y(links: list[LinkSpec], link_length: float) -> float:
+    ends = [link.X_OL.translation()[1] for link in links]
+    ends += [(link.X_OL @ RigidTransform([link_length, 0, 0])).translation()[1] for link in links]
+    return -0.05 - 0.5 * (min(ends) + max(ends))
 
 
 _CHAIN_TEXTURES = ("red", "blue", "green", "orange", "purple", "cyan", "yellow", "pink", "wood")
@@ -399,32 +467,34 @@ _CHAIN_TEXTURES = ("red", "blue", "green", "orange", "purple", "cyan", "yellow",
 def planar_chain(
     *,
     spec: str = "PRPRPRP",
-    link_length: float = 0.16,
-    link_width: float = 0.08,
+    link_length: float = 0.22,
+    link_width: float = 0.1,
     thickness: float = 0.01,
-    turn: float = math.radians(50),
+    max_turn: float = math.radians(90),
     mass: float = 0.05,
     first_fixed: bool = False,
     x: float | None = None,
-    y: float = -0.05,
+    y: float | None = None,
     yaw: float = 0.0,
 ) -> CatalogObject:
     """A planar chain of flat links from a joint string such as "PRPRPRP".
 
     ``spec`` lists the joints from the first link on: "R" a revolute joint with
-    a vertical axis, "P" a prismatic joint along the parent link. The chain is
-    laid out as a zig-zag (revolute joints turn alternately by ``turn``) so that
-    a long chain stays in the camera's view; its first link's back end is at the
-    model origin.
+    a vertical axis (limits +-100 degrees), "P" a prismatic joint along the
+    parent link (the child overlaps the parent by 15 % of a length and slides
+    from -20 % to +10 % of a length). The chain is laid out greedily inside a
+    0.80 x 0.52 m area so that long chains stay in view and in reach (see
+    ``_chain_layout``).
 
     Args:
         spec: the joint string, letters R and P, 1 to 12 joints.
         link_length, link_width, thickness: each link's size, metres.
-        turn: the zig-zag angle at each revolute joint, radians.
+        max_turn: the largest bend the layout uses at a revolute joint, radians.
         mass: each link's mass, kg.
         first_fixed: weld the first link to the world instead of leaving it free.
-        x: the model origin's x, metres; None centres the chain's extent on 0.6.
-        y, yaw: the rest of the default pose (m, rad).
+        x, y: the model origin, metres; None centres the chain's extent on
+            (0.6, 0).
+        yaw: the model's rotation about z, radians.
 
     Raises:
         ValueError: for a bad spec or size.
@@ -432,42 +502,31 @@ def planar_chain(
     if not isinstance(spec, str) or not re.fullmatch(r"[RP]{1,12}", spec):
         raise ValueError(f"spec: expected 1 to 12 letters R or P, got {spec!r}")
     _positive(link_length=link_length, link_width=link_width, thickness=thickness, mass=mass)
+    _positive(max_turn=max_turn)
     params = dict(locals())
-    name = f"chain_{spec}"
-    layout, _ = _chain_links_and_joints(
-        spec,
+    arguments = dict(
         link_length=link_length,
         link_width=link_width,
         thickness=thickness,
-        turn=turn,
+        max_turn=max_turn,
         mass=mass,
         first_fixed=first_fixed,
         textures=_CHAIN_TEXTURES,
         prefix="",
     )
-    ends = [link.X_OL.translation()[0] for link in layout]
-    ends += [(link.X_OL @ RigidTransform([link_length, 0, 0])).translation()[0] for link in layout]
-    x0 = 0.6 - 0.5 * (min(ends) + max(ends)) if x is None else x
+    layout, _ = _chain_links_and_joints(spec, **arguments)
+    x0 = _centred_x(layout, link_length) if x is None else x
+    y0 = _centred_y(layout, link_length) if y is None else y
 
     def build(model_name: str, X_WO: RigidTransform):
-        links, joints = _chain_links_and_joints(
-            spec,
-            link_length=link_length,
-            link_width=link_width,
-            thickness=thickness,
-            turn=turn,
-            mass=mass,
-            first_fixed=first_fixed,
-            textures=_CHAIN_TEXTURES,
-            prefix="",
-        )
+        links, joints = _chain_links_and_joints(spec, **arguments)
         return [
             (model_name, model_sdf(model_name=model_name, X_WO=X_WO, links=links, joints=joints))
         ]
 
     return CatalogObject(
-        name=name,
-        default_pose=_default_pose(x0, y, yaw),
+        name=f"chain_{spec}",
+        default_pose=_default_pose(x0, y0, yaw),
         params=params,
         description=f"planar chain {spec}: {len(spec) + 1} links of "
         f"{link_length * 100:.0f} x {link_width * 100:.0f} cm",
@@ -476,7 +535,7 @@ def planar_chain(
 
 
 def _register_thesis_chain(spec: str) -> None:
-    def factory(*, first_fixed: bool = False, link_length: float = 0.16) -> CatalogObject:
+    def factory(*, first_fixed: bool = False, link_length: float = 0.22) -> CatalogObject:
         return planar_chain(spec=spec, first_fixed=first_fixed, link_length=link_length)
 
     factory.__doc__ = f"The thesis's planar chain {spec} (see planar_chain)."
@@ -490,15 +549,15 @@ for _spec in THESIS_CHAINS:
 @register("wooden_toy")
 def wooden_toy(
     *,
-    bar_length: float = 0.18,
-    bar_width: float = 0.08,
+    bar_length: float = 0.26,
+    bar_width: float = 0.12,
     thickness: float = 0.015,
     mass: float = 0.08,
     x: float | None = None,
-    y: float = -0.05,
+    y: float | None = None,
     yaw: float = 0.0,
 ) -> CatalogObject:
-    """The thesis's wooden toy (90 cm, fig. 6.1) scaled to about 50 cm.
+    """The thesis's wooden toy (90 cm, fig. 6.1) scaled to 26 x 12 cm bars.
 
     Four flat bars: bar 0 -R- bar 1 -P- bar 2 -R- bar 3 (one prismatic and two
     revolute joints, all in the table plane), in wood-like colour palettes.
@@ -506,48 +565,36 @@ def wooden_toy(
     Args:
         bar_length, bar_width, thickness: each bar's size, metres.
         mass: each bar's mass, kg.
-        x, y, yaw: the default pose (m, m, rad); x None centres it on 0.6.
+        x, y, yaw: the default pose (m, m, rad); None centres it on (0.6, 0).
     """
-    base = planar_chain(
-        spec="RPR",
+    _positive(bar_length=bar_length, bar_width=bar_width, thickness=thickness, mass=mass)
+    params = dict(locals())
+    arguments = dict(
         link_length=bar_length,
         link_width=bar_width,
         thickness=thickness,
+        max_turn=math.radians(60),
         mass=mass,
-        x=x,
-        y=y,
-        yaw=yaw,
+        first_fixed=False,
+        textures=("wood", "orange", "yellow", "red"),
+        prefix="toy_",
     )
-    textures = ("wood", "orange", "yellow", "red")
+    layout, _ = _chain_links_and_joints("RPR", **arguments)
 
     def build(model_name: str, X_WO: RigidTransform):
-        links, joints = _chain_links_and_joints(
-            "RPR",
-            link_length=bar_length,
-            link_width=bar_width,
-            thickness=thickness,
-            turn=math.radians(50),
-            mass=mass,
-            first_fixed=False,
-            textures=textures,
-            prefix="toy_",
-        )
+        links, joints = _chain_links_and_joints("RPR", **arguments)
         return [
             (model_name, model_sdf(model_name=model_name, X_WO=X_WO, links=links, joints=joints))
         ]
 
     return CatalogObject(
         name="wooden_toy",
-        default_pose=base.default_pose,
-        params=dict(
-            bar_length=bar_length,
-            bar_width=bar_width,
-            thickness=thickness,
-            mass=mass,
-            x=x,
-            y=y,
-            yaw=yaw,
+        default_pose=_default_pose(
+            _centred_x(layout, bar_length) if x is None else x,
+            _centred_y(layout, bar_length) if y is None else y,
+            yaw,
         ),
-        description="wooden toy scaled to ~50 cm: revolute, prismatic, revolute",
+        params=params,
+        description="wooden toy of four 26 x 12 cm bars: revolute, prismatic, revolute",
         builder=build,
     )

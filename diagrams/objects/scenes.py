@@ -15,12 +15,12 @@ Sizes (metres, defaults of each factory):
 
 * box with flap: 0.22 x 0.16 x 0.12 box, 0.22 x 0.16 lid hinged at the back;
 * office door: 0.22 x 0.30 door in a 0.30 x 0.34 frame, vertical hinge;
-* refrigerator: 0.22 x 0.18 x 0.32 cabinet, full-height door, vertical hinge;
+* refrigerator: 0.22 x 0.18 x 0.28 cabinet, full-height door, vertical hinge;
 * laptop: 0.26 x 0.18 keyboard, screen hinged at the back, opened 105 degrees;
 * cupboard: 0.34 x 0.16 x 0.26 cabinet, a static left and a sliding right door;
 * shelf on wheels: 0.30 x 0.18 shelf, two boards (bottom and top) welded together;
-* toy train: 0.16 engine and 0.15 car coupled by a vertical revolute joint;
-* tricycle: a frame on two skids and a 0.16 m front wheel on a horizontal axle;
+* toy train: 0.18 engine and 0.17 car (9 cm wide, 8 cm high) coupled by a vertical revolute joint;
+* tricycle: a frame on two skids and a 0.18 m front wheel on a horizontal axle;
 * elevator: a 0.36 x 0.34 wall with two 0.12 m doors sliding apart;
 * set of drawers: a 0.30 x 0.20 x 0.24 cabinet with two drawers.
 """
@@ -283,7 +283,7 @@ def refrigerator(
     *,
     width: float = 0.22,
     depth: float = 0.18,
-    height: float = 0.32,
+    height: float = 0.28,
     door_thickness: float = 0.02,
     door_mass: float = 0.3,
     distractors: bool = True,
@@ -649,10 +649,10 @@ def shelf_on_wheels(
 @register("toy_train")
 def toy_train(
     *,
-    engine_length: float = 0.16,
-    car_length: float = 0.15,
-    width: float = 0.08,
-    height: float = 0.07,
+    engine_length: float = 0.18,
+    car_length: float = 0.17,
+    width: float = 0.09,
+    height: float = 0.08,
     engine_mass: float = 0.3,
     car_mass: float = 0.2,
     tokens: bool = True,
@@ -748,7 +748,7 @@ def toy_train(
 @register("tricycle")
 def tricycle(
     *,
-    wheel_radius: float = 0.08,
+    wheel_radius: float = 0.09,
     wheel_width: float = 0.03,
     frame_length: float = 0.26,
     frame_mass: float = 0.5,
@@ -791,7 +791,7 @@ def tricycle(
                 ),
             ),
         )
-        spoke = 1.7 * r
+        spoke = 1.9 * r
         wheel = LinkSpec(
             name="tricycle_wheel",
             X_OL=RigidTransform(axle),
@@ -801,21 +801,20 @@ def tricycle(
                     radius=r,
                     length=wheel_width,
                     X_LG=RigidTransform(RotationMatrix.MakeXRotation(math.pi / 2), [0, 0, 0]),
-                    texture="blue",
+                    rgba=(0.1, 0.1, 0.1, 1),
                 ),
-                Box(
-                    size=(spoke, 0.004, 0.02),
-                    X_LG=pose((0, -wheel_width / 2 - 0.002, 0)),
-                    texture="orange",
-                    collision=False,
-                    tile_m=0,
-                ),
-                Box(
-                    size=(0.02, 0.004, spoke),
-                    X_LG=pose((0, -wheel_width / 2 - 0.002, 0)),
-                    texture="orange",
-                    collision=False,
-                    tile_m=0,
+                # A textured star of thin plates on the camera-side face.
+                *(
+                    Box(
+                        size=(spoke, 0.002, 0.85 * r),
+                        X_LG=RigidTransform(
+                            RotationMatrix.MakeYRotation(k * math.pi / 4),
+                            [0, -wheel_width / 2 - 0.0015 - 0.0015 * k, 0],
+                        ),
+                        texture=("orange", "yellow")[k % 2],
+                        collision=False,
+                    )
+                    for k in range(4)
                 ),
             ),
         )
