@@ -368,7 +368,9 @@ def test_scale_search_recovers_a_known_relative_scale(kind, k_true, tolerance):
     fit = fit_joint(pair.traj1, pair.traj2 / k_true, scale_known=False)
     assert fit.type == kind, fit.message
     assert fit.relative_scale == pytest.approx(k_true, abs=tolerance)
-    assert axis_angle_error_deg(fit.axis, pair.axis) < 2.0
+    # A scale error of dk adds dk times B1's translation to the relative motion, which
+    # tilts a prismatic axis (about 6 deg at dk = 0.05 here).
+    assert axis_angle_error_deg(fit.axis, pair.axis) < (2.0 if kind == "revolute" else 8.0)
 
 
 def test_fit_from_body_motions_and_to_discovered_joint():
