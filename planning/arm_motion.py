@@ -282,7 +282,7 @@ class TrajectoryConfig:
         sample_period: spacing of the samples, s.
     """
 
-    velocity_scale: float = 0.3
+    velocity_scale: float = 0.5
     max_acceleration: float | tuple[float, ...] = 4.0
     max_jerk: float | tuple[float, ...] = 20.0
     acceleration_scale: float = 0.5

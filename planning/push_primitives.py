@@ -58,7 +58,8 @@ class PushPrimitiveConfig:
         distance: how far each action moves the contact point past first touch, m.
         max_force: the contact-force cap put on each command, N.
         min_contact_height: lowest height of the contact point above the table, m
-            (a 15 mm fingertip sphere centred here clears the table by 5 mm).
+            (a 15 mm fingertip sphere centred here clears the table by 0.5 mm:
+            the planar objects are only 8-12 mm thick).
         contact_height_fraction: the contact height as a fraction of the link's
             height above the table (used when that is above ``min_contact_height``).
         outlier_factor: points farther from the in-plane median than this many
@@ -72,7 +73,7 @@ class PushPrimitiveConfig:
 
     distance: float = 0.05
     max_force: float = 15.0
-    min_contact_height: float = 0.02
+    min_contact_height: float = 0.0155
     contact_height_fraction: float = 0.5
     outlier_factor: float = 3.0
     band_half_width: float = 0.01

@@ -99,8 +99,9 @@ class PushControllerConfig:
             arm's base axis, m.
         q_nominal: the posture the IK prefers, rad.
         joint_kp, joint_kd: joint PD gains, shaped by the mass matrix, 1/s^2 and 1/s.
-        cartesian_stiffness: fingertip spring stiffness, N/m.
-        cartesian_damping: fingertip damping, N*s/m.
+        cartesian_stiffness: fingertip spring stiffness along world x, y, z, N/m (stiffer
+            vertically so that the fingertip does not ride up over a thin link's edge).
+        cartesian_damping: fingertip damping along world x, y, z, N*s/m.
         posture_kp, posture_kd: null-space posture gains, shaped by the mass matrix
             (explicit joint damping is unstable on the light wrist links), 1/s^2 and 1/s.
         push_speed: speed of the spring set point along the push, m/s.
@@ -121,15 +122,15 @@ class PushControllerConfig:
     pre_push_offset: float = 0.03
     hover_height: float = 0.08
     travel_height: float = 0.12
-    min_tip_height: float = 0.017
+    min_tip_height: float = 0.015
     table_height: float = 0.0
     min_reach: float = 0.25
     max_reach: float = 0.9
     q_nominal: tuple[float, ...] = (0.0, 0.6, 0.0, -1.6, 0.0, 0.9, 0.0)
     joint_kp: float = 150.0
     joint_kd: float = 25.0
-    cartesian_stiffness: float = 600.0
-    cartesian_damping: float = 40.0
+    cartesian_stiffness: tuple[float, float, float] = (600.0, 600.0, 2000.0)
+    cartesian_damping: tuple[float, float, float] = (40.0, 40.0, 80.0)
     posture_kp: float = 25.0
     posture_kd: float = 10.0
     push_speed: float = 0.04
@@ -154,6 +155,10 @@ class PushControllerConfig:
                     ok = np.isfinite(value) and value > 0
                 if not ok:
                     raise ValueError(f"{f.name}: expected a finite positive value, got {value}")
+        for name in ("cartesian_stiffness", "cartesian_damping"):
+            gains = np.asarray(getattr(self, name), dtype=float)
+            if gains.shape != (3,) or not np.all(np.isfinite(gains)) or np.any(gains < 0):
+                raise ValueError(f"{name}: expected 3 finite gains >= 0, got {getattr(self, name)}")
         if self.min_reach >= self.max_reach:
             raise ValueError(
                 f"min_reach: expected less than max_reach ({self.max_reach}), got {self.min_reach}"

@@ -69,7 +69,7 @@ def test_six_actions_on_an_axis_aligned_rectangle():
     for c in cmds:
         # In the table plane, at the minimum contact height (the link is only 1 cm tall).
         assert abs(c.direction_W[2]) < 1e-12
-        assert c.contact_point_W[2] == pytest.approx(0.02)
+        assert c.contact_point_W[2] == pytest.approx(PushPrimitiveConfig().min_contact_height)
         # The contact is behind the link centre along the direction: the link is in front.
         assert (np.array([0.6, 0.0, 0.0]) - c.contact_point_W) @ c.direction_W > 0
 
@@ -119,7 +119,7 @@ def test_tilted_table_normal():
     pts_t = pts @ R.T + [0.5, 0.3, 0.0]
     for c in push_primitives(pts_t, table_normal_W=(1, 0, 0), table_point_W=(0.5, 0, 0)):
         assert abs(c.direction_W[0]) < 1e-9
-        assert c.contact_point_W[0] == pytest.approx(0.52)
+        assert c.contact_point_W[0] == pytest.approx(0.5 + PushPrimitiveConfig().min_contact_height)
 
 
 def test_config_values_reach_the_command():
