@@ -68,6 +68,8 @@ __all__ = [
     "generate",
     "laptop_scene",
     "look_at",
+    "match_planar_structure",
+    "StructureMatch",
     "planar_chain_scene",
     "plane_points",
     "prismatic_pair_scene",
@@ -782,8 +784,10 @@ def random_motion(
     ``s`` in [0, 1], with ``a`` uniform in the amplitude range (random sign),
     ``f`` in [0.4, 1.0] and ``phi`` in [0, 2 pi). A free joint moves in the
     plane of the table when ``scene.planar`` (rotation about the scene z axis
-    through its body's centroid, translation in x-y), in 3-D otherwise, with a
-    linear ramp from the identity.
+    through its body's centroid, translation in x-y), in 3-D otherwise: the
+    angle ramps linearly, the translation follows a curved path (a smoothstep
+    ``3s^2 - 2s^3`` along a random direction plus half a sine arc sideways), so
+    the motion is neither a rotation about a fixed point nor a translation.
 
     Args:
         scene: the scene.
@@ -821,9 +825,13 @@ def random_motion(
             d = d / np.linalg.norm(d) * rng.uniform(*free_translation)
             ang = rng.uniform(*free_rotation) * rng.choice([-1.0, 1.0])
             P = np.empty((num_frames, 4, 4))
+            # Rotation and translation follow different profiles, so that the motion is
+            # not a rotation about one fixed point (a constant twist would look revolute).
+            side = np.cross(axis / np.linalg.norm(axis), d)
             for ti, si in enumerate(s):
                 R = rotation_about_axis(axis, ang * si)
-                P[ti] = _transform(R, centre - R @ centre + si * d)
+                path = (3 * si**2 - 2 * si**3) * d + 0.5 * np.sin(np.pi * si) * side
+                P[ti] = _transform(R, centre - R @ centre + path)
             poses[j.name] = P
     return SyntheticMotion(t=np.arange(num_frames) / fps, q=q, poses=poses)
 
@@ -860,6 +868,7 @@ def scissors_scene(
     yaw: float | None = None,
     link_length: float = 0.2,
     link_width: float = 0.03,
+    opening: float | None = None,
     features_per_link: int = 120,
     pivot_features: int = 4,
     moving_base: bool = True,
@@ -877,6 +886,8 @@ def scissors_scene(
         center_W: the pivot on the table, metres.
         yaw: orientation of the first link about z, radians (random if None).
         link_length, link_width: plate size, metres.
+        opening: initial angle between the links, radians (random in
+            [0.4, 1.0] if None).
         features_per_link: points sampled on each plate.
         pivot_features: points placed within 2 mm of the pivot on the second
             link (the visible screw of a pair of scissors).
@@ -885,8 +896,9 @@ def scissors_scene(
     """
     c = np.asarray(center_W, dtype=float)
     yaw = float(rng.uniform(-np.pi, np.pi)) if yaw is None else float(yaw)
+    opening = float(rng.uniform(0.4, 1.0)) if opening is None else float(opening)
     bodies = []
-    for i, ang in enumerate((yaw, yaw + 0.35)):
+    for i, ang in enumerate((yaw, yaw + opening)):
         pts = plane_points((link_length, link_width), features_per_link, rng)
         pts[:, 0] += link_length * 0.25  # Pivot a quarter of the way along the link.
         if i == 1:
@@ -948,33 +960,39 @@ def planar_chain_scene(
     rng: np.random.Generator,
     *,
     center_W: tuple[float, float, float] = (0.6, 0.0, 0.0),
-    link_length: float = 0.06,
+    link_length: float = 0.08,
     link_width: float = 0.025,
     features_per_link: int = 60,
     pivot_features: int = 3,
+    bend: tuple[float, float] = (0.5, 1.0),
     yaw: float | None = None,
-    moving_base: bool = False,
+    moving_base: bool = True,
     background_features: int = 0,
 ) -> SyntheticScene:
     """A planar serial chain from a spec string such as "PRPRPRP" (thesis ch. 11).
 
-    Link 0 is the base; joint k (the k-th letter, "R" revolute about z or "P"
-    prismatic along the chain direction) connects link k to link k+1. Links
-    are plates of ``link_length`` x ``link_width`` laid end to end along the
-    chain direction; a revolute joint sits at the shared end of the two links
-    (``pivot_features`` points within 2 mm of it lie on the child), a
-    prismatic link is offset sideways by half a width so it slides past its
-    parent.
+    Link 0 is the base; joint k (the k-th letter, "R" revolute about the scene
+    z axis or "P" prismatic along the parent link) connects link k to link k+1.
+    Links are plates of ``link_length`` x ``link_width`` lying on the table.
+    A revolute link starts at the end of its parent, turned by a random bend
+    of ``bend`` radians (random sign): a chain lying bent, as a toy does, not
+    a straight bar (straight links turning out of the straight pose change
+    their features' distances only to second order, so a small rotation
+    would be invisible). ``pivot_features`` points within 2 mm of each pivot
+    lie on the child. A prismatic link continues along its parent, offset
+    sideways by half a width so that it can slide past it. The chain is
+    centred on ``center_W``.
 
     Args:
         spec: the joints, a string over {"R", "P"} (at least one letter).
         rng: the random generator.
-        center_W: where the chain's middle lies on the table, metres.
+        center_W: where the chain's centroid lies on the table, metres.
         link_length, link_width: plate size, metres.
         features_per_link: points per link.
         pivot_features: points near each revolute pivot, on the child link.
-        yaw: chain direction about z, radians (random if None).
-        moving_base: give the base link a free planar motion.
+        bend: (min, max) magnitude of the initial angle at each revolute joint, radians.
+        yaw: direction of the base link about z, radians (random if None).
+        moving_base: give the base link a free planar motion (it is pushed too).
         background_features: points on a static background (0 = none).
 
     Raises:
@@ -982,38 +1000,50 @@ def planar_chain_scene(
     """
     if not spec or set(spec.upper()) - {"R", "P"}:
         raise ValueError(f"spec: expected a non-empty string of 'R' and 'P', got {spec!r}")
+    if not 0 <= bend[0] <= bend[1]:
+        raise ValueError(f"bend: expected 0 <= min <= max radians, got {bend}")
     spec = spec.upper()
     c = np.asarray(center_W, dtype=float)
-    yaw = float(rng.uniform(-np.pi, np.pi)) if yaw is None else float(yaw)
-    R = rotation_about_axis(np.array([0.0, 0.0, 1.0]), yaw)
-    n_links = len(spec) + 1
-    total = n_links * link_length
-    bodies, joints = [], []
-    lateral = 0.0
-    for i in range(n_links):
-        x0 = -total / 2 + i * link_length
-        if i > 0 and spec[i - 1] == "P":
-            lateral += 0.5 * link_width * (1 if i % 2 else -1)
-        pts = plane_points((link_length, link_width), features_per_link, rng)
-        pts += [x0 + link_length / 2, lateral, 0.01 + 0.001 * i]
-        if i > 0 and spec[i - 1] == "R":
+    ang = float(rng.uniform(-np.pi, np.pi)) if yaw is None else float(yaw)
+    start = np.zeros(2)
+    link_points, pivots, axes = [], [], []
+    for i in range(len(spec) + 1):
+        kind = None if i == 0 else spec[i - 1]
+        if kind == "R":
+            ang += rng.uniform(*bend) * rng.choice([-1.0, 1.0])
+        direction = np.array([np.cos(ang), np.sin(ang)])
+        normal = np.array([-direction[1], direction[0]])
+        if kind == "P":
+            start = start + 0.5 * link_width * normal * (1 if i % 2 else -1)
+        local = plane_points((link_length, link_width), features_per_link, rng)[:, :2]
+        local[:, 0] += link_length / 2
+        pts = start + local[:, 0:1] * direction + local[:, 1:2] * normal
+        if kind == "R":
             r = rng.uniform(0.0, 0.002, size=pivot_features)
             a = rng.uniform(0.0, 2 * np.pi, size=pivot_features)
-            pivot = np.column_stack(
-                [x0 + r * np.cos(a), lateral + r * np.sin(a), np.full(pivot_features, 0.01)]
-            )
-            pts = np.vstack([pts, pivot])
-        bodies.append(SyntheticBody(name=f"link{i}", points_W=pts @ R.T + c, color=_color(i)))
+            pts = np.vstack([pts, start + np.column_stack([r * np.cos(a), r * np.sin(a)])])
+        link_points.append(pts)
+        pivots.append(start.copy())
+        axes.append(direction.copy())
+        start = start + link_length * direction
+    shift = c[:2] - np.concatenate(link_points).mean(axis=0)
+    bodies, joints = [], []
+    for i, pts in enumerate(link_points):
+        z = np.full((len(pts), 1), 0.01 + 0.001 * i)
+        bodies.append(
+            SyntheticBody(name=f"link{i}", points_W=np.hstack([pts + shift, z]), color=_color(i))
+        )
         if i > 0:
             kind = "revolute" if spec[i - 1] == "R" else "prismatic"
+            parent_axis = np.append(axes[i - 1], 0.0)
             joints.append(
                 SyntheticJoint(
                     name=f"joint{i - 1}",
                     type=kind,
                     parent=i - 1,
                     child=i,
-                    axis_W=np.array([0.0, 0.0, 1.0]) if kind == "revolute" else R[:, 0],
-                    point_W=R @ np.array([x0, lateral, 0.01]) + c,
+                    axis_W=np.array([0.0, 0.0, 1.0]) if kind == "revolute" else parent_axis,
+                    point_W=np.append(pivots[i] + shift, 0.01),
                 )
             )
     if moving_base:
@@ -1132,3 +1162,146 @@ def laptop_scene(
         point_W=[0.6, 0.1, 0.02],
     )
     return SyntheticScene(bodies=tuple(bodies), joints=(hinge,))
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+@dataclass(frozen=True, kw_only=True)
+class StructureMatch:
+    """How a perceived planar structure compares with the ground truth.
+
+    Fields:
+        body_map: perceived body id -> true body index (majority of its good features).
+        bodies_found: true bodies that some perceived body maps to.
+        bodies_expected: true bodies that had enough features tracked through
+            the whole sequence to be found, with every static body counted
+            once (static bodies do not move relative to each other).
+        joints_expected: the true revolute/prismatic joints between expected bodies.
+        joints_right: true joints found between the right bodies with the right
+            type and, for revolute joints, the joint point within
+            ``point_tolerance_px`` of the truth, for prismatic joints the axis
+            within ``axis_tolerance_deg``.
+        extra_joints: perceived revolute/prismatic joints that match no true joint.
+        structure_ok: every expected body found exactly once, and the joint
+            types between them exactly the true ones.
+        point_errors_px: revolute joint point errors, pixels, of the right-typed joints.
+        axis_errors_deg: prismatic axis errors, degrees, of the right-typed joints.
+    """
+
+    body_map: dict
+    bodies_found: int
+    bodies_expected: int
+    joints_expected: int
+    joints_right: int
+    extra_joints: int
+    structure_ok: bool
+    point_errors_px: tuple
+    axis_errors_deg: tuple
+
+
+def match_planar_structure(
+    seq: SyntheticSequence,
+    segmentation,
+    model,
+    *,
+    min_features: int = 4,
+    point_tolerance_px: float = 10.0,
+    axis_tolerance_deg: float = 10.0,
+) -> StructureMatch:
+    """Compares a perceived image-plane model with the ground truth of ``seq``.
+
+    Args:
+        seq: the synthetic sequence the tracks came from.
+        segmentation: the ``Segmentation`` (feature ids as in ``seq.tracks``).
+        model: the ``KinematicModel`` in image-plane coordinates (u, v, 0).
+        min_features: a true body needs this many good features tracked in
+            every frame to be expected.
+        point_tolerance_px, axis_tolerance_deg: tolerances of a right joint.
+    """
+    tracks = seq.tracks
+    full = tracks.valid.all(axis=1)
+    truth = seq.labels.copy()
+    static = np.flatnonzero(seq.static)
+    canon = np.arange(seq.num_bodies)
+    # Unmoved bodies (static, or never a joint's child) are one rigid body.
+    moving_child = {j.child for j in seq.scene.joints}
+    unmoved = [b for b in range(seq.num_bodies) if b not in moving_child]
+    if len(unmoved) > 1:
+        canon[unmoved] = min(unmoved)
+    truth = np.where(truth >= 0, canon[np.maximum(truth, 0)], -1)
+    counts = np.bincount(truth[full & (truth >= 0)], minlength=seq.num_bodies)
+    expected = {b for b in range(seq.num_bodies) if counts[b] >= min_features}
+    del static
+    row_of = {int(i): r for r, i in enumerate(tracks.ids)}
+    body_map: dict[int, int] = {}
+    for b in range(segmentation.num_bodies):
+        rows = [row_of[int(i)] for i in segmentation.feature_ids[segmentation.labels == b]]
+        lab = truth[rows]
+        lab = lab[lab >= 0]
+        if lab.size:
+            body_map[b] = int(np.bincount(lab).argmax())
+    mapped = list(body_map.values())
+    found = set(mapped) & expected
+    unique = len(mapped) == len(set(mapped))
+
+    def key(a, b):
+        return (min(a, b), max(a, b))
+
+    K = seq.camera.K
+    true_joints = {}
+    for j in seq.joints:
+        if j.type not in ("revolute", "prismatic"):
+            continue
+        a, b = canon[j.parent] if j.parent >= 0 else -1, canon[j.child]
+        if a in expected and b in expected:
+            true_joints[key(a, b)] = j
+    right = 0
+    extra = 0
+    perceived = {}
+    point_err, axis_err = [], []
+    for j in model.joints:
+        if j.type not in ("revolute", "prismatic"):
+            continue
+        if j.parent not in body_map or j.child not in body_map:
+            extra += 1
+            continue
+        k = key(body_map[j.parent], body_map[j.child])
+        perceived[k] = j.type
+        t = true_joints.get(k)
+        if t is None or t.type != j.type:
+            extra += t is None
+            continue
+        if j.type == "revolute":
+            p = K @ t.point_C
+            err = float(np.linalg.norm(p[:2] / p[2] - j.point[:2]))
+            point_err.append(err)
+            right += err <= point_tolerance_px
+        else:
+            # The true axis as an image direction at the child's first-frame centroid.
+            rows = seq.labels == t.child
+            c = seq.points_C[rows, 0].mean(axis=0)
+            p0, p1 = K @ c, K @ (c + 0.01 * t.axis_C)
+            d = p1[:2] / p1[2] - p0[:2] / p0[2]
+            d = d / np.linalg.norm(d)
+            cosang = abs(float(d @ j.axis[:2]) / np.linalg.norm(j.axis[:2]))
+            err = float(np.degrees(np.arccos(np.clip(cosang, 0.0, 1.0))))
+            axis_err.append(err)
+            right += err <= axis_tolerance_deg
+    ok = (
+        unique
+        and found == expected
+        and set(mapped) <= expected
+        and perceived == {k: v.type for k, v in true_joints.items()}
+    )
+    return StructureMatch(
+        body_map=body_map,
+        bodies_found=len(found),
+        bodies_expected=len(expected),
+        joints_expected=len(true_joints),
+        joints_right=right,
+        extra_joints=extra,
+        structure_ok=bool(ok),
+        point_errors_px=tuple(point_err),
+        axis_errors_deg=tuple(axis_err),
+    )

@@ -59,7 +59,8 @@ def test_chain_labels_counts_and_kinematics():
     rng = np.random.default_rng(3)
     scene = syn.planar_chain_scene("PRPRPRP", rng, features_per_link=40, pivot_features=3)
     assert scene.num_bodies == 8
-    assert [j.type[0].upper() for j in scene.joints] == list("PRPRPRP")
+    assert [j.type[0].upper() for j in scene.joints[:7]] == list("PRPRPRP")
+    assert scene.joints[7].type == "free" and scene.joints[7].child == 0
     motion = syn.random_motion(scene, rng, num_frames=30)
     seq = syn.generate(scene, motion, syn.top_down_camera(), rng, noise_px=0.0)
     n = seq.tracks.num_features
