@@ -4,7 +4,7 @@ Every class here is a keyword-only dataclass whose fields carry units in their n
 comments, so that a scenario file reads like the world it describes::
 
     time_step_s: 0.002
-    contact_model: point
+    contact_model: hydroelastic_with_fallback
     objects:
       - name: laptop
         pose: [0.6, 0.0, 0.0, 0.0, 0.0, 90.0]
@@ -28,6 +28,7 @@ from pydrake.common.yaml import yaml_load_typed
 
 __all__ = [
     "CONTACT_MODELS",
+    "DEFAULT_COMPLIANCES",
     "DISCRETE_CONTACT_APPROXIMATIONS",
     "CameraConfig",
     "ObjectPlacement",
@@ -40,6 +41,9 @@ __all__ = [
 CONTACT_MODELS = ("point", "hydroelastic", "hydroelastic_with_fallback")
 #: Discrete solvers accepted by ``MultibodyPlantConfig.discrete_contact_approximation``.
 DISCRETE_CONTACT_APPROXIMATIONS = ("sap", "similar", "lagged", "tamsi")
+
+#: Hydroelastic compliance types accepted by SceneGraph's default proximity properties.
+DEFAULT_COMPLIANCES = ("compliant", "rigid", "undefined")
 
 #: Initial arm posture (degrees): the fingertip points straight down at about (0.35, 0, 0.55) m,
 #: 0.55 m above the table, behind the objects around (0.6, 0, 0) and inside the default
@@ -194,13 +198,21 @@ class ObjectPlacement:
 class Scenario:
     """Everything :func:`diagrams.station.MakeStation` needs to build a station.
 
-    The plant defaults (2 ms steps, point contact, SAP) were measured to push stably and fast
-    with the fingertip sphere; see the station's notes.
+    The plant defaults (2 ms steps, SAP, hydroelastic contact with compliant objects on a
+    rigid table) were measured to keep objects at rest on the table and to push stably with
+    the fingertip sphere; with point contact a flat box resting on the table touches it at a
+    single point, rocks and sinks by about 1 cm.
     """
 
     time_step_s: float = 0.002  #: discrete MultibodyPlant period, s
-    contact_model: str = "point"  #: one of CONTACT_MODELS
+    contact_model: str = "hydroelastic_with_fallback"  #: one of CONTACT_MODELS
     discrete_contact_approximation: str = "sap"  #: one of DISCRETE_CONTACT_APPROXIMATIONS
+    #: hydroelastic compliance given to every collision geometry whose model does not say
+    #: (the catalog objects): one of DEFAULT_COMPLIANCES. The table and floor are rigid,
+    #: the fingertip compliant. Ignored by point contact.
+    default_compliance: str = "compliant"
+    #: hydroelastic modulus of those geometries, Pa
+    default_hydroelastic_modulus_pa: float = 1.0e7
     #: initial arm joint positions iiwa_joint_1..7, degrees (well above the table, behind
     #: the objects)
     arm_q0_deg: list[float] = field(default_factory=lambda: list(DEFAULT_ARM_Q0_DEG))
@@ -228,6 +240,19 @@ class Scenario:
             "discrete_contact_approximation",
             self.discrete_contact_approximation,
             f"one of {DISCRETE_CONTACT_APPROXIMATIONS}",
+        )
+        _check(
+            self.default_compliance in DEFAULT_COMPLIANCES,
+            "default_compliance",
+            self.default_compliance,
+            f"one of {DEFAULT_COMPLIANCES}",
+        )
+        _check(
+            _finite(self.default_hydroelastic_modulus_pa)
+            and self.default_hydroelastic_modulus_pa > 0,
+            "default_hydroelastic_modulus_pa",
+            self.default_hydroelastic_modulus_pa,
+            "a positive modulus (Pa)",
         )
         _check(
             _vector(self.arm_q0_deg, 7),

@@ -29,9 +29,13 @@
 
 The world is z up with the table top at z = 0; the arm's base stands at the origin facing +x.
 
-Plant choice (measured, see the project notes): a discrete plant with a 2 ms step, point
-contact and the SAP solver. Only the arm's fingertip (and its rod) collide, so contact is
-a handful of point pairs and SAP stays stable when the fingertip presses on an object.
+Plant choice (measured): a discrete plant with a 2 ms step and the SAP solver, hydroelastic
+contact with point contact as the fallback. Every collision geometry whose model gives no
+hydroelastic properties (the catalog objects) is made compliant through SceneGraph's default
+proximity properties (``Scenario.default_compliance``, modulus 1e7 Pa); the table top and the
+floor are rigid hydroelastic, the fingertip compliant. With point contact instead, a flat
+object resting on the table touches it at one point, rocks and sinks by about 1 cm. Only the
+arm's fingertip (and its rod) collide, so the arm itself adds almost no contact work.
 """
 
 import os
@@ -53,6 +57,7 @@ from pydrake.geometry import (
     RenderEngineVtkParams,
     Role,
     SceneGraph,
+    SceneGraphConfig,
     StartMeshcat,
 )
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
@@ -267,12 +272,17 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None) -> Statio
         raise ValueError(f"meshcat: expected a pydrake Meshcat or None, got {type(meshcat)}")
 
     builder = DiagramBuilder()
+    scene_graph_config = SceneGraphConfig()
+    defaults = scene_graph_config.default_proximity_properties
+    defaults.compliance_type = scenario.default_compliance
+    defaults.hydroelastic_modulus = scenario.default_hydroelastic_modulus_pa
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(
             time_step=scenario.time_step_s,
             contact_model=scenario.contact_model,
             discrete_contact_approximation=scenario.discrete_contact_approximation,
         ),
+        scene_graph_config,
         builder,
     )
     scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams()))

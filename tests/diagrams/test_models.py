@@ -64,6 +64,14 @@ def test_arm_structure_limits_and_actuators():
     for i in range(1, 8):
         joint = plant.GetJointByName(f"iiwa_joint_{i}", arm)
         assert joint.default_damping() > 0.0
+    # Reflected rotor inertia keeps torque control of the light wrist joints stable at
+    # millisecond steps (the wrist link alone has 0.001 kg m^2 about its axis).
+    reflected = [
+        plant.get_joint_actuator(i).default_reflected_inertia()
+        for i in plant.GetJointActuatorIndices(arm)
+    ]
+    assert min(reflected) >= 0.05
+    assert np.all(np.diff(reflected) <= 1e-9)  # proximal joints carry more
     context = plant.CreateDefaultContext()
     mass = plant.CalcTotalMass(context, [arm])
     assert 25.0 < mass < 40.0  # the iiwa 14 weighs about 30 kg

@@ -268,3 +268,25 @@ def test_station_with_a_catalog_object():
     label, _, _ = _images(station)
     object_bodies = {int(b) for i in instances for b in station.plant.GetBodyIndices(i)}
     assert object_bodies & set(np.unique(label).tolist())  # the camera sees the object
+
+
+@pytest.mark.skipif(not _catalog_available(), reason="diagrams.objects not available yet")
+def test_a_flat_object_rests_on_the_table():
+    """Hydroelastic defaults: a flat two-link tool lies still (point contact rocks it ~1 cm)."""
+    from diagrams.objects import object_names
+
+    name = "scissors" if "scissors" in object_names() else object_names()[0]
+    station = MakeStation(load_scenario(SMALL + f"objects: [{{name: {name}}}]"))
+    plant = station.plant
+    _, instances = station.objects[name]
+    bodies = [plant.get_body(b) for i in instances for b in plant.GetBodyIndices(i)]
+    diagram = station.diagram
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyContextFromRoot(context)
+    before = [b.EvalPoseInWorld(plant_context).translation().copy() for b in bodies]
+    torque = arm_gravity_torque(plant, plant_context, station.arm)
+    diagram.GetInputPort("arm.torque").FixValue(context, torque)
+    Simulator(diagram, context).AdvanceTo(0.3)
+    after = [b.EvalPoseInWorld(plant_context).translation() for b in bodies]
+    moved = max(np.linalg.norm(a - b) for a, b in zip(before, after, strict=True))
+    assert moved < 1e-3
