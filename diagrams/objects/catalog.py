@@ -19,11 +19,10 @@ from typing import Any
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.multibody.tree import ModelInstanceIndex, WeldJoint
 from pydrake.systems.framework import Context
 
 from diagrams.objects.ground_truth import ObjectGroundTruth, compute_ground_truth
-from diagrams.objects.sdf_builder import _pose_text
 
 __all__ = [
     "CatalogObject",
@@ -161,23 +160,26 @@ class CatalogObject:
         self, plant: MultibodyPlant, X_WO: RigidTransform | None, model_name: str | None
     ) -> list[ModelInstanceIndex]:
         path = self.file_path
+        name = model_name if model_name is not None else self.default_model_name()
+        if model_name is not None and plant.HasModelInstanceNamed(name):
+            raise ValueError(f"model_name: the plant already has a model named {name!r}")
         try:
             if X_WO is None and model_name is None:
                 return list(_parser(plant).AddModels(str(path)))
-            # Wrap the file in a model that merges it in, posed at X_WO.
-            name = model_name if model_name is not None else self.default_model_name()
-            if plant.HasModelInstanceNamed(name):
-                raise ValueError(f"model_name: the plant already has a model named {name!r}")
-            X = self.default_pose if X_WO is None else X_WO
-            wrapper = (
-                '<?xml version="1.0"?>\n<sdf version="1.9">\n'
-                f'  <model name="{name}">\n    <pose>{_pose_text(X)}</pose>\n'
-                f'    <include merge="true"><uri>{path.as_uri()}</uri></include>\n'
-                "  </model>\n</sdf>\n"
-            )
-            return list(_parser(plant).AddModelsFromString(wrapper, "sdf"))
+            parser = _parser(plant)
+            parser.SetAutoRenaming(True)
+            instances = list(parser.AddModels(str(path)))
         except RuntimeError as e:
             raise ValueError(f"file {path}: Drake failed to parse it: {e}") from e
+        # The parsed model is renamed and re-posed in place. (Wrapping the file
+        # in a merge-include would break its relative URIs, and Drake aborts
+        # on a merged URDF that joins the world.)
+        if model_name is not None:
+            for k, instance in enumerate(instances):
+                plant.RenameModelInstance(instance, name if k == 0 else f"{name}_{k}")
+        if X_WO is not None:
+            _repose(plant, instances, X_WO, path)
+        return instances
 
     def ground_truth(
         self,
@@ -196,6 +198,41 @@ class CatalogObject:
             ValueError: if the plant is not finalized or an instance is unknown.
         """
         return compute_ground_truth(self.name, plant, context, model_instances)
+
+
+def _repose(
+    plant: MultibodyPlant,
+    instances: list[ModelInstanceIndex],
+    X_WO: RigidTransform,
+    path: Path,
+) -> None:
+    """Moves freshly parsed models by X_WO: world welds are re-made, free bodies re-posed."""
+    world = plant.world_body().index()
+    children = set()
+    for index in plant.GetJointIndices():
+        children.add(plant.get_joint(index).child_body().index())
+    for instance in instances:
+        for index in plant.GetJointIndices(instance):
+            joint = plant.get_joint(index)
+            if joint.parent_body().index() != world:
+                continue
+            if not isinstance(joint, WeldJoint):
+                raise ValueError(
+                    f"X_WO: {path} joins the world with the {joint.type_name()} joint "
+                    f"{joint.name()!r}; only welded or free models can be re-posed"
+                )
+            X_WF = joint.frame_on_parent().GetFixedPoseInBodyFrame()
+            X_CM = joint.frame_on_child().GetFixedPoseInBodyFrame()
+            X_WC = X_WF @ joint.X_FM() @ X_CM.inverse()
+            name, child = joint.name(), joint.child_body()
+            plant.RemoveJoint(joint)
+            plant.AddJoint(WeldJoint(name, plant.world_frame(), child.body_frame(), X_WO @ X_WC))
+        for index in plant.GetBodyIndices(instance):
+            if index not in children:
+                body = plant.get_body(index)
+                plant.SetDefaultFloatingBaseBodyPose(
+                    body, X_WO @ plant.GetDefaultFloatingBaseBodyPose(body)
+                )
 
 
 def register(name: str) -> Callable[[Callable[..., CatalogObject]], Callable[..., CatalogObject]]:
@@ -264,7 +301,8 @@ def _file_object(path: Path, params: Mapping[str, Any]) -> CatalogObject:
     # Parse once into a scratch plant so a broken file fails here, with the
     # parser's message, rather than deep inside a station build.
     try:
-        _parser(MultibodyPlant(0.0)).AddModels(str(path))
+        scratch = MultibodyPlant(0.0)
+        _parser(scratch).AddModels(str(path))
     except RuntimeError as e:
         raise ValueError(f"name_or_path: Drake failed to parse {path}: {e}") from e
     return CatalogObject(

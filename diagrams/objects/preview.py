@@ -88,6 +88,7 @@ def render_object(
     height: int = 480,
     positions: Mapping[str, float] | None = None,
     X_WC: RigidTransform | None = None,
+    depth: bool = True,
 ) -> ObjectView:
     """Renders ``obj`` at its default pose on a plain table.
 
@@ -96,6 +97,7 @@ def render_object(
         width, height: the image size, pixels.
         positions: joint name -> position (rad or m) to set before rendering.
         X_WC: the camera pose; the project's default camera if None.
+        depth: also render the depth image (otherwise ``depth`` is all NaN).
 
     Returns:
         The colour, label and depth images and the ground truth.
@@ -136,6 +138,7 @@ def render_object(
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()
     plant_context = plant.GetMyMutableContextFromRoot(context)
+    q = plant.GetPositions(plant_context)
     for name, value in (positions or {}).items():
         joint = None
         for instance in instances:
@@ -145,14 +148,18 @@ def render_object(
             raise ValueError(
                 f"positions: {name!r} is not a one-degree-of-freedom joint of {obj.name}"
             )
-        joint.SetPositions(plant_context, [float(value)])
+        q[joint.position_start()] = float(value)
+    plant.SetPositions(plant_context, q)
     sensor_context = sensor.GetMyContextFromRoot(context)
     rgb = sensor.color_image_output_port().Eval(sensor_context).data[:, :, :3].copy()
     label = sensor.label_image_output_port().Eval(sensor_context).data[:, :, 0].astype(np.int32)
-    depth = sensor.depth_image_32F_output_port().Eval(sensor_context).data[:, :, 0].copy()
+    if depth:
+        image = sensor.depth_image_32F_output_port().Eval(sensor_context).data[:, :, 0].copy()
+    else:
+        image = np.full((height, width), np.nan, dtype=np.float32)
     return ObjectView(
         rgb=rgb,
         label=label,
-        depth=depth,
+        depth=image,
         ground_truth=obj.ground_truth(plant, plant_context, instances),
     )

@@ -1,0 +1,414 @@
+"""Tests of the object catalog (diagrams/objects): loading, ground truth, rendering, errors."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from pydrake.geometry import SceneGraph
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.multibody.tree import SpatialInertia, UnitInertia
+from pydrake.systems.framework import DiagramBuilder
+
+from diagrams.objects import (
+    TEXTURE_NAMES,
+    CatalogObject,
+    ObjectGroundTruth,
+    compute_ground_truth,
+    get_object,
+    object_names,
+    texture_path,
+)
+from diagrams.objects.preview import default_camera_pose, render_object
+from diagrams.objects.textures import PALETTES, generate_texture
+
+MODELS = Path(__file__).resolve().parents[2] / "diagrams" / "models"
+
+#: name -> expected Counter of joint types (floating joints of free bodies are
+#: "disconnected", welds to the world or between bodies "rigid").
+EXPECTED_JOINTS = {
+    "scissors": {"revolute": 1, "disconnected": 1},
+    "shears": {"revolute": 1, "disconnected": 1},
+    "pliers": {"revolute": 1, "disconnected": 1},
+    "stapler": {"revolute": 1, "disconnected": 1},
+    "wooden_toy": {"revolute": 2, "prismatic": 1, "disconnected": 1},
+    "planar_chain": {"prismatic": 4, "revolute": 3, "disconnected": 1},
+    "chain_PRPRPRP": {"prismatic": 4, "revolute": 3, "disconnected": 1},
+    "chain_RPRPRPR": {"prismatic": 3, "revolute": 4, "disconnected": 1},
+    "chain_RRRRRRRR": {"revolute": 8, "disconnected": 1},
+    "chain_RRPRPRRPR": {"prismatic": 3, "revolute": 6, "disconnected": 1},
+    "box_with_flap": {"revolute": 1, "disconnected": 1, "rigid": 1},
+    "office_door": {"revolute": 1, "rigid": 1},
+    "refrigerator": {"revolute": 1, "rigid": 3},
+    "laptop": {"revolute": 1, "disconnected": 1, "rigid": 1},
+    "cupboard": {"prismatic": 1, "rigid": 3},
+    "shelf_on_wheels": {"rigid": 1, "disconnected": 1},
+    "toy_train": {"revolute": 1, "disconnected": 1, "rigid": 3},
+    "tricycle": {"revolute": 1, "disconnected": 1},
+    "elevator": {"prismatic": 2, "rigid": 1},
+    "drawers": {"prismatic": 2, "disconnected": 1},
+}
+
+
+def _load(obj: CatalogObject, **kwargs):
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.001)
+    instances = obj.add_to_plant(plant, **kwargs)
+    plant.Finalize()
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    return diagram, plant, scene_graph, instances, context
+
+
+@pytest.fixture(scope="module")
+def loaded():
+    """Every catalog object loaded once into its own finalized plant."""
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            obj = get_object(name)
+            cache[name] = (obj, *_load(obj))
+        return cache[name]
+
+    return get
+
+
+def test_catalog_lists_every_thesis_object():
+    assert set(object_names()) == set(EXPECTED_JOINTS)
+    assert object_names() == sorted(object_names())
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED_JOINTS))
+def test_ground_truth_structure(name, loaded):
+    obj, _, plant, _, instances, context = loaded(name)
+    gt = obj.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    assert isinstance(gt, ObjectGroundTruth)
+    assert Counter(j.type for j in gt.joints) == Counter(EXPECTED_JOINTS[name])
+    names = [b.name for b in gt.bodies]
+    assert len(names) == len(set(names)), "body names must be unique within an object"
+    for joint in gt.joints:
+        assert joint.parent in names + ["world"] and joint.child in names
+        if joint.type in ("revolute", "prismatic"):
+            assert np.linalg.norm(joint.axis_W) == pytest.approx(1.0, abs=1e-12)
+            assert np.all(np.isfinite(joint.point_W))
+            assert joint.lower <= joint.q <= joint.upper
+            assert joint.lower < joint.upper
+        else:
+            assert np.all(np.isnan(joint.axis_W))
+    for body in gt.bodies:
+        assert not body.X_WB.flags.writeable
+        assert gt.body_for_label(body.body_index) is body
+    # Movable bodies are exactly those not welded to the world, and every one
+    # of them is light enough for a 15 N push against friction (mu 0.5).
+    movable = gt.movable_bodies()
+    assert movable, "every catalog object has something to move"
+    mass = sum(
+        plant.GetBodyByName(b.name, plant.GetModelInstanceByName(b.model)).default_mass()
+        for b in movable
+    )
+    assert mass * 9.81 * 0.5 < 15.0
+    # The default pose is on the table, around the workspace centre, in reach.
+    p = obj.default_pose.translation()
+    assert p[2] == pytest.approx(0.0)
+    assert 0.3 < np.hypot(p[0], p[1]) < 0.85
+
+
+def _set_position(plant, context, joint, value):
+    q = plant.GetPositions(context)
+    q[joint.position_start()] = value
+    plant.SetPositions(context, q)
+
+
+def _rotation_about(axis, angle):
+    k = np.asarray(axis, float)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED_JOINTS))
+def test_moving_a_joint_moves_its_child_about_the_true_axis(name, loaded):
+    obj, _, plant, _, instances, _ = loaded(name)
+    context = plant.CreateDefaultContext()
+    before = obj.ground_truth(plant, context, instances)
+    for joint_gt in before.joints:
+        if joint_gt.type not in ("revolute", "prismatic"):
+            continue
+        delta = 0.2 if joint_gt.type == "revolute" else 0.02
+        if joint_gt.q + delta > joint_gt.upper:
+            delta = -delta
+        instance = plant.GetModelInstanceByName(before.body(joint_gt.child).model)
+        joint = plant.GetJointByName(joint_gt.name, instance)
+        q0 = joint.GetOnePosition(context)
+        _set_position(plant, context, joint, q0 + delta)
+        after = obj.ground_truth(plant, context, instances)
+        _set_position(plant, context, joint, q0)
+        parent_before = before.body(joint_gt.parent).X_WB
+        np.testing.assert_allclose(after.body(joint_gt.parent).X_WB, parent_before, atol=1e-12)
+        X0 = before.body(joint_gt.child).X_WB
+        X1 = after.body(joint_gt.child).X_WB
+        assert not np.allclose(X0, X1)
+        assert after.joint(joint_gt.name).q == pytest.approx(q0 + delta)
+        if joint_gt.type == "revolute":
+            R = _rotation_about(joint_gt.axis_W, delta)
+            np.testing.assert_allclose(X1[:3, :3], R @ X0[:3, :3], atol=1e-9)
+            c = joint_gt.point_W
+            np.testing.assert_allclose(X1[:3, 3] - c, R @ (X0[:3, 3] - c), atol=1e-9)
+        else:
+            np.testing.assert_allclose(X1[:3, :3], X0[:3, :3], atol=1e-12)
+            np.testing.assert_allclose(X1[:3, 3], X0[:3, 3] + delta * joint_gt.axis_W, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED_JOINTS))
+def test_bodies_of_an_object_do_not_interpenetrate(name, loaded):
+    obj, diagram, plant, scene_graph, instances, context = loaded(name)
+    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
+    inspector = query.inspector()
+    for pair in query.ComputePointPairPenetration():
+        a = plant.GetBodyFromFrameId(inspector.GetFrameId(pair.id_A)).name()
+        b = plant.GetBodyFromFrameId(inspector.GetFrameId(pair.id_B)).name()
+        assert pair.depth < 2e-3, f"{a} and {b} overlap by {pair.depth * 1000:.1f} mm"
+
+
+def test_scene_distractors_and_welds():
+    _, plant, _, instances, context = _load(get_object("cupboard"))
+    gt = get_object("cupboard").ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    fixed = {b.name for b in gt.bodies if b.fixed_to_world}
+    assert fixed == {"cupboard_cabinet", "cupboard_left_door", "cupboard_picture_cube"}
+    assert [b.name for b in gt.movable_bodies()] == ["cupboard_right_door"]
+    slide = gt.joint("cupboard_slide")
+    np.testing.assert_allclose(slide.axis_W, [-1, 0, 0], atol=1e-12)
+    # The shelf's two parts are welded to each other, not to the world.
+    _, plant, _, instances, context = _load(get_object("shelf_on_wheels"))
+    gt = get_object("shelf_on_wheels").ground_truth(
+        plant, plant.GetMyContextFromRoot(context), instances
+    )
+    assert gt.joint("shelf_weld").type == "rigid"
+    assert not any(b.fixed_to_world for b in gt.bodies)
+
+
+def test_weld_chains_count_as_fixed_to_world():
+    plant = MultibodyPlant(0.0)
+    inertia = SpatialInertia(1.0, np.zeros(3), UnitInertia.SolidCube(0.1))
+    a = plant.AddRigidBody("a", inertia)
+    b = plant.AddRigidBody("b", inertia)
+    plant.AddRigidBody("c", inertia)
+    plant.WeldFrames(plant.world_frame(), a.body_frame(), RigidTransform([1, 0, 0]))
+    plant.WeldFrames(a.body_frame(), b.body_frame(), RigidTransform([0, 1, 0]))
+    plant.Finalize()
+    context = plant.CreateDefaultContext()
+    gt = compute_ground_truth("test", plant, context, [a.model_instance()])
+    fixed = {body.name: body.fixed_to_world for body in gt.bodies}
+    assert fixed == {"a": True, "b": True, "c": False}
+    np.testing.assert_allclose(gt.body("b").X_WB[:3, 3], [1, 1, 0])
+    assert gt.joint("c").type == "disconnected" and gt.joint("c").parent == "world"
+
+
+def test_ground_truth_needs_a_finalized_plant():
+    plant = MultibodyPlant(0.0)
+    instances = get_object("scissors").add_to_plant(plant)
+    with pytest.raises(ValueError, match="finalized"):
+        get_object("scissors").ground_truth(plant, None, instances)
+
+
+def test_add_to_plant_pose_and_name():
+    obj = get_object("scissors")
+    X_WO = RigidTransform(RotationMatrix.MakeZRotation(0.5), [0.5, 0.1, 0.0])
+    _, plant, _, instances, context = _load(obj, X_WO=X_WO, model_name="my_scissors")
+    assert plant.GetModelInstanceName(instances[0]) == "my_scissors"
+    gt = obj.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    # Link a lies turned by half the opening in the model frame.
+    X_WA = X_WO @ RigidTransform(RotationMatrix.MakeZRotation(obj.params["opening"] / 2))
+    np.testing.assert_allclose(gt.body("scissors_link_a").X_WB, X_WA.GetAsMatrix4(), atol=1e-12)
+    # Two copies can share a plant under different names; a taken name is refused.
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlantSceneGraph(builder, 0.0)
+    obj.add_to_plant(plant, model_name="one")
+    obj.add_to_plant(plant, model_name="two")
+    with pytest.raises(ValueError, match="already has a model"):
+        obj.add_to_plant(plant, model_name="one")
+    with pytest.raises(ValueError, match="model_name"):
+        obj.add_to_plant(plant, model_name="bad name")
+
+
+def test_parameters_change_the_geometry():
+    small = get_object("planar_chain", spec="RPR", link_length=0.15)
+    _, plant, _, instances, context = _load(small)
+    gt = small.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    assert [j.type for j in gt.joints if j.type != "disconnected"] == [
+        "revolute",
+        "prismatic",
+        "revolute",
+    ]
+    assert small.name == "chain_RPR"
+    fixed = get_object("planar_chain", spec="RR", first_fixed=True)
+    _, plant, _, instances, context = _load(fixed)
+    gt = fixed.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    assert gt.body("link_0").fixed_to_world and len(gt.movable_bodies()) == 2
+    laptop = get_object("laptop", screen_open=0.5)
+    _, plant, _, instances, context = _load(laptop)
+    gt = laptop.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    assert gt.joint("laptop_hinge").q == pytest.approx(0.5)
+
+
+def test_unknown_name_and_bad_parameters_raise():
+    with pytest.raises(ValueError, match="unknown object 'teapot'.*scissors"):
+        get_object("teapot")
+    with pytest.raises(ValueError, match="no parameter"):
+        get_object("scissors", colour="red")
+    with pytest.raises(ValueError, match="length"):
+        get_object("scissors", length=-0.1)
+    with pytest.raises(ValueError, match="spec"):
+        get_object("planar_chain", spec="RXR")
+
+
+def test_user_model_files(tmp_path):
+    sdf = get_object(str(MODELS / "objects" / "hinged_lid.sdf"))
+    _, plant, _, instances, context = _load(sdf)
+    gt = sdf.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    assert Counter(j.type for j in gt.joints) == Counter({"revolute": 1, "disconnected": 1})
+    urdf = get_object(str(MODELS / "objects" / "sliding_block.urdf"))
+    X_WO = RigidTransform([0.0, 0.2, 0.0])
+    for kwargs in ({}, {"X_WO": X_WO, "model_name": "moved"}):
+        _, plant, _, instances, context = _load(urdf, **kwargs)
+        gt = urdf.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+        assert gt.body("rail").fixed_to_world and not gt.body("block").fixed_to_world
+        expected_y = 0.2 if kwargs else 0.0
+        np.testing.assert_allclose(gt.body("block").X_WB[:3, 3], [0.6, expected_y, 0.0])
+        np.testing.assert_allclose(gt.joint("block_slide").axis_W, [1, 0, 0])
+    _, plant, _, instances, context = _load(sdf, X_WO=X_WO, model_name="lid2")
+    gt = sdf.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    np.testing.assert_allclose(gt.body("lid_box").X_WB[:3, 3], [0.0, 0.2, 0.04])
+    assert plant.GetModelInstanceName(instances[0]) == "lid2"
+
+
+def test_bad_files_raise_with_the_file_and_the_parser_message(tmp_path):
+    missing = tmp_path / "missing.sdf"
+    with pytest.raises(ValueError, match="missing.sdf.*does not exist"):
+        get_object(str(missing))
+    broken = tmp_path / "broken.sdf"
+    broken.write_text("<sdf version='1.9'><model name='m'><link name='a'></model></sdf>")
+    with pytest.raises(ValueError, match="broken.sdf") as info:
+        get_object(str(broken))
+    assert len(str(info.value)) > len(str(broken)) + 30, "the parser's message is carried"
+    wrong = tmp_path / "model.txt"
+    wrong.write_text("hello")
+    with pytest.raises(ValueError, match="expected a .sdf or .urdf"):
+        get_object(str(wrong))
+
+
+def test_no_model_refers_to_anything_that_downloads():
+    for name in object_names():
+        for _, text in get_object(name).model_texts():
+            assert "drake_models" not in text and "http" not in text.replace(
+                "http://drake.mit.edu", ""
+            )
+    for path in (MODELS / "objects").iterdir():
+        assert "drake_models" not in path.read_text()
+
+
+def test_textures_are_committed_small_and_reproducible():
+    total = 0
+    for name in TEXTURE_NAMES:
+        path = texture_path(name)
+        image = cv2.imread(str(path))
+        assert image.shape == (256, 256, 3)
+        total += path.stat().st_size
+        # Rich in corners: plenty of goodFeaturesToTrack corners on the texture itself.
+        corners = cv2.goodFeaturesToTrack(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), 1000, 0.01, 5)
+        assert len(corners) > 80
+    assert total < 3e6
+    first = generate_texture(PALETTES["red"], rng=np.random.default_rng(7))
+    second = generate_texture(PALETTES["red"], rng=np.random.default_rng(7))
+    np.testing.assert_array_equal(first, second)
+    with pytest.raises(ValueError, match="unknown texture"):
+        texture_path("plaid")
+
+
+def test_default_camera_pose_looks_at_the_workspace():
+    X_WC = default_camera_pose()
+    np.testing.assert_allclose(X_WC.translation(), [0.6, -0.8, 0.75])
+    R = X_WC.rotation().matrix()
+    forward = np.array([0.0, 0.8, -0.7]) / np.linalg.norm([0.0, 0.8, -0.7])
+    np.testing.assert_allclose(R[:, 2], forward, atol=1e-12)
+    np.testing.assert_allclose(R[:, 0], [1, 0, 0], atol=1e-12)
+    assert R[2, 1] < 0, "camera +y (image down) points down in the world"
+
+
+#: One object of each family renders in the default run; all of them with -m slow.
+RENDER_SAMPLE = ("scissors", "stapler", "wooden_toy", "chain_RPRPRPR", "drawers", "tricycle")
+
+
+def _check_render(name):
+    view = render_object(get_object(name), width=160, height=120)
+    gray = cv2.cvtColor(view.rgb, cv2.COLOR_RGB2GRAY)
+    for body in view.ground_truth.movable_bodies():
+        mask = view.ground_truth.body_mask(view.label, body.name)
+        assert mask.sum() >= 20, f"{body.name} shows on {mask.sum()} pixels"
+        assert gray[mask].std() > 15, f"{body.name} looks untextured"
+        assert np.all(np.isfinite(view.depth[mask]))
+        assert np.all((view.depth[mask] > 0.3) & (view.depth[mask] < 2.0))
+
+
+@pytest.mark.parametrize("name", RENDER_SAMPLE)
+def test_render_shows_every_movable_body_textured(name):
+    _check_render(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(set(EXPECTED_JOINTS) - set(RENDER_SAMPLE)))
+def test_render_shows_every_movable_body_textured_all(name):
+    _check_render(name)
+
+
+def test_render_follows_the_joint_position():
+    closed = render_object(get_object("drawers"), width=160, height=120, depth=False)
+    opened = render_object(
+        get_object("drawers"),
+        width=160,
+        height=120,
+        positions={"drawer_top_slide": 0.12},
+        depth=False,
+    )
+    name = "drawer_top"
+    grown = opened.ground_truth.body_mask(opened.label, name).sum()
+    assert grown > closed.ground_truth.body_mask(closed.label, name).sum()
+    with pytest.raises(ValueError, match="positions"):
+        render_object(get_object("drawers"), width=160, height=120, positions={"nope": 1.0})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(EXPECTED_JOINTS))
+def test_objects_rest_on_the_table(name):
+    """Half a second of simulation on a table: nothing falls through or flies off."""
+    from pydrake.geometry import Box as BoxShape
+    from pydrake.multibody.plant import CoulombFriction
+    from pydrake.systems.analysis import Simulator
+
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.001)
+    assert isinstance(scene_graph, SceneGraph)
+    plant.RegisterCollisionGeometry(
+        plant.world_body(),
+        RigidTransform([0.6, 0, -0.025]),
+        BoxShape(1.5, 1.5, 0.05),
+        "table",
+        CoulombFriction(0.5, 0.4),
+    )
+    obj = get_object(name)
+    instances = obj.add_to_plant(plant)
+    plant.Finalize()
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = plant.GetMyContextFromRoot(simulator.get_context())
+    before = obj.ground_truth(plant, context, instances)
+    simulator.AdvanceTo(0.5)
+    after = obj.ground_truth(plant, context, instances)
+    for b0 in before.bodies:
+        p0, p1 = b0.X_WB[:3, 3], after.body(b0.name).X_WB[:3, 3]
+        assert np.linalg.norm(p1 - p0) < 0.03, f"{b0.name} moved {p1 - p0}"
