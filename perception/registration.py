@@ -228,7 +228,7 @@ def robust_kabsch(
     D[:, 2, 2] = d
     Rs = V @ D @ Ut
     ts = B.mean(axis=1) - np.einsum("nij,nj->ni", Rs, A.mean(axis=1))
-    res = np.linalg.norm(np.einsum("nij,mj->nmi", Rs, P) + ts[:, None, :] - Q[None], axis=2)
+    res = np.linalg.norm(P[None] @ np.swapaxes(Rs, 1, 2) + ts[:, None, :] - Q[None], axis=2)
     inl = res < threshold
     counts = np.where(good, inl.sum(axis=1), -1)
     cost = np.where(inl, res, threshold).sum(axis=1)

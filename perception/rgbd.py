@@ -22,7 +22,8 @@ The algorithm (:func:`estimate_rgbd_motion`):
 3. the structure is re-estimated as the per-feature median of the inlier
    positions mapped back to the first frame (which averages the depth noise
    over the whole interaction), poses are refit by least squares on the
-   inliers, and this is repeated ``refinement_iterations`` times;
+   inliers, the inliers re-tested with a tighter threshold and the poses refit,
+   and this is repeated ``refinement_iterations`` times;
 4. features whose inlier ratio is below ``min_inlier_ratio`` are dropped.
 """
 
@@ -201,36 +202,39 @@ def estimate_rgbd_motion(
             Xinv = np.linalg.inv(X)
             structure[new] = xyz[new, k] @ Xinv[:3, :3].T + Xinv[:3, 3]
 
-    # Refinement: structure as the median of the inliers mapped back, then a
-    # robust re-registration of every frame to it with a tighter threshold.
+    # Refinement: structure as the median of the inliers mapped back; each pose is
+    # refit on its frame's inliers among the reliable features (those whose
+    # structure came from inliers), the inliers re-tested against the tighter
+    # threshold, and the pose refit once more.
     threshold = config.refine_threshold
     for _ in range(int(config.refinement_iterations)):
-        structure = _median_structure(xyz, inlier, poses, structure)
+        structure, reliable = _median_structure(xyz, inlier, poses, structure)
         known = np.all(np.isfinite(structure), axis=1)
         for k in range(num_t):
             obs = known & seen[:, k]
-            inlier[:, k] = False
             if k == 0:
                 r = np.linalg.norm(structure[obs] - xyz[obs, 0], axis=1)
+                inlier[:, 0] = False
                 inlier[obs, 0] = r < threshold
                 continue
-            poses[k] = np.nan
-            if obs.sum() < config.min_points_per_frame:
+            if not np.all(np.isfinite(poses[k])):
                 continue
-            try:
-                res = robust_kabsch(
-                    structure[obs],
-                    xyz[obs, k],
-                    rng=rng,
-                    threshold=threshold,
-                    iterations=config.ransac_iterations,
-                    min_inliers=config.min_points_per_frame,
-                )
-            except ValueError:
-                continue
-            poses[k] = to_transform(res.R, res.t)
-            inlier[np.flatnonzero(obs)[res.inliers], k] = True
-    structure = _median_structure(xyz, inlier, poses, structure)
+            use = obs & inlier[:, k] & reliable
+            for _step in range(2):
+                if use.sum() < config.min_points_per_frame:
+                    poses[k] = np.nan
+                    break
+                try:
+                    _, R, t = _solve(structure[use], xyz[use, k], np.ones(use.sum()), False)
+                except ValueError:
+                    poses[k] = np.nan
+                    break
+                poses[k] = to_transform(R, t)
+                r = np.linalg.norm(structure[obs] @ R.T + t - xyz[obs, k], axis=1)
+                inlier[:, k] = False
+                inlier[np.flatnonzero(obs)[r < threshold], k] = True
+                use = inlier[:, k] & reliable
+    structure, _ = _median_structure(xyz, inlier, poses, structure)
 
     n_seen = seen.sum(axis=1)
     ratio = inlier.sum(axis=1) / np.maximum(n_seen, 1)
@@ -274,7 +278,12 @@ def estimate_rgbd_motion(
 
 
 def _median_structure(xyz, inlier, poses, fallback):
-    """Per-feature median of the inlier positions mapped back to the first frame."""
+    """Per-feature median of the inlier positions mapped back to the first frame.
+
+    Returns the structure and a (M,) mask of the features whose structure came
+    from their inliers (the others were mostly outliers and got the median of
+    all their observations, to be re-tested).
+    """
     m, num_t, _ = xyz.shape
     good_t = np.all(np.isfinite(poses), axis=(1, 2))
     inv = np.full_like(poses, np.nan)
@@ -292,4 +301,4 @@ def _median_structure(xyz, inlier, poses, fallback):
     has = use.any(axis=1)
     if np.any(has):
         out[has] = np.nanmedian(back[has], axis=1)
-    return out
+    return out, ~mostly_out & has

@@ -75,12 +75,13 @@ class MonocularConfig:
             makes a new key frame, pixels (thesis: "some threshold"; see module doc).
         max_keyframes: key frames kept for bundle adjustment (evenly subsampled
             beyond this, first and last kept).
-        static_motion_px: a body whose features never move more than this on
-            average from the first frame is static: its motion is the identity and
+        static_motion_px: a body whose features' median motion from the first
+            frame never exceeds this is static: its motion is the identity and
             its structure is not observable from a static camera, pixels (the
-            mean of pure noise is ~1.8 px for 1 px tracking noise).
+            median of pure noise is ~1.7 px for 1 px tracking noise).
         min_parallax_px: the body is not reconstructed unless a pure rotation
-            about the camera centre leaves at least this RMS reprojection error in
+            about the camera centre leaves at least this (root-median-square)
+            reprojection error in
             some key frame (:func:`rotation_only_residual`), pixels; 3 px is about
             three times the two-frame noise for 0.5 px tracking noise.
         essential_threshold_px: RANSAC inlier threshold of the essential matrix
@@ -695,7 +696,8 @@ def rotation_only_residual(K, uv_k, valid_k) -> np.ndarray:
     """How well a pure rotation about the camera centre explains each key frame.
 
     Fits the rotation between the first-frame and key-frame bearing vectors
-    (closed form) and returns the RMS reprojection error per key frame (NaN for
+    (closed form) and returns the root-median-square reprojection error per key
+    frame (robust to a few bad tracks; NaN for
     key frame 0 and where fewer than 3 features are shared). A pure rotation has
     no parallax, so this error is the parallax available for triangulation
     (plus the tracking noise, about ``2 sigma`` RMS for noise ``sigma`` per frame).
@@ -724,7 +726,7 @@ def rotation_only_residual(K, uv_k, valid_k) -> np.ndarray:
         D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
         R = Vt.T @ D @ U.T
         pr = _project(K, b0 @ R.T)
-        out[i] = float(np.sqrt(np.mean(np.sum((pr - uv_k[c, i]) ** 2, axis=1))))
+        out[i] = float(np.sqrt(np.median(np.sum((pr - uv_k[c, i]) ** 2, axis=1))))
     return out
 
 
@@ -936,17 +938,18 @@ def estimate_monocular_motion(
             "for monocular shape and motion",
         ), info
 
-    # Static body?
-    disp = np.where(valid, np.linalg.norm(uv - uv[:, :1], axis=2), np.nan)
-    with np.errstate(invalid="ignore"):
-        counts = np.sum(valid & valid[:, :1], axis=0)
-        mean_disp = np.nansum(np.where(valid[:, :1], disp, np.nan), axis=0) / np.maximum(counts, 1)
-    if np.nanmax(mean_disp) < config.static_motion_px:
+    # Static body? (median over features, so a few bad tracks do not make it move)
+    disp = np.where(valid & valid[:, :1], np.linalg.norm(uv - uv[:, :1], axis=2), np.nan)
+    counts = np.sum(valid & valid[:, :1], axis=0)
+    med_disp = np.zeros(num_t)
+    has = counts > 0
+    med_disp[has] = np.nanmedian(disp[:, has], axis=0)
+    if np.max(med_disp) < config.static_motion_px:
         return _failed(
             body,
             rows,
             num_t,
-            f"static: mean feature motion stays below {config.static_motion_px} px; the "
+            f"static: the median feature motion stays below {config.static_motion_px} px; the "
             "motion is the identity but the structure is not observable from a static camera",
             static=True,
         ), info
@@ -978,7 +981,7 @@ def estimate_monocular_motion(
             rows,
             num_t,
             f"too little parallax: a rotation about the camera centre explains the motion "
-            f"within {np.nanmax(parallax, initial=0.0):.2f} px RMS (needs "
+            f"within {np.nanmax(parallax, initial=0.0):.2f} px (needs "
             f"{config.min_parallax_px} px); the depth is not observable",
         ), info
 
