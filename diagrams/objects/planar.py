@@ -236,6 +236,7 @@ def stapler(
     opening: float = math.radians(15),
     base_mass: float = 0.3,
     arm_mass: float = 0.15,
+    spring_stiffness: float = 1.0,
     x: float = 0.6,
     y: float = 0.0,
     yaw: float = 0.0,
@@ -250,10 +251,12 @@ def stapler(
         base_height, arm_height: the two parts' heights, metres.
         opening: the arm's initial angle above the base, radians (q = 0 there).
         base_mass, arm_mass: kg.
+        spring_stiffness: the hinge's torsion spring, N m/rad; its rest angle is
+            chosen so that it holds the arm against gravity at q = 0.
         x, y, yaw: the default pose on the table (m, m, rad).
     """
     _positive(length=length, width=width, base_height=base_height, arm_height=arm_height)
-    _positive(base_mass=base_mass, arm_mass=arm_mass)
+    _positive(base_mass=base_mass, arm_mass=arm_mass, spring_stiffness=spring_stiffness)
     if not 0 <= opening < math.pi / 3:
         raise ValueError(f"opening: expected radians in [0, pi/3), got {opening}")
     params = dict(locals())
@@ -285,6 +288,11 @@ def stapler(
                 ),
             ),
         )
+        # The arm's centre of mass in its frame, and gravity's torque about
+        # the hinge at q = 0 (N m), which the spring balances.
+        com = np.array([0.475 * length, arm_height / 2 + 0.002])
+        lever = float(np.linalg.norm(com))
+        gravity_torque = arm_mass * 9.81 * lever * math.cos(opening + math.atan2(com[1], com[0]))
         joint = JointSpec(
             name="stapler_hinge",
             type="revolute",
@@ -295,6 +303,8 @@ def stapler(
             lower=-opening,
             upper=math.radians(100) - opening,
             damping=0.02,
+            spring_stiffness=spring_stiffness,
+            spring_reference=gravity_torque / spring_stiffness,
         )
         text = model_sdf(model_name=model_name, X_WO=X_WO, links=[base, arm], joints=[joint])
         return [(model_name, text)]

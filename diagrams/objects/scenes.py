@@ -16,7 +16,7 @@ Sizes (metres, defaults of each factory):
 * box with flap: 0.22 x 0.16 x 0.12 box, 0.22 x 0.16 lid hinged at the back;
 * office door: 0.22 x 0.30 door in a 0.30 x 0.34 frame, vertical hinge;
 * refrigerator: 0.22 x 0.18 x 0.28 cabinet, full-height door, vertical hinge;
-* laptop: 0.26 x 0.18 keyboard, screen hinged at the back, opened 105 degrees;
+* laptop: 0.26 x 0.18 keyboard, screen hinged at the back, opened 115 degrees;
 * cupboard: 0.34 x 0.16 x 0.26 cabinet, a static left and a sliding right door;
 * shelf on wheels: 0.30 x 0.18 shelf, two boards (bottom and top) welded together;
 * toy train: 0.18 engine and 0.17 car (9 cm wide, 8 cm high) coupled by a vertical revolute joint;
@@ -54,6 +54,11 @@ __all__ = [
     "toy_train",
     "tricycle",
 ]
+
+
+#: The hinge stops of the box flap and the laptop screen, radians.
+_FLAP_STOP = math.radians(110)
+_SCREEN_STOP = math.radians(115)
 
 
 def _at(x: float, y: float, yaw: float = 0.0) -> RigidTransform:
@@ -122,7 +127,7 @@ def box_with_flap(
     depth: float = 0.16,
     height: float = 0.12,
     flap_thickness: float = 0.01,
-    flap_open: float = math.radians(100),
+    flap_open: float = math.radians(110),
     box_mass: float = 0.4,
     flap_mass: float = 0.05,
     picture_cube: bool = True,
@@ -132,19 +137,23 @@ def box_with_flap(
     """A cardboard box (free on the table) whose lid flap is hinged at the back edge.
 
     The hinge runs along x on the back top edge; q = 0 is closed, q > 0 lifts
-    the flap's front edge; the default is ``flap_open``. A static picture cube
+    the flap's front edge up to a stop at 110 degrees, where the default
+    ``flap_open`` leaves it resting (Drake's joints have no dry friction, so an
+    opening below 90 degrees falls closed). A static picture cube
     stands to the right (thesis experiment I).
 
     Args:
         length, depth, height: the box size (x, y, z), metres.
         flap_thickness: metres.
-        flap_open: the flap's default opening, radians.
+        flap_open: the flap's default opening, radians, in [0, 110 degrees].
         box_mass, flap_mass: kg.
         picture_cube: add the static picture cube.
         x, y: the box centre on the table, metres.
     """
     _check_sizes(length=length, depth=depth, height=height, flap_thickness=flap_thickness)
     _check_sizes(box_mass=box_mass, flap_mass=flap_mass)
+    if not 0 <= flap_open <= _FLAP_STOP:
+        raise ValueError(f"flap_open: expected radians in [0, {_FLAP_STOP:.3f}], got {flap_open}")
     params = dict(locals())
 
     def build(model_name: str, X_WO: RigidTransform) -> list[ModelText]:
@@ -174,7 +183,7 @@ def box_with_flap(
             X_OJ=RigidTransform(hinge),
             axis_O=(-1, 0, 0),
             lower=0.0,
-            upper=math.radians(200),
+            upper=_FLAP_STOP,
             damping=0.01,
         )
         models = [
@@ -376,7 +385,7 @@ def laptop(
     depth: float = 0.18,
     base_height: float = 0.02,
     screen_thickness: float = 0.01,
-    screen_open: float = math.radians(105),
+    screen_open: float = math.radians(115),
     base_mass: float = 0.6,
     screen_mass: float = 0.2,
     power_supply: bool = True,
@@ -385,19 +394,25 @@ def laptop(
 ) -> CatalogObject:
     """A laptop (free on the table) with its screen hinged at the back edge.
 
-    q = 0 is closed; the default is ``screen_open``. A static power supply lies
+    q = 0 is closed; the hinge stops at 115 degrees, where the default
+    ``screen_open`` leaves the screen resting (a screen opened less than 90
+    degrees falls closed: Drake's joints have no dry friction). A static power supply lies
     to the right (thesis experiment IV).
 
     Args:
         width, depth, base_height: the keyboard base, metres.
         screen_thickness: metres.
-        screen_open: the screen's default opening, radians.
+        screen_open: the screen's default opening, radians, in [0, 115 degrees].
         base_mass, screen_mass: kg.
         power_supply: add the static power supply.
         x, y: the base centre on the table, metres.
     """
     _check_sizes(width=width, depth=depth, base_height=base_height)
     _check_sizes(screen_thickness=screen_thickness, base_mass=base_mass, screen_mass=screen_mass)
+    if not 0 <= screen_open <= _SCREEN_STOP:
+        raise ValueError(
+            f"screen_open: expected radians in [0, {_SCREEN_STOP:.3f}], got {screen_open}"
+        )
     params = dict(locals())
 
     def build(model_name: str, X_WO: RigidTransform) -> list[ModelText]:
@@ -427,7 +442,7 @@ def laptop(
             X_OJ=RigidTransform(hinge),
             axis_O=(-1, 0, 0),
             lower=0.0,
-            upper=math.radians(135),
+            upper=_SCREEN_STOP,
             damping=0.05,
         )
         models = [

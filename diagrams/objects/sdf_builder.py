@@ -186,6 +186,8 @@ class JointSpec:
         axis_O: the axis direction in the model frame (need not be unit).
         lower, upper: position limits, rad or m.
         damping: viscous damping, N m s/rad or N s/m.
+        spring_stiffness: a torsion spring on a revolute joint, N m/rad (0: none).
+        spring_reference: the spring's rest position, rad.
     """
 
     name: str
@@ -197,8 +199,14 @@ class JointSpec:
     lower: float = -math.pi
     upper: float = math.pi
     damping: float = 0.05
+    spring_stiffness: float = 0.0
+    spring_reference: float = 0.0
 
     def __post_init__(self):
+        if self.spring_stiffness < 0:
+            raise ValueError(
+                f"spring_stiffness: expected >= 0 N m/rad, got {self.spring_stiffness}"
+            )
         if self.type not in ("revolute", "prismatic", "fixed"):
             raise ValueError(
                 f"type: expected 'revolute', 'prismatic' or 'fixed', got {self.type!r}"
@@ -285,6 +293,12 @@ def _joint_sdf(joint: JointSpec, links: dict[str, LinkSpec]) -> str:
     )
     if joint.type == "fixed":
         return head + "\n    </joint>"
+    spring = ""
+    if joint.spring_stiffness > 0:
+        spring = (
+            f"<spring_reference>{joint.spring_reference:.9g}</spring_reference>"
+            f"<spring_stiffness>{joint.spring_stiffness:.9g}</spring_stiffness>"
+        )
     axis_J = joint.X_OJ.rotation().inverse() @ (
         np.asarray(joint.axis_O, float) / np.linalg.norm(joint.axis_O)
     )
@@ -293,7 +307,8 @@ def _joint_sdf(joint: JointSpec, links: dict[str, LinkSpec]) -> str:
         f"<xyz>{axis_J[0]:.9g} {axis_J[1]:.9g} {axis_J[2]:.9g}</xyz>"
         f"<limit><lower>{joint.lower:.9g}</lower><upper>{joint.upper:.9g}</upper>"
         f"<effort>0</effort></limit>"
-        f"<dynamics><damping>{joint.damping:.9g}</damping></dynamics></axis>\n    </joint>"
+        f"<dynamics><damping>{joint.damping:.9g}</damping>{spring}</dynamics></axis>\n"
+        "    </joint>"
     )
 
 

@@ -412,3 +412,6 @@ def test_objects_rest_on_the_table(name):
     for b0 in before.bodies:
         p0, p1 = b0.X_WB[:3, 3], after.body(b0.name).X_WB[:3, 3]
         assert np.linalg.norm(p1 - p0) < 0.03, f"{b0.name} moved {p1 - p0}"
+        R = b0.X_WB[:3, :3].T @ after.body(b0.name).X_WB[:3, :3]
+        angle = math.acos(np.clip((np.trace(R) - 1) / 2, -1, 1))
+        assert angle < math.radians(5), f"{b0.name} turned {math.degrees(angle):.1f} degrees"
