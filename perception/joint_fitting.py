@@ -46,7 +46,8 @@ configurable in :class:`JointFittingConfig`):
   revolute axis trace arcs shorter than the noise and say nothing about the joint);
 * a revolute fit needs a relative rotation of at least ``min_revolute_angle`` (5 degrees):
   a noisy straight or tiny motion is otherwise fitted by a circle of huge radius and would
-  win by accident;
+  win by accident; conversely a prismatic joint allows at most ``max_prismatic_angle``
+  (3 degrees) of relative rotation (a long, gently curved path otherwise fits the cylinder);
 * the reported revolute axis and the joint coordinates are refined from the relative
   poses (rotation axis of the relative rotations; the point on it by least squares on
   ``(I - R) p = t``); the circle-centre axis of the thesis is kept as ``axis_circles`` /
@@ -98,6 +99,9 @@ class JointFittingConfig:
         weight_by_length: weight the prismatic and revolute shares by trajectory length
             (False: every revolute point counts the same, as in eq. 9.14).
         min_revolute_angle: smallest relative rotation, radians, for a revolute fit.
+        max_prismatic_angle: largest relative rotation, radians, for a prismatic joint
+            (a prismatic joint does not rotate; without this gate a long, gently curved
+            relative path fits the 5 % cylinder).
         min_motion: absolute motion threshold, metres (only used when the scale is known).
         min_motion_fraction: motion threshold as a fraction of the larger body extent.
         collinear_tolerance: a body whose second principal extent is below this fraction
@@ -118,6 +122,7 @@ class JointFittingConfig:
     revolute_interval: float = 0.03
     weight_by_length: bool = True
     min_revolute_angle: float = float(np.deg2rad(5.0))
+    max_prismatic_angle: float = float(np.deg2rad(3.0))
     min_motion: float = 0.003
     min_motion_fraction: float = 0.02
     collinear_tolerance: float = 0.02
@@ -542,7 +547,8 @@ def revolute_confidence(
         points whose normalized radius is within ``[1-c, 1+c]`` and whose distance from the
         trajectory's plane is within ``c`` radii; the axis as the averaged plane normals and
         the point on it from the circle centres (NaN when no circle could be fitted);
-        with ``return_residual`` also the RMS unit-circle deviation over ``c``.
+        with ``return_residual`` also the length-weighted RMS deviation over ``c`` (from
+        the circles about ``axis_line`` when given, else from each trajectory's circle).
 
     Raises:
         ValueError: if ``relative`` is not (M, T, 3).
@@ -565,8 +571,11 @@ def revolute_confidence(
         rho = _nanmedian(np.where(valid, radial, np.nan), axis=1)
         z0 = _nanmedian(np.where(valid, along, np.nan), axis=1)
         rho = np.where(np.isfinite(rho) & (rho > 0), rho, np.inf)
-        inside &= np.abs(radial / rho[:, None] - 1.0) <= c
-        inside &= np.abs(along - np.nan_to_num(z0)[:, None]) / rho[:, None] <= c
+        axis_dev = np.maximum(
+            np.abs(radial / rho[:, None] - 1.0),
+            np.abs(along - np.nan_to_num(z0)[:, None]) / rho[:, None],
+        )
+        inside &= axis_dev <= c
     counts = np.maximum(valid.sum(axis=1), 1)
     share = inside.sum(axis=1) / counts
     lengths = _lengths(np.nan_to_num(rel), valid)
@@ -574,7 +583,10 @@ def revolute_confidence(
     confidence = float(np.sum(w * share) / max(np.sum(w), 1e-300))
     sel = valid & ok[:, None]
     wd = np.broadcast_to(w[:, None], dev.shape)[sel]
-    dv = np.minimum(np.maximum(np.abs(dev), height)[sel] / c, 10.0)
+    # The residual: deviation from circles about the common axis when given (a wrong
+    # relative scale bends the paths off one axis), else from each trajectory's circle.
+    dev_all = axis_dev if axis_line is not None else np.maximum(np.abs(dev), height)
+    dv = np.minimum(dev_all[sel] / c, 10.0)
     residual = float(np.sqrt(np.sum(wd * dv**2) / max(np.sum(wd), 1e-300)))
     # Axis: plane normals averaged (signs aligned to the dominant one), weighted by the
     # trajectory lengths of the good fits; point: the centres' weighted mean.
@@ -713,6 +725,8 @@ def _analyze(traj1, traj2, R1, t1, config, scale_known, shape_scale):
     omega = _rot_log(np.where(pose_ok[:, None, None], R2r, np.eye(3)))
     angles = np.linalg.norm(omega, axis=1)
     max_angle = float(angles[pose_ok].max())
+    if max_angle > config.max_prismatic_angle:
+        p = 0.0
     c2 = _nanmedian(p2, axis=0)
     # The rotation axis of the relative poses: the principal direction of the rotation
     # vectors; a point on it by least squares on (I - R) p = t over all frames, moved to

@@ -1,0 +1,565 @@
+"""The kinematic structure of the perceived bodies (thesis chapter 9, sections 9.2.3-9.2.4).
+
+:func:`estimate_kinematic_structure` turns the ``BodyMotions`` of one interaction into a
+``KinematicModel``:
+
+1. bodies that are not ok, have fewer than 6 points or are collinear are left out (the
+   message says so);
+2. the root is the body that moves least; when it did not move at all (RMS displacement
+   below the static threshold) it is the static background: ``root`` = its id and
+   ``static=True``. Otherwise no body is static and the root is the world (``-1``). Every
+   other body that did not move is static too;
+3. every pair of bodies is fitted with :func:`perception.joint_fitting.fit_joint`;
+4. over-segmentation is corrected: bodies found rigidly connected (they moved, and moved
+   together) are merged - union-find over the rigid pairs; the merged body takes the
+   *smallest* id of its pieces, its points are the union - and the pairs are fitted again,
+   until no rigid pair is left (:attr:`StructureEstimate.merged` lists the pieces);
+5. the kinematic tree is the maximum spanning tree (networkx) over the pairs whose type is
+   not "disconnected", weighted by the winning confidence; it is rooted at the root (or,
+   in a component without it, at the component's least moving body), and every tree edge
+   is fitted again parent -> child so that axes, points and ``q`` are the child's motion
+   relative to the parent;
+6. a component that is not connected to the root is a free body (group): its top body
+   carries a "disconnected" joint to the root; a static body other than the root carries a
+   "rigid" joint to it with all-zero confidences (no motion was observed, so there is no
+   evidence either way - it is simply fixed);
+7. monocular input (``mode="monocular"``): each tree edge's relative scale ``k`` is applied
+   to the child's subtree so that the whole tree shares the root's scale
+   (``scale_known=False`` in the model).
+
+Frames: the model's points, axes and points on axes are in the camera frame of the first
+frame, or in the world frame when ``BodyMotions.X_WC`` is known (``frame="world"``).
+
+:func:`update_kinematic_model` accumulates evidence over interactions. The rule, and why:
+observed relative motion is positive evidence of a degree of freedom, while the absence of
+relative motion in one push only says that the push did not actuate that joint. So, per
+child body (bodies are matched by id, as the segmenter keeps them): a revolute or prismatic
+joint found in the new interaction replaces the old one (its geometry is in the current
+configuration) and its observed range is widened by the old range; a joint found "rigid" or
+"disconnected" now does *not* erase an old revolute/prismatic joint with the same parent,
+which is kept (moved into the new configuration when the parent is the static root, or
+with shared feature ids when the parent moved). Bodies not seen in the new interaction are
+kept as they were. Re-running on concatenated evidence instead would need the same features
+tracked across interactions, which the tracks do not guarantee.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+
+from perception.evidence import (
+    BodyMotions,
+    DiscoveredBody,
+    DiscoveredJoint,
+    KinematicModel,
+)
+from perception.joint_fitting import (
+    JointFit,
+    JointFittingConfig,
+    body_poses,
+    fit_joint,
+)
+from perception.registration import kabsch
+
+__all__ = [
+    "KinematicsConfig",
+    "StructureEstimate",
+    "analyze_kinematic_structure",
+    "estimate_kinematic_structure",
+    "merge_kinematic_models",
+    "update_kinematic_model",
+]
+
+
+@dataclass(frozen=True, kw_only=True)
+class KinematicsConfig:
+    """Parameters of the structure estimate.
+
+    Fields:
+        joint_fitting: the pairwise fit parameters (thesis values).
+        static_motion: a body whose largest RMS displacement is below this (metres, RGB-D
+            only) is static.
+        static_motion_fraction: ... or below this fraction of its extent (any mode).
+        to_world: express the model in the world frame when ``X_WC`` is known.
+        max_merge_rounds: bound on the merge / re-fit rounds.
+    """
+
+    joint_fitting: JointFittingConfig = field(default_factory=JointFittingConfig)
+    static_motion: float = 0.003
+    static_motion_fraction: float = 0.02
+    to_world: bool = True
+    max_merge_rounds: int = 10
+
+    def __post_init__(self):
+        if not isinstance(self.joint_fitting, JointFittingConfig):
+            raise ValueError(
+                f"joint_fitting: expected a JointFittingConfig, got {type(self.joint_fitting)}"
+            )
+        if self.static_motion < 0 or self.static_motion_fraction < 0:
+            raise ValueError(
+                "static_motion, static_motion_fraction: expected non-negative values, got "
+                f"{self.static_motion}, {self.static_motion_fraction}"
+            )
+        if int(self.max_merge_rounds) < 1:
+            raise ValueError(f"max_merge_rounds: expected >= 1, got {self.max_merge_rounds}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class StructureEstimate:
+    """The model and the evidence behind it.
+
+    Fields:
+        model: the ``KinematicModel``.
+        pair_fits: ``(i, j) -> JointFit`` of body ``j`` relative to body ``i`` for every
+            pair of the final (merged) bodies, ``i < j``.
+        tree_fits: ``(parent, child) -> JointFit`` for the tree edges.
+        merged: ``id -> tuple of the original body ids merged into it`` (only merges).
+        motion: ``id -> largest RMS displacement`` of each final body (input units).
+        scales: ``id -> scale`` applied to each body (1 unless monocular).
+        dropped: ``id -> reason`` for the input bodies left out.
+    """
+
+    model: KinematicModel
+    pair_fits: dict = field(default_factory=dict)
+    tree_fits: dict = field(default_factory=dict)
+    merged: dict = field(default_factory=dict)
+    motion: dict = field(default_factory=dict)
+    scales: dict = field(default_factory=dict)
+    dropped: dict = field(default_factory=dict)
+
+
+def _not_ok(message: str, *, scale_known: bool = True, **kw) -> StructureEstimate:
+    return StructureEstimate(
+        model=KinematicModel(
+            bodies=(), joints=(), ok=False, message=message, scale_known=scale_known
+        ),
+        **kw,
+    )
+
+
+def _motion_of(traj: np.ndarray, config: JointFittingConfig) -> float:
+    X = body_poses(traj, config=config)
+    good = np.all(np.isfinite(X), axis=(1, 2))
+    p0 = traj[:, 0]
+    p0 = p0[np.all(np.isfinite(p0), axis=1)]
+    if not np.any(good) or len(p0) == 0:
+        return 0.0
+    moved = np.einsum("tij,mj->tmi", X[good, :3, :3], p0) + X[good, None, :3, 3]
+    return float(np.sqrt(np.mean(np.sum((moved - p0[None]) ** 2, axis=2), axis=1)).max())
+
+
+def _extent(points: np.ndarray) -> float:
+    c = np.median(points, axis=0)
+    return 2.0 * float(np.quantile(np.linalg.norm(points - c, axis=1), 0.9))
+
+
+def _transform_points(X: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return p @ X[:3, :3].T + X[:3, 3]
+
+
+def analyze_kinematic_structure(
+    body_motions: BodyMotions,
+    *,
+    config: KinematicsConfig | None = None,
+    feature_ids=None,
+) -> StructureEstimate:
+    """The kinematic structure of one interaction's bodies, with its evidence.
+
+    Args:
+        body_motions: the shape and motion of every body.
+        config: the parameters.
+        feature_ids: optional (N,) ids of the tracks' features (``FeatureTracks.ids``), so
+            that ``DiscoveredBody.feature_ids`` carries real ids (else -1).
+
+    Returns:
+        A :class:`StructureEstimate`; its model has ``ok=False`` and a message when no body
+        is usable or nothing moved.
+
+    Raises:
+        ValueError: if ``body_motions`` is not a ``BodyMotions``.
+    """
+    config = config or KinematicsConfig()
+    if not isinstance(body_motions, BodyMotions):
+        raise ValueError(f"body_motions: expected a BodyMotions, got {type(body_motions).__name__}")
+    jcfg = config.joint_fitting
+    scale_known = body_motions.mode == "rgbd"
+    ids_all = None if feature_ids is None else np.asarray(feature_ids, dtype=np.int64)
+    trajs: dict[int, np.ndarray] = {}
+    fids: dict[int, np.ndarray] = {}
+    dropped: dict[int, str] = {}
+    for bm in body_motions.bodies:
+        if not bm.ok:
+            dropped[bm.body] = f"not ok: {bm.message}"
+            continue
+        traj = bm.trajectory()
+        pts = bm.points[np.all(np.isfinite(bm.points), axis=1)]
+        if len(pts) < jcfg.min_points:
+            dropped[bm.body] = f"{len(pts)} points (at least {jcfg.min_points} needed)"
+            continue
+        s = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
+        if s[1] <= jcfg.collinear_tolerance * s[0]:
+            dropped[bm.body] = "collinear points"
+            continue
+        trajs[bm.body] = traj
+        if ids_all is not None and bm.feature_rows.size and bm.feature_rows.max() < len(ids_all):
+            fids[bm.body] = ids_all[bm.feature_rows]
+        else:
+            fids[bm.body] = np.full(bm.points.shape[0], -1, dtype=np.int64)
+    dropped_msg = "; ".join(f"body {b} left out ({r})" for b, r in sorted(dropped.items()))
+    if not trajs:
+        return _not_ok(
+            "no usable body" + (f": {dropped_msg}" if dropped_msg else ""),
+            scale_known=scale_known,
+            dropped=dropped,
+        )
+    scales = {b: 1.0 for b in trajs}
+    merged: dict[int, tuple[int, ...]] = {}
+
+    def static_threshold(b: int) -> float:
+        th = config.static_motion_fraction * _extent(
+            trajs[b][:, 0][np.all(np.isfinite(trajs[b][:, 0]), axis=1)]
+        )
+        return max(th, config.static_motion) if scale_known else th
+
+    # Pair fits and rigid merging.
+    pair_fits: dict[tuple[int, int], JointFit] = {}
+    for _ in range(int(config.max_merge_rounds)):
+        ids = sorted(trajs)
+        pair_fits = {
+            (i, j): pair_fits.get((i, j))
+            or fit_joint(trajs[i], trajs[j], config=jcfg, scale_known=scale_known)
+            for a, i in enumerate(ids)
+            for j in ids[a + 1 :]
+        }
+        rigid = nx.Graph()
+        rigid.add_nodes_from(ids)
+        rigid.add_edges_from(k for k, f in pair_fits.items() if f.ok and f.type == "rigid")
+        groups = [sorted(c) for c in nx.connected_components(rigid) if len(c) > 1]
+        if not groups:
+            break
+        for group in groups:
+            keep = group[0]
+            parts = [trajs[keep]]
+            ids_parts = [fids[keep]]
+            for other in group[1:]:
+                # The relative scale of ``other`` to ``keep`` along the rigid path
+                # (fit (i, j) scales j by k; walking j -> i divides).
+                path = nx.shortest_path(rigid, keep, other)
+                k = 1.0
+                for a, b in zip(path[:-1], path[1:], strict=True):
+                    fab = pair_fits[(min(a, b), max(a, b))]
+                    k *= fab.relative_scale if a < b else 1.0 / fab.relative_scale
+                parts.append(k * trajs.pop(other))
+                ids_parts.append(fids.pop(other))
+                scales.pop(other)
+            trajs[keep] = np.concatenate(parts, axis=0)
+            fids[keep] = np.concatenate(ids_parts)
+            pieces = set(merged.get(keep, (keep,)))
+            for o in group[1:]:
+                pieces |= set(merged.pop(o, (o,)))
+            merged[keep] = tuple(sorted(pieces))
+            for key in [k for k in pair_fits if set(k) & set(group)]:
+                pair_fits.pop(key)
+    ids = sorted(trajs)
+    pair_fits = {
+        (i, j): pair_fits.get((i, j))
+        or fit_joint(trajs[i], trajs[j], config=jcfg, scale_known=scale_known)
+        for a, i in enumerate(ids)
+        for j in ids[a + 1 :]
+    }
+    motion = {b: _motion_of(trajs[b], jcfg) for b in ids}
+    static = {b for b in ids if motion[b] < static_threshold(b)}
+    num_points = {b: trajs[b].shape[0] for b in ids}
+    # The root: among the static bodies the largest (all of them are equally unmoved; the
+    # background is usually the largest), else the world.
+    root = max(static, key=lambda b: (num_points[b], -b)) if static else -1
+    nothing_moved = len(static) == len(ids)
+    message_nothing = "nothing moved: every body is static" if nothing_moved else ""
+
+    # The kinematic tree. All static bodies are one rigid "world" group represented by the
+    # root: a moving body's edge to it is its best non-disconnected relation to any static
+    # body, and its joint is then fitted against the root itself.
+    static_joints: list[DiscoveredJoint] = []
+    graph = nx.Graph()
+    graph.add_nodes_from(b for b in ids if b not in static or b == root)
+    for (i, j), f in pair_fits.items():
+        if not (f.ok and f.type != "disconnected") or (i in static and j in static):
+            continue
+        a = root if i in static else i
+        b = root if j in static else j
+        w = float(f.confidences.max())
+        if not graph.has_edge(a, b) or graph[a][b]["weight"] < w:
+            graph.add_edge(a, b, weight=w)
+    tree = nx.maximum_spanning_tree(graph, weight="weight")
+    for b in sorted(static - {root}):
+        joints_static = DiscoveredJoint(parent=root, child=b, type="rigid", confidences=np.zeros(4))
+        static_joints.append(joints_static)
+    joints: list[DiscoveredJoint] = list(static_joints)
+    tree_fits: dict[tuple[int, int], JointFit] = {}
+    parent_of: dict[int, int] = {}
+    for comp in sorted(nx.connected_components(tree), key=min):
+        if root in comp:
+            top = root
+        else:
+            # A free group: its hub (most joints), then the largest, then the least moving.
+            top = min(comp, key=lambda b: (-tree.degree(b), -num_points[b], motion[b], b))
+        for parent, child in nx.bfs_edges(tree, top):
+            parent_of[child] = parent
+            f = pair_fits.get((parent, child))  # already fitted in this orientation
+            if f is None:
+                f = fit_joint(trajs[parent], trajs[child], config=jcfg, scale_known=scale_known)
+            tree_fits[(parent, child)] = f
+        if top == root:
+            continue
+        key = (min(root, top), max(root, top))
+        f = pair_fits.get(key) if root != -1 else None
+        conf = f.confidences if (f is not None and f.ok) else np.array([0.0, 0.0, 0.0, 1.0])
+        joints.append(
+            DiscoveredJoint(parent=root, child=top, type="disconnected", confidences=conf)
+        )
+        parent_of[top] = root
+    # Monocular: scale subtrees to their parents' scales (top-down order of the BFS).
+    if not scale_known:
+        for (parent, child), f in tree_fits.items():
+            if f.ok and f.type != "disconnected":
+                scales[child] = scales.get(parent, 1.0) * f.relative_scale
+
+    X_out = np.eye(4)
+    frame = "camera"
+    if config.to_world and body_motions.X_WC is not None:
+        X_out = np.asarray(body_motions.X_WC)
+        frame = "world"
+    R_out = X_out[:3, :3]
+    for (parent, child), f in tree_fits.items():
+        if not f.ok or f.type is None:
+            joints.append(
+                DiscoveredJoint(
+                    parent=parent,
+                    child=child,
+                    type="disconnected",
+                    confidences=np.array([0.0, 0.0, 0.0, 1.0]),
+                )
+            )
+            continue
+        j = f.to_discovered_joint(parent, child)
+        s = scales.get(parent, 1.0)
+        axis = R_out @ j.axis if np.all(np.isfinite(j.axis)) else j.axis
+        point = _transform_points(X_out, s * j.point) if np.all(np.isfinite(j.point)) else j.point
+        q = j.q
+        q_range = j.q_range
+        if j.type == "prismatic":
+            q = None if q is None else s * q
+            q_range = s * q_range
+        joints.append(dataclasses.replace(j, axis=axis, point=point, q=q, q_range=q_range))
+    bodies = []
+    for b in ids:
+        p0 = trajs[b][:, 0]
+        good = np.all(np.isfinite(p0), axis=1)
+        bodies.append(
+            DiscoveredBody(
+                id=b,
+                points=_transform_points(X_out, scales.get(b, 1.0) * p0[good]),
+                feature_ids=fids[b][good],
+                static=b in static and root != -1,
+            )
+        )
+    parts = []
+    if merged:
+        parts.append(
+            "merged rigidly connected pieces: "
+            + ", ".join(f"{k} <- {list(v)}" for k, v in sorted(merged.items()))
+        )
+    if dropped_msg:
+        parts.append(dropped_msg)
+    if message_nothing:
+        parts.append(message_nothing)
+    model = KinematicModel(
+        bodies=tuple(bodies),
+        joints=tuple(sorted(joints, key=lambda jj: (jj.child, jj.parent))),
+        root=root,
+        frame=frame,
+        scale_known=scale_known,
+        ok=not nothing_moved,
+        message="; ".join(parts),
+    )
+    return StructureEstimate(
+        model=model,
+        pair_fits=pair_fits,
+        tree_fits=tree_fits,
+        merged=merged,
+        motion=motion,
+        scales=scales,
+        dropped=dropped,
+    )
+
+
+def estimate_kinematic_structure(
+    body_motions: BodyMotions,
+    *,
+    config: KinematicsConfig | None = None,
+    feature_ids=None,
+) -> KinematicModel:
+    """The ``KinematicModel`` of one interaction (see :func:`analyze_kinematic_structure`).
+
+    Args:
+        body_motions: the shape and motion of every body.
+        config: the parameters.
+        feature_ids: optional (N,) feature ids of the tracks.
+
+    Returns:
+        The model (``ok=False`` with a message when there is too little evidence).
+
+    Raises:
+        ValueError: if ``body_motions`` is not a ``BodyMotions``.
+    """
+    return analyze_kinematic_structure(body_motions, config=config, feature_ids=feature_ids).model
+
+
+def _body_transform(old: DiscoveredBody, new: DiscoveredBody) -> np.ndarray | None:
+    """The motion of a body between two models from shared feature ids (>= 6), or None."""
+    shared, io, jn = np.intersect1d(old.feature_ids, new.feature_ids, return_indices=True)
+    keep = shared >= 0
+    if keep.sum() < 6:
+        return None
+    try:
+        R, t = kabsch(old.points[io[keep]], new.points[jn[keep]])
+    except ValueError:
+        return None
+    X = np.eye(4)
+    X[:3, :3] = R
+    X[:3, 3] = t
+    return X
+
+
+def merge_kinematic_models(previous: KinematicModel, new: KinematicModel) -> KinematicModel:
+    """Accumulates two interactions' models (the rule is in the module docstring).
+
+    Args:
+        previous: the model so far.
+        new: the model of the latest interaction.
+
+    Returns:
+        The combined model, in ``new``'s configuration and frame.
+
+    Raises:
+        ValueError: if an argument is not a ``KinematicModel`` or the frames differ.
+    """
+    for name, m in (("previous", previous), ("new", new)):
+        if not isinstance(m, KinematicModel):
+            raise ValueError(f"{name}: expected a KinematicModel, got {type(m).__name__}")
+    if not previous.ok:
+        return new
+    if not new.ok:
+        return dataclasses.replace(
+            previous, message=f"{previous.message}; latest: {new.message}".strip("; ")
+        )
+    if previous.frame != new.frame:
+        raise ValueError(f"new: frame {new.frame!r} differs from the previous {previous.frame!r}")
+    new_ids = {b.id for b in new.bodies}
+    bodies = list(new.bodies) + [b for b in previous.bodies if b.id not in new_ids]
+    prev_by_child = {j.child: j for j in previous.joints}
+    joints = []
+    notes = []
+    moving = ("revolute", "prismatic")
+    for j in new.joints:
+        old = prev_by_child.get(j.child)
+        same = old is not None and old.parent == j.parent
+        if j.type in moving:
+            if same and old.type == j.type:
+                shift = 0.0
+                if old.q is not None and np.any(np.isfinite(old.q)):
+                    shift = float(old.q[np.isfinite(old.q)][-1])
+                lo = min(j.q_range[0], old.q_range[0] - shift)
+                hi = max(j.q_range[1], old.q_range[1] - shift)
+                j = dataclasses.replace(j, q_range=np.array([lo, hi]))
+            joints.append(j)
+            continue
+        if same and old.type in moving:
+            # No relative motion now: keep the earlier evidence of a degree of freedom.
+            X = None
+            parent_static = j.parent == -1 or (
+                j.parent == new.root
+                and j.parent == previous.root
+                and any(b.id == j.parent and b.static for b in new.bodies)
+            )
+            if parent_static and new.frame == "world":
+                X = np.eye(4)
+            elif j.parent != -1 and j.parent in new_ids:
+                try:
+                    X = _body_transform(previous.body(j.parent), new.body(j.parent))
+                except ValueError:
+                    X = None
+            if X is None and parent_static:
+                X = np.eye(4)  # a static parent seen by a static camera
+            if X is not None:
+                shift = 0.0
+                if old.q is not None and np.any(np.isfinite(old.q)):
+                    shift = float(old.q[np.isfinite(old.q)][-1])
+                point = old.point
+                if np.all(np.isfinite(point)):
+                    point = _transform_points(X, point)
+                joints.append(
+                    dataclasses.replace(
+                        old,
+                        axis=X[:3, :3] @ old.axis,
+                        point=point,
+                        q_range=old.q_range - shift,
+                        q=None,
+                    )
+                )
+                notes.append(f"kept the earlier {old.type} joint of body {j.child}")
+                continue
+            notes.append(
+                f"body {j.child}: earlier {old.type} joint dropped (its parent's motion since "
+                "is unknown)"
+            )
+        joints.append(j)
+    have = {j.child for j in joints}
+    for j in previous.joints:
+        if (
+            j.child not in have
+            and j.child not in new_ids
+            and (j.parent in new_ids or j.parent == -1 or j.parent in {b.id for b in bodies})
+        ):
+            joints.append(j)
+    message = "; ".join([m for m in (new.message, *notes) if m])
+    return KinematicModel(
+        bodies=tuple(bodies),
+        joints=tuple(sorted(joints, key=lambda jj: (jj.child, jj.parent))),
+        root=new.root,
+        frame=new.frame,
+        scale_known=new.scale_known,
+        ok=True,
+        message=message,
+    )
+
+
+def update_kinematic_model(
+    previous: KinematicModel | None,
+    new_motions: BodyMotions,
+    *,
+    config: KinematicsConfig | None = None,
+    feature_ids=None,
+) -> KinematicModel:
+    """Estimates the new interaction's structure and accumulates it onto ``previous``.
+
+    Args:
+        previous: the model so far (None or not ok: the new estimate is returned).
+        new_motions: the latest interaction's body motions.
+        config: the parameters.
+        feature_ids: optional (N,) feature ids of the latest tracks.
+
+    Returns:
+        The accumulated ``KinematicModel`` (see :func:`merge_kinematic_models`).
+
+    Raises:
+        ValueError: on arguments of the wrong type.
+    """
+    new = estimate_kinematic_structure(new_motions, config=config, feature_ids=feature_ids)
+    if previous is None:
+        return new
+    return merge_kinematic_models(previous, new)

@@ -1,0 +1,288 @@
+"""Tests of perception/kinematics.py on synthetic multi-body scenes with known structure."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from perception.evidence import BodyMotion, BodyMotions, KinematicModel
+from perception.joint_fitting import body_poses
+from perception.kinematics import (
+    KinematicsConfig,
+    analyze_kinematic_structure,
+    estimate_kinematic_structure,
+    merge_kinematic_models,
+    update_kinematic_model,
+)
+from tests.perception.test_joint_fitting import (
+    axis_angle_error_deg,
+    box_cloud,
+    line_distance,
+    rotation,
+    transform,
+)
+
+
+@dataclass
+class Scene:
+    motions: BodyMotions
+    truth: dict  # body id -> (parent, type, axis, point)
+    trajectories: dict  # body id -> (M, T, 3) noiseless
+
+
+def smooth(num_frames):
+    return 0.5 - 0.5 * np.cos(np.linspace(0.0, np.pi, num_frames))
+
+
+def cabinet_scene(
+    rng: np.random.Generator,
+    *,
+    num_frames: int = 50,
+    noise: float = 0.001,
+    move_base: bool = False,
+    door: float = 1.0,
+    drawer: float = 1.0,
+    extra_piece: bool = False,
+    free_box: bool = False,
+    background: bool = True,
+    scales: dict | None = None,
+    X_WC: np.ndarray | None = None,
+) -> Scene:
+    """A cabinet (base 1) with a door (2, revolute) and a drawer (3, prismatic).
+
+    Optional: a static background (0, a plane), an over-segmented piece of the base (4,
+    rigid), a free box (5) sliding on its own. ``door`` and ``drawer`` scale how far those
+    joints move (0 = not actuated). ``scales``: body id -> monocular reconstruction scale.
+    """
+    s = smooth(num_frames)
+    centre = np.array([0.05, 0.05, 0.9])
+    base_pts = box_cloud(rng, 60, centre, np.array([0.3, 0.25, 0.2]))
+    hinge_axis = rotation([1.0, 0.0, 0.0], 0.3) @ np.array([0.0, 1.0, 0.0])
+    hinge_point = centre + np.array([0.16, 0.0, -0.1])
+    door_pts = box_cloud(rng, 50, hinge_point + np.array([0.12, 0.0, 0.0]), [0.22, 0.2, 0.02])
+    slide_axis = np.array([0.0, 0.0, -1.0])
+    drawer_pts = box_cloud(rng, 50, centre + np.array([-0.05, 0.1, -0.12]), [0.2, 0.08, 0.15])
+    Xb = np.tile(np.eye(4), (num_frames, 1, 1))
+    if move_base:
+        for t in range(num_frames):
+            R = rotation([0.2, 1.0, 0.1], np.deg2rad(15) * s[t])
+            # Slides on a curved path while turning: not a motion about one fixed axis.
+            d = np.array([0.08 * s[t] ** 2, 0.02 * s[t], 0.05 * np.sin(np.pi * s[t])])
+            Xb[t] = transform(R, centre - R @ centre + d)
+    poses = {1: Xb}
+    pts = {1: base_pts, 2: door_pts, 3: drawer_pts}
+    truth = {
+        2: (1, "revolute", hinge_axis, hinge_point),
+        3: (1, "prismatic", slide_axis, None),
+    }
+    q_door = np.deg2rad(50) * door * s
+    q_drawer = 0.12 * drawer * s
+    poses[2] = np.array(
+        [
+            Xb[t]
+            @ transform(
+                rotation(hinge_axis, q_door[t]),
+                hinge_point - rotation(hinge_axis, q_door[t]) @ hinge_point,
+            )
+            for t in range(num_frames)
+        ]
+    )
+    poses[3] = np.array(
+        [Xb[t] @ transform(None, q_drawer[t] * slide_axis) for t in range(num_frames)]
+    )
+    if background:
+        bg = rng.uniform([-0.5, -0.3, 0.0], [0.5, 0.3, 0.0], size=(80, 3))
+        bg = bg @ rotation([1.0, 0.0, 0.0], -1.0).T + np.array([0.0, 0.2, 1.2])
+        pts[0] = bg
+        poses[0] = np.tile(np.eye(4), (num_frames, 1, 1))
+    if extra_piece:
+        pts[4] = box_cloud(rng, 30, centre + np.array([-0.1, -0.1, 0.05]), [0.1, 0.1, 0.05])
+        poses[4] = Xb
+        truth[4] = (1, "rigid", None, None)
+    if free_box:
+        c5 = centre + np.array([-0.35, 0.05, 0.0])
+        pts[5] = box_cloud(rng, 40, c5, [0.1, 0.1, 0.1])
+        frames = []
+        for t in range(num_frames):
+            # Tumbles while it slides: a wobble about a second axis, not one fixed axis.
+            R = rotation([0.3, 1.0, 0.2], np.deg2rad(40) * s[t]) @ rotation(
+                [1.0, 0.0, 0.3], 0.4 * np.sin(3 * np.pi * s[t])
+            )
+            d = np.array([-0.08, 0.02, 0.05]) * s[t] + np.array([0.0, 0.03, 0.0]) * s[t] ** 3
+            frames.append(transform(R, c5 - R @ c5 + d))
+        poses[5] = np.array(frames)
+        truth[5] = (None, "disconnected", None, None)
+    bodies = []
+    trajectories = {}
+    for b in sorted(pts):
+        X = poses[b]
+        traj = np.einsum("tij,mj->mti", X[:, :3, :3], pts[b]) + X[:, :3, 3][None]
+        trajectories[b] = traj
+        lam = 1.0 if scales is None else scales.get(b, 1.0)
+        noisy = lam * (traj + rng.normal(0, noise, traj.shape))
+        P = body_poses(noisy)
+        bodies.append(
+            BodyMotion(
+                body=b,
+                feature_rows=np.arange(len(pts[b])) + 1000 * b,
+                points=noisy[:, 0],
+                poses=P,
+                scale_known=scales is None,
+            )
+        )
+    motions = BodyMotions(
+        bodies=tuple(bodies),
+        t=np.arange(num_frames) / 30.0,
+        mode="rgbd" if scales is None else "monocular",
+        X_WC=X_WC,
+    )
+    return Scene(motions, truth, trajectories)
+
+
+def joint_of(model: KinematicModel, child: int):
+    found = [j for j in model.joints if j.child == child]
+    assert len(found) == 1, (child, model.joints)
+    return found[0]
+
+
+def test_static_cabinet_with_door_and_drawer():
+    rng = np.random.default_rng(0)
+    scene = cabinet_scene(rng, background=False)
+    model = estimate_kinematic_structure(scene.motions)
+    assert model.ok, model.message
+    assert model.root == 1
+    assert model.body(1).static and not model.body(2).static
+    door = joint_of(model, 2)
+    assert door.parent == 1 and door.type == "revolute"
+    assert axis_angle_error_deg(door.axis, scene.truth[2][2]) < 2.0
+    assert line_distance(door.point, door.axis, scene.truth[2][3], scene.truth[2][2]) < 0.01
+    assert door.q_range[1] - door.q_range[0] == pytest.approx(np.deg2rad(50), abs=0.03)
+    drawer = joint_of(model, 3)
+    assert drawer.parent == 1 and drawer.type == "prismatic"
+    assert axis_angle_error_deg(drawer.axis, scene.truth[3][2]) < 2.0
+    assert drawer.q_range[1] - drawer.q_range[0] == pytest.approx(0.12, abs=0.005)
+    assert drawer.confidences[1] == drawer.confidences.max()
+
+
+def test_moving_cabinet_with_background_piece_and_free_box():
+    rng = np.random.default_rng(1)
+    scene = cabinet_scene(rng, move_base=True, extra_piece=True, free_box=True)
+    est = analyze_kinematic_structure(scene.motions)
+    model = est.model
+    assert model.ok, model.message
+    # The background plane is static and the root.
+    assert model.root == 0 and model.body(0).static
+    # Over-segmentation corrected: piece 4 merged into the base 1.
+    assert est.merged == {1: (1, 4)}
+    assert 4 not in {b.id for b in model.bodies}
+    assert len(model.body(1).points) == 60 + 30
+    assert "1 <- [1, 4]" in model.message
+    # The cabinet slid freely over the table; door and drawer hang from it.
+    assert joint_of(model, 1).type == "disconnected" and joint_of(model, 1).parent == 0
+    door, drawer = joint_of(model, 2), joint_of(model, 3)
+    assert (door.parent, door.type) == (1, "revolute")
+    assert (drawer.parent, drawer.type) == (1, "prismatic")
+    assert axis_angle_error_deg(door.axis, scene.truth[2][2]) < 2.0
+    assert line_distance(door.point, door.axis, scene.truth[2][3], scene.truth[2][2]) < 0.01
+    assert axis_angle_error_deg(drawer.axis, scene.truth[3][2]) < 2.0
+    # The free box is disconnected from everything: a floating body under the root.
+    box = joint_of(model, 5)
+    assert box.type == "disconnected" and box.parent == 0
+    assert est.pair_fits[(1, 5)].type == "disconnected"
+
+
+def test_no_static_body_roots_at_the_world():
+    rng = np.random.default_rng(2)
+    scene = cabinet_scene(rng, move_base=True, background=False)
+    model = estimate_kinematic_structure(scene.motions)
+    assert model.root == -1
+    assert not any(b.static for b in model.bodies)
+    base = joint_of(model, 1)
+    assert base.parent == -1 and base.type == "disconnected"
+    assert joint_of(model, 2).type == "revolute" and joint_of(model, 3).type == "prismatic"
+
+
+def test_world_frame_when_the_camera_pose_is_known():
+    rng = np.random.default_rng(3)
+    X_WC = transform(rotation([1.0, 0.0, 0.0], -2.0), np.array([0.6, -0.8, 0.75]))
+    scene = cabinet_scene(rng, background=False, X_WC=X_WC)
+    model = estimate_kinematic_structure(scene.motions)
+    assert model.frame == "world"
+    door = joint_of(model, 2)
+    axis_W = X_WC[:3, :3] @ scene.truth[2][2]
+    point_W = X_WC[:3, :3] @ scene.truth[2][3] + X_WC[:3, 3]
+    assert axis_angle_error_deg(door.axis, axis_W) < 2.0
+    assert line_distance(door.point, door.axis, point_W, axis_W) < 0.01
+    p_W = scene.trajectories[1][:, 0] @ X_WC[:3, :3].T + X_WC[:3, 3]
+    assert np.abs(model.body(1).points - p_W).max() < 0.005
+
+
+@pytest.mark.slow
+def test_monocular_scales_the_tree_to_the_root():
+    rng = np.random.default_rng(4)
+    scene = cabinet_scene(
+        rng,
+        move_base=True,
+        background=False,
+        noise=0.0005,
+        num_frames=30,
+        scales={2: 1 / 0.8, 3: 1 / 1.2},
+    )
+    est = analyze_kinematic_structure(scene.motions)
+    model = est.model
+    assert not model.scale_known
+    assert joint_of(model, 2).type == "revolute"
+    assert est.scales[2] == pytest.approx(0.8, abs=0.02)
+    # The door's points are back at the base's scale.
+    np.testing.assert_allclose(model.body(2).points, scene.trajectories[2][:, 0], atol=0.02)
+
+
+def test_nothing_moved_and_no_usable_body_are_not_ok():
+    rng = np.random.default_rng(5)
+    scene = cabinet_scene(rng, door=0.0, drawer=0.0, background=False)
+    model = estimate_kinematic_structure(scene.motions)
+    assert not model.ok and "nothing moved" in model.message
+    bad = BodyMotions(
+        bodies=(
+            BodyMotion(
+                body=0,
+                feature_rows=np.arange(4),
+                points=np.zeros((4, 3)),
+                poses=np.tile(np.eye(4), (3, 1, 1)),
+                scale_known=True,
+            ),
+        ),
+        t=np.arange(3.0),
+        mode="rgbd",
+    )
+    model = estimate_kinematic_structure(bad)
+    assert not model.ok and "no usable body" in model.message and "4 points" in model.message
+    with pytest.raises(ValueError, match="body_motions: expected a BodyMotions"):
+        estimate_kinematic_structure("not motions")
+    with pytest.raises(ValueError, match="static_motion"):
+        KinematicsConfig(static_motion=-1.0)
+
+
+def test_evidence_accumulates_over_interactions():
+    """Push 1 opens the door only, push 2 the drawer only: the model keeps both joints."""
+    rng = np.random.default_rng(6)
+    first = estimate_kinematic_structure(cabinet_scene(rng, background=False, drawer=0.0).motions)
+    assert joint_of(first, 2).type == "revolute" and joint_of(first, 3).type != "prismatic"
+    second_scene = cabinet_scene(rng, background=False, door=0.0)
+    model = update_kinematic_model(first, second_scene.motions)
+    assert joint_of(model, 2).type == "revolute"
+    assert joint_of(model, 3).type == "prismatic"
+    assert "kept the earlier revolute joint of body 2" in model.message
+    # Newer motion evidence replaces older one and widens the observed range.
+    third = estimate_kinematic_structure(cabinet_scene(rng, background=False, door=0.5).motions)
+    merged = merge_kinematic_models(model, third)
+    door = joint_of(merged, 2)
+    assert door.type == "revolute"
+    assert door.q_range[1] - door.q_range[0] > np.deg2rad(24)
+    # Not-ok models do not erase evidence.
+    empty = KinematicModel(bodies=(), joints=(), ok=False, message="no tracks yet")
+    assert merge_kinematic_models(model, empty).joints == model.joints
+    assert merge_kinematic_models(empty, model) is model
+    assert update_kinematic_model(None, second_scene.motions).ok
