@@ -35,8 +35,9 @@ split, whatever the number of bodies or their sizes (a rule on raw edge counts,
 The split is found with the standard spectral relaxation
 (the Fiedler vector of the normalized Laplacian, computed with LAPACK/ARPACK
 through scipy), a sweep over all prefixes of the Fiedler order (vectorized,
-O(n^2) for dense graphs), and a few greedy refinement passes that move single
-vertices while the ratio drops. Disconnected components are separated first
+O(n^2) for dense graphs), and greedy single-vertex moves while the ratio drops
+(each move O(n)). A final polish moves each kept vertex to the cluster it is
+most strongly tied to. Disconnected components are separated first
 (a cut of zero).
 """
 
@@ -75,7 +76,7 @@ class ClusteringConfig:
             the mean weight of the pairs it separates exceeds this share of the
             mean weight of the pairs inside the denser piece (see
             :func:`split_ratio`). Thesis: one half.
-        refine_passes: greedy single-vertex refinement passes after each
+        refine_moves: at most this many greedy single-vertex moves refine each
             spectral split (0 disables refinement).
         num_eigenvectors: how many non-trivial eigenvectors of the normalized
             Laplacian each split sweeps (several bodies of similar strength make
@@ -88,7 +89,7 @@ class ClusteringConfig:
 
     min_size: int = 8
     stop_fraction: float = 0.5
-    refine_passes: int = 10
+    refine_moves: int = 50
     num_eigenvectors: int = 4
     polish_passes: int = 3
     max_depth: int = 64
@@ -98,8 +99,8 @@ class ClusteringConfig:
             raise ValueError(f"min_size: expected an integer >= 1, got {self.min_size}")
         if not 0.0 < float(self.stop_fraction) < 1.0:
             raise ValueError(f"stop_fraction: expected a value in (0, 1), got {self.stop_fraction}")
-        if int(self.refine_passes) < 0:
-            raise ValueError(f"refine_passes: expected >= 0, got {self.refine_passes}")
+        if int(self.refine_moves) < 0:
+            raise ValueError(f"refine_moves: expected >= 0, got {self.refine_moves}")
         if int(self.num_eigenvectors) < 1:
             raise ValueError(f"num_eigenvectors: expected >= 1, got {self.num_eigenvectors}")
         if int(self.polish_passes) < 0:
@@ -108,63 +109,79 @@ class ClusteringConfig:
             raise ValueError(f"max_depth: expected >= 1, got {self.max_depth}")
 
 
-def split_ratio(W: np.ndarray, in_a: np.ndarray) -> float:
+def split_ratio(W: np.ndarray, in_a: np.ndarray, capacity: np.ndarray | None = None) -> float:
     """How strongly a split cuts, relative to how strongly its pieces hold together.
 
     Args:
         W: (n, n) symmetric non-negative affinity (dense), zero diagonal.
         in_a: (n,) bool, True for the vertices of piece A.
+        capacity: optional (n, n) symmetric non-negative baseline: the weight
+            each pair would have if nothing spoke against it (None: 1 for
+            every pair, i.e. densities are per pair).
 
     Returns:
-        ``density(cut) / max(density(A), density(B))``: the mean weight of the
-        pairs the split separates over the mean weight of the pairs inside the
-        denser piece, each piece's density shrunk towards the whole graph's by
-        ``n`` pseudo-pairs (small pieces are not trusted to be dense). 1.0 when
-        a piece is empty or the graph has no weight.
+        ``density(cut) / max(density(A), density(B))`` where a density is the
+        sum of ``W`` over the pairs concerned divided by the sum of
+        ``capacity`` over them: the mean weight of the pairs the split
+        separates over the mean weight of the pairs inside the denser piece.
+        Each piece's density is shrunk towards the whole graph's by ``n``
+        pseudo-pairs (small pieces are not trusted to be dense). 1.0 when a
+        piece is empty or the graph has no weight; 0.0 when the cut has no
+        capacity at all (the pieces are unrelated).
     """
     in_a = np.asarray(in_a, dtype=bool)
+    C = np.ones_like(W) - np.eye(W.shape[0]) if capacity is None else capacity
     a = int(in_a.sum())
     b = in_a.size - a
-    cut = float(W[np.ix_(in_a, ~in_a)].sum())
-    int_a = 0.5 * float(W[np.ix_(in_a, in_a)].sum())
-    int_b = 0.5 * float(W[np.ix_(~in_a, ~in_a)].sum())
-    return float(_ratio(cut, int_a, int_b, a, b))
+    sums = []
+    for M in (W, C):
+        sums += [
+            float(M[np.ix_(in_a, ~in_a)].sum()),
+            0.5 * float(M[np.ix_(in_a, in_a)].sum()),
+            0.5 * float(M[np.ix_(~in_a, ~in_a)].sum()),
+        ]
+    return float(_ratio(*sums, a, b))
 
 
-def _ratio(cut, int_a, int_b, a, b):
-    """Vectorized :func:`split_ratio` from cut and internal weights and piece sizes.
-
-    A piece's density is shrunk towards the whole graph's density by ``n``
-    pseudo-pairs, so that a small piece that is dense by chance (the sweep
-    looks for exactly those) does not pass for a body.
-    """
-    cut, int_a, int_b, a, b = np.broadcast_arrays(*map(np.asarray, (cut, int_a, int_b, a, b)))
+def _ratio(cut_w, int_a_w, int_b_w, cut_c, int_a_c, int_b_c, a, b):
+    """Vectorized :func:`split_ratio` from the cut and internal sums of W and capacity."""
+    args = np.broadcast_arrays(
+        *map(np.asarray, (cut_w, int_a_w, int_b_w, cut_c, int_a_c, int_b_c, a, b))
+    )
+    cut_w, int_a_w, int_b_w, cut_c, int_a_c, int_b_c, a, b = (x.astype(float) for x in args)
     n = a + b
-    pairs_a = a * (a - 1) / 2.0
-    pairs_b = b * (b - 1) / 2.0
-    total = cut + int_a + int_b
-    dens_all = total / np.maximum(n * (n - 1) / 2.0, 1)
-    dens_a = (int_a + n * dens_all) / (pairs_a + n)
-    dens_b = (int_b + n * dens_all) / (pairs_b + n)
-    dens_cut = cut / np.maximum(a * b, 1)
-    inner = np.maximum(dens_a, dens_b)
+    total_w = cut_w + int_a_w + int_b_w
+    total_c = cut_c + int_a_c + int_b_c
     with np.errstate(invalid="ignore", divide="ignore"):
+        dens_all = np.where(total_c > 0, total_w / np.where(total_c > 0, total_c, 1.0), 0.0)
+        # n pseudo-pairs of average capacity at the graph's density.
+        pseudo = n * total_c / np.maximum(n * (n - 1) / 2.0, 1.0)
+        dens_a = (int_a_w + pseudo * dens_all) / np.maximum(int_a_c + pseudo, 1e-300)
+        dens_b = (int_b_w + pseudo * dens_all) / np.maximum(int_b_c + pseudo, 1e-300)
+        dens_cut = np.where(cut_c > 0, cut_w / np.where(cut_c > 0, cut_c, 1.0), 0.0)
+        inner = np.maximum(dens_a, dens_b)
         ratio = np.where(inner > 0, dens_cut / np.where(inner > 0, inner, 1.0), 1.0)
     return np.where((a > 0) & (b > 0), ratio, 1.0)
 
 
-def _sweep(W: np.ndarray, order: np.ndarray, min_piece: int) -> tuple[np.ndarray, float]:
+def _prefix_sums(M: np.ndarray, order: np.ndarray):
+    """Cut and internal sums of every prefix split of ``order`` (sizes 1..n-1)."""
+    Ms = M[np.ix_(order, order)]
+    deg = Ms.sum(axis=1)
+    total = 0.5 * deg.sum()
+    vol = np.cumsum(deg)[:-1]
+    internal_a = np.cumsum(np.tril(Ms, -1).sum(axis=1))[:-1]
+    cut = vol - 2.0 * internal_a
+    return cut, internal_a, total - internal_a - cut
+
+
+def _sweep(
+    W: np.ndarray, C: np.ndarray, order: np.ndarray, min_piece: int
+) -> tuple[np.ndarray, float]:
     """Best prefix split of ``order`` by :func:`split_ratio`, vectorized."""
     n = order.size
-    Ws = W[np.ix_(order, order)]
-    deg = Ws.sum(axis=1)
-    total = 0.5 * deg.sum()
-    vol = np.cumsum(deg)[:-1]  # volume of prefixes of size 1..n-1
-    internal_a = np.cumsum(np.tril(Ws, -1).sum(axis=1))[:-1]
-    cut = vol - 2.0 * internal_a
-    internal_b = total - internal_a - cut
     sizes = np.arange(1, n)
-    ratio = _ratio(cut, internal_a, internal_b, sizes, n - sizes)
+    ratio = _ratio(*_prefix_sums(W, order), *_prefix_sums(C, order), sizes, n - sizes)
     # Pieces smaller than a cluster would only be dropped: peeling them off one
     # at a time is what makes plain min-cut recursions fail, so they are not
     # candidates (unless the whole graph is too small for two clusters).
@@ -177,28 +194,50 @@ def _sweep(W: np.ndarray, order: np.ndarray, min_piece: int) -> tuple[np.ndarray
 
 
 def _refine(
-    W: np.ndarray, in_a: np.ndarray, ratio: float, passes: int, min_piece: int
+    W: np.ndarray, C: np.ndarray, in_a: np.ndarray, ratio: float, moves: int, min_piece: int
 ) -> tuple[np.ndarray, float]:
-    """Greedy passes moving the vertex with the best gain while the ratio drops."""
-    for _ in range(passes):
-        to_a = W[:, in_a].sum(axis=1)
-        to_b = W[:, ~in_a].sum(axis=1)
-        # Gain in cut weight if the vertex switches sides.
-        gain = np.where(in_a, to_a - to_b, to_b - to_a)
-        improved = False
-        for v in np.argsort(gain)[:8]:  # a few most-misplaced candidates
-            if gain[v] >= 0:
-                break
-            trial = in_a.copy()
-            trial[v] = ~trial[v]
-            if min(trial.sum(), (~trial).sum()) < min(min_piece, trial.size // 2):
-                continue
-            r = split_ratio(W, trial)
-            if r < ratio - 1e-12:
-                in_a, ratio, improved = trial, r, True
-                break
-        if not improved:
+    """Greedy single-vertex moves, each the one that lowers the ratio most.
+
+    The sums after moving each vertex are computed for all vertices at once
+    from its weight to either side, so a move costs O(n).
+    """
+    in_a = in_a.copy()
+    n = in_a.size
+    floor = min(min_piece, n // 2)
+    to_a = [M[:, in_a].sum(axis=1) for M in (W, C)]
+    to_b = [M[:, ~in_a].sum(axis=1) for M in (W, C)]
+    sums = []
+    for k in range(2):
+        int_a = 0.5 * to_a[k][in_a].sum()
+        int_b = 0.5 * to_b[k][~in_a].sum()
+        cut = to_b[k][in_a].sum()
+        sums.append((cut, int_a, int_b))
+    for _ in range(moves):
+        a = int(in_a.sum())
+        new = []
+        for k in range(2):
+            cut, int_a, int_b = sums[k]
+            ta, tb = to_a[k], to_b[k]
+            new.append(
+                (
+                    np.where(in_a, cut - tb + ta, cut - ta + tb),
+                    np.where(in_a, int_a - ta, int_a + ta),
+                    np.where(in_a, int_b + tb, int_b - tb),
+                )
+            )
+        size_a = np.where(in_a, a - 1, a + 1)
+        r = _ratio(*new[0], *new[1], size_a, n - size_a)
+        r = np.where(np.minimum(size_a, n - size_a) >= floor, r, np.inf)
+        v = int(np.argmin(r))
+        if not r[v] < ratio - 1e-12:
             break
+        ratio = float(r[v])
+        sums = [tuple(float(x[v]) for x in new[k]) for k in range(2)]
+        sign = -1.0 if in_a[v] else 1.0  # v leaves A (or joins it)
+        for k, M in enumerate((W, C)):
+            to_a[k] = to_a[k] + sign * M[:, v]
+            to_b[k] = to_b[k] - sign * M[:, v]
+        in_a[v] = ~in_a[v]
     return in_a, ratio
 
 
@@ -227,44 +266,55 @@ def _spectral_orders(W: np.ndarray, count: int) -> list[np.ndarray]:
 
 
 def _best_split(
-    W: np.ndarray, passes: int, count: int, min_piece: int
+    W: np.ndarray, C: np.ndarray, moves: int, count: int, min_piece: int
 ) -> tuple[np.ndarray, float] | None:
     """The lowest-ratio split found for a connected graph, or None if none."""
     best = None
     for order in _spectral_orders(W, count):
-        in_a, ratio = _sweep(W, order, min_piece)
+        in_a, ratio = _sweep(W, C, order, min_piece)
         if best is None or ratio < best[1]:
             best = (in_a, ratio)
-    if best is not None and passes:
-        best = _refine(W, best[0], best[1], passes, min_piece)
+    if best is not None and moves:
+        best = _refine(W, C, best[0], best[1], moves, min_piece)
     return best
 
 
-def _check_affinity(W: Any) -> np.ndarray:
+def _check_affinity(W: Any, name: str = "W") -> np.ndarray:
     if scipy.sparse.issparse(W):
         W = W.toarray()
     try:
         W = np.array(W, dtype=np.float64)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"W: cannot convert to a float array: {e}") from e
+        raise ValueError(f"{name}: cannot convert to a float array: {e}") from e
     if W.ndim != 2 or W.shape[0] != W.shape[1]:
-        raise ValueError(f"W: expected a square (n, n) matrix, got shape {W.shape}")
+        raise ValueError(f"{name}: expected a square (n, n) matrix, got shape {W.shape}")
     if not np.all(np.isfinite(W)):
-        raise ValueError("W: expected finite weights (use 0 for no edge), got NaN or infinity")
+        raise ValueError(
+            f"{name}: expected finite weights (use 0 for no edge), got NaN or infinity"
+        )
     if np.any(W < 0):
-        raise ValueError(f"W: expected non-negative weights, got minimum {W.min()}")
+        raise ValueError(f"{name}: expected non-negative weights, got minimum {W.min()}")
     if W.size and np.abs(W - W.T).max() > 1e-9 * max(1.0, np.abs(W).max()):
-        raise ValueError("W: expected a symmetric matrix")
+        raise ValueError(f"{name}: expected a symmetric matrix")
     np.fill_diagonal(W, 0.0)
     return W
 
 
-def cluster_affinity(W: Any, *, config: ClusteringConfig | None = None) -> np.ndarray:
+def cluster_affinity(
+    W: Any, *, capacity: Any = None, config: ClusteringConfig | None = None
+) -> np.ndarray:
     """Recursive min-cut clustering of a weighted graph given as a matrix.
 
     Args:
         W: (n, n) symmetric affinity matrix with non-negative finite weights
             (0 = no edge); dense array or scipy sparse. The diagonal is ignored.
+        capacity: optional (n, n) symmetric non-negative baseline weights:
+            what each pair would weigh if nothing spoke against it being in one
+            cluster. Densities in the stopping rule are ``sum W / sum
+            capacity`` (see :func:`split_ratio`). None: 1 for every pair. The
+            segmentation passes its distance priors here, so that a large body,
+            whose far-apart features are unconnected by design, is not split
+            for that alone.
         config: clustering parameters (``ClusteringConfig()`` if None).
 
     Returns:
@@ -272,11 +322,19 @@ def cluster_affinity(W: Any, *, config: ClusteringConfig | None = None) -> np.nd
         ties by smallest vertex), -1 for vertices in dropped small clusters.
 
     Raises:
-        ValueError: if ``W`` is not square, symmetric, finite and non-negative.
+        ValueError: if ``W`` (or ``capacity``) is not square, symmetric, finite
+            and non-negative, or their shapes differ.
     """
     config = ClusteringConfig() if config is None else config
     W = _check_affinity(W)
     n = W.shape[0]
+    if capacity is None:
+        C = np.ones((n, n))
+        np.fill_diagonal(C, 0.0)
+    else:
+        C = _check_affinity(capacity, "capacity")
+        if C.shape != W.shape:
+            raise ValueError(f"capacity: expected shape {W.shape}, got {C.shape}")
     labels = np.full(n, -1, dtype=np.int64)
     if n == 0:
         return labels
@@ -299,7 +357,13 @@ def cluster_affinity(W: Any, *, config: ClusteringConfig | None = None) -> np.nd
         if nodes.size == 1 or depth >= config.max_depth:
             clusters.append(nodes)
             continue
-        best = _best_split(sub, int(config.refine_passes), int(config.num_eigenvectors), min_size)
+        best = _best_split(
+            sub,
+            C[np.ix_(nodes, nodes)],
+            int(config.refine_moves),
+            int(config.num_eigenvectors),
+            min_size,
+        )
         if best is None or best[1] > config.stop_fraction:
             clusters.append(nodes)  # highly connected: a cluster
             continue
@@ -309,7 +373,7 @@ def cluster_affinity(W: Any, *, config: ClusteringConfig | None = None) -> np.nd
     clusters = [c for c in clusters if c.size >= min_size]
     for i, c in enumerate(clusters):
         labels[c] = i
-    labels = _polish(W, labels, int(config.polish_passes))
+    labels = _polish(W, C, labels, int(config.polish_passes), float(config.stop_fraction))
     # Largest first, ties by smallest vertex.
     kept = [np.flatnonzero(labels == c) for c in range(len(clusters))]
     kept = [c for c in kept if c.size >= min_size]
@@ -320,13 +384,21 @@ def cluster_affinity(W: Any, *, config: ClusteringConfig | None = None) -> np.nd
     return labels
 
 
-def _polish(W: np.ndarray, labels: np.ndarray, passes: int) -> np.ndarray:
+def _polish(
+    W: np.ndarray, C: np.ndarray, labels: np.ndarray, passes: int, stop_fraction: float
+) -> np.ndarray:
     """Moves kept vertices to the cluster they are most strongly tied to.
 
     A recursion commits each vertex at the first split; a vertex on the wrong
     side of an early cut can never come back. These passes reassign each kept
-    vertex to the cluster with the largest mean weight to it (its own cluster's
-    mean excludes itself). Dropped vertices stay dropped.
+    vertex to the cluster with the largest mean weight to it (``sum W / sum
+    capacity`` over the cluster's other members). Dropped vertices stay dropped.
+
+    The stopping rule is then applied to single vertices, which the sweep does
+    not offer as pieces: a vertex whose mean weight to its cluster is at most
+    ``stop_fraction`` of the cluster's internal density would be split off, so
+    it is dropped (an outlier: a feature that jumped, drifted or was swapped
+    has weak ties to every body).
     """
     kept = labels >= 0
     num = int(labels.max()) + 1 if kept.any() else 0
@@ -336,16 +408,28 @@ def _polish(W: np.ndarray, labels: np.ndarray, passes: int) -> np.ndarray:
     for _ in range(passes):
         onehot = np.zeros((labels.size, num))
         onehot[rows, labels[rows]] = 1.0
-        sizes = onehot.sum(axis=0)
         sums = W[rows] @ onehot  # (kept, num) weight to each cluster
-        counts = np.broadcast_to(sizes, sums.shape).copy()
-        counts[np.arange(rows.size), labels[rows]] -= 1.0  # exclude the vertex itself
-        mean = np.where(counts > 0, sums / np.maximum(counts, 1.0), -np.inf)
+        caps = C[rows] @ onehot  # the diagonal of C is 0: the vertex itself is excluded
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(caps > 0, sums / np.where(caps > 0, caps, 1.0), -np.inf)
         best = np.argmax(mean, axis=1)
         if np.all(best == labels[rows]):
             break
         labels = labels.copy()
         labels[rows] = best
+    if rows.size:
+        onehot = np.zeros((labels.size, num))
+        onehot[rows, labels[rows]] = 1.0
+        sums = (W[rows] @ onehot)[np.arange(rows.size), labels[rows]]
+        caps = (C[rows] @ onehot)[np.arange(rows.size), labels[rows]]
+        inner_w = np.bincount(labels[rows], weights=sums, minlength=num)
+        inner_c = np.bincount(labels[rows], weights=caps, minlength=num)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            own = np.where(caps > 0, sums / np.where(caps > 0, caps, 1.0), 0.0)
+            dens = np.where(inner_c > 0, inner_w / np.where(inner_c > 0, inner_c, 1.0), 0.0)
+        outlier = own <= stop_fraction * dens[labels[rows]]
+        labels = labels.copy()
+        labels[rows[outlier]] = -1
     return labels
 
 
@@ -355,7 +439,7 @@ def highly_connected_subgraphs(
     weight: str | None = None,
     min_size: int = 8,
     stop_fraction: float = 0.5,
-    refine_passes: int = 10,
+    refine_moves: int = 50,
 ) -> list[set]:
     """Splits a networkx graph into highly connected subgraphs by recursive min-cut.
 
@@ -370,7 +454,7 @@ def highly_connected_subgraphs(
             ``min_size=4`` drops <= 3 features; 3-D rule: ``min_size=8``).
         stop_fraction: refuse a split whose cut density exceeds this share of
             the denser piece's internal density (thesis: 1/2).
-        refine_passes: greedy refinement passes after each spectral split.
+        refine_moves: greedy single-vertex moves refining each spectral split.
 
     Returns:
         The clusters as sets of nodes, largest first.
@@ -388,7 +472,7 @@ def highly_connected_subgraphs(
     config = ClusteringConfig(
         min_size=min_size,
         stop_fraction=stop_fraction,
-        refine_passes=refine_passes,
+        refine_moves=refine_moves,
     )
     nodes = list(graph.nodes)
     if not nodes:
