@@ -52,7 +52,6 @@ from scipy.spatial.transform import Rotation
 
 from perception.evidence import BodyMotion
 
-TRS = "lsmr"
 __all__ = [
     "BundleAdjustmentResult",
     "MonocularConfig",
@@ -485,21 +484,30 @@ def bundle_adjust(
             vals = np.append(vals, np.full(num_m, gauge_weight / num_m))
             n_rows += 1
         J = coo_matrix((vals, (rows, cols)), shape=(n_rows, x0.size)).tocsr()
-        return J.toarray() if TRS == "exact" else J
+        return J
 
     r0 = fun(x0)[: 2 * n_obs]
     initial_rms = float(np.sqrt(np.mean(np.sum(r0.reshape(-1, 2) ** 2, axis=1))))
-    res = least_squares(
-        fun,
-        x0,
-        jac=jac,
-        method="trf",
-        x_scale="jac",
-        loss=loss,
-        f_scale=f_scale_px,
-        max_nfev=max_nfev,
-        tr_solver=TRS,
-    )
+    # Two stages: the robust loss with a wide scale first (a robust loss whose
+    # scale is far below the initial residuals stalls the trust region), then
+    # with the requested scale from there.
+    x = x0
+    med = float(np.median(np.abs(r0))) if r0.size else 0.0
+    scales = [max(f_scale_px, 3.0 * med), f_scale_px] if loss != "linear" else [f_scale_px]
+    for scale in scales:
+        res = least_squares(
+            fun,
+            x,
+            jac=jac,
+            method="trf",
+            x_scale=1.0,
+            loss=loss,
+            f_scale=scale,
+            max_nfev=max_nfev,
+            xtol=1e-10,
+            tr_solver="lsmr",
+        )
+        x = res.x
     _, Rs, ts, X = unpack(res.x)
     out = np.tile(np.eye(4), (num_v, 1, 1))
     out[:, :3, :3] = Rs
