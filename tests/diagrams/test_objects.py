@@ -9,11 +9,23 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import Box as BoxShape
 from pydrake.geometry import SceneGraph
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import (
+    AddMultibodyPlant,
+    AddMultibodyPlantSceneGraph,
+    CoulombFriction,
+    ExternallyAppliedSpatialForce,
+    MultibodyPlant,
+    MultibodyPlantConfig,
+)
 from pydrake.multibody.tree import SpatialInertia, UnitInertia
+from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
 
 from diagrams.objects import (
     TEXTURE_NAMES,
@@ -386,9 +398,6 @@ def test_render_follows_the_joint_position():
 @pytest.mark.parametrize("name", sorted(EXPECTED_JOINTS))
 def test_objects_rest_on_the_table(name):
     """Half a second of simulation on a table: nothing falls through or flies off."""
-    from pydrake.geometry import Box as BoxShape
-    from pydrake.multibody.plant import CoulombFriction
-    from pydrake.systems.analysis import Simulator
 
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.001)
@@ -415,3 +424,74 @@ def test_objects_rest_on_the_table(name):
         R = b0.X_WB[:3, :3].T @ after.body(b0.name).X_WB[:3, :3]
         angle = math.acos(np.clip((np.trace(R) - 1) / 2, -1, 1))
         assert angle < math.radians(5), f"{b0.name} turned {math.degrees(angle):.1f} degrees"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(EXPECTED_JOINTS))
+def test_a_15_newton_push_moves_every_joint(name, loaded):
+    """A 15 N force on each joint's child, along its motion, moves it within 0.3 s."""
+    obj, _, plant, _, instances, context = loaded(name)
+    gt = obj.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    for joint in gt.joints:
+        if joint.type in ("revolute", "prismatic", "disconnected"):
+            _check_push(name, joint.name)
+
+
+def _check_push(name, joint_name):
+
+    builder = DiagramBuilder()
+    config = MultibodyPlantConfig(time_step=0.002, discrete_contact_approximation="sap")
+
+    plant, _ = AddMultibodyPlant(config, builder)
+    plant.RegisterCollisionGeometry(
+        plant.world_body(),
+        RigidTransform([0.6, 0, -0.025]),
+        BoxShape(1.5, 1.5, 0.05),
+        "table",
+        CoulombFriction(0.5, 0.4),
+    )
+    obj = get_object(name)
+    instances = obj.add_to_plant(plant)
+    plant.Finalize()
+    gt0 = obj.ground_truth(plant, plant.CreateDefaultContext(), instances)
+    joint = gt0.joint(joint_name)
+    child = gt0.body(joint.child)
+    body = plant.GetBodyByName(child.name, plant.GetModelInstanceByName(child.model))
+    com_B = body.default_com()
+    X_WB = RigidTransform(child.X_WB)
+    p_WQ = X_WB @ com_B
+    if joint.type == "prismatic":
+        direction = joint.axis_W * (-1.0 if joint.q > joint.upper - 0.01 else 1.0)
+    elif joint.type == "revolute":
+        r = p_WQ - joint.point_W
+        r -= (r @ joint.axis_W) * joint.axis_W
+        if np.linalg.norm(r) < 0.02:  # e.g. a wheel: push on its rim instead
+            e = np.eye(3)[0] if abs(joint.axis_W[0]) < 0.9 else np.eye(3)[1]
+            r = e - (e @ joint.axis_W) * joint.axis_W
+            r = 0.07 * r / np.linalg.norm(r)
+            p_WQ = joint.point_W + r
+        direction = np.cross(joint.axis_W, r)
+        direction *= -1.0 if joint.q > joint.upper - 0.05 else 1.0
+    else:
+        direction = np.array([1.0, 0.0, 0.0])
+    direction = direction / np.linalg.norm(direction)
+    force = ExternallyAppliedSpatialForce()
+    force.body_index = body.index()
+    force.p_BoBq_B = X_WB.inverse() @ p_WQ
+    force.F_Bq_W = SpatialForce(np.zeros(3), 15.0 * direction)
+
+    source = builder.AddSystem(ConstantValueSource(AbstractValue.Make([force])))
+    builder.Connect(source.get_output_port(), plant.get_applied_spatial_force_input_port())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(0.3)
+    context = plant.GetMyContextFromRoot(simulator.get_context())
+    gt1 = obj.ground_truth(plant, context, instances)
+    X0, X1 = child.X_WB, gt1.body(child.name).X_WB
+    moved = np.linalg.norm(X1[:3, 3] - X0[:3, 3])
+    turned = math.acos(np.clip((np.trace(X0[:3, :3].T @ X1[:3, :3]) - 1) / 2, -1, 1))
+    assert moved > 0.005 or turned > 0.02, f"{child.name} moved {moved} m, turned {turned} rad"
+    if joint.type != "disconnected" and gt0.body(joint.parent).fixed_to_world:
+        # On a static parent the push must work the joint itself.
+        dq = abs(gt1.joint(joint_name).q - joint.q)
+        assert dq > (0.02 if joint.type == "revolute" else 0.005), f"{joint_name} moved {dq}"
