@@ -1,0 +1,100 @@
+"""Tests of the shape-and-motion dispatcher over both modes."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from perception import synthetic
+from perception.evidence import BodyMotions, Segmentation
+from perception.shape_motion import ShapeMotionConfig, estimate_shape_and_motion
+
+
+@pytest.fixture(scope="module")
+def door():
+    rng = np.random.default_rng(7)
+    scene = synthetic.door_scene(rng, features_per_body=100)
+    motion = synthetic.random_motion(scene, rng, num_frames=60, revolute_amplitude=(0.5, 0.7))
+    return synthetic.generate(
+        scene, motion, synthetic.default_camera(), rng, noise_px=0.5, depth_noise_m=0.001
+    )
+
+
+def _segmentation(seq):
+    return Segmentation(feature_ids=seq.tracks.ids, labels=seq.labels, num_bodies=seq.num_bodies)
+
+
+def _rotation_errors_deg(motion, truth):
+    rel = truth @ np.linalg.inv(truth[0])
+    R_err = motion.poses[:, :3, :3] @ np.swapaxes(rel[:, :3, :3], 1, 2)
+    return np.degrees(Rotation.from_matrix(R_err).magnitude())
+
+
+def test_rgbd_mode_gives_every_body(door):
+    out = estimate_shape_and_motion(door.tracks, _segmentation(door), mode="rgbd")
+    assert isinstance(out, BodyMotions)
+    assert out.mode == "rgbd" and len(out.bodies) == 2
+    np.testing.assert_array_equal(out.t, door.tracks.t)
+    for b, motion in enumerate(out.bodies):
+        assert motion.body == b and motion.ok and motion.scale_known
+        assert set(motion.feature_rows) <= set(np.flatnonzero(door.labels == b))
+        assert _rotation_errors_deg(motion, door.body_poses_C[b]).max() < 0.5
+    # The trajectories of the door's features match the truth.
+    door_motion = out.bodies[1]
+    traj = door_motion.trajectory()
+    truth = door.points_C[door_motion.feature_rows]
+    assert np.median(np.linalg.norm(traj - truth, axis=2)) < 0.002
+
+
+def test_monocular_mode(door):
+    out = estimate_shape_and_motion(door.tracks, _segmentation(door), mode="monocular")
+    assert out.mode == "monocular"
+    frame, moving = out.bodies
+    assert not frame.ok and frame.message.startswith("static")
+    assert moving.ok and not moving.scale_known
+    assert _rotation_errors_deg(moving, door.body_poses_C[1]).max() < 1.5
+
+
+def test_rows_follow_ids_not_positions(door):
+    # A segmentation listing the features in another order must give the same rows.
+    seg = _segmentation(door)
+    order = np.random.default_rng(0).permutation(len(seg.feature_ids))
+    shuffled = Segmentation(
+        feature_ids=seg.feature_ids[order], labels=seg.labels[order], num_bodies=seg.num_bodies
+    )
+    a = estimate_shape_and_motion(door.tracks, seg, mode="rgbd")
+    b = estimate_shape_and_motion(door.tracks, shuffled, mode="rgbd")
+    for ma, mb in zip(a.bodies, b.bodies, strict=True):
+        assert set(ma.feature_rows) == set(mb.feature_rows)
+        np.testing.assert_allclose(ma.poses, mb.poses, atol=1e-9)
+
+
+def test_too_little_evidence_is_not_an_exception(door):
+    labels = np.array(door.labels)
+    labels[np.flatnonzero(labels == 1)[10:]] = -1  # the door keeps 10 features
+    seg = Segmentation(feature_ids=door.tracks.ids, labels=labels, num_bodies=2)
+    out = estimate_shape_and_motion(door.tracks, seg, mode="monocular")
+    assert not out.bodies[1].ok and "at least 25" in out.bodies[1].message
+    bad = Segmentation(
+        feature_ids=door.tracks.ids, labels=door.labels, num_bodies=2, ok=False, message="few"
+    )
+    out = estimate_shape_and_motion(door.tracks, bad, mode="rgbd")
+    assert all(not m.ok and "few" in m.message for m in out.bodies)
+
+
+def test_malformed_input_raises(door):
+    seg = _segmentation(door)
+    with pytest.raises(ValueError, match="mode"):
+        estimate_shape_and_motion(door.tracks, seg, mode="stereo")
+    no_depth = dataclasses.replace(door.tracks, xyz=None)
+    with pytest.raises(ValueError, match="xyz"):
+        estimate_shape_and_motion(no_depth, seg, mode="rgbd")
+    foreign = Segmentation(
+        feature_ids=seg.feature_ids + 10_000, labels=seg.labels, num_bodies=seg.num_bodies
+    )
+    with pytest.raises(ValueError, match="not in tracks.ids"):
+        estimate_shape_and_motion(door.tracks, foreign)
+    with pytest.raises(ValueError, match="config"):
+        estimate_shape_and_motion(door.tracks, seg, config={"seed": 1})
+    assert isinstance(ShapeMotionConfig().seed, int)
