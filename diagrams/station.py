@@ -107,6 +107,8 @@ class StationCamera:
         K: 3x3 intrinsic matrix (pixels), read-only.
         X_WC: 4x4 pose of the camera frame C in the world (m), read-only; Drake's camera
             frame: +z forward, +x right, +y down.
+        depth_min_m, depth_max_m: the measured depth range (m); nearer pixels read 0,
+            farther ones +inf.
     """
 
     name: str
@@ -115,6 +117,8 @@ class StationCamera:
     fps: float
     K: np.ndarray
     X_WC: np.ndarray
+    depth_min_m: float
+    depth_max_m: float
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -137,7 +141,7 @@ class Station:
     plant: MultibodyPlant
     scene_graph: SceneGraph
     arm: ModelInstanceIndex
-    objects: dict
+    objects: dict[str, tuple[object, list[ModelInstanceIndex]]]
     camera: StationCamera
     meshcat: Meshcat | None
     scenario: Scenario
@@ -242,7 +246,14 @@ def _add_camera(
     X = np.array(X_WC.GetAsMatrix4(), dtype=float)
     X.setflags(write=False)
     camera = StationCamera(
-        name=config.name, width=config.width, height=config.height, fps=config.fps, K=K, X_WC=X
+        name=config.name,
+        width=config.width,
+        height=config.height,
+        fps=config.fps,
+        K=K,
+        X_WC=X,
+        depth_min_m=config.depth_min_m,
+        depth_max_m=config.depth_max_m,
     )
     return discrete, camera
 

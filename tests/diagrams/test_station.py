@@ -66,6 +66,7 @@ def test_structure_and_port_names(station):
 def test_camera_calibration(station):
     cam = station.camera
     assert (cam.name, cam.width, cam.height, cam.fps) == ("camera0", 160, 120, 30.0)
+    assert (cam.depth_min_m, cam.depth_max_m) == (0.1, 3.0)
     f = 0.5 * 120 / np.tan(np.deg2rad(45.0) / 2)
     np.testing.assert_allclose(cam.K[[0, 1], [0, 1]], [f, f])
     np.testing.assert_allclose(cam.K[2], [0, 0, 1])
