@@ -57,14 +57,17 @@ class JLinkageConfig:
             (see ``benchmarks/segmentation.py`` for both), so the default is 5000.
         threshold_px: a feature is in a hypothesis' consensus set when its
             Sampson distance is at most this many pixels (the thesis does not
-            give its value; about 3 sigma of 0.5 px tracking noise).
+            give its value). A cluster needs one hypothesis that fits *all* its
+            features, and hypotheses from 8 noisy points are themselves off, so
+            the threshold must be well above the tracking noise: with 0.5 px
+            noise, 1.5 px splits a body into several clusters, 2-3 px keeps it.
         sigma_px: the neighbourhood scale of the sampling distribution,
             pixels (the thesis: "chosen heuristically").
         chunk: hypotheses per vectorized block.
     """
 
     num_hypotheses: int = 5000
-    threshold_px: float = 1.5
+    threshold_px: float = 2.5
     sigma_px: float = 40.0
     chunk: int = 4096
 
@@ -156,39 +159,34 @@ def sample_minimal_sets(
     # Monotone flattening: row i's cdf lives in (i, i + 1].
     flat = (cdf + np.arange(n)[:, None]).ravel()
     out = np.empty((num, size), dtype=np.int64)
-    filled = 0
+    out[:, 0] = rng.integers(0, n, size=num)  # the first feature is uniform
+    pending = np.arange(num)
     extra = 2 * size  # candidates drawn per sample (with replacement)
-    while filled < num:
-        m = num - filled
-        first = rng.integers(0, n, size=m)
-        u = rng.random((m, extra))
+    while pending.size and extra <= 8 * size:
+        first = out[pending, 0]
+        u = rng.random((pending.size, extra))
         cand = np.searchsorted(flat, first[:, None] + u, side="left") - first[:, None] * n
         cand = np.clip(cand, 0, n - 1)
-        # Keep the first size-1 distinct candidates of each row.
+        # Keep the first size-1 distinct candidates of each row, in draw order.
         order = np.argsort(cand, axis=1, kind="stable")
         s = np.take_along_axis(cand, order, axis=1)
         dup = np.zeros_like(s, dtype=bool)
         dup[:, 1:] = s[:, 1:] == s[:, :-1]
         dup |= s == first[:, None]
-        unique_first = np.empty_like(dup)
-        np.put_along_axis(unique_first, order, ~dup, axis=1)
-        enough = unique_first.sum(axis=1) >= size - 1
+        keep = np.empty_like(dup)
+        np.put_along_axis(keep, order, ~dup, axis=1)
+        enough = keep.sum(axis=1) >= size - 1
         rows = np.flatnonzero(enough)
         if rows.size:
-            # Position of each kept candidate among the kept ones, in draw order.
-            keep = unique_first[rows]
-            rank = np.cumsum(keep, axis=1) - 1
-            pick = keep & (rank < size - 1)
-            chosen = cand[rows][pick].reshape(rows.size, size - 1)
-            out[filled : filled + rows.size, 0] = first[rows]
-            out[filled : filled + rows.size, 1:] = chosen
-            filled += rows.size
-        if rows.size == 0:
-            extra *= 2  # tiny neighbourhoods: draw more candidates
-            if extra > 64 * n:
-                raise ValueError(
-                    f"sigma_px: {sigma_px} px leaves too few neighbours to draw samples of {size}"
-                )
+            kept = keep[rows]
+            pick = kept & (np.cumsum(kept, axis=1) <= size - 1)
+            out[pending[rows], 1:] = cand[rows][pick].reshape(rows.size, size - 1)
+        pending = pending[~enough]
+        extra *= 2  # the rest have small neighbourhoods: draw more candidates
+    for r in pending:  # rare: sample exactly, without replacement
+        i = out[r, 0]
+        p = w[i] + 1e-12 * (np.arange(n) != i)  # every other feature stays possible
+        out[r, 1:] = rng.choice(n, size=size - 1, replace=False, p=p / p.sum())
     return out
 
 
@@ -197,7 +195,7 @@ def preference_matrix(
     x2: np.ndarray,
     samples: np.ndarray,
     *,
-    threshold_px: float = 1.5,
+    threshold_px: float = 2.5,
     chunk: int = 4096,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Hypotheses from minimal samples and the features that prefer each.

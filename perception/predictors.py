@@ -353,6 +353,10 @@ def fundamental_matrix(
 
     For each frame pair (tau1, tau2), J-Linkage (:mod:`perception.jlinkage`)
     groups the features valid in both frames by the rigid motion between them.
+    The features that did not move (by at most the inlier threshold) form one
+    group of their own, the identity motion, before J-Linkage sees the others:
+    static points fit a whole family of fundamental matrices and would
+    otherwise absorb moving points.
     ``P = 1`` if the two features are in the same J-Linkage cluster in every
     frame pair where both took part (and in at least one), else 1/2.
 
@@ -373,6 +377,7 @@ def fundamental_matrix(
     """
     tracks = _check_tracks(tracks)
     rng = np.random.default_rng(0) if rng is None else rng
+    cfg = JLinkageConfig() if config is None else config
     n, num_t = tracks.num_features, tracks.num_frames
     if frame_pairs is None:
         frame_pairs = (_widest_frame_pair(tracks),)
@@ -387,8 +392,20 @@ def fundamental_matrix(
         rows = np.flatnonzero(tracks.valid[:, tau1] & tracks.valid[:, tau2])
         if rows.size < 8:
             continue
-        result = jlinkage(tracks.uv[rows, tau1], tracks.uv[rows, tau2], config=config, rng=rng)
-        block = result.labels[:, None] == result.labels[None, :]
+        x1, x2 = tracks.uv[rows, tau1], tracks.uv[rows, tau2]
+        # Static features fit every skew-symmetric F (x^T [e]_x x = 0 for all e),
+        # a 3-parameter family, so in J-Linkage they attract every moving point
+        # whose motion happens to point at some e. The identity motion is
+        # therefore a model of its own: features that moved at most the inlier
+        # threshold form one group, J-Linkage groups the others.
+        labels = np.zeros(rows.size, dtype=np.int64)
+        moving = np.linalg.norm(x2 - x1, axis=1) > cfg.threshold_px
+        if np.count_nonzero(moving) >= 8:
+            result = jlinkage(x1[moving], x2[moving], config=cfg, rng=rng)
+            labels[moving] = result.labels + 1
+        else:
+            labels[moving] = np.arange(1, np.count_nonzero(moving) + 1)  # no model
+        block = labels[:, None] == labels[None, :]
         ix = np.ix_(rows, rows)
         same[ix] &= block
         seen[ix] = True
