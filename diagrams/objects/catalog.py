@@ -73,7 +73,11 @@ class CatalogObject:
         builder: writes the object's SDFormat models (None for a user file).
         file_path: the user model file (None for a generated object).
         default_positions: joint name -> default position (rad or m) set on the
-            main model after parsing (e.g. a laptop screen opened 100 degrees).
+            main model after parsing (e.g. a laptop screen opened 115 degrees).
+        hook_points: handle name -> (body name, p_BH): the point, in the body
+            frame (metres), behind a bar handle where the fingertip sphere's
+            centre fits to pull. Ground truth for scripted pushes in benchmarks
+            and tests only.
     """
 
     name: str
@@ -83,12 +87,14 @@ class CatalogObject:
     builder: ModelBuilder | None = None
     file_path: Path | None = None
     default_positions: Mapping[str, float] = field(default_factory=dict)
+    hook_points: Mapping[str, tuple[str, tuple[float, float, float]]] = field(default_factory=dict)
 
     def __post_init__(self):
         object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
         object.__setattr__(
             self, "default_positions", MappingProxyType(dict(self.default_positions))
         )
+        object.__setattr__(self, "hook_points", MappingProxyType(dict(self.hook_points)))
         if (self.builder is None) == (self.file_path is None):
             raise ValueError("builder, file_path: expected exactly one of them to be set")
 

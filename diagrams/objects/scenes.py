@@ -56,6 +56,10 @@ __all__ = [
 ]
 
 
+#: How far a bar handle stands in front of its face, metres: the 30 mm
+#: fingertip sphere fits behind it with 15 mm to spare.
+HANDLE_STANDOFF = 0.045
+
 #: The hinge stops of the box flap and the laptop screen, radians.
 _FLAP_STOP = math.radians(110)
 _SCREEN_STOP = math.radians(115)
@@ -76,12 +80,13 @@ def _block(size, centre, texture, *, collision=True, rgba=(1, 1, 1, 1)) -> Box:
 
 
 def _bar_handle(
-    centre, length, *, vertical: bool, standoff: float = 0.03, bar: float = 0.012
+    centre, length, *, vertical: bool, standoff: float = HANDLE_STANDOFF, bar: float = 0.012
 ) -> tuple[Box, ...]:
     """A bar handle in front (-y) of a face whose front plane passes through ``centre``.
 
     The bar runs vertically or along x, ``standoff`` in front of the face, on
-    two standoffs, leaving a gap the 15 mm fingertip sphere can hook into.
+    two standoffs, leaving a gap the 15 mm fingertip sphere can hook into
+    (its centre at :func:`_hook_point`).
     """
     cx, cy, cz = centre
     y_bar = cy - standoff - bar / 2
@@ -98,6 +103,12 @@ def _bar_handle(
             Box(size=(bar, standoff, bar), X_LG=pose(at), rgba=(0.15, 0.15, 0.15, 1), tile_m=0)
         )
     return tuple(parts)
+
+
+def _hook_point(centre, standoff: float = HANDLE_STANDOFF) -> tuple[float, float, float]:
+    """The middle of the gap behind a :func:`_bar_handle` with the same ``centre``."""
+    cx, cy, cz = centre
+    return (float(cx), float(cy - standoff / 2), float(cz))
 
 
 def _static_model(name: str, X_WO: RigidTransform, links: list[LinkSpec]) -> ModelText:
@@ -315,6 +326,7 @@ def refrigerator(
     _check_sizes(width=width, depth=depth, height=height, door_thickness=door_thickness)
     _check_sizes(door_mass=door_mass)
     params = dict(locals())
+    fridge_handle = (-width + 0.03, -door_thickness / 2, height * 0.55)
 
     def build(model_name: str, X_WO: RigidTransform) -> list[ModelText]:
         cabinet = LinkSpec(
@@ -326,13 +338,14 @@ def refrigerator(
         front = -depth / 2
         hinge = np.array([width / 2, front - door_thickness / 2 - 0.002, 0.0])
         # The door frame sits at the hinge; the panel extends toward -x.
+        handle = fridge_handle
         door_parts = (
             _block(
                 (width, door_thickness, height - 0.01),
                 (-width / 2, 0, height / 2),
                 "cyan",
             ),
-            *_bar_handle((-width + 0.03, -door_thickness / 2, height * 0.55), 0.12, vertical=True),
+            *_bar_handle(handle, 0.12, vertical=True),
         )
         door = LinkSpec(
             name="fridge_door", X_OL=RigidTransform(hinge), mass=door_mass, parts=door_parts
@@ -375,6 +388,7 @@ def refrigerator(
         params=params,
         description="refrigerator with a hinged door pulled open by a bar handle, two jars",
         builder=build,
+        hook_points={"fridge_handle": ("fridge_door", _hook_point(fridge_handle))},
     )
 
 
@@ -501,6 +515,7 @@ def cupboard(
     params = dict(locals())
     door_w = width / 2 + 0.01
     door_h = height - 0.02
+    cupboard_handle = (door_w / 2 - 0.03, -door_thickness / 2, door_h / 2)
 
     def build(model_name: str, X_WO: RigidTransform) -> list[ModelText]:
         front = -depth / 2
@@ -527,12 +542,7 @@ def cupboard(
             mass=door_mass,
             parts=(
                 _block((door_w, door_thickness, door_h), (0, 0, door_h / 2), "red"),
-                *_bar_handle(
-                    (door_w / 2 - 0.03, -door_thickness / 2, door_h / 2),
-                    0.1,
-                    vertical=True,
-                    standoff=0.025,
-                ),
+                *_bar_handle(cupboard_handle, 0.1, vertical=True),
             ),
         )
         joint = JointSpec(
@@ -564,6 +574,7 @@ def cupboard(
         params=params,
         description="cupboard with a static and a sliding door and a picture cube (exp. V)",
         builder=build,
+        hook_points={"cupboard_handle": ("cupboard_right_door", _hook_point(cupboard_handle))},
     )
 
 
@@ -986,6 +997,7 @@ def drawers(
     plinth = 0.02
     drawer_h = (height - plinth - 0.03) / 2
     front_t = 0.015
+    drawer_handle = (0.0, -front_t / 2, drawer_h / 2)
 
     def build(model_name: str, X_WO: RigidTransform) -> list[ModelText]:
         frame = LinkSpec(
@@ -1013,9 +1025,7 @@ def drawers(
                             "wood",
                             collision=False,
                         ),
-                        *_bar_handle(
-                            (0, -front_t / 2, drawer_h / 2), 0.12, vertical=False, standoff=0.03
-                        ),
+                        *_bar_handle(drawer_handle, 0.12, vertical=False),
                     ),
                 )
             )
@@ -1041,4 +1051,8 @@ def drawers(
         params=params,
         description="set of two drawers (bar handles) in a free cabinet (thesis exp. X)",
         builder=build,
+        hook_points={
+            f"drawer_{name}_handle": (f"drawer_{name}", _hook_point(drawer_handle))
+            for name in ("bottom", "top")
+        },
     )

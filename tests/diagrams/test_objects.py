@@ -187,6 +187,25 @@ def test_bodies_of_an_object_do_not_interpenetrate(name, loaded):
         assert pair.depth < 2e-3, f"{a} and {b} overlap by {pair.depth * 1000:.1f} mm"
 
 
+@pytest.mark.parametrize("name", ["refrigerator", "cupboard", "drawers"])
+def test_the_fingertip_fits_behind_every_handle(name, loaded):
+    obj, _, plant, scene_graph, instances, context = loaded(name)
+    assert obj.hook_points
+    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
+    gt = obj.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    for handle, (body_name, p_BH) in obj.hook_points.items():
+        p_WH = RigidTransform(gt.body(body_name).X_WB) @ np.asarray(p_BH)
+        distances = query.ComputeSignedDistanceToPoint(p_WH, 0.1)
+        nearest = min(d.distance for d in distances)
+        # A 15 mm fingertip sphere centred there clears the handle and the face...
+        assert nearest > 0.015 + 0.003, f"{handle}: nearest geometry {nearest * 1000:.1f} mm"
+        # ...and the handle is right there to pull on.
+        assert nearest < 0.03, f"{handle}: nothing to hook within {nearest * 1000:.1f} mm"
+        # Pulling toward the camera (-y) hits the handle bar within 4 cm.
+        p_ahead = p_WH + np.array([0.0, -0.025, 0.0])
+        assert min(d.distance for d in query.ComputeSignedDistanceToPoint(p_ahead, 0.1)) < 0.015
+
+
 def test_scene_distractors_and_welds():
     _, plant, _, instances, context = _load(get_object("cupboard"))
     gt = get_object("cupboard").ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
