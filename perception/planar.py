@@ -1,0 +1,924 @@
+"""The planar perceptual skill of thesis chapter 6: rigid bodies and joints in the image plane.
+
+Pipeline (thesis 6.2.2 and 6.3):
+
+1. **Constant-distance graph.** One vertex per feature tracked through the whole
+   interaction (lost features are discarded before the graph is built, as in
+   the thesis). An edge joins two features iff their image distance stays
+   within ``distance_threshold_px`` of constant: ``max_t d_ij(t) - min_t d_ij(t)
+   <= eps``. The thesis gives no number for chapter 6; the default is the
+   chapter-7 relative-motion threshold eps_RM = 5 px (section 7.3.1), the same
+   test on the same kind of data.
+2. **Highly connected subgraphs** by recursive min-cut with the thesis's
+   stopping rule (a split may not remove more than half of the edges),
+   ``perception.clustering.cluster_affinity``; components with <= 3 features
+   are dropped (``min_size = 4``).
+3. **Joints between every pair of bodies.** The 2-D rigid motion of each body
+   from the first frame is fitted (Kabsch), and the relative motion of body B
+   in body A's frame is analysed:
+
+   * *revolute*: features shared by the two clusters (connected in the graph
+     to most members of both) lie on or near the joint (thesis 6.3), the
+     thesis's evidence for a revolute joint. The relative motion must
+     also have a fixed point: ``R_t c + p_t = c`` for all frames, solved by
+     least squares (this also finds revolute joints when no feature happens
+     to lie near the pivot, and rejects coincidental shared features). The
+     joint point is the fitted fixed point; the shared features' mean
+     first-frame position (the thesis's joint point) is the fallback, as it
+     is less precise: with a small rotation, features far from the pivot
+     also keep a constant distance to both bodies;
+   * *prismatic*: the thesis's test: take the frames of minimal and maximal
+     relative displacement, map A to A' by the rigid transform T, predict
+     B^ = T B, and accept when B' - B^ is a pure translation (and, over all
+     frames, the relative displacements lie on one line);
+   * *disconnected* otherwise (e.g. the background).
+4. **Kinematic model.** The joint pairs form a graph; its maximum spanning
+   forest (by confidence) is the kinematic tree, rooted at the body that moved
+   least in the image (the background when there is one). Separate trees
+   hang from the root by "disconnected" joints. Each joint gets
+   Denavit-Hartenberg parameters (standard convention).
+
+Frames and units of the output: the model is in *image-plane coordinates*:
+``x = u`` (pixels, right), ``y = v`` (pixels, down), ``z = 0`` for every point;
+``frame = "camera"`` and ``scale_known = False`` (pixels, not metres). A
+revolute axis is ``(0, 0, 1)`` (into the image; a positive angle turns +u
+towards +v, i.e. clockwise on screen) through the joint point ``(u, v, 0)``;
+a prismatic axis is ``(a_u, a_v, 0)``. Joint coordinates ``q`` are radians or
+pixels relative to the first frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import networkx as nx
+import numpy as np
+from scipy.spatial.distance import pdist, squareform
+
+from perception.clustering import ClusteringConfig, cluster_affinity
+from perception.evidence import (
+    DiscoveredBody,
+    DiscoveredJoint,
+    FeatureTracks,
+    KinematicModel,
+    Segmentation,
+    as_frozen_array,
+)
+
+__all__ = [
+    "DHParameters",
+    "PairRelation",
+    "PlanarConfig",
+    "PlanarResult",
+    "analyze_planar",
+    "constant_distance_graph",
+    "denavit_hartenberg",
+    "link_angle",
+    "planar_relative_motion",
+    "rigid_transform_2d",
+    "segment_planar",
+    "target_joint_displacement",
+]
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanarConfig:
+    """Parameters of the planar skill.
+
+    Fields:
+        distance_threshold_px: an edge needs ``max d - min d <= eps`` over the
+            interaction, pixels (thesis 7.3.1: eps_RM = 5 px; ch. 6 gives none).
+        min_cluster_size: clusters smaller than this are dropped (thesis: drop
+            components with <= 3 features, so 4).
+        stop_fraction: the min-cut recursion stops when a split would remove
+            more than this share of the edges (thesis: one half).
+        shared_fraction: a feature is shared by two clusters when it is
+            connected to at least this share of the members of each.
+        joint_tolerance_px: a revolute (fixed point) or prismatic (pure
+            translation) fit is accepted when its residual is below this, pixels.
+        min_motion_px: relative motion below this is no evidence for a joint
+            (the pair looks rigid), pixels.
+        min_rotation_rad: a relative rotation below this (about 3 degrees) is
+            too small to locate a revolute joint; its fixed point must also lie
+            within twice the pair's size of the child.
+        rigid_fraction: a cluster whose rigid motion explains fewer than this
+            share of its members is split by sequential RANSAC on 2-D rigid
+            motions (a refinement of ours; the thesis has none).
+        seed: seed of the random generator of that RANSAC.
+    """
+
+    distance_threshold_px: float = 5.0
+    min_cluster_size: int = 4
+    stop_fraction: float = 0.5
+    shared_fraction: float = 0.8
+    joint_tolerance_px: float = 2.5
+    min_motion_px: float = 5.0
+    min_rotation_rad: float = 0.05
+    rigid_fraction: float = 0.8
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("distance_threshold_px", "joint_tolerance_px", "min_motion_px"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}: expected a positive number of pixels, got {value}")
+        if int(self.min_cluster_size) < 1:
+            raise ValueError(f"min_cluster_size: expected >= 1, got {self.min_cluster_size}")
+        if not 0 < self.shared_fraction <= 1:
+            raise ValueError(f"shared_fraction: expected in (0, 1], got {self.shared_fraction}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PairRelation:
+    """What the relative motion of two bodies shows.
+
+    Fields:
+        a, b: body ids (a < b).
+        type: one of "rigid", "prismatic", "revolute", "disconnected".
+        confidences: (4,) in ``JOINT_TYPES`` order (rigid, prismatic, revolute,
+            disconnected), merged as in thesis 9.2.4.
+        motion_px: the largest displacement of b's features relative to a, pixels.
+        revolute_residual_px: rms residual of the fixed-point fit, pixels
+            (inf when the rotation is too small to locate a fixed point).
+        prismatic_residual_px: residual of the pure-translation test, pixels.
+        shared_rows: rows (into the tracks) of the features shared by both clusters.
+        point: (2,) revolute joint point (u, v) in the first frame (NaN otherwise).
+        axis: (2,) prismatic unit direction in the first frame (NaN otherwise).
+        q: (T,) the joint coordinate per frame (radians for revolute, pixels for
+            prismatic, zeros otherwise).
+    """
+
+    a: int
+    b: int
+    type: str
+    confidences: np.ndarray
+    motion_px: float
+    revolute_residual_px: float
+    prismatic_residual_px: float
+    shared_rows: np.ndarray
+    point: np.ndarray
+    axis: np.ndarray
+    q: np.ndarray
+
+
+@dataclass(frozen=True, kw_only=True)
+class DHParameters:
+    """Standard Denavit-Hartenberg parameters of one joint (image-plane units).
+
+    The row takes the frame on this joint's axis (z along the axis) to the
+    frame on the next axis along the chain (the child body's first child
+    joint, or a tool line through the child's centroid parallel to this axis).
+    ``theta`` (radians) and ``d`` (pixels) are their values in the first frame;
+    the joint variable adds ``q`` to ``theta`` (revolute) or ``d`` (prismatic).
+
+    Fields:
+        joint: index into ``KinematicModel.joints``.
+        type: "revolute" or "prismatic".
+        theta: rotation about z from the old x to the new x, radians.
+        d: offset along z, pixels.
+        a: length of the common normal, pixels.
+        alpha: rotation about the new x from the old z to the new z, radians.
+    """
+
+    joint: int
+    type: str
+    theta: float
+    d: float
+    a: float
+    alpha: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanarResult:
+    """The planar skill's output.
+
+    Fields:
+        model: the kinematic model in image-plane coordinates (see module docstring).
+        segmentation: features (ids of the input tracks) grouped into bodies.
+        pairs: the relation found for every pair of bodies.
+        dh: DH parameters of the revolute and prismatic joints of ``model``.
+        adjacency: (N, N) bool constant-distance graph over ``rows``.
+        rows: (N,) rows of the input tracks used (tracked in every frame).
+    """
+
+    model: KinematicModel
+    segmentation: Segmentation
+    pairs: tuple[PairRelation, ...]
+    dh: tuple[DHParameters, ...]
+    adjacency: np.ndarray
+    rows: np.ndarray
+
+
+# --------------------------------------------------------------------------- building blocks
+
+
+def constant_distance_graph(uv: np.ndarray, *, threshold_px: float = 5.0) -> np.ndarray:
+    """The constant-distance graph of thesis 6.2.2.
+
+    Args:
+        uv: (N, T, 2) image positions, pixels, finite (features tracked in every frame).
+        threshold_px: largest allowed ``max_t d_ij(t) - min_t d_ij(t)``, pixels.
+
+    Returns:
+        (N, N) bool adjacency matrix, False on the diagonal.
+
+    Raises:
+        ValueError: if ``uv`` has the wrong shape or holds NaN.
+    """
+    uv = as_frozen_array("uv", uv, shape=(None, None, 2), finite=True)
+    if threshold_px <= 0:
+        raise ValueError(f"threshold_px: expected > 0, got {threshold_px}")
+    n, T = uv.shape[:2]
+    if n < 2:
+        return np.zeros((n, n), dtype=bool)
+    dmin = pdist(uv[:, 0])
+    dmax = dmin.copy()
+    for t in range(1, T):
+        d = pdist(uv[:, t])
+        np.minimum(dmin, d, out=dmin)
+        np.maximum(dmax, d, out=dmax)
+    A = squareform((dmax - dmin) <= threshold_px)
+    np.fill_diagonal(A, False)
+    return A
+
+
+def rigid_transform_2d(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares 2-D rotation and translation with ``Q ~ R P + p`` (Kabsch).
+
+    Args:
+        P, Q: (M, 2) corresponding points, M >= 2.
+
+    Returns:
+        (R, p): a (2, 2) rotation (det +1) and a (2,) translation.
+
+    Raises:
+        ValueError: for mismatched shapes or fewer than 2 points.
+    """
+    P = np.asarray(P, dtype=float)
+    Q = np.asarray(Q, dtype=float)
+    if P.shape != Q.shape or P.ndim != 2 or P.shape[1] != 2 or P.shape[0] < 2:
+        raise ValueError(f"P, Q: expected two (M, 2) arrays with M >= 2, got {P.shape}, {Q.shape}")
+    cp, cq = P.mean(axis=0), Q.mean(axis=0)
+    H = (P - cp).T @ (Q - cq)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
+    R = Vt.T @ D @ U.T
+    return R, cq - R @ cp
+
+
+def _body_motion(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 2, 2) rotations and (T, 2) translations of a body from its first frame."""
+    T = uv.shape[1]
+    R = np.empty((T, 2, 2))
+    p = np.empty((T, 2))
+    for t in range(T):
+        R[t], p[t] = rigid_transform_2d(uv[:, 0], uv[:, t])
+    return R, p
+
+
+def _rigid_inliers(uv: np.ndarray, threshold_px: float, passes: int = 2) -> np.ndarray:
+    """Bool mask of the features whose track a single 2-D rigid motion explains.
+
+    Fits the body's motion, drops features whose largest residual over the
+    frames exceeds ``threshold_px`` / 2 (a rigid-body feature's residual is
+    the tracking noise), refits on the rest, ``passes`` times.
+    """
+    keep = np.ones(uv.shape[0], dtype=bool)
+    for _ in range(passes):
+        if keep.sum() < 3:
+            break
+        R, p = _body_motion(uv[keep])
+        pred = np.einsum("tij,mj->mti", R, uv[:, 0]) + p[None]
+        res = np.linalg.norm(pred - uv, axis=2).max(axis=1)
+        new = res <= threshold_px / 2
+        if new.sum() < 3 or np.array_equal(new, keep):
+            keep = new if new.sum() >= 3 else keep
+            break
+        keep = new
+    return keep
+
+
+def _pair_motion(uv: np.ndarray, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame 2-D rigid motion from the first frame defined by features i and j."""
+    d0 = uv[j, 0] - uv[i, 0]
+    d = uv[j] - uv[i]  # (T, 2)
+    ang = np.arctan2(d[:, 1], d[:, 0]) - np.arctan2(d0[1], d0[0])
+    c, s = np.cos(ang), np.sin(ang)
+    R = np.stack([np.stack([c, -s], axis=-1), np.stack([s, c], axis=-1)], axis=-2)
+    p = uv[i] - np.einsum("tij,j->ti", R, uv[i, 0])
+    return R, p
+
+
+def _split_rigid(
+    uv: np.ndarray,
+    threshold_px: float,
+    min_size: int,
+    rng: np.random.Generator,
+    *,
+    hypotheses: int = 200,
+) -> list[np.ndarray]:
+    """Splits features into groups that each move rigidly (sequential RANSAC).
+
+    Each hypothesis is the per-frame rigid motion of a random pair of
+    features at least 10 px apart; a feature is an inlier when its largest
+    residual over the frames is below ``threshold_px`` / 2. The best
+    hypothesis is refitted (Kabsch) on its inliers and grown over all
+    remaining features, and that group is removed, until no hypothesis has
+    ``min_size`` inliers.
+
+    Returns:
+        Index arrays into ``uv``, one per rigid group with >= ``min_size`` features.
+    """
+    remaining = np.arange(uv.shape[0])
+    groups: list[np.ndarray] = []
+    while remaining.size >= min_size:
+        sub = uv[remaining]
+        n = sub.shape[0]
+        best = None
+        for _ in range(hypotheses):
+            i, j = rng.choice(n, size=2, replace=False)
+            if np.linalg.norm(sub[i, 0] - sub[j, 0]) < 10.0:
+                continue
+            R, p = _pair_motion(sub, int(i), int(j))
+            pred = np.einsum("tij,mj->mti", R, sub[:, 0]) + p[None]
+            inl = np.linalg.norm(pred - sub, axis=2).max(axis=1) <= threshold_px / 2
+            if best is None or inl.sum() > best.sum():
+                best = inl
+        if best is None or best.sum() < min_size:
+            break
+        # Refit on the inliers and grow the group over all remaining features.
+        inl = best
+        for _ in range(3):
+            R, p = _body_motion(sub[inl])
+            pred = np.einsum("tij,mj->mti", R, sub[:, 0]) + p[None]
+            new = np.linalg.norm(pred - sub, axis=2).max(axis=1) <= threshold_px / 2
+            if new.sum() < min_size or np.array_equal(new, inl):
+                break
+            inl = new
+        idx = np.flatnonzero(inl)
+        if idx.size < min_size:
+            break
+        groups.append(remaining[idx])
+        remaining = np.delete(remaining, idx)
+    return groups
+
+
+def _angle(R: np.ndarray) -> np.ndarray:
+    return np.arctan2(R[..., 1, 0], R[..., 0, 0])
+
+
+def planar_relative_motion(uv_a: np.ndarray, uv_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The motion of body b in the frame of body a, from the first frame.
+
+    ``T_rel(t) = T_a(t)^-1 T_b(t)``, where ``T_x(t)`` maps body x's first-frame
+    positions to frame t. A point of b at ``x`` in the first frame appears, in
+    a's first-frame coordinates, at ``R[t] x + p[t]`` in frame t.
+
+    Args:
+        uv_a, uv_b: (Ma, T, 2) and (Mb, T, 2) finite tracks of the two bodies, pixels.
+
+    Returns:
+        (R, p): (T, 2, 2) rotations and (T, 2) translations (pixels).
+    """
+    Ra, pa = _body_motion(np.asarray(uv_a, dtype=float))
+    Rb, pb = _body_motion(np.asarray(uv_b, dtype=float))
+    RaT = np.transpose(Ra, (0, 2, 1))
+    R = RaT @ Rb
+    p = np.einsum("tij,tj->ti", RaT, pb - pa)
+    return R, p
+
+
+def _fixed_point(R: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares c with ``(I - R_t) c = p_t``; returns (c, rms residual in px)."""
+    A = (np.eye(2)[None] - R).reshape(-1, 2)
+    c, *_ = np.linalg.lstsq(A, p.reshape(-1), rcond=None)
+    res = (A @ c - p.reshape(-1)).reshape(-1, 2)
+    return c, float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+
+
+def _merge_confidences(r: float, p: float, v: float) -> np.ndarray:
+    """Thesis 9.2.4: rigid r, prismatic (1-r)p, revolute (1-r)(1-p)v, disconnected the rest."""
+    return np.array(
+        [r, (1 - r) * p, (1 - r) * (1 - p) * v, (1 - r) * (1 - p) * (1 - v)], dtype=float
+    )
+
+
+def _soft(residual: float, tolerance: float) -> float:
+    """1 for a residual well below the tolerance, 0 well above, 1/2 at it."""
+    if not np.isfinite(residual):
+        return 0.0
+    return float(1.0 / (1.0 + (residual / tolerance) ** 4))
+
+
+def _pair_relation(
+    a: int,
+    b: int,
+    uv_a: np.ndarray,
+    uv_b: np.ndarray,
+    shared_rows: np.ndarray,
+    shared_uv0: np.ndarray,
+    config: PlanarConfig,
+) -> PairRelation:
+    T = uv_a.shape[1]
+    R, p = planar_relative_motion(uv_a, uv_b)
+    x0 = uv_b[:, 0]
+    moved = np.einsum("tij,mj->mti", R, x0) + p[None]  # b in a's frame, (Mb, T, 2)
+    disp = np.linalg.norm(moved - x0[:, None], axis=2)
+    motion = float(disp.max())
+    theta = _angle(R)
+    extent = float(np.sqrt(np.mean(np.sum((x0 - x0.mean(axis=0)) ** 2, axis=1))))
+    tol = config.joint_tolerance_px
+
+    # Revolute: a fixed point of the relative motion, if the rotation shows one.
+    rot_px = float(np.abs(theta).max() * max(extent, 1.0))
+    both = np.vstack([uv_a[:, 0], x0])
+    size = float(np.linalg.norm(both.max(axis=0) - both.min(axis=0)))
+    c, rev_res = np.full(2, np.nan), np.inf
+    if np.abs(theta).max() >= config.min_rotation_rad:
+        c, rev_res = _fixed_point(R, p)
+        if np.linalg.norm(c - x0.mean(axis=0)) > 2.0 * size:
+            # A far fixed point is a translation in disguise, not a joint on the object.
+            c, rev_res = np.full(2, np.nan), np.inf
+
+    # Prismatic (thesis): frames of min and max relative displacement.
+    mean_disp = disp.mean(axis=0)
+    t1, t2 = int(np.argmin(mean_disp)), int(np.argmax(mean_disp))
+    TA_R, TA_p = rigid_transform_2d(uv_a[:, t1], uv_a[:, t2])
+    b_hat = uv_b[:, t1] @ TA_R.T + TA_p
+    delta = uv_b[:, t2] - b_hat
+    non_translation = float(np.sqrt(np.mean(np.sum((delta - delta.mean(axis=0)) ** 2, axis=1))))
+    # Over all frames: the centroid of b moves along one line in a's frame, without turning.
+    centroid = moved.mean(axis=0) - x0.mean(axis=0)  # (T, 2)
+    if np.linalg.norm(centroid, axis=1).max() > 1e-9:
+        _, _, Vt = np.linalg.svd(centroid, full_matrices=False)
+        axis = Vt[0]
+        perp = centroid - np.outer(centroid @ axis, axis)
+        line_res = float(np.sqrt(np.mean(np.sum(perp**2, axis=1))))
+    else:
+        axis, line_res = np.array([1.0, 0.0]), 0.0
+    pri_res = max(non_translation, line_res, rot_px)
+
+    r = _soft(motion, config.min_motion_px)
+    pr = _soft(pri_res, tol)
+    v = _soft(rev_res, tol)
+    if shared_rows.size and np.isfinite(rev_res):
+        v = max(v, _soft(rev_res, 2.0 * tol))  # Shared features: the thesis's evidence.
+    # A joint moves gradually: a relative motion that happens in one step (swapped or
+    # jumping features that happen to cluster) fits any rigid model and is no evidence.
+    if np.ptp(mean_disp) > 0 and np.abs(np.diff(mean_disp)).max() > 0.5 * np.ptp(mean_disp):
+        pr = v = 0.0
+    conf = _merge_confidences(r, pr, v)
+    kind = ("rigid", "prismatic", "revolute", "disconnected")[int(np.argmax(conf))]
+
+    point = np.full(2, np.nan)
+    axis_out = np.full(2, np.nan)
+    q = np.zeros(T)
+    if kind == "revolute":
+        # The least-squares fixed point; the shared features' mean (the thesis's joint
+        # point) only when there is none: with a small rotation, features far from the
+        # pivot stay at a constant distance too and bias the mean (measured: up to 19 px).
+        point = c if np.all(np.isfinite(c)) else shared_uv0.mean(axis=0)
+        q = np.unwrap(theta)
+    elif kind == "prismatic":
+        s = centroid @ axis
+        if s[int(np.argmax(np.abs(s)))] < 0:  # Orient the axis along the larger motion.
+            axis, s = -axis, -s
+        axis_out = axis
+        q = s
+    return PairRelation(
+        a=a,
+        b=b,
+        type=kind,
+        confidences=conf,
+        motion_px=motion,
+        revolute_residual_px=rev_res,
+        prismatic_residual_px=pri_res,
+        shared_rows=shared_rows,
+        point=point,
+        axis=axis_out,
+        q=q,
+    )
+
+
+# --------------------------------------------------------------------------- DH parameters
+
+
+def _closest_points(o1, z1, o2, z2):
+    """Feet of the common normal of two non-parallel lines."""
+    w = o1 - o2
+    b = z1 @ z2
+    d, e = z1 @ w, z2 @ w
+    den = 1.0 - b * b
+    s = (b * e - d) / den
+    u = (e - b * d) / den
+    return o1 + s * z1, o2 + u * z2
+
+
+def _dh_row(O, x, z, o_next, z_next):
+    """One standard DH row from the frame (O, x, z) to the line (o_next, z_next).
+
+    Returns ((theta, d, a, alpha), (O', x', z')).
+    """
+    z_next = z_next / np.linalg.norm(z_next)
+    cross = np.cross(z, z_next)
+    if np.linalg.norm(cross) < 1e-9:  # Parallel axes: common normal through O.
+        w = o_next - O
+        foot_next = O + (w - (w @ z) * z)
+        foot = O
+        n = foot_next - foot
+        x_new = n / np.linalg.norm(n) if np.linalg.norm(n) > 1e-9 else x
+    else:
+        foot, foot_next = _closest_points(O, z, o_next, z_next)
+        n = foot_next - foot
+        x_new = n / np.linalg.norm(n) if np.linalg.norm(n) > 1e-9 else cross / np.linalg.norm(cross)
+    d = float((foot - O) @ z)
+    theta = float(np.arctan2(np.cross(x, x_new) @ z, x @ x_new))
+    a = float((foot_next - foot) @ x_new)
+    alpha = float(np.arctan2(np.cross(z, z_next) @ x_new, z @ z_next))
+    return (theta, d, a, alpha), (foot_next, x_new, z_next)
+
+
+def denavit_hartenberg(model: KinematicModel) -> tuple[DHParameters, ...]:
+    """Standard DH parameters of the revolute and prismatic joints of a planar model.
+
+    The joints are visited depth first from the root. A joint whose parent is
+    reached through another joint starts from the frame that joint's row
+    produced; a joint at the root starts from a frame on its own axis with
+    x along the image u axis (or v, for an axis along u). A prismatic axis is
+    taken through the child's centroid. See ``DHParameters``.
+
+    Args:
+        model: a model from ``analyze_planar`` (image-plane coordinates).
+
+    Returns:
+        One ``DHParameters`` per revolute/prismatic joint, in depth-first order.
+    """
+    joints = [(k, j) for k, j in enumerate(model.joints) if j.type in ("revolute", "prismatic")]
+    by_parent: dict[int, list[int]] = {}
+    for k, j in joints:
+        by_parent.setdefault(j.parent, []).append(k)
+    centroid = {b.id: b.points.mean(axis=0) for b in model.bodies if len(b.points)}
+
+    def line(k):
+        j = model.joints[k]
+        origin = j.point if j.type == "revolute" else centroid.get(j.child, np.zeros(3))
+        return np.asarray(origin, dtype=float), np.asarray(j.axis, dtype=float)
+
+    frames: dict[int, tuple] = {}
+    rows: list[DHParameters] = []
+    parent_joint = {j.child: k for k, j in joints}
+    order = []
+    stack = [k for k, j in joints if j.parent not in parent_joint][::-1]
+    while stack:
+        k = stack.pop()
+        order.append(k)
+        stack.extend(by_parent.get(model.joints[k].child, [])[::-1])
+    for k in order:
+        j = model.joints[k]
+        o, z = line(k)
+        if k not in frames:
+            ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+            x = ref - (ref @ z) * z
+            frames[k] = (o, x / np.linalg.norm(x), z)
+        O, x, z = frames[k]
+        children = by_parent.get(j.child, [])
+        if children:
+            nxt = [line(c) for c in children]
+        else:
+            nxt = [(centroid.get(j.child, o), z)]
+        params = None
+        for i, (o2, z2) in enumerate(nxt):
+            row, frame = _dh_row(O, x, z, o2, z2)
+            if i == 0:
+                params = row
+            if children:
+                frames[children[i]] = frame
+        theta, d, a, alpha = params
+        rows.append(DHParameters(joint=k, type=j.type, theta=theta, d=d, a=a, alpha=alpha))
+    return tuple(rows)
+
+
+# --------------------------------------------------------------------------- the skill
+
+
+def _empty_result(
+    tracks: FeatureTracks, rows: np.ndarray, A: np.ndarray, message: str
+) -> PlanarResult:
+    seg = Segmentation(
+        feature_ids=tracks.ids,
+        labels=np.full(tracks.num_features, -1),
+        num_bodies=0,
+        ok=False,
+        message=message,
+    )
+    model = KinematicModel(
+        bodies=(), joints=(), root=-1, frame="camera", scale_known=False, ok=False, message=message
+    )
+    return PlanarResult(model=model, segmentation=seg, pairs=(), dh=(), adjacency=A, rows=rows)
+
+
+def segment_planar(
+    tracks: FeatureTracks,
+    *,
+    config: PlanarConfig = PlanarConfig(),  # noqa: B008
+) -> tuple[Segmentation, np.ndarray, np.ndarray]:
+    """Rigid bodies from the constant-distance graph (thesis 6.2.2).
+
+    Args:
+        tracks: the feature tracks of an interaction.
+        config: the parameters.
+
+    Returns:
+        (segmentation, adjacency, rows): the segmentation over all features of
+        ``tracks`` (-1 for lost and discarded ones), the (N, N) graph over the
+        features tracked in every frame, and their rows in ``tracks``.
+    """
+    rows = np.flatnonzero(tracks.valid.all(axis=1))
+    uv = tracks.uv[rows]
+    labels_all = np.full(tracks.num_features, -1, dtype=np.int64)
+    if rows.size < config.min_cluster_size:
+        A = np.zeros((rows.size, rows.size), dtype=bool)
+        seg = Segmentation(
+            feature_ids=tracks.ids,
+            labels=labels_all,
+            num_bodies=0,
+            ok=False,
+            message=f"only {rows.size} features were tracked through the whole interaction",
+        )
+        return seg, A, rows
+    A = constant_distance_graph(uv, threshold_px=config.distance_threshold_px)
+    labels = cluster_affinity(
+        A.astype(float),
+        config=ClusteringConfig(
+            min_size=int(config.min_cluster_size), stop_fraction=config.stop_fraction
+        ),
+    )
+    labels_all[rows] = labels
+    num = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
+    motion = np.linalg.norm(uv - uv[:, :1], axis=2).max(axis=1)
+    no_motion = bool(num == 1 and motion.max() <= config.distance_threshold_px)
+    seg = Segmentation(
+        feature_ids=tracks.ids,
+        labels=labels_all,
+        num_bodies=num,
+        no_relative_motion=num == 1,
+        ok=num > 0,
+        message=(
+            "no motion observed"
+            if no_motion
+            else (f"{num} rigid bodies" if num else "no cluster of at least 4 features")
+        ),
+    )
+    return seg, A, rows
+
+
+def _all_pairs(
+    uv: np.ndarray,
+    A: np.ndarray,
+    members: list[np.ndarray],
+    rows: np.ndarray,
+    config: PlanarConfig,
+) -> list[PairRelation]:
+    """The relation of every pair of bodies (``members`` index ``uv`` and ``A``)."""
+    # Shared features: connected to most members of two clusters.
+    share = np.stack([A[:, m].mean(axis=1) for m in members], axis=1)  # (N, B)
+    for k, m in enumerate(members):
+        # A member's share of its own cluster excludes itself.
+        share[m, k] = A[np.ix_(m, m)].sum(axis=1) / max(len(m) - 1, 1)
+    pairs: list[PairRelation] = []
+    for a in range(len(members)):
+        for b in range(a + 1, len(members)):
+            both = np.flatnonzero(
+                (share[:, a] >= config.shared_fraction) & (share[:, b] >= config.shared_fraction)
+            )
+            pairs.append(
+                _pair_relation(
+                    a, b, uv[members[a]], uv[members[b]], rows[both], uv[both, 0], config
+                )
+            )
+    return pairs
+
+
+def analyze_planar(
+    tracks: FeatureTracks,
+    *,
+    config: PlanarConfig = PlanarConfig(),  # noqa: B008
+) -> PlanarResult:
+    """Runs the planar skill: rigid bodies, joints and the kinematic model.
+
+    Too little evidence (fewer than 2 frames, too few features tracked through
+    the interaction) is reported with ``ok=False`` and a message, not raised.
+
+    Args:
+        tracks: the feature tracks of one interaction (image positions are used).
+        config: the parameters (thesis values by default).
+
+    Returns:
+        The ``PlanarResult`` (see its fields and the module docstring for frames).
+
+    Raises:
+        ValueError: if ``tracks`` is not a ``FeatureTracks``.
+    """
+    if not isinstance(tracks, FeatureTracks):
+        raise ValueError(f"tracks: expected FeatureTracks, got {type(tracks).__name__}")
+    if tracks.num_frames < 2:
+        return _empty_result(
+            tracks, np.zeros(0, np.int64), np.zeros((0, 0), bool), "needs at least 2 frames"
+        )
+    seg, A, rows = segment_planar(tracks, config=config)
+    if not seg.ok:
+        return _empty_result(tracks, rows, A, seg.message)
+    uv = tracks.uv[rows]
+    labels = seg.labels[rows]
+    members = [np.flatnonzero(labels == b) for b in range(seg.num_bodies)]
+    # Each cluster is checked for rigidity: members whose track the cluster's rigid
+    # motion does not explain are discarded, and a cluster that one rigid motion does
+    # not explain (two bodies merged because they turned too little for the graph to
+    # separate them) is split into rigid motions by sequential RANSAC; a piece of a
+    # split needs twice the minimum cluster size, the leftovers are discarded.
+    rng = np.random.default_rng(config.seed)
+    checked = []
+    for m in members:
+        inliers = _rigid_inliers(uv[m], config.distance_threshold_px)
+        if inliers.mean() >= config.rigid_fraction:
+            checked.append(m[inliers])
+        else:
+            checked.extend(
+                m[part]
+                for part in _split_rigid(
+                    uv[m], config.distance_threshold_px, 2 * config.min_cluster_size, rng
+                )
+            )
+    members = [m for m in checked if len(m) >= config.min_cluster_size]
+    if not members:
+        return _empty_result(tracks, rows, A, "no rigid body with enough consistent features")
+    # Pieces of one body (over-segmentation) show no relative motion: merge them and
+    # analyse the pairs again (thesis 9.2.4: pieces found rigidly connected are merged).
+    while True:
+        pairs = _all_pairs(uv, A, members, rows, config)
+        rigid = nx.Graph()
+        rigid.add_nodes_from(range(len(members)))
+        rigid.add_edges_from((pr.a, pr.b) for pr in pairs if pr.type == "rigid")
+        groups = sorted((sorted(c) for c in nx.connected_components(rigid)), key=min)
+        if len(groups) == len(members):
+            break
+        members = [np.sort(np.concatenate([members[i] for i in g])) for g in groups]
+    labels_all = np.full(tracks.num_features, -1, dtype=np.int64)
+    for k, m in enumerate(members):
+        labels_all[rows[m]] = k
+    seg = Segmentation(
+        feature_ids=tracks.ids,
+        labels=labels_all,
+        num_bodies=len(members),
+        no_relative_motion=len(members) == 1,
+        ok=True,
+        message=seg.message,
+    )
+
+    # Kinematic tree: maximum spanning forest of the joint pairs, rooted at the stillest body.
+    motion = [float(np.linalg.norm(uv[m] - uv[m, :1], axis=2).mean()) for m in members]
+    root = int(np.argmin(motion))
+    G = nx.Graph()
+    G.add_nodes_from(range(seg.num_bodies))
+    for k, pr in enumerate(pairs):
+        if pr.type in ("revolute", "prismatic"):
+            # Prefer the thesis's evidence (shared features), then the better fit: a pair
+            # two joints apart, one of which barely moved, also fits a joint, less well.
+            res = pr.revolute_residual_px if pr.type == "revolute" else pr.prismatic_residual_px
+            weight = 10.0 * (pr.shared_rows.size > 0) + 1.0 / (1.0 + res)
+            G.add_edge(pr.a, pr.b, weight=weight, pair=k)
+    forest = nx.maximum_spanning_tree(G, weight="weight")
+    joints: list[DiscoveredJoint] = []
+    for comp in sorted(nx.connected_components(forest), key=min):
+        start = root if root in comp else min(comp, key=lambda i: motion[i])
+        if start != root:
+            joints.append(
+                DiscoveredJoint(
+                    parent=root,
+                    child=start,
+                    type="disconnected",
+                    confidences=pairs[_pair_index(root, start, seg.num_bodies)].confidences,
+                )
+            )
+        for parent, child in nx.bfs_edges(forest, start):
+            pr = pairs[forest.edges[parent, child]["pair"]]
+            joints.append(_joint_from_pair(pr, parent, child))
+
+    bodies = tuple(
+        DiscoveredBody(
+            id=b,
+            points=np.column_stack([uv[m, 0], np.zeros(len(m))]),
+            feature_ids=tracks.ids[rows[m]],
+            static=motion[b] <= config.distance_threshold_px,
+        )
+        for b, m in enumerate(members)
+    )
+    model = KinematicModel(
+        bodies=bodies,
+        joints=tuple(joints),
+        root=root,
+        frame="camera",
+        scale_known=False,
+        ok=True,
+        message=f"{len(bodies)} bodies, "
+        f"{sum(j.type in ('revolute', 'prismatic') for j in joints)} joints",
+    )
+    return PlanarResult(
+        model=model,
+        segmentation=seg,
+        pairs=tuple(pairs),
+        dh=denavit_hartenberg(model),
+        adjacency=A,
+        rows=rows,
+    )
+
+
+def _pair_index(a: int, b: int, n: int) -> int:
+    a, b = min(a, b), max(a, b)
+    return a * n - a * (a + 1) // 2 + (b - a - 1)
+
+
+def _joint_from_pair(pr: PairRelation, parent: int, child: int) -> DiscoveredJoint:
+    """The joint of a pair, expressed with ``parent`` as the reference body."""
+    sign = 1.0 if parent == pr.a else -1.0
+    q = sign * pr.q
+    if pr.type == "revolute":
+        axis = np.array([0.0, 0.0, 1.0])
+        point = np.append(pr.point, 0.0)
+    else:
+        axis = np.append(sign * pr.axis, 0.0)
+        point = np.full(3, np.nan)
+        # Seen from the other body, a slide along +axis is a slide along -axis; q keeps its sign.
+        q = pr.q
+    return DiscoveredJoint(
+        parent=parent,
+        child=child,
+        type=pr.type,
+        confidences=pr.confidences,
+        axis=axis,
+        point=point,
+        q_range=np.array([q.min(), q.max()]),
+        q=q,
+    )
+
+
+# --------------------------------------------------------------------------- manipulation
+
+
+def link_angle(uv_a: np.ndarray, uv_b: np.ndarray) -> float:
+    """The angle between the major axes of two links in one frame, radians in [0, pi/2].
+
+    Each link's major axis is the principal direction of its features' image
+    positions (PCA). Used for the thesis task "form a 90 degree angle between
+    the two links" (section 6.4).
+
+    Args:
+        uv_a, uv_b: (M, 2) image positions of the two links' features, pixels.
+    """
+
+    def major(uv):
+        uv = np.asarray(uv, dtype=float)
+        if uv.ndim != 2 or uv.shape[1] != 2 or uv.shape[0] < 2:
+            raise ValueError(f"uv: expected (M, 2) positions with M >= 2, got {uv.shape}")
+        _, _, Vt = np.linalg.svd(uv - uv.mean(axis=0), full_matrices=False)
+        return Vt[0]
+
+    c = abs(float(major(uv_a) @ major(uv_b)))
+    return float(np.arccos(np.clip(c, 0.0, 1.0)))
+
+
+def target_joint_displacement(
+    uv_parent: np.ndarray, uv_child: np.ndarray, *, target_angle: float = np.pi / 2
+) -> float:
+    """The child rotation about a revolute joint that makes the links' angle ``target_angle``.
+
+    The smallest signed rotation (radians, the image-plane sign convention of
+    the module) of the child's major axis that brings the (unsigned) angle
+    between the two major axes to ``target_angle``. Re-evaluate it while
+    pushing, from the newest frame, until it is close to 0 (thesis 6.3: "track
+    and update the kinematic model until the desired configuration is attained").
+
+    Args:
+        uv_parent, uv_child: (M, 2) current image positions of the two links, pixels.
+        target_angle: the wanted angle between the links, radians in [0, pi/2].
+
+    Raises:
+        ValueError: for a target outside [0, pi/2].
+    """
+    if not 0.0 <= target_angle <= np.pi / 2:
+        raise ValueError(f"target_angle: expected radians in [0, pi/2], got {target_angle}")
+
+    def direction(uv):
+        uv = np.asarray(uv, dtype=float)
+        _, _, Vt = np.linalg.svd(uv - uv.mean(axis=0), full_matrices=False)
+        return float(np.arctan2(Vt[0, 1], Vt[0, 0]))
+
+    a, b = direction(uv_parent), direction(uv_child)
+    best = None
+    for sign in (1.0, -1.0):
+        for k in range(-2, 3):
+            goal = a + sign * target_angle + k * np.pi
+            delta = goal - b
+            if best is None or abs(delta) < abs(best):
+                best = delta
+    return float(best)
