@@ -9,13 +9,12 @@ tracking jump by one period. Different palettes (hues) go on different links, so
 colour also separates the bodies.
 
 The PNG files are generated once from a fixed seed by running this module
-(``python -m diagrams.objects.textures``) and committed under
+(``python -m diagrams.objects.make_textures``) and committed under
 ``diagrams/models/textures/``; nothing is generated at run time.
 """
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import cv2
@@ -25,12 +24,15 @@ __all__ = [
     "PALETTES",
     "TEXTURE_DIR",
     "TEXTURE_NAMES",
+    "TEXTURE_SEED",
     "generate_texture",
-    "main",
     "texture_path",
     "texture_uri",
     "write_textures",
 ]
+
+#: The seed the committed textures were generated from.
+TEXTURE_SEED = 20260213
 
 #: Where the committed PNG files live.
 TEXTURE_DIR = Path(__file__).resolve().parent.parent / "models" / "textures"
@@ -131,13 +133,13 @@ def texture_uri(name: str) -> str:
     path = texture_path(name)
     if not path.is_file():
         raise ValueError(
-            f"name: texture file {path} is missing; run `python -m diagrams.objects.textures`"
+            f"name: texture file {path} is missing; run `python -m diagrams.objects.make_textures`"
         )
     return path.as_uri()
 
 
 def write_textures(
-    directory: Path = TEXTURE_DIR, *, seed: int = 20260213, size: int = 256
+    directory: Path = TEXTURE_DIR, *, seed: int = TEXTURE_SEED, size: int = 256
 ) -> list[Path]:
     """Generates every palette's texture and saves it as PNG.
 
@@ -158,18 +160,3 @@ def write_textures(
         cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
         paths.append(path)
     return paths
-
-
-def main(argv: list[str] | None = None) -> None:
-    """Command-line entry: regenerates the committed textures."""
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--out", type=Path, default=TEXTURE_DIR, help="output folder")
-    parser.add_argument("--seed", type=int, default=20260213, help="random seed")
-    parser.add_argument("--size", type=int, default=256, help="image side in pixels")
-    args = parser.parse_args(argv)
-    for path in write_textures(args.out, seed=args.seed, size=args.size):
-        print(path)
-
-
-if __name__ == "__main__":
-    main()

@@ -33,6 +33,7 @@ from diagrams.objects import (
     ObjectGroundTruth,
     compute_ground_truth,
     get_object,
+    make_textures,
     object_names,
     texture_path,
 )
@@ -357,6 +358,16 @@ def test_textures_are_committed_small_and_reproducible():
     first = generate_texture(PALETTES["red"], rng=np.random.default_rng(7))
     second = generate_texture(PALETTES["red"], rng=np.random.default_rng(7))
     np.testing.assert_array_equal(first, second)
+    assert not np.array_equal(
+        first, generate_texture(PALETTES["red"], rng=np.random.default_rng(8))
+    )
+
+
+def test_committed_textures_are_what_the_script_writes(tmp_path):
+    make_textures.main(["--out", str(tmp_path)])
+    for name in TEXTURE_NAMES:
+        written = cv2.imread(str(tmp_path / f"{name}.png"))
+        np.testing.assert_array_equal(written, cv2.imread(str(texture_path(name))))
     with pytest.raises(ValueError, match="unknown texture"):
         texture_path("plaid")
 
