@@ -319,10 +319,10 @@ def stapler(
 
 
 #: How far a revolute pivot sits from the ends of both links, as a share of a link width.
-_R_INSET = 0.3
+_R_INSET = 0.15
 
 #: The overlap of a prismatic child on its parent at q = 0, as a share of a link length.
-_P_OVERLAP = 0.15
+_P_OVERLAP = 0.1
 
 
 def _chain_layout(
