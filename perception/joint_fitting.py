@@ -42,6 +42,10 @@ configurable in :class:`JointFittingConfig`):
   (Fig. 9.3: for a prismatic joint the translated trajectories are *identical* and linear;
   without the second test a small door rotation, whose translated arcs are scaled copies
   of one another, passes as prismatic);
+* the cylinder radius and the unit-circle interval are widened to 2 standard deviations of
+  the feature noise measured on the data (the residuals of ``B2'`` about its own rigid
+  motion) when that is larger than 5 % / ``c`` (the thesis's values fit its noise; with
+  3 mm noise and a 10 cm radius, a fixed 3 % rejects half of a true circle's points);
 * the prismatic and revolute shares are weighted by trajectory length (points near a
   revolute axis trace arcs shorter than the noise and say nothing about the joint);
 * a revolute fit needs a relative rotation of at least ``min_revolute_angle`` (5 degrees):
@@ -98,6 +102,9 @@ class JointFittingConfig:
         revolute_interval: ``c`` of the unit-circle interval ``[1-c, 1+c]`` (thesis: 0.03).
         weight_by_length: weight the prismatic and revolute shares by trajectory length
             (False: every revolute point counts the same, as in eq. 9.14).
+        noise_sigmas: the cylinder radius and the unit-circle interval are widened to at
+            least this many standard deviations of the feature noise measured on the data
+            (registration residuals); 0 = the thesis's fixed 5 % and c only.
         min_revolute_angle: smallest relative rotation, radians, for a revolute fit.
         max_prismatic_angle: largest relative rotation, radians, for a prismatic joint
             (a prismatic joint does not rotate; without this gate a long, gently curved
@@ -121,6 +128,7 @@ class JointFittingConfig:
     longest_quantile: float = 0.9
     revolute_interval: float = 0.03
     weight_by_length: bool = True
+    noise_sigmas: float = 2.0
     min_revolute_angle: float = float(np.deg2rad(5.0))
     max_prismatic_angle: float = float(np.deg2rad(3.0))
     min_motion: float = 0.003
@@ -435,7 +443,11 @@ def _lengths(D: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 
 def prismatic_confidence(
-    relative, *, config: JointFittingConfig | None = None, return_residual: bool = False
+    relative,
+    *,
+    config: JointFittingConfig | None = None,
+    noise: float = 0.0,
+    return_residual: bool = False,
 ):
     """The prismatic confidence of relative trajectories (thesis 9.2.1, eq. 9.12).
 
@@ -443,6 +455,8 @@ def prismatic_confidence(
         relative: (M, T, 3) relative trajectories of ``B2`` (NaN where missing); each
             trajectory must be valid in frame 0.
         config: the fitting parameters.
+        noise: per-axis standard deviation of the feature noise (units of the points);
+            the radius is at least ``noise_sigmas * sqrt(3) * noise``.
 
     Returns:
         ``(confidence, axis)``: the share of trajectory length inside the cylinder, in
@@ -460,7 +474,9 @@ def prismatic_confidence(
     longest = float(np.quantile(lengths, config.longest_quantile)) if len(lengths) else 0.0
     if longest <= 0:
         return (0.0, np.full(3, np.nan), np.inf) if return_residual else (0.0, np.full(3, np.nan))
-    radius = config.cylinder_radius_fraction * longest
+    radius = max(
+        config.cylinder_radius_fraction * longest, config.noise_sigmas * noise * np.sqrt(3)
+    )
     counts = np.maximum(valid.sum(axis=1, keepdims=True), 1)
     mean = np.where(valid[..., None], rel, 0.0).sum(axis=1, keepdims=True) / counts[..., None]
     D = np.where(valid[..., None], rel - mean, np.nan)  # common origin: temporal means
@@ -528,6 +544,7 @@ def revolute_confidence(
     *,
     config: JointFittingConfig | None = None,
     axis_line: tuple[np.ndarray, np.ndarray] | None = None,
+    noise: float = 0.0,
     return_residual: bool = False,
 ):
     """The revolute confidence of relative trajectories (thesis 9.2.2, eq. 9.14).
@@ -541,6 +558,8 @@ def revolute_confidence(
             along the line within ``c`` of that distance: every trajectory must be a circle
             about *one* axis, not merely some circle (a screw-like free motion traces
             circle-like arcs about differing centres).
+        noise: per-axis feature noise; a trajectory's interval is at least
+            ``noise_sigmas * noise`` over its radius.
 
     Returns:
         ``(confidence, axis, point)``: the (length-weighted, see the config) share of the
@@ -561,7 +580,9 @@ def revolute_confidence(
     if not np.any(ok):
         return (0.0, nan3, nan3, np.inf) if return_residual else (0.0, nan3, nan3)
     c = config.revolute_interval
-    inside = valid & (np.abs(dev) <= c) & (height <= c) & ok[:, None]
+    k_noise = config.noise_sigmas * noise
+    c_fit = np.maximum(c, k_noise / radius)[:, None]  # the interval, widened to the noise
+    inside = valid & (np.abs(dev) <= c_fit) & (height <= c_fit) & ok[:, None]
     if axis_line is not None:
         a = np.asarray(axis_line[0], dtype=float)
         a = a / np.linalg.norm(a)
@@ -575,7 +596,7 @@ def revolute_confidence(
             np.abs(radial / rho[:, None] - 1.0),
             np.abs(along - np.nan_to_num(z0)[:, None]) / rho[:, None],
         )
-        inside &= axis_dev <= c
+        inside &= axis_dev <= np.maximum(c, k_noise / rho)[:, None]
     counts = np.maximum(valid.sum(axis=1), 1)
     share = inside.sum(axis=1) / counts
     lengths = _lengths(np.nan_to_num(rel), valid)
@@ -668,7 +689,14 @@ def _analyze(traj1, traj2, R1, t1, config, scale_known, shape_scale):
     rel = np.einsum("tji,mtj->mti", R1, traj2 - t1[None, :, :])
     rel_ok = np.all(np.isfinite(rel[:, 0]), axis=1)
     rel = rel[rel_ok]
-    R2r, t2r, _ = _register(rel, config, shape_scale)
+    R2r, t2r, inl = _register(rel, config, shape_scale)
+    # The feature noise: per-axis RMS residual of B2' about its own rigid motion.
+    pred = (
+        np.einsum("tij,mj->tmi", np.nan_to_num(R2r), np.nan_to_num(rel[:, 0]))
+        + np.nan_to_num(t2r)[:, None, :]
+    )
+    res = np.linalg.norm(np.swapaxes(np.nan_to_num(rel), 0, 1) - pred, axis=2)[inl]
+    noise = float(np.sqrt(np.mean(res**2) / 3.0)) if res.size else 0.0
     pose_ok = np.all(np.isfinite(R1), axis=(1, 2)) & np.all(np.isfinite(R2r), axis=(1, 2))
     used = int(pose_ok.sum())
     if used < config.min_frames:
@@ -721,11 +749,19 @@ def _analyze(traj1, traj2, R1, t1, config, scale_known, shape_scale):
             residuals=np.array([rel_motion / max(threshold, 1e-300), np.nan, np.nan]),
         )
     r = rigid_confidence(dist1, dist2, rel_motion)
-    p, _, p_res = prismatic_confidence(rel, config=config, return_residual=True)
+    p, _, p_res = prismatic_confidence(rel, config=config, noise=noise, return_residual=True)
     omega = _rot_log(np.where(pose_ok[:, None, None], R2r, np.eye(3)))
     angles = np.linalg.norm(omega, axis=1)
     max_angle = float(angles[pose_ok].max())
-    if max_angle > config.max_prismatic_angle:
+    # The relative rotation, robust to single noisy frames, against a noise floor: the
+    # rotation noise of a registration is about the point noise over sqrt(M) times the
+    # body's radius of gyration.
+    turned = float(np.quantile(angles[pose_ok], 0.9))
+    centred = p2 - _nanmedian(p2, axis=0)
+    gyration = float(np.sqrt(np.nanmean(np.sum(centred**2, axis=1))))
+    angle_noise = noise * np.sqrt(3.0) / (np.sqrt(max(len(p2), 1)) * max(gyration, 1e-12))
+    angle_floor = config.noise_sigmas * angle_noise
+    if turned > max(config.max_prismatic_angle, angle_floor):
         p = 0.0
     c2 = _nanmedian(p2, axis=0)
     # The rotation axis of the relative poses: the principal direction of the rotation
@@ -737,9 +773,9 @@ def _analyze(traj1, traj2, R1, t1, config, scale_known, shape_scale):
     b = t2r[pose_ok].reshape(-1)
     p0 = np.linalg.lstsq(A, b, rcond=None)[0]
     r_point = p0 + ((c2 - p0) @ r_axis) * r_axis
-    if max_angle >= config.min_revolute_angle:
+    if turned >= max(config.min_revolute_angle, angle_floor):
         v, c_axis, c_point, v_res = revolute_confidence(
-            rel, config=config, axis_line=(r_axis, r_point), return_residual=True
+            rel, config=config, axis_line=(r_axis, r_point), noise=noise, return_residual=True
         )
     else:
         v, c_axis, c_point, v_res = 0.0, np.full(3, np.nan), np.full(3, np.nan), np.inf
