@@ -325,6 +325,24 @@ _R_INSET = 0.15
 _P_OVERLAP = 0.1
 
 
+def _rectangles_overlap(a: tuple[np.ndarray, float], b: tuple[np.ndarray, float], L, w) -> bool:
+    """Whether two L x w rectangles (centre (2,), heading rad) overlap (separating axes)."""
+    corners = []
+    axes = []
+    for c, h in (a, b):
+        u = np.array([math.cos(h), math.sin(h)])
+        v = np.array([-u[1], u[0]])
+        corners.append(
+            np.array([c + su * u * L / 2 + sv * v * w / 2 for su in (-1, 1) for sv in (-1, 1)])
+        )
+        axes += [u, v]
+    for axis in axes:
+        pa, pb = corners[0] @ axis, corners[1] @ axis
+        if pa.max() <= pb.min() + 1e-9 or pb.max() <= pa.min() + 1e-9:
+            return False
+    return True
+
+
 def _chain_layout(
     spec: str,
     *,
@@ -335,9 +353,10 @@ def _chain_layout(
 ) -> list[tuple[np.ndarray, float]]:
     """Lays out a chain's links on the table, greedily.
 
-    Each revolute joint picks the turn (from +-max_turn/3 to +-max_turn) that
-    keeps the next links (the run of prismatic links after it included) inside
-    a box of ``half_extent`` around the origin and farthest from the links
+    Each revolute joint picks the turn (multiples of max_turn/6 up to
+    +-max_turn) whose next links (the run of prismatic links after it
+    included) overlap no earlier link other than their neighbour, stay inside a
+    box of ``half_extent`` around the origin, and lie farthest from the links
     already placed; prismatic joints go straight.
 
     Returns:
@@ -355,7 +374,7 @@ def _chain_layout(
         return float(np.sum(np.maximum(np.abs(c) - np.asarray(half_extent), 0.0)))
 
     placed = [(np.array([-half_extent[0] + 0.02, -half_extent[1] + w]), 0.0)]
-    candidates = [k * max_turn / 3 * sgn for k in (1, 2, 3) for sgn in (1, -1)]
+    candidates = [k * max_turn / 6 * sgn for k in range(1, 7) for sgn in (1, -1)]
     for i, kind in enumerate(spec):
         p, h = placed[-1]
         if kind == "P":
@@ -363,14 +382,17 @@ def _chain_layout(
             continue
         run = len(spec[i + 1 :]) - len(spec[i + 1 :].lstrip("P")) + 1
         pivot = p + direction(h) * (L - _R_INSET * w)
+        earlier = [(centre(pp, hh), hh) for pp, hh in placed[:-1]]
         best = None
         for turn in candidates:
             h2 = h + turn
             q = pivot - direction(h2) * _R_INSET * w
-            centres = [centre(q + direction(h2) * k * (1 - _P_OVERLAP) * L, h2) for k in range(run)]
-            previous = [centre(pp, hh) for pp, hh in placed[:-1]] or [centre(p, h)]
-            gap = min(np.linalg.norm(c - d) for c in centres for d in previous)
-            score = min(gap, 1.2 * L) - 10.0 * sum(outside(c) for c in centres)
+            new = [
+                (centre(q + direction(h2) * k * (1 - _P_OVERLAP) * L, h2), h2) for k in range(run)
+            ]
+            gap = min((np.linalg.norm(c - d) for c, _ in new for d, _ in earlier), default=1.2 * L)
+            hits = sum(_rectangles_overlap(n, e, L, w) for n in new for e in earlier)
+            score = min(gap, 1.2 * L) - 10.0 * sum(outside(c) for c, _ in new) - 100.0 * hits
             score -= 0.01 * abs(turn)
             if best is None or score > best[0]:
                 best = (score, q, h2)
