@@ -16,9 +16,12 @@
    until no rigid pair is left (:attr:`StructureEstimate.merged` lists the pieces);
 5. the kinematic tree is the maximum spanning tree (networkx) over the pairs whose type is
    not "disconnected", weighted by the winning confidence; it is rooted at the root (or,
-   in a component without it, at the component's least moving body), and every tree edge
-   is fitted again parent -> child so that axes, points and ``q`` are the child's motion
-   relative to the parent;
+   in a component without it, at its hub: the body with most joints, then the largest),
+   and every tree edge is fitted again parent -> child so that axes, points and ``q`` are
+   the child's motion relative to the parent. For the tree all static bodies are one
+   group (they are all fixed); a moving body attached to that group hangs from the
+   static body with the best relation to it, and on a near-tie (within 0.05) from the one
+   it touches;
 6. a component that is not connected to the root is a free body (group): its top body
    carries a "disconnected" joint to the root; a static body other than the root carries a
    "rigid" joint to it with all-zero confidences (no motion was observed, so there is no
@@ -50,6 +53,7 @@ from dataclasses import dataclass, field
 
 import networkx as nx
 import numpy as np
+from scipy.spatial import cKDTree
 
 from perception.evidence import (
     BodyMotions,
@@ -86,6 +90,8 @@ class KinematicsConfig:
         static_motion_fraction: ... or below this fraction of its extent (any mode).
         to_world: express the model in the world frame when ``X_WC`` is known.
         max_merge_rounds: bound on the merge / re-fit rounds.
+        static_parent_window: confidences within this of the best count as ties when
+            choosing which static body a moving body's joint is on (the nearest wins).
     """
 
     joint_fitting: JointFittingConfig = field(default_factory=JointFittingConfig)
@@ -93,6 +99,7 @@ class KinematicsConfig:
     static_motion_fraction: float = 0.02
     to_world: bool = True
     max_merge_rounds: int = 10
+    static_parent_window: float = 0.05
 
     def __post_init__(self):
         if not isinstance(self.joint_fitting, JointFittingConfig):
@@ -155,6 +162,18 @@ def _motion_of(traj: np.ndarray, config: JointFittingConfig) -> float:
 def _extent(points: np.ndarray) -> float:
     c = np.median(points, axis=0)
     return 2.0 * float(np.quantile(np.linalg.norm(points - c, axis=1), 0.9))
+
+
+def _first_points(traj: np.ndarray) -> np.ndarray:
+    p0 = traj[:, 0]
+    return p0[np.all(np.isfinite(p0), axis=1)]
+
+
+def _gap(a: np.ndarray, b: np.ndarray) -> float:
+    """Smallest distance between two point sets."""
+    if len(a) == 0 or len(b) == 0:
+        return float("inf")
+    return float(cKDTree(a).query(b, k=1)[0].min())
 
 
 def _transform_points(X: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -295,6 +314,27 @@ def analyze_kinematic_structure(
         if not graph.has_edge(a, b) or graph[a][b]["weight"] < w:
             graph.add_edge(a, b, weight=w)
     tree = nx.maximum_spanning_tree(graph, weight="weight")
+    # Which static body a moving body hangs from: among the static bodies whose relation
+    # to it is (nearly, within ``static_parent_window``) the best, the one that touches it
+    # (smallest nearest-neighbour distance between the point sets) - a joint joins bodies
+    # in contact, e.g. a laptop screen's hinge is on the keyboard, not on the table.
+    static_parent: dict[int, int] = {}
+    for m in ids:
+        if m in static:
+            continue
+        cands = []
+        for s_id in static:
+            f = pair_fits.get((min(s_id, m), max(s_id, m)))
+            if f is not None and f.ok and f.type != "disconnected":
+                cands.append((float(f.confidences.max()), s_id))
+        if not cands:
+            continue
+        best = max(c for c, _ in cands)
+        near = [s_id for c, s_id in cands if c >= best - config.static_parent_window]
+        child_pts = _first_points(trajs[m])
+        static_parent[m] = min(
+            near, key=lambda s_id: (_gap(_first_points(trajs[s_id]), child_pts), s_id != root)
+        )
     for b in sorted(static - {root}):
         joints_static = DiscoveredJoint(parent=root, child=b, type="rigid", confidences=np.zeros(4))
         static_joints.append(joints_static)
@@ -308,6 +348,8 @@ def analyze_kinematic_structure(
             # A free group: its hub (most joints), then the largest, then the least moving.
             top = min(comp, key=lambda b: (-tree.degree(b), -num_points[b], motion[b], b))
         for parent, child in nx.bfs_edges(tree, top):
+            if parent == root and child in static_parent:
+                parent = static_parent[child]
             parent_of[child] = parent
             f = pair_fits.get((parent, child))  # already fitted in this orientation
             if f is None:

@@ -286,3 +286,53 @@ def test_evidence_accumulates_over_interactions():
     assert merge_kinematic_models(model, empty).joints == model.joints
     assert merge_kinematic_models(empty, model) is model
     assert update_kinematic_model(None, second_scene.motions).ok
+
+
+def _synthetic_model(scene_name: str, seed: int):
+    """Engineer D's synthetic tracks -> engineer G's RGB-D shape and motion -> structure."""
+    from perception import synthetic
+    from perception.evidence import Segmentation
+    from perception.shape_motion import estimate_shape_and_motion
+
+    rng = np.random.default_rng(seed)
+    scene = getattr(synthetic, scene_name)(rng)
+    motion = synthetic.random_motion(scene, rng)
+    seq = synthetic.generate(
+        scene,
+        motion,
+        synthetic.default_camera(),
+        rng,
+        noise_px=0.5,
+        depth_noise_m=0.001,
+        bad_fraction=0.05,
+    )
+    seg = Segmentation(feature_ids=seq.tracks.ids, labels=seq.labels, num_bodies=seq.num_bodies)
+    motions = estimate_shape_and_motion(seq.tracks, seg, mode="rgbd")
+    model = estimate_kinematic_structure(motions, config=KinematicsConfig(to_world=False))
+    return seq, model
+
+
+def _check_against_truth(seq, model):
+    assert model.ok, model.message
+    for truth in seq.joints:
+        found = [j for j in model.joints if (j.parent, j.child) == (truth.parent, truth.child)]
+        assert len(found) == 1, (truth, model.joints)
+        j = found[0]
+        assert j.type == truth.type
+        assert axis_angle_error_deg(j.axis, truth.axis_C) < 2.0
+        if truth.type == "revolute":
+            assert line_distance(j.point, j.axis, truth.point_C, truth.axis_C) < 0.01
+
+
+def test_laptop_from_synthetic_tracks_end_to_end():
+    """The screen's hinge is found on the keyboard (which it touches), not on the table."""
+    seq, model = _synthetic_model("laptop_scene", 1)
+    _check_against_truth(seq, model)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene_name", ["door_scene", "drawer_scene", "laptop_scene"])
+@pytest.mark.parametrize("seed", range(3))
+def test_catalog_like_scenes_from_synthetic_tracks(scene_name, seed):
+    seq, model = _synthetic_model(scene_name, seed)
+    _check_against_truth(seq, model)
