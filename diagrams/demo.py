@@ -87,12 +87,16 @@ class PushDiagram:
         return self.station.diagram.GetOutputPort(name).Eval(ctx)
 
 
-def contact_force_on(contact_results, bodies_a, bodies_b) -> float:
-    """Norm of the total contact force between two sets of bodies (point contacts).
+def contact_force_on(contact_results, bodies_a, bodies_b, geometry_body=None) -> float:
+    """Norm of the total contact force between two sets of bodies.
+
+    Point contacts are matched by body index; hydroelastic contacts by geometry, through
+    ``geometry_body`` (a map from ``GeometryId`` to body index; without it they are skipped).
 
     Args:
         contact_results: a Drake ``ContactResults``.
         bodies_a, bodies_b: sets of ``int`` body indices.
+        geometry_body: dict GeometryId -> int body index, for hydroelastic contacts.
 
     Returns:
         |sum of the contact forces on ``bodies_b`` from ``bodies_a``|, N (0 without contact).
@@ -106,6 +110,17 @@ def contact_force_on(contact_results, bodies_a, bodies_b) -> float:
             total += f
         elif b in bodies_a and a in bodies_b:
             total -= f
+    if geometry_body is not None:
+        for i in range(contact_results.num_hydroelastic_contacts()):
+            info = contact_results.hydroelastic_contact_info(i)
+            surface = info.contact_surface()
+            a = geometry_body.get(surface.id_M())
+            b = geometry_body.get(surface.id_N())
+            f = np.asarray(info.F_Ac_W().translational())  # on A (geometry M's body)
+            if a in bodies_a and b in bodies_b:
+                total -= f
+            elif b in bodies_a and a in bodies_b:
+                total += f
     return float(np.linalg.norm(total))
 
 
@@ -163,12 +178,21 @@ def build_push_diagram(
         object_bodies=object_bodies,
     )
     diagram.GetInputPort("command").FixValue(context, None)
+    inspector = station.scene_graph.model_inspector()
+    geometry_body = {
+        gid: int(plant.GetBodyFromFrameId(inspector.GetFrameId(gid)).index())
+        for gid in inspector.GetAllGeometryIds()
+        if plant.GetBodyFromFrameId(inspector.GetFrameId(gid)) is not None
+    }
     contact_port = station.diagram.GetOutputPort("plant.contact_results")
     station_context = station.diagram.GetMyContextFromRoot(context)
 
     def monitor(root_context):
         force = contact_force_on(
-            contact_port.Eval(station_context), result.arm_bodies, result.object_bodies
+            contact_port.Eval(station_context),
+            result.arm_bodies,
+            result.object_bodies,
+            geometry_body,
         )
         if force > result.peak_force:
             result.peak_force = force

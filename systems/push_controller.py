@@ -8,8 +8,10 @@ A thin shell around :mod:`planning.arm_motion` (IK, ruckig) and :mod:`planning.i
    centimetres behind the contact point (opposite the push direction) and the pose at
    the end of the push; any failure rejects the command with the reason on ``status``
    and the arm holds still;
-2. **approach**: follows a ruckig trajectory (current state -> hover -> pre-push) with
-   joint-space PD shaped by the mass matrix plus gravity compensation;
+2. **approach**: follows a ruckig trajectory (current state -> hover pose) with
+   joint-space PD shaped by the mass matrix plus gravity compensation, then descends to
+   the pre-push point under the force-capped Cartesian impedance below (so landing on
+   something on the way presses with at most ``max_force``);
 3. **push**: Cartesian impedance at the fingertip, the spring's set point moving along
    the push direction at a fixed speed, the force's norm capped at the command's
    ``max_force``, a null-space posture term toward the pre-push configuration; it ends
@@ -105,6 +107,10 @@ class PushControllerConfig:
         posture_kp, posture_kd: null-space posture gains, shaped by the mass matrix
             (explicit joint damping is unstable on the light wrist links), 1/s^2 and 1/s.
         push_speed: speed of the spring set point along the push, m/s.
+        descend_speed: speed of the set point in the force-limited descent from the hover
+            point to the pre-push point, m/s.
+        descend_settle_time: time after the descent's end before the push starts (from the
+            fingertip's height if it landed on something above the pre-push point), s.
         push_tolerance: the push ends when the fingertip is this close to its goal, m.
         push_timeout_margin: extra time allowed beyond distance / speed, s.
         approach_tolerance: fingertip distance to the pre-push point that starts the push, m.
@@ -133,11 +139,13 @@ class PushControllerConfig:
     cartesian_damping: tuple[float, float, float] = (40.0, 40.0, 80.0)
     posture_kp: float = 25.0
     posture_kd: float = 10.0
-    push_speed: float = 0.04
+    push_speed: float = 0.03
+    descend_speed: float = 0.04
+    descend_settle_time: float = 0.3
     push_tolerance: float = 0.005
-    push_timeout_margin: float = 2.0
-    approach_tolerance: float = 0.01
-    approach_timeout_margin: float = 2.0
+    push_timeout_margin: float = 1.0
+    approach_tolerance: float = 0.02
+    approach_timeout_margin: float = 1.0
     retract_height: float = 0.08
     retract_back: float = 0.03
     retract_duration: float = 1.0
@@ -176,6 +184,7 @@ class _Plan:
     trajectory: JointTrajectory
     q_pre: np.ndarray
     p_pre: np.ndarray
+    p_hover: np.ndarray
     push_length: float
 
 
@@ -189,6 +198,8 @@ class _State:
     plan: _Plan | None = None
     q_hold: np.ndarray | None = None
     p_from: np.ndarray | None = None
+    descending: bool = False
+    t_stage: float = 0.0
     status: str = ""
 
 
@@ -383,7 +394,7 @@ class PushController(LeafSystem):
             trajectory = plan_joint_trajectory(
                 q,
                 v,
-                [q_hover, q_pre],
+                [q_hover],
                 velocity_limits=self._limits.velocity,
                 config=c.trajectory,
             )
@@ -394,6 +405,7 @@ class PushController(LeafSystem):
             trajectory=trajectory,
             q_pre=q_pre,
             p_pre=p_pre,
+            p_hover=p_hover,
             push_length=float(np.dot(p_end - p_pre, d)),
         )
         return plan, ""
@@ -438,21 +450,43 @@ class PushController(LeafSystem):
         plan = s.plan
         if s.phase == Phase.APPROACH:
             p = self._tip_position(q)
-            reached = np.linalg.norm(p - plan.p_pre) <= c.approach_tolerance
-            if elapsed >= plan.trajectory.duration and reached:
-                return replace(s, phase=Phase.PUSH, t_phase=t, p_from=plan.p_pre.copy())
-            if elapsed > plan.trajectory.duration + c.approach_timeout_margin:
-                return replace(
-                    s,
-                    phase=Phase.RETRACT,
-                    t_phase=t,
-                    p_from=p,
-                    status=(
-                        f"approach: the fingertip stayed {np.linalg.norm(p - plan.p_pre):.3f} m "
-                        "from the pre-push point"
-                    ),
+            if not s.descending:
+                # Joint-space trajectory to the hover pose above the pre-push point.
+                if (
+                    elapsed >= plan.trajectory.duration
+                    and np.linalg.norm(p - plan.p_hover) <= c.approach_tolerance
+                ):
+                    return replace(s, descending=True, t_stage=t)
+                if elapsed > plan.trajectory.duration + c.approach_timeout_margin:
+                    return replace(
+                        s,
+                        phase=Phase.RETRACT,
+                        t_phase=t,
+                        p_from=p,
+                        status=(
+                            f"approach: the fingertip stayed "
+                            f"{np.linalg.norm(p - plan.p_hover):.3f} m from the hover point"
+                        ),
+                    )
+                return s
+            # Force-limited descent to the pre-push point; if something is in the way the
+            # fingertip rests on it (at most max_force) and the push starts from there.
+            descent = float(np.linalg.norm(plan.p_pre - plan.p_hover)) / c.descend_speed
+            in_stage = t - s.t_stage
+            if in_stage < descent + c.descend_settle_time:
+                return s
+            # Settled. If the fingertip landed on something (e.g. another link) above the
+            # pre-push point, push at the landing height instead of pressing down on it.
+            p_from = plan.p_pre.copy()
+            p_from[2] = max(p_from[2], p[2])
+            status = ""
+            if np.linalg.norm(p - plan.p_pre) > c.approach_tolerance:
+                status = (
+                    f"approach: blocked {np.linalg.norm(p - plan.p_pre):.3f} m from the "
+                    "pre-push point; pushed from there"
                 )
-            return s
+                p_from = p.copy()
+            return replace(s, phase=Phase.PUSH, t_phase=t, p_from=p_from, status=status)
         if s.phase == Phase.PUSH:
             p = self._tip_position(q)
             d = plan.command.direction_W
@@ -490,12 +524,12 @@ class PushController(LeafSystem):
         g = -plant.CalcGravityGeneralizedForces(ctx)[self._v_idx]
         M = plant.CalcMassMatrix(ctx)[np.ix_(self._v_idx, self._v_idx)]
         t = context.get_time() - s.t_phase
-        if s.phase == Phase.APPROACH:
+        if s.phase == Phase.APPROACH and not s.descending:
             q_d, v_d, a_d = s.plan.trajectory.value(t)
             tau = joint_pd_torque(
                 q, v, q_d, v_d, kp=c.joint_kp, kd=c.joint_kd, gravity_torque=g, M=M, a_desired=a_d
             )
-        elif s.phase in (Phase.PUSH, Phase.RETRACT):
+        elif s.phase in (Phase.APPROACH, Phase.PUSH, Phase.RETRACT):
             world = plant.world_frame()
             J = plant.CalcJacobianTranslationalVelocity(
                 ctx, JacobianWrtVariable.kV, self._tip, np.zeros(3), world, world
@@ -503,7 +537,15 @@ class PushController(LeafSystem):
             p = plant.CalcRelativeTransform(ctx, world, self._tip).translation()
             v_tip = J @ v
             d = s.plan.command.direction_W
-            if s.phase == Phase.PUSH:
+            if s.phase == Phase.APPROACH:
+                delta = s.plan.p_pre - s.plan.p_hover
+                length = float(np.linalg.norm(delta))
+                tau_s = context.get_time() - s.t_stage
+                w = min(1.0, c.descend_speed * tau_s / length) if length > 0 else 1.0
+                p_d = s.plan.p_hover + w * delta
+                v_d = delta / length * c.descend_speed if 0 < w < 1 else np.zeros(3)
+                max_force = s.plan.command.max_force
+            elif s.phase == Phase.PUSH:
                 travel = min(c.push_speed * t, s.plan.push_length)
                 p_d = s.p_from + travel * d
                 v_d = d * c.push_speed if travel < s.plan.push_length else np.zeros(3)
@@ -525,7 +567,9 @@ class PushController(LeafSystem):
                 v_desired_W=v_d,
             )
             posture = M @ (c.posture_kp * (s.plan.q_pre - q) - c.posture_kd * v)
-            tau = impedance_torque(J, F, g, posture_torque=posture, M=M)
+            # The static projector: the posture torque makes no fingertip force at rest, so
+            # the contact force stays within the cap while the fingertip is blocked.
+            tau = impedance_torque(J, F, g, posture_torque=posture)
         else:
             q_hold = q if s.q_hold is None else s.q_hold
             tau = joint_pd_torque(

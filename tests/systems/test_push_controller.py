@@ -157,9 +157,17 @@ def test_phase_transitions_with_fixed_states(arm_plant):
     # Staying at home past the trajectory's end: no push yet (not at the pre-push pose).
     bench.advance(plan.trajectory.duration + 0.05)
     assert bench.phase == Phase.APPROACH
-    # At the pre-push pose: the push starts.
-    bench.set_state(plan.q_pre)
+    # At the hover pose: the force-limited descent starts (still approaching).
+    bench.set_state(plan.trajectory.q[-1])
     bench.advance(0.02)
+    state = bench.dut.get_state(bench.context)
+    assert bench.phase == Phase.APPROACH and state.descending
+    descent = np.linalg.norm(plan.p_pre - plan.p_hover) / config.descend_speed
+    # During the descent the fingertip force is capped even far from the set point.
+    bench.set_state(plan.q_pre)
+    tau_descent = bench.out("torque")
+    # At the pre-push pose after the descent time: the push starts.
+    bench.advance(descent + 0.02)
     assert bench.phase == Phase.PUSH
     tau_push = bench.out("torque")
     # At the push end: retract.
@@ -194,8 +202,9 @@ def test_phase_transitions_with_fixed_states(arm_plant):
         plant.world_frame(),
         plant.world_frame(),
     )
-    F = np.linalg.lstsq(J.T, tau_push - _gravity(plant, arm, plan.q_pre), rcond=None)[0]
-    assert np.linalg.norm(F) <= GOOD.max_force + 1e-6
+    for tau in (tau_push, tau_descent):
+        F = np.linalg.lstsq(J.T, tau - _gravity(plant, arm, plan.q_pre), rcond=None)[0]
+        assert np.linalg.norm(F) <= GOOD.max_force + 1e-6
 
 
 def test_push_times_out_when_blocked(arm_plant):
@@ -205,8 +214,10 @@ def test_push_times_out_when_blocked(arm_plant):
     bench.command(GOOD)
     bench.advance(0.02)
     plan = bench.dut.get_state(bench.context).plan
-    bench.set_state(plan.q_pre)
+    bench.set_state(plan.trajectory.q[-1])
     bench.advance(plan.trajectory.duration + 0.05)
+    bench.set_state(plan.q_pre)
+    bench.advance(np.linalg.norm(plan.p_pre - plan.p_hover) / config.descend_speed + 0.05)
     assert bench.phase == Phase.PUSH
     # Held at the pre-push pose (blocked): the push gives up after distance/speed + margin.
     bench.advance(plan.push_length / config.push_speed + 0.6)

@@ -1,0 +1,161 @@
+"""Benchmark: the six push primitives on every movable link of every catalog object.
+
+For each catalog object, each movable link (a body not welded to the world) and each of
+the six primitives (aimed with the ground-truth collision geometry of the link), the
+station with the push controller runs one interaction from the same initial state and
+reports: the displacement of the link's own joint (the joint whose child it is), the peak
+fingertip-object contact force against the command's cap, and success (the joint moved
+>= 5 degrees or >= 2 cm; a free body: its translation or rotation). Prints one table
+row per primitive and a summary per object: whether every movable link had at least one
+successful primitive, and the worst force ratio (goal: never more than 1.1 x the cap).
+
+Never passes or fails on time. Usage::
+
+    .venv/bin/python benchmarks/push_primitives.py [--objects scissors,laptop] [--actions ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+from diagrams.demo import (
+    build_push_diagram,
+    execute_push,
+    joint_moved,
+    link_points_W,
+    pushed_joint,
+)
+from diagrams.objects import object_names
+from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
+from planning.push_primitives import ACTIONS, PushPrimitiveConfig, push_primitive
+from systems.push_controller import PushControllerConfig
+
+#: A ready pose (degrees) with the fingertip pointing down above the workspace; shorter
+#: approaches than the station's default posture.
+READY_Q_DEG = tuple(float(np.degrees(q)) for q in PushControllerConfig().q_nominal)
+
+
+def _row(cells, widths):
+    return "  ".join(str(c).rjust(w) for c, w in zip(cells, widths, strict=True))
+
+
+def benchmark_object(name: str, actions, *, max_force: float, distance: float, timeout: float):
+    """Runs every primitive on every movable link of one object; returns result rows."""
+    scenario = Scenario(
+        objects=[ObjectPlacement(name=name)],
+        camera=CameraConfig(width=32, height=24),
+        arm_q0_deg=list(READY_Q_DEG),
+    )
+    pd = build_push_diagram(scenario)
+    default = pd.diagram.CreateDefaultContext()
+    key = next(iter(pd.station.objects))
+    obj, instances = pd.station.objects[key]
+    truth = obj.ground_truth(pd.station.plant, pd.plant_context, instances)
+    config = PushPrimitiveConfig(max_force=max_force, distance=distance)
+    rows = []
+    for body in truth.movable_bodies():
+        joint = pushed_joint(truth, body.name)
+        for action in actions:
+            pd.context.SetTimeStateAndParametersFrom(default)
+            pd.simulator.Initialize()
+            points = link_points_W(pd.station, pd.plant_context, body.name)
+            command = push_primitive(points, action, config=config)
+            wall = time.perf_counter()
+            outcome = execute_push(pd, command, timeout=timeout)
+            wall = time.perf_counter() - wall
+            moved = outcome.displacements[key]
+            if joint is not None and joint.name in moved:
+                unit, value = moved[joint.name]
+                extra = moved.get(joint.name + ":rot")
+                shown = f"{value:+.1f} {unit}" + (f", {extra[1]:.1f} deg" if extra else "")
+                success = joint_moved(moved, joint.name)
+            else:
+                shown, success = "-", False
+            rows.append(
+                dict(
+                    object=name,
+                    link=body.name,
+                    joint=joint.name if joint is not None else "-",
+                    action=action,
+                    end=outcome.phase if not outcome.status else outcome.status[:38],
+                    moved=shown,
+                    force=outcome.peak_force,
+                    cap=command.max_force,
+                    success=success,
+                    wall=wall,
+                    sim=outcome.sim_time,
+                )
+            )
+            print(
+                f"  {name} {body.name} {action}: {shown}, peak {outcome.peak_force:.1f} N, "
+                f"{'ok' if success else 'no'} ({outcome.sim_time:.1f} s sim, {wall:.1f} s wall)",
+                file=sys.stderr,
+                flush=True,
+            )
+    return rows
+
+
+def main(argv=None) -> int:
+    """Runs the benchmark and prints the tables."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--objects", default="", help="comma-separated names (default: all)")
+    parser.add_argument("--actions", default=",".join(ACTIONS), help="comma-separated primitives")
+    parser.add_argument("--max-force", type=float, default=15.0, help="force cap, N")
+    parser.add_argument("--distance", type=float, default=0.05, help="push distance, m")
+    parser.add_argument("--timeout", type=float, default=12.0, help="sim time limit per push, s")
+    args = parser.parse_args(argv)
+    names = [n for n in args.objects.split(",") if n] or object_names()
+    actions = [a for a in args.actions.split(",") if a]
+    all_rows = []
+    summary = []
+    for name in names:
+        rows = benchmark_object(
+            name, actions, max_force=args.max_force, distance=args.distance, timeout=args.timeout
+        )
+        all_rows.extend(rows)
+        links = sorted({r["link"] for r in rows})
+        ok_links = sorted({r["link"] for r in rows if r["success"]})
+        worst = max((r["force"] / r["cap"] for r in rows), default=0.0)
+        summary.append(
+            (name, f"{len(ok_links)}/{len(links)}", f"{worst:.2f}", len(ok_links) == len(links))
+        )
+    header = ["object", "link", "joint", "action", "end", "moved", "peak F", "cap", "ok", "wall s"]
+    cells = [
+        [
+            r["object"],
+            r["link"],
+            r["joint"],
+            r["action"],
+            r["end"],
+            r["moved"],
+            f"{r['force']:.1f}",
+            f"{r['cap']:.0f}",
+            "yes" if r["success"] else "no",
+            f"{r['wall']:.1f}",
+        ]
+        for r in all_rows
+    ]
+    widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(header)]
+    print(_row(header, widths))
+    print(_row(["-" * w for w in widths], widths))
+    for c in cells:
+        print(_row(c, widths))
+    print()
+    header = ["object", "links with a success", "worst peak/cap", "goal met"]
+    widths = [max(len(h), 12) for h in header]
+    print(_row(header, widths))
+    print(_row(["-" * w for w in widths], widths))
+    for name, frac, worst, met in summary:
+        print(_row([name, frac, worst, "yes" if met else "no"], widths))
+    sim = sum(r["sim"] for r in all_rows)
+    wall = sum(r["wall"] for r in all_rows)
+    print(f"\n{len(all_rows)} pushes, {sim:.0f} s simulated in {wall:.0f} s wall")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
