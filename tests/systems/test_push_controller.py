@@ -167,7 +167,7 @@ def test_phase_transitions_with_fixed_states(arm_plant):
     bench.set_state(plan.q_pre)
     tau_descent = bench.out("torque")
     # At the pre-push pose after the descent time: the push starts.
-    bench.advance(descent + 0.02)
+    bench.advance(descent + config.descend_settle_time + 0.02)
     assert bench.phase == Phase.PUSH
     tau_push = bench.out("torque")
     # At the push end: retract.
@@ -217,7 +217,11 @@ def test_push_times_out_when_blocked(arm_plant):
     bench.set_state(plan.trajectory.q[-1])
     bench.advance(plan.trajectory.duration + 0.05)
     bench.set_state(plan.q_pre)
-    bench.advance(np.linalg.norm(plan.p_pre - plan.p_hover) / config.descend_speed + 0.05)
+    bench.advance(
+        np.linalg.norm(plan.p_pre - plan.p_hover) / config.descend_speed
+        + config.descend_settle_time
+        + 0.05
+    )
     assert bench.phase == Phase.PUSH
     # Held at the pre-push pose (blocked): the push gives up after distance/speed + margin.
     bench.advance(plan.push_length / config.push_speed + 0.6)
