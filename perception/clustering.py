@@ -22,15 +22,25 @@ pieces and so never prefers to peel off one vertex. The thesis's stopping rule
 is then applied as a weighted, size-independent form of "a split may not remove
 more than half of the edges":
 
-    ratio(A, B) = density(cut) / max(density(A), density(B)),
+    ratio(A, B) = density(cut) / min(density(A), density(B)),
 
 the mean weight of the separated pairs over the mean weight of the pairs inside
-the denser piece. The split is made only when ``ratio <= stop_fraction`` (1/2);
-otherwise the graph is highly connected and becomes a cluster. A complete graph
-or a uniform random graph has ratio ~1 and is never split; two bodies whose
-cross pairs are on average less than half as strong as their inner pairs are
-split, whatever the number of bodies or their sizes (a rule on raw edge counts,
-``cut > |E(A)|/2``, gets stricter with every extra body in the graph).
+the sparser piece (densities are per pair, or per unit of an optional
+``capacity``, see :func:`cluster_affinity`). The split is made only when
+``ratio <= stop_fraction`` (1/2): both pieces must hold together at least twice
+as strongly as they hold to each other; otherwise the graph is highly connected
+and becomes a cluster. A complete graph or a uniform random graph has ratio ~1
+and is never split; two bodies whose cross pairs are on average less than half
+as strong as their inner pairs are split, whatever their sizes (a rule on raw
+edge counts, ``cut > |E(A)|/2``, gets stricter with every extra body in the
+graph). Using the sparser piece (not the denser) keeps a body whose evidence
+has internal structure (a tight sub-group) from being cut around it.
+
+After the recursion, any two clusters whose union the rule would not split are
+merged (an early cut that mainly separated other bodies may have cut one body
+in two), each kept vertex moves to the cluster it is most strongly tied to, and
+a vertex whose tie to its cluster is at most ``stop_fraction`` of the cluster's
+density is dropped as an outlier.
 
 The split is found with the standard spectral relaxation
 (the Fiedler vector of the normalized Laplacian, computed with LAPACK/ARPACK
@@ -74,7 +84,7 @@ class ClusteringConfig:
             and 3-D clusters with < 8 features (``min_size=8``).
         stop_fraction: a split is refused (the graph is highly connected) when
             the mean weight of the pairs it separates exceeds this share of the
-            mean weight of the pairs inside the denser piece (see
+            mean weight of the pairs inside the sparser piece (see
             :func:`split_ratio`). Thesis: one half.
         refine_moves: at most this many greedy single-vertex moves refine each
             spectral split (0 disables refinement).
@@ -120,10 +130,10 @@ def split_ratio(W: np.ndarray, in_a: np.ndarray, capacity: np.ndarray | None = N
             every pair, i.e. densities are per pair).
 
     Returns:
-        ``density(cut) / max(density(A), density(B))`` where a density is the
+        ``density(cut) / min(density(A), density(B))`` where a density is the
         sum of ``W`` over the pairs concerned divided by the sum of
         ``capacity`` over them: the mean weight of the pairs the split
-        separates over the mean weight of the pairs inside the denser piece.
+        separates over the mean weight of the pairs inside the sparser piece.
         Each piece's density is shrunk towards the whole graph's by ``n``
         pseudo-pairs (small pieces are not trusted to be dense). 1.0 when a
         piece is empty or the graph has no weight; 0.0 when the cut has no
@@ -159,7 +169,7 @@ def _ratio(cut_w, int_a_w, int_b_w, cut_c, int_a_c, int_b_c, a, b):
         dens_a = (int_a_w + pseudo * dens_all) / np.maximum(int_a_c + pseudo, 1e-300)
         dens_b = (int_b_w + pseudo * dens_all) / np.maximum(int_b_c + pseudo, 1e-300)
         dens_cut = np.where(cut_c > 0, cut_w / np.where(cut_c > 0, cut_c, 1.0), 0.0)
-        inner = np.maximum(dens_a, dens_b)
+        inner = np.minimum(dens_a, dens_b)
         ratio = np.where(inner > 0, dens_cut / np.where(inner > 0, inner, 1.0), 1.0)
     return np.where((a > 0) & (b > 0), ratio, 1.0)
 
@@ -373,6 +383,7 @@ def cluster_affinity(
     clusters = [c for c in clusters if c.size >= min_size]
     for i, c in enumerate(clusters):
         labels[c] = i
+    labels = _merge(W, C, labels, float(config.stop_fraction))
     labels = _polish(W, C, labels, int(config.polish_passes), float(config.stop_fraction))
     # Largest first, ties by smallest vertex.
     kept = [np.flatnonzero(labels == c) for c in range(len(clusters))]
@@ -382,6 +393,45 @@ def cluster_affinity(
     for i, c in enumerate(kept):
         labels[c] = i
     return labels
+
+
+def _merge(W: np.ndarray, C: np.ndarray, labels: np.ndarray, stop_fraction: float) -> np.ndarray:
+    """Merges pairs of clusters that the stopping rule would not have split.
+
+    A recursion can cut one body in two at an early split that mainly
+    separates other bodies (the pieces then sit in different branches). Here
+    the rule is applied to every pair of final clusters: while some pair's
+    union would be refused as a split (its ratio exceeds ``stop_fraction``),
+    the pair with the highest ratio is merged.
+    """
+    labels = labels.copy()
+    while True:
+        num = int(labels.max()) + 1 if np.any(labels >= 0) else 0
+        if num < 2:
+            return labels
+        rows = np.flatnonzero(labels >= 0)
+        H = np.zeros((labels.size, num))
+        H[rows, labels[rows]] = 1.0
+        Sw = H.T @ W @ H  # (num, num) weight between (and, diagonal, twice inside) clusters
+        Sc = H.T @ C @ H
+        size = H.sum(axis=0)
+        i, j = np.triu_indices(num, 1)
+        r = _ratio(
+            Sw[i, j],
+            Sw[i, i] / 2,
+            Sw[j, j] / 2,
+            Sc[i, j],
+            Sc[i, i] / 2,
+            Sc[j, j] / 2,
+            size[i],
+            size[j],
+        )
+        r = np.where(Sc[i, j] > 0, r, 0.0)  # unrelated clusters never merge
+        k = int(np.argmax(r))
+        if not r[k] > stop_fraction:
+            return labels
+        labels[labels == j[k]] = i[k]
+        labels[labels > j[k]] -= 1
 
 
 def _polish(
@@ -453,7 +503,7 @@ def highly_connected_subgraphs(
         min_size: clusters with fewer nodes are dropped (planar thesis rule:
             ``min_size=4`` drops <= 3 features; 3-D rule: ``min_size=8``).
         stop_fraction: refuse a split whose cut density exceeds this share of
-            the denser piece's internal density (thesis: 1/2).
+            the sparser piece's internal density (thesis: 1/2).
         refine_moves: greedy single-vertex moves refining each spectral split.
 
     Returns:
