@@ -17,7 +17,6 @@ Never passes or fails on time. Usage::
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 
 import numpy as np
@@ -39,15 +38,35 @@ from systems.push_controller import PushControllerConfig
 READY_Q_DEG = tuple(float(np.degrees(q)) for q in PushControllerConfig().q_nominal)
 
 
+HEADER = ["object", "link", "joint", "action", "end", "moved", "peak F", "cap", "ok", "wall s"]
+WIDTHS = [14, 22, 22, 10, 40, 20, 6, 4, 3, 6]
+
+
 def _row(cells, widths):
     return "  ".join(str(c).rjust(w) for c, w in zip(cells, widths, strict=True))
+
+
+def _cells(r):
+    return [
+        r["object"],
+        r["link"],
+        r["joint"],
+        r["action"],
+        r["end"],
+        r["moved"],
+        f"{r['force']:.1f}",
+        f"{r['cap']:.0f}",
+        "yes" if r["success"] else "no",
+        f"{r['wall']:.1f}",
+    ]
 
 
 def benchmark_object(name: str, actions, *, max_force: float, distance: float, timeout: float):
     """Runs every primitive on every movable link of one object; returns result rows."""
     scenario = Scenario(
         objects=[ObjectPlacement(name=name)],
-        camera=CameraConfig(width=32, height=24),
+        # The camera plays no part here: tiny and slow, so that rendering costs little.
+        camera=CameraConfig(width=32, height=24, fps=1.0),
         arm_q0_deg=list(READY_Q_DEG),
     )
     pd = build_push_diagram(scenario)
@@ -90,12 +109,7 @@ def benchmark_object(name: str, actions, *, max_force: float, distance: float, t
                     sim=outcome.sim_time,
                 )
             )
-            print(
-                f"  {name} {body.name} {action}: {shown}, peak {outcome.peak_force:.1f} N, "
-                f"{'ok' if success else 'no'} ({outcome.sim_time:.1f} s sim, {wall:.1f} s wall)",
-                file=sys.stderr,
-                flush=True,
-            )
+            print(_row(_cells(rows[-1]), WIDTHS), flush=True)
     return rows
 
 
@@ -112,6 +126,8 @@ def main(argv=None) -> int:
     actions = [a for a in args.actions.split(",") if a]
     all_rows = []
     summary = []
+    print(_row(HEADER, WIDTHS))
+    print(_row(["-" * w for w in WIDTHS], WIDTHS), flush=True)
     for name in names:
         rows = benchmark_object(
             name, actions, max_force=args.max_force, distance=args.distance, timeout=args.timeout
@@ -123,27 +139,7 @@ def main(argv=None) -> int:
         summary.append(
             (name, f"{len(ok_links)}/{len(links)}", f"{worst:.2f}", len(ok_links) == len(links))
         )
-    header = ["object", "link", "joint", "action", "end", "moved", "peak F", "cap", "ok", "wall s"]
-    cells = [
-        [
-            r["object"],
-            r["link"],
-            r["joint"],
-            r["action"],
-            r["end"],
-            r["moved"],
-            f"{r['force']:.1f}",
-            f"{r['cap']:.0f}",
-            "yes" if r["success"] else "no",
-            f"{r['wall']:.1f}",
-        ]
-        for r in all_rows
-    ]
-    widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(header)]
-    print(_row(header, widths))
-    print(_row(["-" * w for w in widths], widths))
-    for c in cells:
-        print(_row(c, widths))
+        print(f"# {name}: {len(ok_links)}/{len(links)} links moved, worst peak/cap {worst:.2f}")
     print()
     header = ["object", "links with a success", "worst peak/cap", "goal met"]
     widths = [max(len(h), 12) for h in header]
