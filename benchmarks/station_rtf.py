@@ -1,0 +1,92 @@
+"""Benchmark: real-time factor of the station while the arm pushes an object.
+
+The station (arm, table, a catalog object, the RGB-D camera rendering color, depth and
+label images with RenderEngineVtk) with the push controller runs scripted pushes on one
+movable link for a fixed simulated time. Real-time factor = simulated time / wall time
+(goal >= 1.0 with the camera at 30 Hz, 640x480). For comparison the same run is repeated
+with a smaller image and with the camera slowed to 1 Hz (almost no rendering), which
+separates the cost of rendering from that of the physics and the controller.
+
+Never passes or fails on time. Usage::
+
+    .venv/bin/python benchmarks/station_rtf.py [--object scissors] [--sim-time 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from diagrams.demo import build_push_diagram, execute_push, link_points_W
+from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
+from planning.push_primitives import ACTIONS, push_primitive
+
+
+def measure(name: str, *, width: int, height: int, fps: float, sim_time: float) -> dict:
+    """Runs pushes for ``sim_time`` simulated seconds; returns the timings."""
+    t_build = time.perf_counter()
+    pd = build_push_diagram(
+        Scenario(
+            objects=[ObjectPlacement(name=name)],
+            camera=CameraConfig(width=width, height=height, fps=fps),
+        )
+    )
+    build = time.perf_counter() - t_build
+    key = next(iter(pd.station.objects))
+    obj, instances = pd.station.objects[key]
+    truth = obj.ground_truth(pd.station.plant, pd.plant_context, instances)
+    link = next(
+        (j.child for j in truth.joints if j.type in ("revolute", "prismatic")),
+        truth.movable_bodies()[0].name,
+    )
+    pushes = 0
+    t0 = pd.context.get_time()
+    wall0 = time.perf_counter()
+    while pd.context.get_time() - t0 < sim_time - 1e-9:
+        points = link_points_W(pd.station, pd.plant_context, link)
+        command = push_primitive(points, ACTIONS[pushes % len(ACTIONS)])
+        remaining = sim_time - (pd.context.get_time() - t0)
+        execute_push(pd, command, timeout=remaining)
+        pushes += 1
+    wall = time.perf_counter() - wall0
+    sim = pd.context.get_time() - t0
+    return dict(
+        camera=f"{width}x{height} @ {fps:g} Hz",
+        sim=sim,
+        wall=wall,
+        rtf=sim / wall,
+        build=build,
+        pushes=pushes,
+    )
+
+
+def main(argv=None) -> int:
+    """Runs the benchmark and prints the table."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--object", default="scissors", help="catalog object")
+    parser.add_argument("--sim-time", type=float, default=10.0, help="simulated seconds per run")
+    parser.add_argument("--quick", action="store_true", help="only the 640x480 @ 30 Hz run")
+    args = parser.parse_args(argv)
+    configs = [(640, 480, 30.0)]
+    if not args.quick:
+        configs += [(160, 120, 30.0), (640, 480, 1.0)]
+    header = ["camera", "sim s", "wall s", "RTF", "build s", "pushes"]
+    widths = [20, 6, 7, 5, 7, 6]
+    print("  ".join(h.rjust(w) for h, w in zip(header, widths, strict=True)))
+    print("  ".join("-" * w for w in widths), flush=True)
+    for width, height, fps in configs:
+        r = measure(args.object, width=width, height=height, fps=fps, sim_time=args.sim_time)
+        cells = [
+            r["camera"],
+            f"{r['sim']:.1f}",
+            f"{r['wall']:.1f}",
+            f"{r['rtf']:.2f}",
+            f"{r['build']:.1f}",
+            str(r["pushes"]),
+        ]
+        print("  ".join(c.rjust(w) for c, w in zip(cells, widths, strict=True)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
