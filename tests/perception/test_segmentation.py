@@ -1,0 +1,222 @@
+"""Tests of segment_rigid_bodies on synthetic 3-D scenes and of its input checks."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from perception import synthetic
+from perception.evidence import FeatureTracks
+from perception.predictors import fundamental_matrix, relative_motion
+from perception.segmentation import (
+    DEFAULT_PREDICTORS,
+    SegmentationConfig,
+    adjusted_rand_index,
+    edge_weights,
+    segment_rigid_bodies,
+)
+
+CAMERA_POSITION = np.array([0.6, -0.8, 0.75])
+
+
+def _visible_box(size, centre, num, rng):
+    """Points on the camera-facing faces of an axis-aligned box (no occlusion in the generator)."""
+    pts = synthetic.box_points(size, 8 * num, rng)
+    normal = np.where(np.isclose(np.abs(pts), np.asarray(size) / 2.0), np.sign(pts), 0.0)
+    facing = ((CAMERA_POSITION - (pts + centre)) * normal).sum(axis=1) > 0.0
+    return (pts[facing] + centre)[:num]
+
+
+def _scene(rng, per_body):
+    """A static table and two boxes moving freely and independently in 3-D."""
+    xy = rng.uniform([0.3, -0.25], [0.9, 0.3], size=(per_body, 2))
+    bodies = (
+        synthetic.SyntheticBody(name="table", points_W=np.c_[xy, np.zeros(per_body)], static=True),
+        synthetic.SyntheticBody(
+            name="a", points_W=_visible_box((0.16, 0.12, 0.1), [0.48, 0.0, 0.05], per_body, rng)
+        ),
+        synthetic.SyntheticBody(
+            name="b", points_W=_visible_box((0.14, 0.14, 0.12), [0.74, 0.05, 0.06], per_body, rng)
+        ),
+    )
+    joints = (
+        synthetic.SyntheticJoint(name="fa", type="free", parent=-1, child=1),
+        synthetic.SyntheticJoint(name="fb", type="free", parent=-1, child=2),
+    )
+    return synthetic.SyntheticScene(bodies=bodies, joints=joints)
+
+
+def _sequence(seed, *, per_body=70, frames=50, bad=0.1, lost=0.1):
+    rng = np.random.default_rng(seed)
+    scene = _scene(rng, per_body)
+    motion = synthetic.random_motion(scene, rng, num_frames=frames)
+    return synthetic.generate(
+        scene,
+        motion,
+        synthetic.default_camera(),
+        rng,
+        noise_px=0.5,
+        bad_fraction=bad,
+        lost_fraction=lost,
+        with_xyz=False,
+    )
+
+
+def _check_recovered(seq, seg, *, min_ari=0.85):
+    good = seq.labels >= 0
+    assert seg.ok, seg.message
+    assert seg.num_bodies == 3, seg.message
+    assert adjusted_rand_index(seq.labels[good], seg.labels[good]) >= min_ari
+    assert np.mean(seg.labels[good] >= 0) > 0.9  # most good features kept
+    # Each true body maps to its own cluster.
+    main = [np.bincount(seg.labels[seq.labels == b] + 1).argmax() - 1 for b in range(3)]
+    assert sorted(main) == [0, 1, 2]
+
+
+def test_three_bodies_with_noise_bad_and_lost_features():
+    seq = _sequence(0)
+    seg = segment_rigid_bodies(seq.tracks, rng=np.random.default_rng(0))
+    _check_recovered(seq, seg)
+    assert np.array_equal(seg.feature_ids, seq.tracks.ids)
+    # Bad features are mostly kept out of the bodies or scattered, never a body.
+    assert seg.labels.shape == (seq.tracks.num_features,)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_full_size_scenes(seed):
+    seq = _sequence(seed, per_body=160, frames=200)
+    seg = segment_rigid_bodies(seq.tracks, rng=np.random.default_rng(seed))
+    _check_recovered(seq, seg)
+
+
+def test_no_relative_motion_is_one_body_not_an_error():
+    rng = np.random.default_rng(0)
+    n, t = 40, 10
+    uv = rng.uniform(50, 400, size=(n, 1, 2)) + np.zeros((1, t, 2))
+    uv += [3.0, 0.0] * np.linspace(0, 1, t)[None, :, None]  # everything shifts together
+    tracks = FeatureTracks(
+        ids=np.arange(n),
+        uv=uv,
+        valid=np.ones((n, t), bool),
+        colors=np.zeros((n, 3), np.uint8),
+        t=np.arange(t) / 30.0,
+        K=np.eye(3) * 500 + np.diag([0, 0, -499]),
+        image_size=(640, 480),
+    )
+    seg = segment_rigid_bodies(tracks)
+    assert seg.ok and seg.no_relative_motion
+    assert seg.num_bodies == 1 and np.all(seg.labels == 0)
+
+
+def test_a_user_predictor_can_be_added():
+    seq = _sequence(4, per_body=40, frames=30, bad=0.0, lost=0.0)
+    split = seq.tracks.uv[:, 0, 0] < np.median(seq.tracks.uv[:, 0, 0])
+
+    def left_right(tracks, *, rng=None):
+        """A (silly) predictor: features on the same image half belong together."""
+        same = split[:, None] == split[None, :]
+        return np.where(same, 1.0, 0.0)
+
+    seg = segment_rigid_bodies(seq.tracks, predictors=(*DEFAULT_PREDICTORS, left_right))
+    # No cluster straddles the two halves.
+    for b in range(seg.num_bodies):
+        members = seg.members(b)
+        assert np.all(split[members]) or not np.any(split[members])
+
+
+def test_edge_weights_are_the_product():
+    seq = _sequence(5, per_body=20, frames=20, bad=0.0, lost=0.0)
+    W = edge_weights(seq.tracks, (relative_motion, fundamental_matrix))
+    expected = relative_motion(seq.tracks) * fundamental_matrix(
+        seq.tracks, rng=np.random.default_rng(0)
+    )
+    np.fill_diagonal(expected, 0.0)
+    assert np.allclose(W, expected)
+
+
+def _small_tracks(n=10, t=5, **kw):
+    rng = np.random.default_rng(0)
+    return FeatureTracks(
+        ids=np.arange(n),
+        uv=rng.uniform(0, 100, size=(n, t, 2)),
+        valid=np.ones((n, t), bool),
+        colors=np.zeros((n, 3), np.uint8),
+        t=np.arange(t) / 30.0,
+        K=np.diag([500.0, 500.0, 1.0]),
+        image_size=(640, 480),
+        **kw,
+    )
+
+
+def test_bad_input_is_refused():
+    with pytest.raises(ValueError, match="tracks"):
+        segment_rigid_bodies(np.zeros((10, 5, 2)))
+    with pytest.raises(ValueError, match="2 frames"):
+        segment_rigid_bodies(_small_tracks(t=1))
+    with pytest.raises(ValueError, match="at least 8 features"):
+        segment_rigid_bodies(_small_tracks(n=7))
+    # Only two features valid in two frames or more.
+    tracks = _small_tracks(n=10)
+    valid = np.zeros((10, 5), bool)
+    valid[:, 0] = True
+    valid[:2] = True
+    few = dataclasses.replace(tracks, valid=valid, uv=np.where(valid[..., None], tracks.uv, np.nan))
+    with pytest.raises(ValueError, match="at least 8 features"):
+        segment_rigid_bodies(few)
+    with pytest.raises(ValueError, match="image"):
+        segment_rigid_bodies(_small_tracks(), image=np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(ValueError, match="predictors"):
+        segment_rigid_bodies(
+            _small_tracks(), predictors=(lambda tracks, rng=None: np.ones((3, 3)),)
+        )
+    with pytest.raises(ValueError, match="predictors"):
+        segment_rigid_bodies(
+            _small_tracks(), predictors=(lambda tracks, rng=None: np.full((10, 10), 2.0),)
+        )
+    # NaN at valid positions and mismatched shapes are refused by FeatureTracks itself.
+    uv = np.zeros((10, 5, 2))
+    uv[3, 2] = np.nan
+    with pytest.raises(ValueError, match="uv"):
+        _small_tracks_from(uv)
+    with pytest.raises(ValueError, match="valid"):
+        FeatureTracks(
+            ids=np.arange(10),
+            uv=np.zeros((10, 5, 2)),
+            valid=np.ones((10, 4), bool),
+            colors=np.zeros((10, 3), np.uint8),
+            t=np.arange(5.0),
+            K=np.eye(3),
+            image_size=(640, 480),
+        )
+    with pytest.raises(ValueError, match="stop_fraction"):
+        SegmentationConfig(stop_fraction=0.0)
+
+
+def _small_tracks_from(uv):
+    n, t = uv.shape[:2]
+    return FeatureTracks(
+        ids=np.arange(n),
+        uv=uv,
+        valid=np.ones((n, t), bool),
+        colors=np.zeros((n, 3), np.uint8),
+        t=np.arange(t) / 30.0,
+        K=np.eye(3),
+        image_size=(640, 480),
+    )
+
+
+def test_adjusted_rand_index():
+    assert adjusted_rand_index([0, 0, 1, 1], [1, 1, 0, 0]) == pytest.approx(1.0)
+    # Hand computation: contingency [[2, 0, 0], [0, 1, 1]] -> index 1,
+    # row pairs 2, column pairs 1, expected 2 * 1 / 6, max 1.5: ARI = 4/7.
+    assert adjusted_rand_index([0, 0, 1, 1], [0, 0, 1, 2]) == pytest.approx(4 / 7)
+    # Discarded features (-1) are singletons, not one cluster.
+    assert adjusted_rand_index([0, 0, 1, 1], [-1, -1, 0, 0]) == pytest.approx(
+        adjusted_rand_index([0, 0, 1, 1], [5, 6, 0, 0])
+    )
+    rng = np.random.default_rng(0)
+    a = rng.integers(0, 3, 2000)
+    assert abs(adjusted_rand_index(a, rng.integers(0, 3, 2000))) < 0.02
+    with pytest.raises(ValueError, match="labels_pred"):
+        adjusted_rand_index([0, 1], [0, 1, 2])
