@@ -4,7 +4,9 @@ Given the 3-D point trajectories of two bodies ``B1`` (the reference) and ``B2``
 
 1. the pose of ``B1`` in every frame by closed-form registration (SVD/Kabsch with the
    reflection fix, at least 6 points, section 9.1.1), made robust to outlier features by
-   re-fitting on the points whose residual is within three robust standard deviations;
+   re-fitting on the points whose residual is within three robust standard deviations
+   (a private version batched over all frames at once: the scale search below runs it
+   101 times per pair; ``perception.registration`` holds the per-pair functions);
 2. the relative motion ``B2'``: ``B2`` with ``B1``'s motion removed, i.e. ``B2`` expressed
    in ``B1``'s first frame (section 9.1.2);
 3. the three confidences of section 9.2 and their merge (9.2.4):
@@ -24,8 +26,12 @@ Given the 3-D point trajectories of two bodies ``B1`` (the reference) and ``B2``
 4. the joint's axis, a point on it (revolute), the joint coordinate in every frame and its
    observed range;
 5. monocular mode (section 9.3): the relative scale ``k = lambda1 / lambda2`` is searched
-   in ``[0.5, 1.5]`` with step 0.01 and the ``k`` that maximizes the best of the rigid,
-   prismatic and revolute merged confidences is kept (ties: the ``k`` nearest 1).
+   in ``[0.5, 1.5]`` with step 0.01 and the ``k`` that maximizes the confidence of one of
+   the constraints (the largest unmerged rigid, prismatic or revolute confidence) is kept.
+   Those confidences saturate at 1 over a range of ``k``; within 0.01 of the best, the
+   ``k`` whose best model has the smallest residual wins (then the one nearest 1). When
+   ``B1`` does not rotate, a wrong ``k`` only rescales the relative motion and the scale
+   is not observable: the search then returns ``k`` nearest 1.
 
 Choices where the thesis is silent or where a literal reading fails on noisy data (all
 configurable in :class:`JointFittingConfig`):
@@ -48,10 +54,15 @@ configurable in :class:`JointFittingConfig`):
   3 mm noise and a 10 cm radius, a fixed 3 % rejects half of a true circle's points);
 * the prismatic and revolute shares are weighted by trajectory length (points near a
   revolute axis trace arcs shorter than the noise and say nothing about the joint);
-* a revolute fit needs a relative rotation of at least ``min_revolute_angle`` (5 degrees):
-  a noisy straight or tiny motion is otherwise fitted by a circle of huge radius and would
-  win by accident; conversely a prismatic joint allows at most ``max_prismatic_angle``
-  (3 degrees) of relative rotation (a long, gently curved path otherwise fits the cylinder);
+* a revolute point also has to be on a circle about the *common* rotation axis of the
+  relative poses (distance from it and position along it constant within the interval):
+  per-trajectory circles alone accept any smooth short arc, e.g. a screw-like free motion;
+* a revolute fit needs a relative rotation (90th percentile over the frames) of at least
+  ``min_revolute_angle`` (5 degrees) and above the rotation noise floor: a noisy straight
+  or tiny motion is otherwise fitted by a circle of huge radius and would win by accident;
+  conversely a prismatic joint allows at most ``max_prismatic_angle`` (3 degrees, or the
+  noise floor if larger) of relative rotation (a long, gently curved path otherwise fits
+  the cylinder);
 * the reported revolute axis and the joint coordinates are refined from the relative
   poses (rotation axis of the relative rotations; the point on it by least squares on
   ``(I - R) p = t``); the circle-centre axis of the thesis is kept as ``axis_circles`` /
@@ -187,8 +198,9 @@ class JointFit:
             fitted); ``residual`` is the winning type's (inf for disconnected).
         residual: a residual of the winning model (rigid: ``Rel / min(dist)``;
             prismatic: RMS distance of the median trajectory from the cylinder axis in the
-            points' units, divided by ``k`` in the scale search; revolute: RMS
-            deviation from the unit circle over ``c``); smaller is better. It breaks ties of
+            points' units, divided by ``k`` in the scale search; revolute: length-weighted
+            RMS deviation from circles about the common axis, over ``c``); smaller is
+            better. It breaks ties of
             the confidence in the scale search (a saturated confidence does not pick a k).
     """
 

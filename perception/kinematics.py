@@ -23,7 +23,8 @@
    static body with the best relation to it, and on a near-tie (within 0.05) from the one
    it touches;
 6. a component that is not connected to the root is a free body (group): its top body
-   carries a "disconnected" joint to the root; a static body other than the root carries a
+   carries a "disconnected" joint to the root (with the pair's confidences, or all zeros
+   when that pair had too little evidence for a fit); a static body other than the root carries a
    "rigid" joint to it with all-zero confidences (no motion was observed, so there is no
    evidence either way - it is simply fixed);
 7. monocular input (``mode="monocular"``): each tree edge's relative scale ``k`` is applied
@@ -359,7 +360,7 @@ def analyze_kinematic_structure(
             continue
         key = (min(root, top), max(root, top))
         f = pair_fits.get(key) if root != -1 else None
-        conf = f.confidences if (f is not None and f.ok) else np.array([0.0, 0.0, 0.0, 1.0])
+        conf = f.confidences if (f is not None and f.ok) else np.zeros(4)
         joints.append(
             DiscoveredJoint(parent=root, child=top, type="disconnected", confidences=conf)
         )
@@ -383,7 +384,7 @@ def analyze_kinematic_structure(
                     parent=parent,
                     child=child,
                     type="disconnected",
-                    confidences=np.array([0.0, 0.0, 0.0, 1.0]),
+                    confidences=np.zeros(4),
                 )
             )
             continue

@@ -434,7 +434,14 @@ EXPECTED = {
 }
 
 
-def accuracy_table(trials: int, *, noise: float, outliers: float, seed: int = 2024):
+def accuracy_table(
+    trials: int,
+    *,
+    noise: float,
+    outliers: float,
+    seed: int = 2024,
+    config: JointFittingConfig | None = None,
+):
     """Per joint type: type accuracy, axis errors (deg), axis position errors (mm), time."""
     rng = np.random.default_rng(seed)
     rows = {}
@@ -449,7 +456,7 @@ def accuracy_table(trials: int, *, noise: float, outliers: float, seed: int = 20
                 static_base=False if kind == "rigid" else None,
             )
             t0 = time.perf_counter()
-            fit = fit_joint(pair.traj1, pair.traj2)
+            fit = fit_joint(pair.traj1, pair.traj2, config=config)
             times.append(time.perf_counter() - t0)
             if fit.type == EXPECTED[kind]:
                 right += 1
@@ -487,6 +494,10 @@ def test_accuracy_over_random_trials():
             assert np.median(pos) < 5.0
 
 
+#: The thesis's values taken literally where this module widens them (fixed 5 % cylinder
+#: and c = 0.03 whatever the noise, the longest trajectory as is, every point counted).
+THESIS_LITERAL = JointFittingConfig(noise_sigmas=0.0, longest_quantile=1.0, weight_by_length=False)
+
 if __name__ == "__main__":
     for noise, outliers in ((0.001, 0.05), (0.001, 0.1), (0.003, 0.1)):
         rows = accuracy_table(50, noise=noise, outliers=outliers)
@@ -495,4 +506,9 @@ if __name__ == "__main__":
                 rows, f"noise {noise * 1000:.0f} mm, {outliers:.0%} outliers, 50 trials per type"
             )
         )
+        print()
+    for noise in (0.001, 0.003):
+        rows = accuracy_table(50, noise=noise, outliers=0.1, config=THESIS_LITERAL)
+        title = f"thesis-literal config, noise {noise * 1000:.0f} mm, 10% outliers, 50 trials"
+        print(format_table(rows, title))
         print()
