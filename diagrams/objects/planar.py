@@ -325,6 +325,24 @@ _R_INSET = 0.15
 _P_OVERLAP = 0.1
 
 
+#: Where chains may lie (world, metres): x and y bounds in the camera's view,
+#: and the largest distance from the arm's base for a downward push.
+CHAIN_AREA = {"x": (0.3, 0.9), "y": (-0.36, 0.3), "reach": 0.8}
+
+
+def _outside_chain_area(p_W: np.ndarray) -> float:
+    """How far (metres, summed over the limits) a point lies outside CHAIN_AREA."""
+    (x0, x1), (y0, y1) = CHAIN_AREA["x"], CHAIN_AREA["y"]
+    x, y = float(p_W[0]), float(p_W[1])
+    return (
+        max(x0 - x, 0.0)
+        + max(x - x1, 0.0)
+        + max(y0 - y, 0.0)
+        + max(y - y1, 0.0)
+        + max(math.hypot(x, y) - CHAIN_AREA["reach"], 0.0)
+    )
+
+
 def _rectangles_overlap(a: tuple[np.ndarray, float], b: tuple[np.ndarray, float], L, w) -> bool:
     """Whether two L x w rectangles (centre (2,), heading rad) overlap (separating axes)."""
     corners = []
@@ -349,15 +367,18 @@ def _chain_layout(
     link_length: float,
     link_width: float,
     max_turn: float,
-    half_extent: tuple[float, float],
+    start_W: tuple[float, float],
 ) -> list[tuple[np.ndarray, float]]:
     """Lays out a chain's links on the table, greedily.
 
     Each revolute joint picks the turn (multiples of max_turn/6 up to
     +-max_turn) whose next links (the run of prismatic links after it
     included) overlap no earlier link other than their neighbour, stay inside a
-    box of ``half_extent`` around the origin, and lie farthest from the links
-    already placed; prismatic joints go straight.
+    table area that is in the camera's view and within the arm's reach
+    (:data:`CHAIN_AREA`; the model origin, the first link's back end, is at
+    ``start_W`` in the world), and lie farthest from the links already placed
+    (in that order of priority: the area is a soft limit that long straight
+    prismatic runs can exceed); prismatic joints go straight.
 
     Returns:
         (back-end point (2,), heading rad) of each link, in the model frame.
@@ -371,9 +392,9 @@ def _chain_layout(
         return p + direction(h) * L / 2
 
     def outside(c):
-        return float(np.sum(np.maximum(np.abs(c) - np.asarray(half_extent), 0.0)))
+        return _outside_chain_area(c + np.asarray(start_W, dtype=float))
 
-    placed = [(np.array([-half_extent[0] + 0.02, -half_extent[1] + w]), 0.0)]
+    placed = [(np.zeros(2), 0.0)]
     candidates = [k * max_turn / 6 * sgn for k in range(1, 7) for sgn in (1, -1)]
     for i, kind in enumerate(spec):
         p, h = placed[-1]
@@ -411,7 +432,7 @@ def _chain_links_and_joints(
     first_fixed: bool,
     textures: tuple[str, ...],
     prefix: str,
-    half_extent: tuple[float, float] = (0.4, 0.26),
+    start_W: tuple[float, float] = (0.32, -0.28),
 ) -> tuple[list[LinkSpec], list[JointSpec]]:
     """The links and joints of a chain laid out by :func:`_chain_layout`.
 
@@ -419,9 +440,7 @@ def _chain_links_and_joints(
     ``thickness``) so that overlapping neighbours do not interpenetrate.
     """
     L, w = link_length, link_width
-    layout = _chain_layout(
-        spec, link_length=L, link_width=w, max_turn=max_turn, half_extent=half_extent
-    )
+    layout = _chain_layout(spec, link_length=L, link_width=w, max_turn=max_turn, start_W=start_W)
     links: list[LinkSpec] = []
     joints: list[JointSpec] = []
     for i, (p, h) in enumerate(layout):
@@ -480,18 +499,6 @@ def _chain_links_and_joints(
     return links, joints
 
 
-def _centred_x(links: list[LinkSpec], link_length: float) -> float:
-    ends = [link.X_OL.translation()[0] for link in links]
-    ends += [(link.X_OL @ RigidTransform([link_length, 0, 0])).translation()[0] for link in links]
-    return 0.6 - 0.5 * (min(ends) + max(ends))
-
-
-def _centred_y(links: list[LinkSpec], link_length: float) -> float:
-    ends = [link.X_OL.translation()[1] for link in links]
-    ends += [(link.X_OL @ RigidTransform([link_length, 0, 0])).translation()[1] for link in links]
-    return -0.05 - 0.5 * (min(ends) + max(ends))
-
-
 _CHAIN_TEXTURES = ("red", "blue", "green", "orange", "purple", "cyan", "yellow", "pink", "wood")
 
 
@@ -505,8 +512,8 @@ def planar_chain(
     max_turn: float = math.radians(90),
     mass: float = 0.05,
     first_fixed: bool = False,
-    x: float | None = None,
-    y: float | None = None,
+    x: float = 0.32,
+    y: float = -0.28,
     yaw: float = 0.0,
 ) -> CatalogObject:
     """A planar chain of flat links from a joint string such as "PRPRPRP".
@@ -524,8 +531,8 @@ def planar_chain(
         max_turn: the largest bend the layout uses at a revolute joint, radians.
         mass: each link's mass, kg.
         first_fixed: weld the first link to the world instead of leaving it free.
-        x, y: the model origin, metres; None centres the chain's extent on
-            (0.6, 0).
+        x, y: the model origin (the first link's back end) in the world,
+            metres; the layout keeps the chain in view and in reach from there.
         yaw: the model's rotation about z, radians.
 
     Raises:
@@ -545,10 +552,9 @@ def planar_chain(
         first_fixed=first_fixed,
         textures=_CHAIN_TEXTURES,
         prefix="",
+        start_W=(x, y),
     )
-    layout, _ = _chain_links_and_joints(spec, **arguments)
-    x0 = _centred_x(layout, link_length) if x is None else x
-    y0 = _centred_y(layout, link_length) if y is None else y
+    x0, y0 = x, y
 
     def build(model_name: str, X_WO: RigidTransform):
         links, joints = _chain_links_and_joints(spec, **arguments)
@@ -585,8 +591,8 @@ def wooden_toy(
     bar_width: float = 0.12,
     thickness: float = 0.015,
     mass: float = 0.08,
-    x: float | None = None,
-    y: float | None = None,
+    x: float = 0.3,
+    y: float = -0.3,
     yaw: float = 0.0,
 ) -> CatalogObject:
     """The thesis's wooden toy (90 cm, fig. 6.1) scaled to 26 x 12 cm bars.
@@ -597,7 +603,8 @@ def wooden_toy(
     Args:
         bar_length, bar_width, thickness: each bar's size, metres.
         mass: each bar's mass, kg.
-        x, y, yaw: the default pose (m, m, rad); None centres it on (0.6, 0).
+        x, y: the first bar's back end in the world, metres.
+        yaw: the model's rotation about z, radians.
     """
     _positive(bar_length=bar_length, bar_width=bar_width, thickness=thickness, mass=mass)
     params = dict(locals())
@@ -610,8 +617,8 @@ def wooden_toy(
         first_fixed=False,
         textures=("wood", "orange", "yellow", "red"),
         prefix="toy_",
+        start_W=(x, y),
     )
-    layout, _ = _chain_links_and_joints("RPR", **arguments)
 
     def build(model_name: str, X_WO: RigidTransform):
         links, joints = _chain_links_and_joints("RPR", **arguments)
@@ -621,11 +628,7 @@ def wooden_toy(
 
     return CatalogObject(
         name="wooden_toy",
-        default_pose=_default_pose(
-            _centred_x(layout, bar_length) if x is None else x,
-            _centred_y(layout, bar_length) if y is None else y,
-            yaw,
-        ),
+        default_pose=_default_pose(x, y, yaw),
         params=params,
         description="wooden toy of four 26 x 12 cm bars: revolute, prismatic, revolute",
         builder=build,

@@ -37,6 +37,12 @@ from diagrams.objects import (
     object_names,
     texture_path,
 )
+from diagrams.objects.planar import (
+    THESIS_CHAINS,
+    _chain_layout,
+    _outside_chain_area,
+    _rectangles_overlap,
+)
 from diagrams.objects.preview import default_camera_pose, render_object
 from diagrams.objects.textures import PALETTES, generate_texture
 
@@ -126,10 +132,15 @@ def test_ground_truth_structure(name, loaded):
         for b in movable
     )
     assert mass * 9.81 * 0.5 < 15.0
-    # The default pose is on the table, around the workspace centre, in reach.
+    # The default pose is on the table; every movable body's centre of mass
+    # lies in front of the arm and within its reach for a downward push.
     p = obj.default_pose.translation()
     assert p[2] == pytest.approx(0.0)
-    assert 0.3 < np.hypot(p[0], p[1]) < 0.85
+    for b in movable:
+        com_B = plant.GetBodyByName(b.name, plant.GetModelInstanceByName(b.model)).default_com()
+        p_WC = b.X_WB[:3, :3] @ com_B + b.X_WB[:3, 3]
+        assert 0.25 < np.hypot(p_WC[0], p_WC[1]) < 0.85, f"{b.name} at {p_WC}"
+        assert p_WC[0] > 0.2
 
 
 def _set_position(plant, context, joint, value):
@@ -205,6 +216,47 @@ def test_the_fingertip_fits_behind_every_handle(name, loaded):
         # Pulling toward the camera (-y) hits the handle bar within 4 cm.
         p_ahead = p_WH + np.array([0.0, -0.025, 0.0])
         assert min(d.distance for d in query.ComputeSignedDistanceToPoint(p_ahead, 0.1)) < 0.015
+
+
+def test_rectangle_overlap_by_separating_axes():
+    L, w = 0.2, 0.1
+    origin = (np.zeros(2), 0.0)
+    assert _rectangles_overlap(origin, origin, L, w)
+    assert _rectangles_overlap(origin, (np.array([0.0, 0.0]), math.pi / 2), L, w)
+    assert not _rectangles_overlap(origin, (np.array([0.0, 0.1]), 0.0), L, w)  # edges touch
+    assert _rectangles_overlap(origin, (np.array([0.0, 0.099]), 0.0), L, w)
+    # Axis-aligned bounding boxes would overlap here; the rotated rectangles do not.
+    assert not _rectangles_overlap(origin, (np.array([0.2, 0.12]), math.pi / 4), L, w)
+    assert _rectangles_overlap(origin, (np.array([0.17, 0.1]), math.pi / 4), L, w)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_chain_layout_keeps_links_apart(seed):
+    rng = np.random.default_rng(seed)
+    spec = "".join(rng.choice(["R", "P"], size=int(rng.integers(2, 11))))
+    _check_layout(spec, in_area=False)
+
+
+@pytest.mark.parametrize("spec", THESIS_CHAINS)
+def test_thesis_chains_lie_apart_and_in_the_area(spec):
+    _check_layout(spec, in_area=True)
+
+
+def _check_layout(spec, *, in_area):
+    L, w, start = 0.22, 0.1, np.array([0.32, -0.28])
+    layout = _chain_layout(
+        spec, link_length=L, link_width=w, max_turn=math.pi / 2, start_W=tuple(start)
+    )
+    assert len(layout) == len(spec) + 1
+    rects = [(p + L / 2 * np.array([math.cos(h), math.sin(h)]), h) for p, h in layout]
+    for i in range(len(rects)):
+        if in_area:
+            assert _outside_chain_area(rects[i][0] + start) < 0.05, (spec, i)
+        for j in range(i + 2, len(rects)):
+            assert not _rectangles_overlap(rects[i], rects[j], L, w), (spec, i, j)
+    for i, kind in enumerate(spec):
+        if kind == "P":
+            assert layout[i + 1][1] == layout[i][1], "a prismatic joint goes straight"
 
 
 def test_scene_distractors_and_welds():
