@@ -9,6 +9,7 @@ joints back from the plant (for tests, benchmarks and evaluation only).
 from __future__ import annotations
 
 import inspect
+import os
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -262,7 +263,7 @@ def _looks_like_path(text: str) -> bool:
     return "/" in text or "\\" in text or text.lower().endswith((".sdf", ".urdf", ".xml"))
 
 
-def get_object(name_or_path: str, **params) -> CatalogObject:
+def get_object(name_or_path: str | os.PathLike, **params) -> CatalogObject:
     """Returns a catalog object by name, or a user SDFormat/URDF file.
 
     Args:
@@ -276,8 +277,12 @@ def get_object(name_or_path: str, **params) -> CatalogObject:
             parameter the object does not take, a bad parameter value, or a path
             that does not exist or fails to parse.
     """
+    if isinstance(name_or_path, os.PathLike):
+        name_or_path = os.fspath(name_or_path)
     if not isinstance(name_or_path, str):
-        raise ValueError(f"name_or_path: expected a string, got {type(name_or_path).__name__}")
+        raise ValueError(
+            f"name_or_path: expected a name or a path, got {type(name_or_path).__name__}"
+        )
     factory = _REGISTRY.get(name_or_path)
     if factory is not None:
         accepted = inspect.signature(factory).parameters

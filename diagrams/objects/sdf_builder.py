@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.math import RigidTransform, RollPitchYaw
 
 from diagrams.objects.textures import texture_uri
 
@@ -361,8 +361,3 @@ def model_sdf(
         + "\n".join(body)
         + "\n  </model>\n</sdf>\n"
     )
-
-
-def rotation_z(yaw: float) -> RotationMatrix:
-    """The rotation by ``yaw`` radians about z."""
-    return RotationMatrix.MakeZRotation(yaw)

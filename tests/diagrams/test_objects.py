@@ -352,7 +352,7 @@ def test_unknown_name_and_bad_parameters_raise():
 
 
 def test_user_model_files(tmp_path):
-    sdf = get_object(str(MODELS / "objects" / "hinged_lid.sdf"))
+    sdf = get_object(MODELS / "objects" / "hinged_lid.sdf")  # a Path works too
     _, plant, _, instances, context = _load(sdf)
     gt = sdf.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
     assert Counter(j.type for j in gt.joints) == Counter({"revolute": 1, "disconnected": 1})
