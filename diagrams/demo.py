@@ -398,7 +398,9 @@ def execute_push(
 
 def _movable_link(ground_truth, name: str | None) -> str:
     if name:
-        ground_truth.body(name)  # raises ValueError naming the choices
+        names = [b.name for b in ground_truth.movable_bodies()]
+        if name not in names:
+            raise ValueError(f"--link: expected one of the movable bodies {names}, got {name!r}")
         return name
     # The child of the first one-dof joint (a revolute/prismatic link), else any movable body.
     for joint in ground_truth.joints:

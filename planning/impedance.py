@@ -112,7 +112,7 @@ def null_space_projector(J, M=None) -> np.ndarray:
     Args:
         J: (m, n) task Jacobian (m <= n).
         M: optional (n, n) mass matrix; with it ``Jbar = M^-1 J^T (J M^-1 J^T)^-1``,
-            without it ``Jbar = pinv(J)``.
+            without it ``Jbar = pinv(J)`` (for a full-row-rank ``J``).
 
     Returns:
         (n, n) projector ``N^T`` to apply to a posture torque.
@@ -125,7 +125,9 @@ def null_space_projector(J, M=None) -> np.ndarray:
         raise ValueError(f"J: expected a finite 2-D Jacobian, got shape {J.shape}")
     n = J.shape[1]
     if M is None:
-        Jbar = np.linalg.pinv(J)
+        # pinv(J) for a full-row-rank J, J^T (J J^T)^-1, with a tiny damping against
+        # singular configurations (cheaper than an SVD in a 500 Hz control loop).
+        Jbar = J.T @ np.linalg.solve(J @ J.T + 1e-9 * np.eye(J.shape[0]), np.eye(J.shape[0]))
     else:
         M = np.asarray(M, dtype=float)
         if M.shape != (n, n) or not np.all(np.isfinite(M)):

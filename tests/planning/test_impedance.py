@@ -60,12 +60,12 @@ def test_null_space_posture_torque_makes_no_tip_force():
         tau_null = Nt @ tau0
         if mass is None:
             # Static: the torque maps to zero tip force, F = pinv(J^T) tau.
-            np.testing.assert_allclose(np.linalg.pinv(J.T) @ tau_null, 0, atol=1e-10)
+            np.testing.assert_allclose(np.linalg.pinv(J.T) @ tau_null, 0, atol=1e-8)
         else:
             # Dynamic: no tip acceleration, J M^-1 tau = 0.
             np.testing.assert_allclose(J @ np.linalg.solve(M, tau_null), 0, atol=1e-10)
         # A projector: applying it twice changes nothing.
-        np.testing.assert_allclose(Nt @ Nt, Nt, atol=1e-10)
+        np.testing.assert_allclose(Nt @ Nt, Nt, atol=1e-8)
     # With the posture term the task part of the torque is unchanged.
     tau = impedance_torque(J, [1.0, 2.0, 3.0], np.zeros(7), posture_torque=tau0, M=M)
     np.testing.assert_allclose(
