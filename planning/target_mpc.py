@@ -1,0 +1,1346 @@
+"""Model-predictive pushing of a discovered object to a target joint configuration.
+
+Given the *discovered* model of an object (a finalized ``MultibodyPlant``, e.g. loaded from
+the SDFormat that :mod:`perception.object_model` writes; never the ground truth), the current
+estimate of its joint configuration and a target for named joints (see
+:mod:`planning.targets`), :func:`plan_push` chooses the next push and :func:`manipulate`
+closes the loop: plan -> execute -> re-perceive -> update -> re-plan, until every target
+joint is within tolerance or the push budget is spent.
+
+How one push is chosen (all in the world frame ``W``, metres and radians):
+
+1. **Which joint.** Of the target joints not yet within tolerance, the one with the largest
+   error in units of its tolerance (2 degrees / 5 mm by default). Several joints are served
+   one push at a time; the coupling of a push on one joint into the others is not modelled.
+2. **Where and which way.** Candidate contact points are sampled on the faces of the
+   oriented bounding boxes of the collision geometry of the joint's child link (or given
+   link points, with normals pointing away from the link's centre). At the current
+   configuration the model's ``CalcJacobianTranslationalVelocity`` gives each point's
+   velocity ``v = dp/dq`` per unit joint velocity (the joint's column), signed so that it
+   moves the joint toward the target. The push direction is ``v``'s unit direction, projected
+   into the table plane when the horizontal part keeps at least ``plane_keep_fraction`` of
+   its length (objects on the table are best pushed sideways), otherwise the full 3-D
+   direction. A candidate is kept only if the fingertip can make that push *from outside the
+   link*: the face normal opposes the direction (``-n . u >= face_alignment``), the contact
+   is above the table, the fingertip path (pre-push point to the end of the longest push) is
+   within the arm's horizontal reach and not inside any link's box. Pulling (a fingertip
+   behind a hook or handle) is never planned: a discovered model has no notion of a handle,
+   so only pushes are used; a joint that can only be moved by pulling is reported
+   "infeasible". Of the kept candidates the one with the largest gain
+   ``g = |dp/dq|`` along the push direction (the most joint motion per metre of push: far
+   from a revolute axis, along a prismatic axis) wins.
+3. **How far: the MPC.** A cvxpy QP over a horizon of ``H`` pushes with decision variables
+   the push distances ``0 <= d_k <= max_push_distance`` (the arm's reach per push) and the
+   linearized joint motion ``q_{k+1} = q_k + s * eta * d_k / g`` (``s`` the sign toward the
+   target, ``eta`` the push efficiency estimated online). Cost: stage and terminal squared
+   errors to the target in units of the tolerance, plus push effort ``(d_k / d_max)^2``.
+   Constraint: the joint stays within its observed range widened by ``range_margin`` even
+   under a pessimistic efficiency ``eta * (1 + u / sqrt(n + 1))`` (``n`` pushes observed so
+   far), so an unknown efficiency never drives the joint out of range. The first push is
+   applied (receding horizon); the command carries the force cap ``max_force``.
+4. **Efficiency.** After each push the observed joint motion over the motion predicted with
+   ``eta = 1`` is one observation of ``eta``; :func:`update_after_push` keeps a recursive
+   mean with a floor on the gain (it follows a slowly changing efficiency, e.g. the
+   sub-linear rotation of a door pushed along a straight line). A push that moved the joint
+   less than ``stall_fraction`` of the prediction counts as a stall; ``max_stalls`` stalls
+   in a row make the joint "infeasible" (blocked, or the force cap is too low).
+
+Plan statuses: "moving" (a command is given), "reached" (all target joints within
+tolerance), "infeasible" (with why: no reachable contact, stalled, range), "budget spent".
+
+:func:`reactive_push` is the baseline without model prediction: the same contact choice, a
+push distance proportional to the joint error with a fixed gain, no range prediction.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+
+import cvxpy as cp
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
+
+from perception.evidence import PushCommand
+from planning.targets import format_target, parse_target
+
+__all__ = [
+    "ContactChoice",
+    "JointInfo",
+    "ManipulationResult",
+    "MpcState",
+    "PushPlan",
+    "PushRecord",
+    "TargetModel",
+    "TargetMpcConfig",
+    "check_target",
+    "manipulate",
+    "plan_push",
+    "reactive_plan",
+    "reactive_push",
+    "select_contact",
+    "solve_push_distances",
+    "update_after_push",
+]
+
+STATUSES = ("moving", "reached", "infeasible", "budget spent")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TargetMpcConfig:
+    """Parameters of the target-configuration MPC.
+
+    Fields:
+        horizon: number of pushes ``H`` the QP looks ahead.
+        max_push_distance: the longest push, m (the arm's reach per interaction).
+        min_push_distance: the shortest push worth making, m (the push controller stops
+            within 5 mm of its goal).
+        max_force: the contact-force cap put on every command, N.
+        range_margin_rad, range_margin_m: how far beyond the observed joint range a push may
+            drive a revolute (rad) or prismatic (m) joint, even in the pessimistic case.
+        tolerance_deg, tolerance_mm: a joint is at its target within this error.
+        stage_weight, terminal_weight: weights of the squared errors (in tolerances) after
+            the intermediate pushes and after the last push of the horizon.
+        effort_weight: weight of ``(d_k / max_push_distance)^2``.
+        initial_efficiency: the prior push efficiency (observed over predicted motion).
+        efficiency_bounds: one efficiency observation is clipped to this interval.
+        efficiency_uncertainty: relative uncertainty ``u`` of the efficiency before any
+            observation; after ``n`` observations ``u / sqrt(n + 1)`` (the range constraint
+            uses the pessimistic efficiency ``eta * (1 + u / sqrt(n + 1))``).
+        efficiency_min_gain: the floor on the recursive-mean gain (forgetting).
+        stall_fraction: a push moving the joint less than this share of the prediction
+            (with ``eta = 1``) is a stall.
+        max_stalls: this many stalls in a row make the joint infeasible.
+        sample_spacing: spacing of the contact candidates on the link faces, m.
+        plane_keep_fraction: the push direction is projected into the table plane when the
+            horizontal part keeps at least this share of the point velocity.
+        face_alignment: a candidate needs ``-n . u`` at least this (cosine; 0.5 = 60 deg).
+        min_gain: candidates moving less than this per unit joint velocity are refused (m
+            per rad: too near a revolute axis; m per m: pushing across a prismatic axis).
+        table_height: z of the table top in the world, m.
+        min_contact_height: lowest fingertip-centre height of a contact, m (a contact point
+            lower than this is touched by the sphere's lower half at this height).
+        max_contact_height: highest contact above the table, m.
+        preferred_contact_height: of equally good contacts, the one nearest this height
+            above the table is taken, m.
+        min_point_height: contact points lower than this above the table are refused, m.
+        fingertip_radius: radius of the pusher fingertip sphere, m.
+        pre_push_offset: gap between the fingertip and the contact at the pre-push pose, m.
+        arm_position_W: the arm base in the world, m; reach is measured horizontally from it.
+        min_reach, max_reach: allowed horizontal distance of the fingertip path from the
+            arm base, m (inside the push controller's 0.25-0.9 m).
+        reactive_gain_m_per_rad, reactive_gain_m_per_m: the baseline's push distance per
+            unit joint error (revolute, prismatic).
+        solver: the cvxpy solver name.
+    """
+
+    horizon: int = 5
+    max_push_distance: float = 0.05
+    min_push_distance: float = 0.005
+    max_force: float = 15.0
+    range_margin_rad: float = math.radians(2.0)
+    range_margin_m: float = 0.005
+    tolerance_deg: float = 2.0
+    tolerance_mm: float = 5.0
+    stage_weight: float = 1.0
+    terminal_weight: float = 10.0
+    effort_weight: float = 0.01
+    initial_efficiency: float = 1.0
+    efficiency_bounds: tuple[float, float] = (0.05, 2.0)
+    efficiency_uncertainty: float = 0.5
+    efficiency_min_gain: float = 0.3
+    stall_fraction: float = 0.15
+    max_stalls: int = 2
+    sample_spacing: float = 0.01
+    plane_keep_fraction: float = 0.7
+    face_alignment: float = 0.5
+    min_gain: float = 0.03
+    table_height: float = 0.0
+    min_contact_height: float = 0.0155
+    max_contact_height: float = 0.6
+    preferred_contact_height: float = 0.03
+    min_point_height: float = 0.002
+    fingertip_radius: float = 0.015
+    pre_push_offset: float = 0.03
+    arm_position_W: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    min_reach: float = 0.3
+    max_reach: float = 0.85
+    reactive_gain_m_per_rad: float = 0.15
+    reactive_gain_m_per_m: float = 0.8
+    solver: str = "CLARABEL"
+
+    def __post_init__(self):
+        if int(self.horizon) < 1 or int(self.horizon) != self.horizon:
+            raise ValueError(f"horizon: expected an integer >= 1, got {self.horizon}")
+        if int(self.max_stalls) < 1 or int(self.max_stalls) != self.max_stalls:
+            raise ValueError(f"max_stalls: expected an integer >= 1, got {self.max_stalls}")
+        positive = (
+            "max_push_distance",
+            "min_push_distance",
+            "max_force",
+            "tolerance_deg",
+            "tolerance_mm",
+            "terminal_weight",
+            "initial_efficiency",
+            "efficiency_min_gain",
+            "sample_spacing",
+            "min_gain",
+            "fingertip_radius",
+            "max_reach",
+            "reactive_gain_m_per_rad",
+            "reactive_gain_m_per_m",
+        )
+        for name in positive:
+            v = float(getattr(self, name))
+            if not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{name}: expected a finite positive value, got {v}")
+        non_negative = (
+            "range_margin_rad",
+            "range_margin_m",
+            "stage_weight",
+            "effort_weight",
+            "efficiency_uncertainty",
+            "stall_fraction",
+            "pre_push_offset",
+            "min_reach",
+            "min_contact_height",
+            "min_point_height",
+            "preferred_contact_height",
+        )
+        for name in non_negative:
+            v = float(getattr(self, name))
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"{name}: expected a finite value >= 0, got {v}")
+        if self.min_push_distance > self.max_push_distance:
+            raise ValueError(
+                f"min_push_distance: expected <= max_push_distance ({self.max_push_distance}), "
+                f"got {self.min_push_distance}"
+            )
+        lo, hi = (float(v) for v in self.efficiency_bounds)
+        if not (0 < lo < hi and math.isfinite(hi)):
+            raise ValueError(
+                f"efficiency_bounds: expected 0 < low < high, got {self.efficiency_bounds}"
+            )
+        if not 0 < self.efficiency_min_gain <= 1:
+            raise ValueError(
+                f"efficiency_min_gain: expected a value in (0, 1], got {self.efficiency_min_gain}"
+            )
+        for name in ("plane_keep_fraction", "face_alignment"):
+            v = float(getattr(self, name))
+            if not 0 <= v <= 1:
+                raise ValueError(f"{name}: expected a value in [0, 1], got {v}")
+        if self.min_reach >= self.max_reach:
+            raise ValueError(
+                f"min_reach: expected less than max_reach ({self.max_reach}), got {self.min_reach}"
+            )
+        if self.min_contact_height > self.max_contact_height:
+            raise ValueError(
+                f"min_contact_height: expected <= max_contact_height ({self.max_contact_height}),"
+                f" got {self.min_contact_height}"
+            )
+        arm = np.asarray(self.arm_position_W, dtype=float)
+        if arm.shape != (3,) or not np.all(np.isfinite(arm)):
+            raise ValueError(f"arm_position_W: expected a finite 3-vector, got {arm}")
+        if self.solver not in cp.installed_solvers():
+            raise ValueError(
+                f"solver: {self.solver!r} is not installed; expected one of "
+                f"{cp.installed_solvers()}"
+            )
+
+    def tolerance(self, joint_type: str) -> float:
+        """The target tolerance of a joint type, rad or m."""
+        return (
+            math.radians(self.tolerance_deg)
+            if joint_type == "revolute"
+            else self.tolerance_mm / 1000.0
+        )
+
+    def margin(self, joint_type: str) -> float:
+        """The range margin of a joint type, rad or m."""
+        return self.range_margin_rad if joint_type == "revolute" else self.range_margin_m
+
+
+# --------------------------------------------------------------------------- the model
+
+
+@dataclass(frozen=True)
+class JointInfo:
+    """One single-degree-of-freedom joint of the model.
+
+    Fields:
+        name: the joint's name in the plant.
+        type: "revolute" or "prismatic".
+        lower, upper: the observed range of the joint coordinate, rad or m (may be infinite).
+        child: the name of the joint's child body (the link the pushes act on).
+    """
+
+    name: str
+    type: str
+    lower: float
+    upper: float
+    child: str
+
+
+def _box_face_samples(half: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points on the six faces of a box centred at the origin, and outward normals.
+
+    Points are on a grid of about ``spacing`` inset half a cell from the edges (never on an
+    edge, where a push is ill-defined); a face thinner than two cells gets one row.
+    """
+    points, normals = [], []
+    for axis in range(3):
+        others = [a for a in range(3) if a != axis]
+        grids = []
+        for a in others:
+            n = max(1, int(round(2 * half[a] / spacing)))
+            grids.append((np.arange(n) + 0.5) / n * 2 * half[a] - half[a])
+        u, v = np.meshgrid(grids[0], grids[1], indexing="ij")
+        for sign in (-1.0, 1.0):
+            p = np.zeros((u.size, 3))
+            p[:, others[0]] = u.ravel()
+            p[:, others[1]] = v.ravel()
+            p[:, axis] = sign * half[axis]
+            nrm = np.zeros_like(p)
+            nrm[:, axis] = sign
+            points.append(p)
+            normals.append(nrm)
+    return np.concatenate(points), np.concatenate(normals)
+
+
+def _check_link_points(name: str, value) -> tuple[np.ndarray, np.ndarray]:
+    """Given link points (N, 3), returns them with normals away from their centre."""
+    try:
+        p = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"link_points[{name!r}]: cannot convert to floats: {e}") from e
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 1 or not np.all(np.isfinite(p)):
+        raise ValueError(f"link_points[{name!r}]: expected finite (N, 3) points, got {p.shape}")
+    d = p - p.mean(axis=0)
+    d[:, 2] = 0.0  # Normals in the table plane: the link's side faces.
+    norm = np.linalg.norm(d, axis=1, keepdims=True)
+    n = np.where(norm > 1e-9, d / np.maximum(norm, 1e-12), 0.0)
+    return p, n
+
+
+class TargetModel:
+    """A discovered object's kinematic model, ready for planning pushes.
+
+    Holds the finalized plant (only read), its own context, the movable joints with their
+    observed ranges and, per link, contact candidates (points and outward normals in the
+    link frame) and oriented boxes (for the fingertip-clearance check).
+
+    Args:
+        plant: a finalized ``MultibodyPlant`` holding the discovered model (its world frame
+            ``P`` is placed in the real world by ``X_WP``).
+        scene_graph: the ``SceneGraph`` the plant registered its geometry with; the link
+            candidates are sampled on the oriented bounding boxes of each body's collision
+            geometry. Optional when ``link_points`` covers the links.
+        joint_ranges: joint name -> observed (lower, upper), rad or m. Joints not given use
+            the plant's position limits (for a model from :mod:`perception.object_model`,
+            those are the observed range plus its margin).
+        link_points: body name -> (N, 3) points on the link in its body frame, m; used
+            instead of the geometry for those bodies (normals point away from the centre).
+        X_WP: pose of the plant's world frame in the real world (4x4 or RigidTransform);
+            identity by default.
+        sample_spacing: spacing of the candidates on the box faces, m.
+
+    Raises:
+        ValueError: a plant that is not finalized, no revolute or prismatic joint, two
+            joints with the same name, bad ranges or points, or ``X_WP`` not a transform.
+    """
+
+    def __init__(
+        self,
+        plant: MultibodyPlant,
+        *,
+        scene_graph=None,
+        joint_ranges: Mapping[str, tuple[float, float]] | None = None,
+        link_points: Mapping[str, np.ndarray] | None = None,
+        X_WP=None,
+        sample_spacing: float = 0.01,
+    ):
+        if not isinstance(plant, MultibodyPlant) or not plant.is_finalized():
+            raise ValueError("plant: expected a finalized MultibodyPlant")
+        if not (math.isfinite(sample_spacing) and sample_spacing > 0):
+            raise ValueError(f"sample_spacing: expected a positive value, got {sample_spacing}")
+        self._plant = plant
+        self._context = plant.CreateDefaultContext()
+        if X_WP is None:
+            X_WP = RigidTransform()
+        if not isinstance(X_WP, RigidTransform):
+            X = np.asarray(X_WP, dtype=float)
+            if X.shape != (4, 4) or not np.all(np.isfinite(X)):
+                raise ValueError(f"X_WP: expected a (4, 4) transform, got shape {X.shape}")
+            try:
+                X_WP = RigidTransform(X)
+            except Exception as e:  # noqa: BLE001 - pydrake raises RuntimeError
+                raise ValueError(f"X_WP: not a rigid transform: {e}") from e
+        self._X_WP = X_WP
+        joint_ranges = dict(joint_ranges or {})
+        self._joints: dict[str, JointInfo] = {}
+        self._joint_objects = {}
+        for index in plant.GetJointIndices():
+            joint = plant.get_joint(index)
+            kind = joint.type_name()
+            if kind not in ("revolute", "prismatic"):
+                continue
+            name = joint.name()
+            if name in self._joints:
+                raise ValueError(f"plant: two joints are named {name!r}; names must be unique")
+            if name in joint_ranges:
+                try:
+                    lo, hi = (float(v) for v in joint_ranges[name])
+                except (TypeError, ValueError) as e:
+                    raise ValueError(
+                        f"joint_ranges[{name!r}]: expected (lower, upper), got "
+                        f"{joint_ranges[name]!r}"
+                    ) from e
+            else:
+                lo = float(joint.position_lower_limits()[0])
+                hi = float(joint.position_upper_limits()[0])
+            if math.isnan(lo) or math.isnan(hi) or lo > hi:
+                raise ValueError(f"joint_ranges[{name!r}]: expected lower <= upper, got {lo, hi}")
+            self._joints[name] = JointInfo(name, kind, lo, hi, joint.child_body().name())
+            self._joint_objects[name] = joint
+        unknown = sorted(set(joint_ranges) - set(self._joints))
+        if unknown:
+            raise ValueError(
+                f"joint_ranges: the model has no joints {unknown}; its joints are "
+                f"{list(self._joints)}"
+            )
+        if not self._joints:
+            raise ValueError("plant: the model has no revolute or prismatic joint to move")
+        link_points = dict(link_points or {})
+        inspector = None if scene_graph is None else scene_graph.model_inspector()
+        self._candidates: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._boxes: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+        for index in range(plant.num_bodies()):
+            body = plant.get_body(BodyIndex(index))
+            name = body.name()
+            points, normals, boxes = [], [], []
+            if inspector is not None:
+                for gid in plant.GetCollisionGeometriesForBody(body):
+                    obb = inspector.GetObbInGeometryFrame(gid)
+                    if obb is None:
+                        continue
+                    X_BO = inspector.GetPoseInFrame(gid) @ obb.pose()
+                    half = np.asarray(obb.half_width(), dtype=float)
+                    R, p0 = X_BO.rotation().matrix(), X_BO.translation()
+                    boxes.append((R, p0, half))
+                    if name not in link_points:
+                        p, n = _box_face_samples(half, sample_spacing)
+                        points.append(p @ R.T + p0)
+                        normals.append(n @ R.T)
+            if name in link_points:
+                p, n = _check_link_points(name, link_points.pop(name))
+                points, normals = [p], [n]
+            self._boxes[name] = boxes
+            if points:
+                self._candidates[name] = (np.concatenate(points), np.concatenate(normals))
+        if link_points:
+            raise ValueError(
+                f"link_points: the plant has no bodies {sorted(link_points)}; its bodies are "
+                f"{[plant.get_body(BodyIndex(i)).name() for i in range(plant.num_bodies())]}"
+            )
+
+    @property
+    def plant(self) -> MultibodyPlant:
+        """The model's plant (read only)."""
+        return self._plant
+
+    @property
+    def X_WP(self) -> RigidTransform:
+        """Pose of the plant's world frame in the real world."""
+        return self._X_WP
+
+    @property
+    def joints(self) -> dict[str, JointInfo]:
+        """Joint name -> :class:`JointInfo` of every revolute and prismatic joint."""
+        return dict(self._joints)
+
+    def joint_types(self) -> dict[str, str]:
+        """Joint name -> "revolute" or "prismatic"."""
+        return {name: j.type for name, j in self._joints.items()}
+
+    def candidates(self, body_name: str) -> tuple[np.ndarray, np.ndarray]:
+        """The contact candidates of a body: points and outward normals, body frame.
+
+        Raises:
+            ValueError: a body without candidates (the message lists those with).
+        """
+        if body_name not in self._candidates:
+            raise ValueError(
+                f"body_name: no contact candidates on {body_name!r}; bodies with candidates: "
+                f"{sorted(self._candidates)}"
+            )
+        return self._candidates[body_name]
+
+    def set_configuration(self, q: Mapping[str, float]) -> None:
+        """Sets the model's own context to ``q`` (joint name -> rad or m; others unchanged).
+
+        Raises:
+            ValueError: an unknown joint or a value that is not finite.
+        """
+        for name, value in q.items():
+            if name not in self._joints:
+                raise ValueError(
+                    f"q: the model has no joint {name!r}; its joints are {list(self._joints)}"
+                )
+            value = float(value)
+            if not math.isfinite(value):
+                raise ValueError(f"q[{name!r}]: expected a finite value, got {value}")
+            joint = self._joint_objects[name]
+            if self._joints[name].type == "revolute":
+                joint.set_angle(self._context, value)
+            else:
+                joint.set_translation(self._context, value)
+
+    def body_pose_W(self, body_name: str) -> RigidTransform:
+        """Pose of a body in the real world at the configuration last set."""
+        body = self._plant.GetBodyByName(body_name)
+        return self._X_WP @ self._plant.EvalBodyPoseInWorld(self._context, body)
+
+    def point_velocities_W(self, body_name: str, p_B: np.ndarray, joint_name: str) -> np.ndarray:
+        """(N, 3) velocities in the real world of body points per unit joint velocity.
+
+        Args:
+            body_name: the body the points are fixed to.
+            p_B: (N, 3) points in the body frame, m.
+            joint_name: the joint whose column of the Jacobian is taken.
+
+        Returns:
+            m/s per rad/s (revolute) or per m/s (prismatic), at the configuration last set.
+        """
+        plant = self._plant
+        body = plant.GetBodyByName(body_name)
+        J = plant.CalcJacobianTranslationalVelocity(
+            self._context,
+            JacobianWrtVariable.kV,
+            body.body_frame(),
+            np.asfortranarray(np.asarray(p_B, dtype=float).T),
+            plant.world_frame(),
+            plant.world_frame(),
+        )
+        col = J[:, self._joint_objects[joint_name].velocity_start()].reshape(-1, 3)
+        return col @ self._X_WP.rotation().matrix().T
+
+    def boxes_W(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Every link's oriented boxes in the real world: (R_WO, p_WO, half widths)."""
+        out = []
+        for name, boxes in self._boxes.items():
+            X = self.body_pose_W(name)
+            R, p = X.rotation().matrix(), X.translation()
+            for R_BO, p_BO, half in boxes:
+                out.append((R @ R_BO, R @ p_BO + p, half))
+        return out
+
+    def body_id(self, body_name: str) -> int:
+        """The perceived body id of ``body_<id>`` links (as the object-model writer names
+        them), else -1."""
+        m = re.fullmatch(r"body_(\d+)", body_name)
+        return int(m.group(1)) if m else -1
+
+
+# --------------------------------------------------------------------------- contact choice
+
+
+@dataclass(frozen=True, kw_only=True)
+class ContactChoice:
+    """Where and which way to push one joint.
+
+    Fields:
+        joint: the joint's name.
+        body: the body pushed.
+        p_B: (3,) the contact point in the body frame, m.
+        contact_point_W: (3,) the point the fingertip touches (its height raised to the
+            lowest fingertip height when the link is thinner), world, m.
+        direction_W: (3,) unit push direction, world.
+        normal_W: (3,) outward normal of the face pushed, world.
+        gain: ``|dp/dq|`` along the direction, m per rad or m per m.
+        sign: +1 or -1, the sign of the joint motion this push causes.
+        num_candidates: how many candidates were considered.
+        rejected: reason -> number of candidates rejected for it.
+    """
+
+    joint: str
+    body: str
+    p_B: np.ndarray
+    contact_point_W: np.ndarray
+    direction_W: np.ndarray
+    normal_W: np.ndarray
+    gain: float
+    sign: int
+    num_candidates: int
+    rejected: dict = field(default_factory=dict)
+
+
+def _inside_boxes(points: np.ndarray, boxes, inflate: float) -> np.ndarray:
+    """(N,) True where a point is inside any of the oriented boxes grown by ``inflate``."""
+    inside = np.zeros(len(points), dtype=bool)
+    for R, p, half in boxes:
+        local = (points - p) @ R
+        inside |= np.all(np.abs(local) < half + inflate, axis=1)
+    return inside
+
+
+def select_contact(
+    model: TargetModel,
+    q: Mapping[str, float],
+    joint_name: str,
+    sign: int,
+    config: TargetMpcConfig | None = None,
+) -> tuple[ContactChoice | None, str]:
+    """Chooses the contact point and push direction that move a joint most efficiently.
+
+    Args:
+        model: the discovered model.
+        q: the current joint configuration estimate (joint name -> rad or m).
+        joint_name: the joint to move.
+        sign: +1 to increase the joint coordinate, -1 to decrease it.
+        config: the planner parameters (reach, heights, alignment, projection).
+
+    Returns:
+        ``(choice, "")``, or ``(None, why)`` when no candidate can be pushed (the reason
+        lists how many candidates failed each test).
+
+    Raises:
+        ValueError: an unknown joint or a sign other than +1 / -1.
+    """
+    config = config or TargetMpcConfig()
+    if joint_name not in model.joints:
+        raise ValueError(
+            f"joint_name: the model has no joint {joint_name!r}; its joints are "
+            f"{list(model.joints)}"
+        )
+    if sign not in (1, -1):
+        raise ValueError(f"sign: expected +1 or -1, got {sign!r}")
+    info = model.joints[joint_name]
+    model.set_configuration(q)
+    body = info.child
+    p_B, n_B = model.candidates(body)
+    X_WB = model.body_pose_W(body)
+    R_WB = X_WB.rotation().matrix()
+    p_W = p_B @ R_WB.T + X_WB.translation()
+    n_W = n_B @ R_WB.T
+    v = sign * model.point_velocities_W(body, p_B, joint_name)
+    speed = np.linalg.norm(v, axis=1)
+    v_h = v.copy()
+    v_h[:, 2] = 0.0
+    speed_h = np.linalg.norm(v_h, axis=1)
+    planar = speed_h >= config.plane_keep_fraction * speed
+    u = np.where(planar[:, None], v_h, v)
+    gain = np.where(planar, speed_h, speed)
+    u = u / np.maximum(gain, 1e-12)[:, None]
+
+    z0 = config.table_height
+    height = p_W[:, 2] - z0
+    contact = p_W.copy()
+    contact[:, 2] = np.maximum(p_W[:, 2], z0 + config.min_contact_height)
+    r = config.fingertip_radius
+    pre = contact - u * (r + config.pre_push_offset)
+    end = contact + u * (config.max_push_distance - r)
+    arm = np.asarray(config.arm_position_W, dtype=float)
+
+    def reach(x):
+        return np.linalg.norm(x[:, :2] - arm[:2], axis=1)
+
+    tests = [
+        ("moves too little (near the axis)", gain >= config.min_gain),
+        ("face not facing the fingertip", -np.einsum("ij,ij->i", n_W, u) >= config.face_alignment),
+        ("below the table or too low", height >= config.min_point_height),
+        ("too high", height <= config.max_contact_height),
+        (
+            "fingertip path below the table",
+            np.minimum(pre[:, 2], end[:, 2]) >= z0 + min(config.min_contact_height, r),
+        ),
+        (
+            "out of the arm's reach",
+            (np.minimum(reach(pre), reach(end)) >= config.min_reach)
+            & (np.maximum(reach(pre), reach(end)) <= config.max_reach),
+        ),
+    ]
+    ok = np.ones(len(p_B), dtype=bool)
+    rejected = {}
+    for reason, passed in tests:
+        failed = ok & ~passed
+        if np.any(failed):
+            rejected[reason] = int(np.count_nonzero(failed))
+        ok &= passed
+    if np.any(ok):
+        blocked = ok & _inside_boxes(pre, model.boxes_W(), 0.9 * r)
+        if np.any(blocked):
+            rejected["pre-push point inside the object"] = int(np.count_nonzero(blocked))
+        ok &= ~blocked
+    if not np.any(ok):
+        detail = ", ".join(f"{n} {why}" for why, n in rejected.items()) or "none sampled"
+        return None, (
+            f"no contact on {body!r} can push joint {joint_name!r} "
+            f"{'up' if sign > 0 else 'down'} ({len(p_B)} candidates: {detail}); pulling is "
+            "not planned"
+        )
+    # Largest gain; near-ties (within 1 %) go to the best face alignment (within 0.01),
+    # then to the contact height nearest the preferred one.
+    align = -np.einsum("ij,ij->i", n_W, u)
+    near = ok & (gain >= 0.99 * np.max(np.where(ok, gain, -np.inf)))
+    near &= align >= np.max(np.where(near, align, -np.inf)) - 0.01
+    off = np.abs(contact[:, 2] - z0 - config.preferred_contact_height)
+    i = int(np.argmin(np.where(near, off, np.inf)))
+    return (
+        ContactChoice(
+            joint=joint_name,
+            body=body,
+            p_B=p_B[i].copy(),
+            contact_point_W=contact[i],
+            direction_W=u[i],
+            normal_W=n_W[i],
+            gain=float(gain[i]),
+            sign=int(sign),
+            num_candidates=len(p_B),
+            rejected=rejected,
+        ),
+        "",
+    )
+
+
+# --------------------------------------------------------------------------- the QP
+
+_BIG = 1e6
+
+
+class _Qp:
+    """The horizon QP with cvxpy parameters (DPP: compiled once per horizon and weights)."""
+
+    def __init__(self, horizon: int, w_stage: float, w_term: float, w_effort: float):
+        H = horizon
+        self.d = cp.Variable(H, nonneg=True)
+        self.e0 = cp.Parameter()  # (q0 - target) / tol
+        self.b = cp.Parameter()  # nominal joint motion per unit d_k / d_max, in tols
+        self.b_max_s = cp.Parameter()  # side * pessimistic motion per unit d_k / d_max
+        self.e0_s = cp.Parameter()  # side * e0
+        self.bound_s = cp.Parameter()  # side * (range bound - target) / tol, push side
+        cum = cp.cumsum(self.d)
+        e = self.e0 + self.b * cum
+        cost = w_term * cp.square(e[H - 1]) + w_effort * cp.sum_squares(self.d)
+        if H > 1:
+            cost += w_stage * cp.sum_squares(e[: H - 1])
+        # The range constraint on the side the pushes move to (side = +1: the upper bound).
+        self.problem = cp.Problem(
+            cp.Minimize(cost), [self.d <= 1.0, self.e0_s + self.b_max_s * cum <= self.bound_s]
+        )
+
+
+_QPS: dict[tuple, _Qp] = {}
+
+
+def solve_push_distances(
+    q0: float,
+    target: float,
+    *,
+    gain: float,
+    efficiency: float,
+    pessimistic_efficiency: float,
+    lower: float,
+    upper: float,
+    tolerance: float,
+    config: TargetMpcConfig | None = None,
+) -> tuple[np.ndarray, np.ndarray, str]:
+    """Solves the horizon QP for the push distances that bring one joint to its target.
+
+    Model: ``q_{k+1} = q_k + s * eta * d_k / gain`` with ``s = sign(target - q0)``; cost
+    ``sum_k w_stage e_k^2 + w_term e_H^2 + w_effort sum_k (d_k / d_max)^2`` with
+    ``e_k = (q_k - target) / tolerance``; constraints ``0 <= d_k <= d_max`` and, with the
+    pessimistic efficiency, ``q_k`` within ``[lower, upper]`` on the side the pushes move to.
+
+    Args:
+        q0: the current joint value, rad or m.
+        target: the target, rad or m.
+        gain: contact motion per unit joint motion ``|dp/dq|`` (> 0), m/rad or m/m.
+        efficiency: the estimated efficiency ``eta`` (> 0).
+        pessimistic_efficiency: the efficiency the range constraint assumes (>= eta).
+        lower, upper: the allowed range (observed range plus margin), rad or m.
+        tolerance: the target tolerance (> 0), for scaling the cost.
+        config: horizon, push limits, weights and solver.
+
+    Returns:
+        ``(d, q, status)``: the H push distances (m), the H + 1 predicted joint values
+        (nominal efficiency, starting with ``q0``) and the solver status ("optimal", ...).
+
+    Raises:
+        ValueError: non-finite or non-positive gain, efficiency or tolerance.
+    """
+    config = config or TargetMpcConfig()
+    for name, v in (("gain", gain), ("efficiency", efficiency), ("tolerance", tolerance)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{name}: expected a finite positive value, got {v}")
+    if not (math.isfinite(pessimistic_efficiency) and pessimistic_efficiency >= efficiency):
+        raise ValueError(
+            f"pessimistic_efficiency: expected a finite value >= efficiency ({efficiency}), "
+            f"got {pessimistic_efficiency}"
+        )
+    for name, v in (("q0", q0), ("target", target)):
+        if not math.isfinite(v):
+            raise ValueError(f"{name}: expected a finite value, got {v}")
+    H = int(config.horizon)
+    key = (H, config.stage_weight, config.terminal_weight, config.effort_weight)
+    qp = _QPS.get(key)
+    if qp is None:
+        qp = _QPS[key] = _Qp(*key)
+    s = 1.0 if target >= q0 else -1.0
+    d_max = config.max_push_distance
+    bound = upper if s > 0 else lower
+    qp.e0.value = (q0 - target) / tolerance
+    qp.b.value = s * efficiency * d_max / gain / tolerance
+    qp.b_max_s.value = pessimistic_efficiency * d_max / gain / tolerance
+    qp.e0_s.value = s * (q0 - target) / tolerance
+    qp.bound_s.value = s * float(np.clip((bound - target) / tolerance, -_BIG, _BIG))
+    try:
+        qp.problem.solve(solver=config.solver)
+    except cp.SolverError as e:
+        return np.zeros(H), np.full(H + 1, q0), f"solver error: {e}"
+    status = qp.problem.status
+    if qp.d.value is None or status not in ("optimal", "optimal_inaccurate"):
+        return np.zeros(H), np.full(H + 1, q0), str(status)
+    d = np.clip(np.asarray(qp.d.value, dtype=float), 0.0, 1.0) * d_max
+    q = q0 + s * efficiency / gain * np.concatenate([[0.0], np.cumsum(d)])
+    return d, q, str(status)
+
+
+# --------------------------------------------------------------------------- planning
+
+
+@dataclass(frozen=True, kw_only=True)
+class MpcState:
+    """What the closed loop has learned so far.
+
+    Fields:
+        efficiency: joint name -> estimated push efficiency.
+        observations: joint name -> number of efficiency observations.
+        stalls: joint name -> consecutive pushes that did (almost) not move the joint.
+        pushes: pushes made so far.
+    """
+
+    efficiency: dict = field(default_factory=dict)
+    observations: dict = field(default_factory=dict)
+    stalls: dict = field(default_factory=dict)
+    pushes: int = 0
+
+
+@dataclass(frozen=True, kw_only=True)
+class PushPlan:
+    """The planner's decision and report.
+
+    Fields:
+        status: "moving", "reached", "infeasible" or "budget spent".
+        message: a human-readable account (why, when not moving).
+        command: the push to execute (None unless moving).
+        joint: the joint this push moves (None when no push).
+        q: the configuration estimate the plan started from.
+        target: the target configuration.
+        errors: joint name -> target minus estimate, rad or m.
+        q_predicted: the joint's predicted value after the push (nominal efficiency).
+        q_pessimistic: the joint's value after the push with the pessimistic efficiency.
+        unit_motion: the predicted joint motion of the push with efficiency 1, rad or m.
+        horizon_d: the QP's push distances over the horizon, m.
+        horizon_q: the QP's predicted joint values over the horizon (first = q).
+        contact: the contact choice.
+        efficiency: the efficiency used.
+    """
+
+    status: str
+    message: str
+    command: PushCommand | None = None
+    joint: str | None = None
+    q: dict = field(default_factory=dict)
+    target: dict = field(default_factory=dict)
+    errors: dict = field(default_factory=dict)
+    q_predicted: float = float("nan")
+    q_pessimistic: float = float("nan")
+    unit_motion: float = 0.0
+    horizon_d: tuple = ()
+    horizon_q: tuple = ()
+    contact: ContactChoice | None = None
+    efficiency: float = float("nan")
+
+    def __post_init__(self):
+        if self.status not in STATUSES:
+            raise ValueError(f"status: expected one of {STATUSES}, got {self.status!r}")
+
+
+def check_target(model: TargetModel, target, config: TargetMpcConfig | None = None) -> dict:
+    """Validates a target against the model: joints it has, values inside the observed range.
+
+    Args:
+        model: the discovered model.
+        target: a target string (see :func:`planning.targets.parse_target`) or a mapping
+            joint name -> value (rad or m).
+        config: unused except for the range check (targets must lie within the observed
+            range itself, not the margin).
+
+    Returns:
+        Joint name -> target value, rad or m.
+
+    Raises:
+        ValueError: an unparseable string, an unknown joint (the message lists the model's
+            joints), a non-finite value, or a value outside the observed range (the message
+            gives the range).
+    """
+    types = model.joint_types()
+    if isinstance(target, str):
+        target = parse_target(target, types)
+    if not isinstance(target, Mapping) or not target:
+        raise ValueError(f"target: expected a non-empty mapping or string, got {target!r}")
+    out = {}
+    for name, value in target.items():
+        if name not in types:
+            raise ValueError(
+                f"target: the model has no joint {name!r}; its joints are {list(types)}"
+            )
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"target[{name!r}]: expected a finite value, got {value}")
+        info = model.joints[name]
+        if not info.lower <= value <= info.upper:
+            raise ValueError(
+                f"target[{name!r}]: {format_target(value, info.type)} is outside the observed "
+                f"range [{format_target(info.lower, info.type)}, "
+                f"{format_target(info.upper, info.type)}]"
+            )
+        out[name] = value
+    return out
+
+
+def _check_q(model: TargetModel, q, names) -> dict:
+    if not isinstance(q, Mapping):
+        raise ValueError(f"q: expected a mapping joint name -> value, got {type(q).__name__}")
+    out = {}
+    for name, value in q.items():
+        if name not in model.joints:
+            raise ValueError(
+                f"q: the model has no joint {name!r}; its joints are {list(model.joints)}"
+            )
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"q[{name!r}]: expected a finite value, got {value}")
+        out[name] = value
+    missing = [n for n in names if n not in out]
+    if missing:
+        raise ValueError(f"q: no estimate for the target joints {missing}")
+    return out
+
+
+def _errors(q, target):
+    return {name: value - q[name] for name, value in target.items()}
+
+
+def _choose_joint(model, q, target, state, config):
+    """Returns (status, message, joint) of the plan's first step (no joint when done)."""
+    errors = _errors(q, target)
+    scaled = {n: abs(e) / config.tolerance(model.joints[n].type) for n, e in errors.items()}
+    pending = [n for n in target if scaled[n] > 1.0]
+    if not pending:
+        return "reached", "all target joints are within tolerance", None
+    for n in pending:
+        if state.stalls.get(n, 0) >= config.max_stalls:
+            return (
+                "infeasible",
+                f"joint {n!r} did not move in {state.stalls[n]} pushes in a row with a "
+                f"{config.max_force:g} N force cap (blocked, or it needs more force)",
+                n,
+            )
+    return "moving", "", max(pending, key=lambda n: scaled[n])
+
+
+def _report_errors(model, errors) -> str:
+    return ", ".join(f"{n} {format_target(e, model.joints[n].type)}" for n, e in errors.items())
+
+
+def _pessimistic(eta: float, n: int, config: TargetMpcConfig) -> float:
+    factor = 1.0 + config.efficiency_uncertainty / math.sqrt(n + 1)
+    return max(eta, min(eta * factor, config.efficiency_bounds[1] * factor))
+
+
+def plan_push(
+    model: TargetModel,
+    q: Mapping[str, float],
+    target,
+    state: MpcState | None = None,
+    config: TargetMpcConfig | None = None,
+    *,
+    budget_left: int | None = None,
+) -> PushPlan:
+    """Plans the next push toward a target configuration (receding-horizon MPC).
+
+    Args:
+        model: the discovered model.
+        q: the configuration estimate, joint name -> rad or m (must cover the target joints).
+        target: a target string or mapping (validated with :func:`check_target`).
+        state: what was learned so far (efficiencies, stalls); a fresh one by default.
+        config: the planner parameters.
+        budget_left: pushes still allowed (None: unlimited); 0 gives "budget spent".
+
+    Returns:
+        The :class:`PushPlan`.
+
+    Raises:
+        ValueError: an invalid target (see :func:`check_target`) or estimate.
+    """
+    config = config or TargetMpcConfig()
+    state = state or MpcState()
+    target = check_target(model, target, config)
+    q = _check_q(model, q, target)
+    errors = _errors(q, target)
+    base = dict(q=dict(q), target=dict(target), errors=errors)
+    status, message, joint = _choose_joint(model, q, target, state, config)
+    if status != "moving":
+        return PushPlan(status=status, message=message, joint=joint, **base)
+    if budget_left is not None and budget_left <= 0:
+        return PushPlan(
+            status="budget spent",
+            message=f"the push budget is spent; errors: {_report_errors(model, errors)}",
+            **base,
+        )
+    info = model.joints[joint]
+    sign = 1 if errors[joint] > 0 else -1
+    contact, why = select_contact(model, q, joint, sign, config)
+    if contact is None:
+        return PushPlan(status="infeasible", message=why, joint=joint, **base)
+    eta = float(state.efficiency.get(joint, config.initial_efficiency))
+    eta_p = _pessimistic(eta, int(state.observations.get(joint, 0)), config)
+    margin = config.margin(info.type)
+    lower, upper = info.lower - margin, info.upper + margin
+    tol = config.tolerance(info.type)
+    d, qs, solver_status = solve_push_distances(
+        q[joint],
+        target[joint],
+        gain=contact.gain,
+        efficiency=eta,
+        pessimistic_efficiency=eta_p,
+        lower=lower,
+        upper=upper,
+        tolerance=tol,
+        config=config,
+    )
+    if not solver_status.startswith("optimal"):
+        return PushPlan(
+            status="infeasible",
+            message=f"the MPC found no push for {joint!r} (solver: {solver_status})",
+            joint=joint,
+            contact=contact,
+            **base,
+        )
+    distance = float(d[0])
+    if distance < config.min_push_distance:
+        # The push the QP wants is too short to execute; make the shortest one if even the
+        # pessimistic prediction stays in range, otherwise the range blocks the motion.
+        distance = config.min_push_distance
+    q_pess = q[joint] + sign * eta_p * distance / contact.gain
+    if (sign > 0 and q_pess > upper + 1e-9) or (sign < 0 and q_pess < lower - 1e-9):
+        return PushPlan(
+            status="infeasible",
+            message=(
+                f"joint {joint!r} at {format_target(q[joint], info.type)} cannot be pushed "
+                f"{format_target(config.min_push_distance, 'prismatic')} without risking "
+                f"leaving its range [{format_target(lower, info.type)}, "
+                f"{format_target(upper, info.type)}]"
+            ),
+            joint=joint,
+            contact=contact,
+            **base,
+        )
+    command = PushCommand(
+        contact_point_W=contact.contact_point_W,
+        direction_W=contact.direction_W,
+        distance=distance,
+        max_force=config.max_force,
+        link=model.body_id(contact.body),
+        action="target_mpc",
+    )
+    unit = sign * distance / contact.gain
+    return PushPlan(
+        status="moving",
+        message=(
+            f"push {joint!r} {distance * 1000:.1f} mm at {contact.body!r} "
+            f"(gain {contact.gain:.3f}, efficiency {eta:.2f}); errors: "
+            f"{_report_errors(model, errors)}"
+        ),
+        command=command,
+        joint=joint,
+        q_predicted=q[joint] + eta * unit,
+        q_pessimistic=q_pess,
+        unit_motion=unit,
+        horizon_d=tuple(float(x) for x in d),
+        horizon_q=tuple(float(x) for x in qs),
+        contact=contact,
+        efficiency=eta,
+        **base,
+    )
+
+
+def update_after_push(
+    state: MpcState,
+    plan: PushPlan,
+    q_observed: Mapping[str, float],
+    config: TargetMpcConfig | None = None,
+) -> MpcState:
+    """Updates the efficiency estimate and stall count from a push's observed outcome.
+
+    One observation ``eta_obs = (q_after - q_before) / unit_motion`` (clipped to
+    ``efficiency_bounds``) enters a recursive mean ``eta += k (eta_obs - eta)`` with
+    ``k = max(1 / (n + 1), efficiency_min_gain)``.
+
+    Args:
+        state: the state before the push.
+        plan: the plan that was executed (status "moving").
+        q_observed: the configuration estimate after the push.
+        config: the planner parameters.
+
+    Returns:
+        The new state (``pushes`` counted up; unchanged otherwise when the plan made no push).
+
+    Raises:
+        ValueError: ``q_observed`` lacks the pushed joint or holds a non-finite value.
+    """
+    config = config or TargetMpcConfig()
+    if plan.status != "moving" or plan.joint is None:
+        return state
+    joint = plan.joint
+    if joint not in q_observed or not math.isfinite(float(q_observed[joint])):
+        raise ValueError(f"q_observed: expected a finite value for joint {joint!r}")
+    moved = float(q_observed[joint]) - plan.q[joint]
+    ratio = moved / plan.unit_motion if plan.unit_motion != 0 else 0.0
+    lo, hi = config.efficiency_bounds
+    n = int(state.observations.get(joint, 0))
+    eta = float(state.efficiency.get(joint, config.initial_efficiency))
+    stalls = dict(state.stalls)
+    if ratio < config.stall_fraction:
+        stalls[joint] = stalls.get(joint, 0) + 1
+    else:
+        stalls[joint] = 0
+    k = max(1.0 / (n + 1), config.efficiency_min_gain)
+    eta = eta + k * (float(np.clip(ratio, lo, hi)) - eta)
+    return replace(
+        state,
+        efficiency={**state.efficiency, joint: eta},
+        observations={**state.observations, joint: n + 1},
+        stalls=stalls,
+        pushes=state.pushes + 1,
+    )
+
+
+def reactive_plan(
+    model: TargetModel,
+    q: Mapping[str, float],
+    target,
+    config: TargetMpcConfig | None = None,
+    *,
+    budget_left: int | None = None,
+) -> PushPlan:
+    """The baseline's next push: same joint and contact choice, distance ``k * |error|``.
+
+    No prediction: the distance is the fixed gain (``reactive_gain_m_per_rad`` or
+    ``reactive_gain_m_per_m``) times the joint error, clipped to the push limits; no
+    efficiency estimate, no range constraint.
+
+    Args and Raises: as :func:`plan_push`.
+    """
+    config = config or TargetMpcConfig()
+    target = check_target(model, target, config)
+    q = _check_q(model, q, target)
+    errors = _errors(q, target)
+    base = dict(q=dict(q), target=dict(target), errors=errors)
+    status, message, joint = _choose_joint(model, q, target, MpcState(), config)
+    if status != "moving":
+        return PushPlan(status=status, message=message, joint=joint, **base)
+    if budget_left is not None and budget_left <= 0:
+        return PushPlan(status="budget spent", message="the push budget is spent", **base)
+    info = model.joints[joint]
+    sign = 1 if errors[joint] > 0 else -1
+    contact, why = select_contact(model, q, joint, sign, config)
+    if contact is None:
+        return PushPlan(status="infeasible", message=why, joint=joint, **base)
+    k = config.reactive_gain_m_per_rad if info.type == "revolute" else config.reactive_gain_m_per_m
+    distance = float(
+        np.clip(k * abs(errors[joint]), config.min_push_distance, config.max_push_distance)
+    )
+    command = PushCommand(
+        contact_point_W=contact.contact_point_W,
+        direction_W=contact.direction_W,
+        distance=distance,
+        max_force=config.max_force,
+        link=model.body_id(contact.body),
+        action="reactive",
+    )
+    return PushPlan(
+        status="moving",
+        message=f"reactive push {joint!r} {distance * 1000:.1f} mm",
+        command=command,
+        joint=joint,
+        unit_motion=sign * distance / contact.gain,
+        contact=contact,
+        **base,
+    )
+
+
+# --------------------------------------------------------------------------- closed loop
+
+
+@dataclass(frozen=True, kw_only=True)
+class PushRecord:
+    """One push of the closed loop.
+
+    Fields:
+        plan: the plan executed.
+        q_before, q_after: the estimates before and after the push.
+        in_range: True when every joint after the push is within its observed range plus
+            margin.
+    """
+
+    plan: PushPlan
+    q_before: dict
+    q_after: dict
+    in_range: bool
+
+
+@dataclass(frozen=True, kw_only=True)
+class ManipulationResult:
+    """The outcome of a closed-loop manipulation.
+
+    Fields:
+        reached: True when every target joint ended within tolerance.
+        reason: why the loop stopped: "reached", "budget spent" or "infeasible".
+        message: details (the last plan's message).
+        target: the target configuration.
+        q_final: the last estimate.
+        errors: joint name -> final target minus estimate, rad or m.
+        history: the pushes made, in order.
+        state: the final learning state (efficiencies).
+    """
+
+    reached: bool
+    reason: str
+    message: str
+    target: dict
+    q_final: dict
+    errors: dict
+    history: tuple[PushRecord, ...]
+    state: MpcState
+
+    @property
+    def num_pushes(self) -> int:
+        return len(self.history)
+
+
+def _in_range(model: TargetModel, q: Mapping[str, float], config: TargetMpcConfig) -> bool:
+    for name, value in q.items():
+        info = model.joints.get(name)
+        if info is None:
+            continue
+        m = config.margin(info.type)
+        if not info.lower - m - 1e-9 <= value <= info.upper + m + 1e-9:
+            return False
+    return True
+
+
+def _estimate(estimate_q, model):
+    out = estimate_q()
+    if isinstance(out, tuple):
+        if len(out) != 2 or not isinstance(out[1], TargetModel):
+            raise ValueError(
+                "estimate_q: expected a mapping or a (mapping, TargetModel) pair, got a "
+                f"tuple of {len(out)}"
+            )
+        return dict(out[0]), out[1]
+    return dict(out), model
+
+
+def _run_loop(model, estimate_q, execute, target, budget, config, planner) -> ManipulationResult:
+    if int(budget) != budget or budget < 0:
+        raise ValueError(f"budget: expected an integer number of pushes >= 0, got {budget}")
+    config = config or TargetMpcConfig()
+    target = check_target(model, target, config)
+    q, model = _estimate(estimate_q, model)
+    state = MpcState()
+    history = []
+    while True:
+        plan = planner(model, q, target, state, config, budget_left=int(budget) - len(history))
+        if plan.status != "moving":
+            break
+        execute(plan.command)
+        q_after, model = _estimate(estimate_q, model)
+        _check_q(model, q_after, target)
+        state = update_after_push(state, plan, q_after, config)
+        history.append(
+            PushRecord(
+                plan=plan,
+                q_before=dict(q),
+                q_after=dict(q_after),
+                in_range=_in_range(model, q_after, config),
+            )
+        )
+        q = q_after
+    return ManipulationResult(
+        reached=plan.status == "reached",
+        reason=plan.status,
+        message=plan.message,
+        target=dict(target),
+        q_final=dict(q),
+        errors=_errors(q, target),
+        history=tuple(history),
+        state=state,
+    )
+
+
+def manipulate(
+    model_plant: TargetModel,
+    estimate_q: Callable[[], Mapping[str, float]],
+    execute: Callable[[PushCommand], None],
+    target,
+    *,
+    budget: int = 20,
+    config: TargetMpcConfig | None = None,
+) -> ManipulationResult:
+    """Closed-loop MPC manipulation: plan -> execute -> re-estimate -> update, repeated.
+
+    Args:
+        model_plant: the discovered model (a :class:`TargetModel` around its plant).
+        estimate_q: re-perceives and returns the joint configuration estimate (joint name ->
+            rad or m), or ``(estimate, revised_model)`` when perception revised the model.
+        execute: carries out one :class:`PushCommand` (returns when the push is over).
+        target: a target string or mapping (see :func:`check_target`).
+        budget: the most pushes to make.
+        config: the planner parameters.
+
+    Returns:
+        The :class:`ManipulationResult`; ``reason`` says whether the target was reached,
+        the budget spent or the target found infeasible (and ``message`` why).
+
+    Raises:
+        ValueError: an invalid target, budget or estimate.
+    """
+    return _run_loop(model_plant, estimate_q, execute, target, budget, config, plan_push)
+
+
+def reactive_push(
+    model_plant: TargetModel,
+    estimate_q: Callable[[], Mapping[str, float]],
+    execute: Callable[[PushCommand], None],
+    target,
+    *,
+    budget: int = 20,
+    config: TargetMpcConfig | None = None,
+) -> ManipulationResult:
+    """The reactive baseline in the same closed loop as :func:`manipulate`.
+
+    Each push: the same joint and contact choice as the MPC, a distance proportional to the
+    joint error with a fixed gain (see :func:`reactive_plan`); no prediction, no efficiency
+    estimate, no range constraint. Args, Returns and Raises as :func:`manipulate`.
+    """
+
+    def planner(model, q, target, state, config, *, budget_left):
+        return reactive_plan(model, q, target, config, budget_left=budget_left)
+
+    return _run_loop(model_plant, estimate_q, execute, target, budget, config, planner)
