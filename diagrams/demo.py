@@ -448,7 +448,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Runs the demo; returns 0 when every push ran to the end (none rejected or timed out).
+    """Runs the demo; returns 0 when every push ran to its end, 1 if one was rejected or
+    did not finish within ``--timeout`` (the table says why).
 
     Raises:
         ValueError: bad options (unknown object, link or action, non-positive numbers).
@@ -526,7 +527,9 @@ def run(args: argparse.Namespace) -> int:
         path = save_meshcat_replay(meshcat, out / "replay.html")
         print(f"replay: {path}")
     print(f"frames: {out}")
-    ok = all(o.phase == "done" and not o.status for o in outcomes)
+    # A push cut short (timed out, blocked) still ends "done" and says so in the table; a
+    # rejected command or an interaction that never finished is a failure of the demo.
+    ok = all(o.phase == "done" for o in outcomes)
     return 0 if ok else 1
 
 
