@@ -78,6 +78,7 @@ __all__ = [
     "rigid_transform_2d",
     "segment_planar",
     "target_joint_displacement",
+    "tracking_noise",
 ]
 
 
@@ -94,8 +95,12 @@ class PlanarConfig:
             more than this share of the edges (thesis: one half).
         shared_fraction: a feature is shared by two clusters when it is
             connected to at least this share of the members of each.
-        joint_tolerance_px: a revolute (fixed point) or prismatic (pure
-            translation) fit is accepted when its residual is below this, pixels.
+        joint_tolerance_px, joint_tolerance_sigmas: a revolute (fixed point)
+            or prismatic (pure translation) fit is accepted when its residual
+            is below ``max(joint_tolerance_px, joint_tolerance_sigmas * sigma)``
+            pixels, where sigma is the tracking noise measured from the
+            bodies' own rigid fits (``tracking_noise``): 3 sigma of the data's
+            noise, not a number tuned to one noise level.
         min_motion_px: relative motion below this is no evidence for a joint
             (the pair looks rigid), pixels.
         min_rotation_rad: a relative rotation below this (about 3 degrees) is
@@ -111,7 +116,8 @@ class PlanarConfig:
     min_cluster_size: int = 4
     stop_fraction: float = 0.5
     shared_fraction: float = 0.8
-    joint_tolerance_px: float = 2.5
+    joint_tolerance_px: float = 1.0
+    joint_tolerance_sigmas: float = 3.0
     min_motion_px: float = 5.0
     min_rotation_rad: float = 0.05
     rigid_fraction: float = 0.8
@@ -418,6 +424,7 @@ def _pair_relation(
     shared_rows: np.ndarray,
     shared_uv0: np.ndarray,
     config: PlanarConfig,
+    noise_px: float,
 ) -> PairRelation:
     T = uv_a.shape[1]
     R, p = planar_relative_motion(uv_a, uv_b)
@@ -427,10 +434,10 @@ def _pair_relation(
     motion = float(disp.max())
     theta = _angle(R)
     extent = float(np.sqrt(np.mean(np.sum((x0 - x0.mean(axis=0)) ** 2, axis=1))))
-    tol = config.joint_tolerance_px
 
     # Revolute: a fixed point of the relative motion, if the rotation shows one.
     rot_px = float(np.abs(theta).max() * max(extent, 1.0))
+    tol = max(config.joint_tolerance_px, config.joint_tolerance_sigmas * noise_px)
     both = np.vstack([uv_a[:, 0], x0])
     size = float(np.linalg.norm(both.max(axis=0) - both.min(axis=0)))
     c, rev_res = np.full(2, np.nan), np.inf
@@ -445,8 +452,12 @@ def _pair_relation(
     t1, t2 = int(np.argmin(mean_disp)), int(np.argmax(mean_disp))
     TA_R, TA_p = rigid_transform_2d(uv_a[:, t1], uv_a[:, t2])
     b_hat = uv_b[:, t1] @ TA_R.T + TA_p
-    delta = uv_b[:, t2] - b_hat
-    non_translation = float(np.sqrt(np.mean(np.sum((delta - delta.mean(axis=0)) ** 2, axis=1))))
+    # B' - B^ is a pure translation when the rigid motion from B^ to B' does not turn;
+    # its rotation, times the body's radius, is the residual in pixels (averaged over
+    # the body's features by the fit, so it is not dominated by per-feature noise).
+    R_hat, _ = rigid_transform_2d(b_hat, uv_b[:, t2])
+    radius = float(np.linalg.norm(x0 - x0.mean(axis=0), axis=1).max())
+    non_translation = float(abs(_angle(R_hat)) * radius)
     # Over all frames: the centroid of b moves along one line in a's frame, without turning.
     centroid = moved.mean(axis=0) - x0.mean(axis=0)  # (T, 2)
     if np.linalg.norm(centroid, axis=1).max() > 1e-9:
@@ -672,6 +683,24 @@ def segment_planar(
     return seg, A, rows
 
 
+def tracking_noise(uv: np.ndarray, members: list[np.ndarray]) -> float:
+    """Per-coordinate tracking noise, pixels: the median over bodies of the rms
+    residual of each body's 2-D rigid motion fit (corrected for the fit's 3
+    degrees of freedom per frame)."""
+    sigmas = []
+    for m in members:
+        if len(m) < 4:
+            continue
+        R, p = _body_motion(uv[m])
+        pred = np.einsum("tij,mj->mti", R, uv[m, 0]) + p[None]
+        res = (pred - uv[m])[:, 1:]  # frame 0 is the reference
+        if res.size == 0:
+            continue
+        dof = max(2 * len(m) - 3, 1) / (2 * len(m))
+        sigmas.append(float(np.sqrt(np.mean(res**2) / dof)))
+    return float(np.median(sigmas)) if sigmas else 0.0
+
+
 def _all_pairs(
     uv: np.ndarray,
     A: np.ndarray,
@@ -680,6 +709,7 @@ def _all_pairs(
     config: PlanarConfig,
 ) -> list[PairRelation]:
     """The relation of every pair of bodies (``members`` index ``uv`` and ``A``)."""
+    noise_px = tracking_noise(uv, members)
     # Shared features: connected to most members of two clusters.
     share = np.stack([A[:, m].mean(axis=1) for m in members], axis=1)  # (N, B)
     for k, m in enumerate(members):
@@ -693,7 +723,14 @@ def _all_pairs(
             )
             pairs.append(
                 _pair_relation(
-                    a, b, uv[members[a]], uv[members[b]], rows[both], uv[both, 0], config
+                    a,
+                    b,
+                    uv[members[a]],
+                    uv[members[b]],
+                    rows[both],
+                    uv[both, 0],
+                    config,
+                    noise_px,
                 )
             )
     return pairs
