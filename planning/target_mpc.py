@@ -311,19 +311,32 @@ def _box_face_samples(half: np.ndarray, spacing: float) -> tuple[np.ndarray, np.
     return np.concatenate(points), np.concatenate(normals)
 
 
-def _check_link_points(name: str, value) -> tuple[np.ndarray, np.ndarray]:
-    """Given link points (N, 3), returns them with normals away from their centre."""
+def _check_link_points(name: str, value, R_WB: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Given link points (N, 3) in the body frame, returns them with outward side normals.
+
+    The normals lie in the table plane: in the principal axes of the points' footprint
+    (seen in the world orientation ``R_WB`` of the body), the gradient of the ellipse
+    through the footprint's extents, ``(x / a^2, y / b^2)``: the long sides of a slender link
+    get the normals across it, its ends the normals along it.
+    """
     try:
         p = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as e:
         raise ValueError(f"link_points[{name!r}]: cannot convert to floats: {e}") from e
-    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 1 or not np.all(np.isfinite(p)):
-        raise ValueError(f"link_points[{name!r}]: expected finite (N, 3) points, got {p.shape}")
-    d = p - p.mean(axis=0)
-    d[:, 2] = 0.0  # Normals in the table plane: the link's side faces.
-    norm = np.linalg.norm(d, axis=1, keepdims=True)
-    n = np.where(norm > 1e-9, d / np.maximum(norm, 1e-12), 0.0)
-    return p, n
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 3 or not np.all(np.isfinite(p)):
+        raise ValueError(
+            f"link_points[{name!r}]: expected finite (N, 3) points, N >= 3, got {p.shape}"
+        )
+    xy = (p @ R_WB.T)[:, :2]
+    centre = xy.mean(axis=0)
+    _, _, axes = np.linalg.svd(xy - centre, full_matrices=False)
+    local = (xy - centre) @ axes.T
+    extent = np.maximum(np.abs(local).max(axis=0), 1e-6)
+    grad = local / extent**2
+    norm = np.linalg.norm(grad, axis=1, keepdims=True)
+    n_xy = np.where(norm > 1e-12, grad / np.maximum(norm, 1e-12), 0.0) @ axes
+    n_W = np.concatenate([n_xy, np.zeros((len(p), 1))], axis=1)
+    return p, n_W @ R_WB
 
 
 class TargetModel:
@@ -343,7 +356,8 @@ class TargetModel:
             the plant's position limits (for a model from :mod:`perception.object_model`,
             those are the observed range plus its margin).
         link_points: body name -> (N, 3) points on the link in its body frame, m; used
-            instead of the geometry for those bodies (normals point away from the centre).
+            instead of the geometry for those bodies (side normals in the table plane, from
+            the footprint's principal axes at the default configuration).
         X_WP: pose of the plant's world frame in the real world (4x4 or RigidTransform);
             identity by default.
         sample_spacing: spacing of the candidates on the box faces, m.
@@ -436,7 +450,9 @@ class TargetModel:
                         points.append(p @ R.T + p0)
                         normals.append(n @ R.T)
             if name in link_points:
-                p, n = _check_link_points(name, link_points.pop(name))
+                X_PB = plant.EvalBodyPoseInWorld(self._context, body)
+                R_WB = (X_WP @ X_PB).rotation().matrix()
+                p, n = _check_link_points(name, link_points.pop(name), R_WB)
                 points, normals = [p], [n]
             self._boxes[name] = boxes
             if points:

@@ -1,0 +1,472 @@
+"""Tests of the target-configuration MPC (planning/target_mpc.py).
+
+The models are built by hand as SDF strings: a door on the table (a 0.3 m leaf on a
+vertical hinge) and a drawer (a box sliding along -x out of a cabinet toward the arm). The
+"real" object is simulated from the command alone: a door rotates by
+``eta * atan(d_perp / r)`` (a point pushed along a straight line at radius ``r``), a drawer
+moves by ``eta * d . axis``, with an efficiency ``eta`` the planner does not know and noise
+on the estimate.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.systems.framework import DiagramBuilder
+
+from planning.target_mpc import (
+    MpcState,
+    TargetModel,
+    TargetMpcConfig,
+    check_target,
+    manipulate,
+    plan_push,
+    reactive_push,
+    select_contact,
+    solve_push_distances,
+    update_after_push,
+)
+
+HINGE_W = np.array([0.5, 0.2, 0.0])
+LEAF_LENGTH = 0.3
+DOOR_UPPER = math.radians(100.0)  # the observed range is [0, 100] degrees
+DOOR_NOISE = math.radians(0.3)  # noise of the simulated estimate, rad
+
+DOOR_SDF = """<?xml version="1.0"?>
+<sdf version="1.9"><model name="door">
+  <link name="body_0">
+    <collision name="post"><pose>0.5 0.2 0.1 0 0 0</pose>
+      <geometry><box><size>0.02 0.02 0.2</size></box></geometry></collision>
+  </link>
+  <joint name="fix" type="fixed"><parent>world</parent><child>body_0</child></joint>
+  <link name="body_1">
+    <inertial><mass>1</mass></inertial>
+    <collision name="leaf"><pose>{cx} 0.2 0.085 0 0 0</pose>
+      <geometry><box><size>{length} 0.02 0.15</size></box></geometry></collision>
+  </link>
+  <joint name="hinge" type="revolute"><parent>body_0</parent><child>body_1</child>
+    <pose relative_to="body_1">0.5 0.2 0 0 0 0</pose>
+    <axis><xyz>0 0 1</xyz><limit><lower>0</lower><upper>{upper}</upper></limit></axis>
+  </joint>
+</model></sdf>
+"""
+
+DRAWER_AXIS_W = np.array([-1.0, 0.0, 0.0])
+
+DRAWER_SDF = """<?xml version="1.0"?>
+<sdf version="1.9"><model name="drawer">
+  <link name="body_0">
+    <collision name="cabinet"><pose>0.8 0 0.06 0 0 0</pose>
+      <geometry><box><size>0.3 0.3 0.12</size></box></geometry></collision>
+  </link>
+  <joint name="fix" type="fixed"><parent>world</parent><child>body_0</child></joint>
+  <link name="body_2">
+    <inertial><mass>1</mass></inertial>
+    <collision name="box"><pose>0.75 0 0.05 0 0 0</pose>
+      <geometry><box><size>0.3 0.25 0.08</size></box></geometry></collision>
+  </link>
+  <joint name="slide" type="prismatic"><parent>body_0</parent><child>body_2</child>
+    <axis><xyz>-1 0 0</xyz><limit><lower>0</lower><upper>0.2</upper></limit></axis>
+  </joint>
+</model></sdf>
+"""
+
+
+def _build(sdf: str, **kwargs) -> TargetModel:
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    Parser(plant).AddModelsFromString(sdf, "sdf")
+    plant.Finalize()
+    return TargetModel(plant, scene_graph=scene_graph, **kwargs)
+
+
+def door_model(length=LEAF_LENGTH, upper=DOOR_UPPER, **kwargs) -> TargetModel:
+    sdf = DOOR_SDF.format(cx=0.51 + length / 2, length=length, upper=upper)
+    return _build(sdf, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def door():
+    return door_model()
+
+
+@pytest.fixture(scope="module")
+def drawer():
+    return _build(DRAWER_SDF)
+
+
+class SimulatedDoor:
+    """The 'real' door: turns by eta * atan(d_perp / r) per push, estimate with noise."""
+
+    def __init__(self, q0, eta, rng, noise=DOOR_NOISE):
+        self.q, self.eta, self.rng, self.noise = q0, eta, rng, noise
+        self.trace = [q0]
+
+    def estimate(self):
+        return {"hinge": self.q + self.rng.normal(0.0, self.noise)}
+
+    def execute(self, command):
+        r_vec = command.contact_point_W - HINGE_W
+        r_vec[2] = 0.0
+        r = float(np.linalg.norm(r_vec))
+        tangent = np.cross([0.0, 0.0, 1.0], r_vec / r)
+        d_perp = command.distance * float(command.direction_W @ tangent)
+        self.q += self.eta * math.atan2(d_perp, r)
+        self.trace.append(self.q)
+
+
+class SimulatedDrawer:
+    """The 'real' drawer: moves by eta * d . axis per push, estimate with noise."""
+
+    def __init__(self, q0, eta, rng, noise=0.0005):
+        self.q, self.eta, self.rng, self.noise = q0, eta, rng, noise
+        self.trace = [q0]
+
+    def estimate(self):
+        return {"slide": self.q + self.rng.normal(0.0, self.noise)}
+
+    def execute(self, command):
+        self.q += self.eta * command.distance * float(command.direction_W @ DRAWER_AXIS_W)
+        self.trace.append(self.q)
+
+
+# --------------------------------------------------------------------------- contacts
+
+
+@pytest.mark.parametrize("q, sign", [(0.0, 1), (0.6, 1), (0.6, -1), (1.2, -1)])
+def test_door_contact_far_from_axis_and_perpendicular(door, q, sign):
+    c, why = select_contact(door, {"hinge": q}, "hinge", sign)
+    assert c is not None, why
+    r_vec = c.contact_point_W - HINGE_W
+    r_vec[2] = 0.0
+    r = np.linalg.norm(r_vec)
+    # The far end of the leaf (sampled half a cell from its edge), not near the hinge.
+    assert r == pytest.approx(LEAF_LENGTH, abs=0.012)
+    assert c.gain == pytest.approx(r, rel=0.02)
+    # Perpendicular to the radius, in the table plane, turning the door the asked way.
+    assert abs(c.direction_W @ r_vec) / r < 1e-6
+    assert abs(c.direction_W[2]) < 1e-9
+    tangent = np.cross([0.0, 0.0, 1.0], r_vec / r)
+    assert sign * (c.direction_W @ tangent) == pytest.approx(1.0, abs=1e-6)
+    # Pushed from outside: the face's outward normal points against the push.
+    assert c.normal_W @ c.direction_W < -0.99
+    assert c.contact_point_W[2] >= 0.0155 - 1e-12
+
+
+def test_door_contact_sides_differ(door):
+    up, _ = select_contact(door, {"hinge": 0.5}, "hinge", 1)
+    down, _ = select_contact(door, {"hinge": 0.5}, "hinge", -1)
+    # Opposite (the two faces' radii differ by the 2 cm thickness: a 4 degree angle).
+    assert up.direction_W @ down.direction_W == pytest.approx(-1.0, abs=3e-3)
+    # The two faces of the 2 cm thick leaf.
+    assert np.linalg.norm(up.contact_point_W[:2] - down.contact_point_W[:2]) == pytest.approx(
+        0.02, abs=1e-3
+    )
+
+
+def test_drawer_contact_along_the_axis(drawer):
+    c, why = select_contact(drawer, {"slide": 0.1}, "slide", -1)
+    assert c is not None, why
+    assert c.direction_W @ (-DRAWER_AXIS_W) == pytest.approx(1.0, abs=1e-9)
+    assert c.gain == pytest.approx(1.0, abs=1e-9)
+    # The drawer's front face (x = 0.6 - q), near the middle of its width.
+    assert c.contact_point_W[0] == pytest.approx(0.6 - 0.1, abs=1e-9)
+    assert c.normal_W @ DRAWER_AXIS_W == pytest.approx(1.0)
+
+
+def test_opening_the_drawer_needs_a_pull_and_is_refused(drawer):
+    c, why = select_contact(drawer, {"slide": 0.05}, "slide", 1)
+    assert c is None and "pulling is not planned" in why
+    # Even with a longer reach: behind the drawer's back face is the cabinet.
+    config = TargetMpcConfig(max_reach=1.5)
+    c, why = select_contact(drawer, {"slide": 0.05}, "slide", 1, config)
+    assert c is None and "inside the object" in why
+    plan = plan_push(drawer, {"slide": 0.05}, "slide=15cm")
+    assert plan.status == "infeasible" and plan.command is None
+    assert "pulling" in plan.message
+
+
+def test_reach_limits_refuse_far_objects(door):
+    config = TargetMpcConfig(max_reach=0.45)
+    c, why = select_contact(door, {"hinge": 0.0}, "hinge", 1, config)
+    assert c is None and "reach" in why
+
+
+def test_link_points_replace_geometry():
+    # Hand-given points on the leaf only (a line of points at mid height), no geometry.
+    x = np.linspace(0.52, 0.8, 15)
+    pts = np.stack([x, np.full_like(x, 0.19), np.full_like(x, 0.05)], axis=1)
+    pts = np.concatenate([pts, pts + [0.0, 0.02, 0.0]])
+    model = door_model(link_points={"body_1": pts})
+    c, why = select_contact(model, {"hinge": 0.0}, "hinge", 1)
+    assert c is not None, why
+    assert c.contact_point_W[0] == pytest.approx(0.8)
+    assert c.contact_point_W[1] == pytest.approx(0.19)
+    with pytest.raises(ValueError, match="no bodies.*'nope'"):
+        door_model(link_points={"nope": pts})
+
+
+# --------------------------------------------------------------------------- the QP
+
+
+def test_qp_full_pushes_far_from_target_and_exact_last_push():
+    config = TargetMpcConfig()
+    kw = dict(gain=0.3, efficiency=1.0, pessimistic_efficiency=1.5, tolerance=0.035)
+    d, q, status = solve_push_distances(0.0, 1.0, lower=-10, upper=10, config=config, **kw)
+    assert status == "optimal"
+    assert d[0] == pytest.approx(config.max_push_distance, rel=1e-4)
+    # 0.1 rad at 0.3 m/rad needs 30 mm: one push, the rest zero.
+    d, q, _ = solve_push_distances(0.0, 0.1, lower=-10, upper=10, config=config, **kw)
+    assert d[0] == pytest.approx(0.03, rel=2e-3)
+    assert np.all(d[1:] < 1e-4)
+    assert q[-1] == pytest.approx(0.1, abs=1e-3)
+    # Downwards as well.
+    d, q, _ = solve_push_distances(0.5, 0.4, lower=-10, upper=10, config=config, **kw)
+    assert d[0] == pytest.approx(0.03, rel=2e-3) and q[1] == pytest.approx(0.4, abs=1e-3)
+
+
+def test_qp_range_constraint_with_pessimistic_efficiency():
+    config = TargetMpcConfig()
+    # Target at the bound: the pessimistic prediction (x1.5) must stay within it.
+    d, q, status = solve_push_distances(
+        0.0,
+        0.3,
+        gain=0.3,
+        efficiency=1.0,
+        pessimistic_efficiency=1.5,
+        lower=-1.0,
+        upper=0.3,
+        tolerance=0.035,
+        config=config,
+    )
+    assert status == "optimal"
+    assert 1.5 * d.sum() / 0.3 <= 0.3 + 1e-6
+    assert d.sum() / 0.3 == pytest.approx(0.2, abs=1e-3)  # stops at bound / 1.5
+    with pytest.raises(ValueError, match="gain"):
+        solve_push_distances(
+            0,
+            1,
+            gain=0.0,
+            efficiency=1,
+            pessimistic_efficiency=1,
+            lower=0,
+            upper=1,
+            tolerance=0.1,
+        )
+    with pytest.raises(ValueError, match="pessimistic_efficiency"):
+        solve_push_distances(
+            0,
+            1,
+            gain=1.0,
+            efficiency=1,
+            pessimistic_efficiency=0.5,
+            lower=0,
+            upper=1,
+            tolerance=0.1,
+        )
+
+
+# --------------------------------------------------------------------------- closed loop
+
+
+def _linear_door(door, q0):
+    """The analytic model exactly: the joint moves by d / gain of the chosen contact."""
+    state = {"q": q0}
+
+    def estimate():
+        return {"hinge": state["q"]}
+
+    def execute(command):
+        c, _ = select_contact(door, {"hinge": state["q"]}, "hinge", 1)
+        r_vec = command.contact_point_W - HINGE_W
+        r_vec[2] = 0.0
+        tangent = np.cross([0, 0, 1.0], r_vec / np.linalg.norm(r_vec))
+        state["q"] += command.distance * float(command.direction_W @ tangent) / c.gain
+
+    return estimate, execute
+
+
+def test_known_model_converges_in_the_expected_number_of_pushes(door, drawer):
+    config = TargetMpcConfig()
+    estimate, execute = _linear_door(door, 0.0)
+    gain = select_contact(door, {"hinge": 0.0}, "hinge", 1)[0].gain
+    target = math.radians(60.0)
+    result = manipulate(door, estimate, execute, {"hinge": target}, budget=20, config=config)
+    assert result.reached and result.reason == "reached"
+    assert result.num_pushes == math.ceil(target * gain / config.max_push_distance)
+    assert abs(result.errors["hinge"]) < math.radians(0.1)
+    # Drawer closing 12 cm -> 2 cm with efficiency 1: exactly two 50 mm pushes.
+    real = SimulatedDrawer(0.12, 1.0, np.random.default_rng(0), noise=0.0)
+    result = manipulate(drawer, real.estimate, real.execute, "slide=2cm", config=config)
+    assert result.reached and result.num_pushes == 2
+    assert abs(real.q - 0.02) < 1e-4
+
+
+@pytest.mark.parametrize("eta", [0.6, 0.85, 1.0, 1.2])
+def test_closed_loop_with_unknown_efficiency_reaches_the_door_target(door, eta):
+    config = TargetMpcConfig()
+    rng = np.random.default_rng(int(eta * 100))
+    real = SimulatedDoor(0.0, eta, rng)
+    result = manipulate(door, real.estimate, real.execute, "hinge=70deg", budget=25)
+    assert result.reason == "reached", result.message
+    assert abs(real.q - math.radians(70)) <= math.radians(2.0) + 3 * real.noise
+    nominal = math.radians(70) * 0.305 / config.max_push_distance
+    assert result.num_pushes <= math.ceil(nominal / eta) + 3
+    # The efficiency estimate learned the hidden efficiency (atan makes it a little lower).
+    assert result.state.efficiency["hinge"] == pytest.approx(eta, rel=0.2)
+
+
+@pytest.mark.parametrize("eta", [0.6, 1.2])
+def test_closed_loop_drawer(drawer, eta):
+    real = SimulatedDrawer(0.15, eta, np.random.default_rng(3))
+    result = manipulate(drawer, real.estimate, real.execute, "slide=35mm", budget=10)
+    assert result.reason == "reached", result.message
+    assert abs(real.q - 0.035) <= 0.005 + 3 * real.noise
+    assert result.num_pushes <= math.ceil(0.115 / 0.05 / eta) + 2
+
+
+def _allowed(model, config):
+    out = {}
+    for name, j in model.joints.items():
+        m = config.margin(j.type)
+        out[name] = (j.lower - m, j.upper + m)
+    return out
+
+
+@pytest.mark.parametrize("eta", [0.7, 1.0, 1.2])
+def test_range_constraint_is_never_violated(eta):
+    config = TargetMpcConfig()
+    door = door_model(upper=math.radians(45.0))
+    lo, hi = _allowed(door, config)["hinge"]
+    # Target at the edge of the observed range; the true efficiency is unknown (prior 1.0).
+    real = SimulatedDoor(0.0, eta, np.random.default_rng(7), noise=0.0)
+    result = manipulate(door, real.estimate, real.execute, "hinge=45deg", budget=30)
+    assert result.reason == "reached", result.message
+    for record in result.history:
+        plan = record.plan
+        for value in (plan.q_predicted, plan.q_pessimistic, *plan.horizon_q[1:]):
+            assert lo - 1e-9 <= value <= hi + 1e-9
+        assert record.in_range
+    assert all(lo - 1e-9 <= q <= hi + 1e-9 for q in real.trace)
+
+
+def test_reactive_baseline_overshoots_where_the_mpc_does_not():
+    config = TargetMpcConfig(reactive_gain_m_per_rad=0.6)
+    door = door_model(upper=math.radians(45.0))
+    _, hi = _allowed(door, config)["hinge"]
+    real = SimulatedDoor(0.1, 1.2, np.random.default_rng(7), noise=0.0)
+    result = reactive_push(door, real.estimate, real.execute, "hinge=45deg", config=config)
+    assert max(real.trace) > hi  # no prediction, no range constraint
+    assert not all(r.in_range for r in result.history)
+    real = SimulatedDoor(0.1, 1.2, np.random.default_rng(7), noise=0.0)
+    manipulate(door, real.estimate, real.execute, "hinge=45deg", config=config)
+    assert max(real.trace) <= hi + 1e-9
+
+
+def test_reactive_baseline_reaches_a_plain_target(door):
+    real = SimulatedDoor(0.0, 1.0, np.random.default_rng(1))
+    result = reactive_push(door, real.estimate, real.execute, "hinge=30deg", budget=40)
+    assert result.reason == "reached"
+    assert all(r.plan.command.action == "reactive" for r in result.history)
+
+
+def test_budget_spent_and_already_reached(door):
+    real = SimulatedDoor(0.0, 1.0, np.random.default_rng(2))
+    result = manipulate(door, real.estimate, real.execute, "hinge=80deg", budget=2)
+    assert result.reason == "budget spent" and not result.reached
+    assert result.num_pushes == 2
+    assert "budget" in result.message
+    real = SimulatedDoor(math.radians(29.0), 1.0, np.random.default_rng(2), noise=0.0)
+    result = manipulate(door, real.estimate, real.execute, "hinge=30deg", budget=5)
+    assert result.reason == "reached" and result.num_pushes == 0
+
+
+def test_a_blocked_joint_is_reported_infeasible(door):
+    real = SimulatedDoor(0.0, 0.0, np.random.default_rng(2), noise=0.0)  # it never moves
+    config = TargetMpcConfig(max_stalls=3)
+    result = manipulate(door, real.estimate, real.execute, "hinge=50deg", config=config)
+    assert result.reason == "infeasible"
+    assert result.num_pushes == 3
+    assert "did not move in 3 pushes" in result.message and "15 N" in result.message
+
+
+def test_efficiency_update_is_a_recursive_mean(door):
+    config = TargetMpcConfig()
+    state = MpcState()
+    plan = plan_push(door, {"hinge": 0.0}, "hinge=60deg", state, config)
+    assert plan.status == "moving" and plan.efficiency == 1.0
+    assert plan.q_pessimistic > plan.q_predicted > 0.0
+    moved = 0.5 * plan.unit_motion
+    state = update_after_push(state, plan, {"hinge": moved}, config)
+    assert state.efficiency["hinge"] == pytest.approx(0.5)  # the first observation
+    assert state.pushes == 1 and state.stalls["hinge"] == 0
+    plan2 = plan_push(door, {"hinge": moved}, "hinge=60deg", state, config)
+    state = update_after_push(state, plan2, {"hinge": moved + 0.7 * plan2.unit_motion}, config)
+    assert state.efficiency["hinge"] == pytest.approx(0.6)  # mean of 0.5 and 0.7
+    state = update_after_push(state, plan2, {"hinge": moved}, config)
+    assert state.stalls["hinge"] == 1
+
+
+def test_revised_model_is_used():
+    short = door_model(length=0.2)
+    long = door_model(length=0.3)
+    real = SimulatedDoor(0.0, 1.0, np.random.default_rng(4), noise=0.0)
+    calls = {"n": 0}
+
+    def estimate():
+        calls["n"] += 1
+        q = {"hinge": real.q}
+        return (q, long) if calls["n"] >= 2 else q
+
+    result = manipulate(short, estimate, real.execute, "hinge=40deg")
+    gains = [r.plan.contact.gain for r in result.history]
+    assert gains[0] == pytest.approx(0.205, abs=0.005)
+    assert all(g == pytest.approx(0.305, abs=0.005) for g in gains[1:])
+    assert result.reason == "reached"
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def test_bad_targets(door):
+    with pytest.raises(ValueError, match=r"no joint 'lid'.*\['hinge'\]"):
+        check_target(door, "lid=30deg")
+    with pytest.raises(ValueError, match=r"no joint 'lid'.*\['hinge'\]"):
+        check_target(door, {"lid": 0.3})
+    with pytest.raises(ValueError, match=r"outside the observed range \[0.00 deg, 100.00 deg\]"):
+        check_target(door, "hinge=120deg")
+    with pytest.raises(ValueError, match="unknown unit"):
+        check_target(door, "hinge=3furlongs")
+    with pytest.raises(ValueError, match="'cm'.*prismatic"):
+        check_target(door, "hinge=3cm")
+    with pytest.raises(ValueError, match="outside the observed range"):
+        plan_push(door, {"hinge": 0.0}, "hinge=-5deg")
+    assert check_target(door, "30deg") == {"hinge": pytest.approx(math.radians(30))}
+
+
+def test_bad_estimates_and_arguments(door):
+    with pytest.raises(ValueError, match="no estimate for the target joints"):
+        plan_push(door, {}, "hinge=30deg")
+    with pytest.raises(ValueError, match="q\\['hinge'\\]: expected a finite"):
+        plan_push(door, {"hinge": float("nan")}, "hinge=30deg")
+    with pytest.raises(ValueError, match="budget"):
+        manipulate(door, lambda: {"hinge": 0.0}, lambda c: None, "hinge=30deg", budget=-1)
+    with pytest.raises(ValueError, match="sign"):
+        select_contact(door, {"hinge": 0.0}, "hinge", 0)
+    with pytest.raises(ValueError, match="joint_ranges.*no joints \\['x'\\]"):
+        door_model(joint_ranges={"x": (0, 1)})
+    with pytest.raises(ValueError, match="horizon"):
+        TargetMpcConfig(horizon=0)
+    with pytest.raises(ValueError, match="solver"):
+        TargetMpcConfig(solver="NOPE")
+    with pytest.raises(ValueError, match="min_push_distance"):
+        TargetMpcConfig(min_push_distance=0.1)
+
+
+def test_observed_ranges_override_the_plant_limits():
+    model = door_model(joint_ranges={"hinge": (0.0, math.radians(30.0))})
+    assert model.joints["hinge"].upper == pytest.approx(math.radians(30.0))
+    with pytest.raises(ValueError, match="outside the observed range"):
+        check_target(model, "hinge=40deg")
