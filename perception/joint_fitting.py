@@ -28,8 +28,9 @@ Given the 3-D point trajectories of two bodies ``B1`` (the reference) and ``B2``
 5. monocular mode (section 9.3): the relative scale ``k = lambda1 / lambda2`` is searched
    in ``[0.5, 1.5]`` with step 0.01 and the ``k`` that maximizes the confidence of one of
    the constraints (the largest unmerged rigid, prismatic or revolute confidence) is kept.
-   Those confidences saturate at 1 over a range of ``k``; within 0.01 of the best, the
-   ``k`` whose best model has the smallest residual wins (then the one nearest 1). When
+   Those confidences saturate at 1 over a range of ``k``; among the ``k`` of the same
+   best model within 0.01 of the best (0.05 for prismatic), the one with the smallest
+   residual of that model wins (then the one nearest 1). When
    ``B1`` does not rotate, a wrong ``k`` only rescales the relative motion and the scale
    is not observable: the search then returns ``k`` nearest 1.
 
@@ -129,8 +130,9 @@ class JointFittingConfig:
         trim_iterations: how often the registration is re-fitted on the inliers.
         scale_min, scale_max, scale_step: the relative-scale search range (thesis:
             0.5, 1.5, 0.01).
-        scale_tie: scales whose best confidence is within this of the maximum count as
-            ties, broken by the winning model's residual.
+        scale_tie: scales whose best confidence is within this of the maximum (and of the
+            same model) count as ties, broken by that model's residual.
+        scale_tie_prismatic: the same window when the best model is prismatic.
     """
 
     min_points: int = 6
@@ -151,6 +153,7 @@ class JointFittingConfig:
     scale_max: float = 1.5
     scale_step: float = 0.01
     scale_tie: float = 0.01
+    scale_tie_prismatic: float = 0.05
 
     def __post_init__(self):
         if int(self.min_points) < 3:
@@ -896,16 +899,20 @@ def fit_joint(
     ks = np.arange(config.scale_min, config.scale_max + 0.5 * config.scale_step, config.scale_step)
     fits = [_analyze(traj1, k * traj2, R1, t1, config, False, shape_scale) for k in ks]
     # The k that maximizes the confidence of one of the constraints (the unmerged rigid,
-    # prismatic and revolute confidences: a merged one is lowered by the others'); among
-    # the k within ``scale_tie`` of the best, the one whose best model has the smallest
-    # residual, then the one nearest 1.
+    # prismatic and revolute confidences: a merged one is lowered by the others'). Those
+    # saturate, so among the k whose best constraint is the same and whose confidence is
+    # within the tie window of the best, the one with the smallest residual of that model
+    # wins, then the one nearest 1. The prismatic share is coarse and grows with k (longer
+    # paths, wider cylinder, while B1's noise does not scale): it gets the wider window.
     scores = np.array([float(np.max(f.raw)) if f.ok else -1.0 for f in fits])
-    near = np.flatnonzero(scores >= scores.max() - config.scale_tie)
+    models = np.array([int(np.argmax(f.raw)) for f in fits])
+    best_model = int(models[int(np.argmax(scores))])
+    window = config.scale_tie_prismatic if best_model == 1 else config.scale_tie
+    near = np.flatnonzero((scores >= scores.max() - window) & (models == best_model))
 
     def key(i):
-        model = int(np.argmax(fits[i].raw))
-        per_k = ks[i] if model == 1 else 1.0  # the prismatic residual scales with k
-        res = fits[i].residuals[model]
+        per_k = ks[i] if best_model == 1 else 1.0  # the prismatic residual scales with k
+        res = fits[i].residuals[best_model]
         return (res / per_k if np.isfinite(res) else np.inf, abs(ks[i] - 1.0))
 
     order = sorted(near, key=key)

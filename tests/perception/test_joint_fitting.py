@@ -494,6 +494,37 @@ def test_accuracy_over_random_trials():
             assert np.median(pos) < 5.0
 
 
+def monocular_table(trials: int, *, noise: float, seed: int = 7) -> str:
+    """Type accuracy and relative-scale error with B2 at a random scale k in [0.7, 1.3]."""
+    rng = np.random.default_rng(seed)
+    lines = [
+        f"monocular (scale search), noise {noise * 1000:.0f} mm, 5 % outliers, {trials} trials,"
+        " B1 turning 25-35 deg",
+        "| joint | type acc. | abs(k error) median / max | axis err. median (deg) | s/fit |",
+        "|---|---|---|---|---|",
+    ]
+    for kind in KINDS:
+        right, k_err, ang, times = 0, [], [], []
+        for _ in range(trials):
+            pair = make_pair(
+                kind, rng, noise=noise, outliers=0.05, static_base=False, base_angle_deg=(25, 35)
+            )
+            k_true = rng.uniform(0.7, 1.3)
+            t0 = time.perf_counter()
+            fit = fit_joint(pair.traj1, pair.traj2 / k_true, scale_known=False)
+            times.append(time.perf_counter() - t0)
+            if fit.type == EXPECTED[kind]:
+                right += 1
+                if kind != "free":
+                    k_err.append(abs(fit.relative_scale - k_true))
+                if kind in ("revolute", "prismatic"):
+                    ang.append(axis_angle_error_deg(fit.axis, pair.axis))
+        k = f"{np.median(k_err):.3f} / {np.max(k_err):.3f}" if k_err else "-"
+        a = f"{np.median(ang):.2f}" if ang else "-"
+        lines.append(f"| {kind} | {right / trials:.2f} | {k} | {a} | {np.mean(times):.1f} |")
+    return "\n".join(lines)
+
+
 #: The thesis's values taken literally where this module widens them (fixed 5 % cylinder
 #: and c = 0.03 whatever the noise, the longest trajectory as is, every point counted).
 THESIS_LITERAL = JointFittingConfig(noise_sigmas=0.0, longest_quantile=1.0, weight_by_length=False)
@@ -512,3 +543,4 @@ if __name__ == "__main__":
         title = f"thesis-literal config, noise {noise * 1000:.0f} mm, 10% outliers, 50 trials"
         print(format_table(rows, title))
         print()
+    print(monocular_table(10, noise=0.001))
