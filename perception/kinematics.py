@@ -569,6 +569,9 @@ def merge_kinematic_models(previous: KinematicModel, new: KinematicModel) -> Kin
             and (j.parent in new_ids or j.parent == -1 or j.parent in {b.id for b in bodies})
         ):
             joints.append(j)
+    # A body whose kept joint can move is not static, even if it did not move this time.
+    movable = {j.child for j in joints if j.type in moving}
+    bodies = [dataclasses.replace(b, static=False) if b.id in movable else b for b in bodies]
     message = "; ".join([m for m in (new.message, *notes) if m])
     return KinematicModel(
         bodies=tuple(bodies),

@@ -275,6 +275,7 @@ def test_evidence_accumulates_over_interactions():
     assert joint_of(model, 2).type == "revolute"
     assert joint_of(model, 3).type == "prismatic"
     assert "kept the earlier revolute joint of body 2" in model.message
+    assert not model.body(2).static and model.body(1).static
     # Newer motion evidence replaces older one and widens the observed range.
     third = estimate_kinematic_structure(cabinet_scene(rng, background=False, door=0.5).motions)
     merged = merge_kinematic_models(model, third)

@@ -69,3 +69,29 @@ def test_add_to_plant_places_the_model_and_renames(model):
         dut.add_to_plant(plant, model)
     with pytest.raises(ValueError, match="X_WM"):
         ObjectModelBuilder(X_WM=np.eye(3))
+
+
+def test_in_a_diagram_after_the_structure_estimator():
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from systems.kinematic_structure_estimator import KinematicStructureEstimator
+
+    rng = np.random.default_rng(3)
+    motions = cabinet_scene(rng, background=False, num_frames=30).motions
+    builder = DiagramBuilder()
+    estimator = builder.AddNamedSystem("estimator", KinematicStructureEstimator(period=0.1))
+    writer = builder.AddNamedSystem("writer", ObjectModelBuilder(name="cabinet"))
+    builder.Connect(estimator.get_output_port(0), writer.get_input_port(0))
+    builder.ExportInput(estimator.get_input_port(0), "body_motions")
+    builder.ExportOutput(writer.GetOutputPort("sdf"), "sdf")
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    assert diagram.GetOutputPort("sdf").Eval(context) == ""  # no evidence yet
+    diagram.GetInputPort("body_motions").FixValue(context, motions)
+    Simulator(diagram, context).AdvanceTo(0.05)
+    sdf = diagram.GetOutputPort("sdf").Eval(context)
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModelsFromString(sdf, "sdf")
+    plant.Finalize()
+    assert plant.num_positions() == 2  # the door's hinge and the drawer's slide
