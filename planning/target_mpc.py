@@ -463,6 +463,14 @@ class TargetModel:
                 f"{[plant.get_body(BodyIndex(i)).name() for i in range(plant.num_bodies())]}"
             )
 
+    def __copy__(self) -> TargetModel:
+        return self
+
+    def __deepcopy__(self, memo) -> TargetModel:
+        # Logically immutable (its context is scratch space for the Jacobians), so copies
+        # share it: Drake copies abstract port values, and a plant cannot be pickled.
+        return self
+
     @property
     def plant(self) -> MultibodyPlant:
         """The model's plant (read only)."""

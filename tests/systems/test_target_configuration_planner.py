@@ -1,0 +1,169 @@
+"""System tests of the TargetConfigurationPlanner: fixed inputs, stepped in time."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from perception.evidence import PushCommand
+from systems.target_configuration_planner import (
+    PlannerStatus,
+    TargetConfigurationPlanner,
+    TargetPlannerConfig,
+)
+from tests.planning.test_target_mpc import door_model
+
+
+@pytest.fixture(scope="module")
+def door():
+    return door_model()
+
+
+def _setup(door, target="hinge=60deg", **kwargs):
+    config = TargetPlannerConfig(**kwargs)
+    dut = TargetConfigurationPlanner(door, target, config=config)
+    simulator = Simulator(dut)
+    context = simulator.get_mutable_context()
+    return dut, simulator, context
+
+
+def _same(a, b) -> bool:
+    """Output values are copies: compare push commands by their fields."""
+    return (
+        isinstance(a, PushCommand)
+        and isinstance(b, PushCommand)
+        and np.array_equal(a.contact_point_W, b.contact_point_W)
+        and np.array_equal(a.direction_W, b.direction_W)
+        and a.distance == b.distance
+    )
+
+
+def _outputs(dut, context):
+    return (
+        dut.GetOutputPort("command").Eval(context),
+        dut.GetOutputPort("status").Eval(context),
+    )
+
+
+def test_ports_and_target(door):
+    dut = TargetConfigurationPlanner(door, "hinge=60deg")
+    assert [dut.get_input_port(i).get_name() for i in range(dut.num_input_ports())] == [
+        "q_estimate",
+        "done",
+        "model",
+    ]
+    assert [dut.get_output_port(i).get_name() for i in range(dut.num_output_ports())] == [
+        "command",
+        "status",
+    ]
+    assert dut.target == {"hinge": pytest.approx(math.radians(60))}
+    assert dut.joint_names == ("hinge",)
+
+
+def test_waits_for_an_estimate(door):
+    dut, simulator, context = _setup(door)
+    dut.GetInputPort("done").FixValue(context, False)
+    simulator.Initialize()
+    simulator.AdvanceTo(0.2)
+    command, status = _outputs(dut, context)
+    assert command is None
+    assert status.status == "waiting" and "not connected" in status.message
+    dut.GetInputPort("q_estimate").FixValue(context, None)
+    simulator.AdvanceTo(0.3)
+    assert _outputs(dut, context)[1].message == "no configuration estimate yet"
+    dut.GetInputPort("q_estimate").FixValue(context, {"hinge": float("nan")})
+    simulator.AdvanceTo(0.4)
+    assert "no finite estimate" in _outputs(dut, context)[1].message
+
+
+def test_one_push_per_interaction_and_replanning(door):
+    dut, simulator, context = _setup(door, replan_delay=0.5, min_wait=0.2)
+    q_port = dut.GetInputPort("q_estimate")
+    done_port = dut.GetInputPort("done")
+    q_port.FixValue(context, {"hinge": 0.0})
+    done_port.FixValue(context, False)
+    simulator.Initialize()
+    first, status = _outputs(dut, context)
+    assert isinstance(first, PushCommand) and first.action == "target_mpc"
+    assert isinstance(status, PlannerStatus)
+    assert status.status == "moving" and status.pushes == 1
+    assert status.plan.joint == "hinge"
+    # While the controller is busy the command stays the same.
+    simulator.AdvanceTo(1.0)
+    assert _same(_outputs(dut, context)[0], first)
+    # The push moved the door by 60 % of the prediction; the controller reports done.
+    q1 = 0.6 * status.plan.unit_motion
+    q_port.FixValue(context, {"hinge": q1})
+    done_port.FixValue(context, True)
+    simulator.AdvanceTo(1.3)  # within replan_delay: nothing new yet
+    assert _same(_outputs(dut, context)[0], first)
+    simulator.AdvanceTo(1.7)
+    second, status = _outputs(dut, context)
+    assert isinstance(second, PushCommand) and not _same(second, first)
+    assert status.pushes == 2
+    assert status.efficiency["hinge"] == pytest.approx(0.6, rel=1e-6)
+    assert status.plan.q["hinge"] == pytest.approx(q1)
+    # done still True from the last push: counts only after min_wait, then re-plans.
+    q_port.FixValue(context, {"hinge": math.radians(59.5)})
+    simulator.AdvanceTo(1.8)
+    assert _same(_outputs(dut, context)[0], second)
+    simulator.AdvanceTo(2.6)
+    command, status = _outputs(dut, context)
+    assert command is None
+    assert status.status == "reached" and status.pushes == 2
+    assert dut.get_state(context).phase == "finished"
+
+
+def test_vector_estimate_and_budget(door):
+    dut, simulator, context = _setup(door, budget=1, replan_delay=0.1, min_wait=0.1)
+    dut.GetInputPort("q_estimate").FixValue(context, np.array([0.0]))
+    dut.GetInputPort("done").FixValue(context, True)
+    simulator.Initialize()
+    command, status = _outputs(dut, context)
+    assert isinstance(command, PushCommand) and status.status == "moving"
+    dut.GetInputPort("q_estimate").FixValue(context, np.array([0.1]))
+    simulator.AdvanceTo(1.0)
+    command, status = _outputs(dut, context)
+    assert command is None
+    assert status.status == "budget spent" and status.pushes == 1
+    # A vector of the wrong length is a normal "waiting" state, not an exception.
+    dut, simulator, context = _setup(door)
+    dut.GetInputPort("q_estimate").FixValue(context, np.array([0.0, 1.0]))
+    simulator.Initialize()
+    assert "expected 1 values" in _outputs(dut, context)[1].message
+
+
+def test_infeasible_target_is_reported(door):
+    # Opening the door further with a reach that cannot get to the leaf.
+    from planning.target_mpc import TargetMpcConfig
+
+    dut, simulator, context = _setup(door, mpc=TargetMpcConfig(max_reach=0.45))
+    dut.GetInputPort("q_estimate").FixValue(context, {"hinge": 0.0})
+    simulator.Initialize()
+    command, status = _outputs(dut, context)
+    assert command is None
+    assert status.status == "infeasible" and "reach" in status.message
+
+
+def test_revised_model_on_the_input(door):
+    longer = door_model(length=0.2)
+    dut, simulator, context = _setup(door)
+    dut.GetInputPort("q_estimate").FixValue(context, {"hinge": 0.0})
+    dut.GetInputPort("model").FixValue(context, longer)
+    simulator.Initialize()
+    _, status = _outputs(dut, context)
+    assert status.plan.contact.gain == pytest.approx(0.205, abs=0.005)
+
+
+def test_bad_construction(door):
+    with pytest.raises(ValueError, match=r"no joint 'lid'.*\['hinge'\]"):
+        TargetConfigurationPlanner(door, "lid=20deg")
+    with pytest.raises(ValueError, match="outside the observed range"):
+        TargetConfigurationPlanner(door, "hinge=150deg")
+    with pytest.raises(ValueError, match="unknown unit"):
+        TargetConfigurationPlanner(door, "hinge=2 lightyears")
+    with pytest.raises(ValueError, match="model"):
+        TargetConfigurationPlanner(object(), "hinge=20deg")
+    with pytest.raises(ValueError, match="budget"):
+        TargetPlannerConfig(budget=-2)
