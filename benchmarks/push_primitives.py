@@ -120,7 +120,7 @@ def main(argv=None) -> int:
     parser.add_argument("--actions", default=",".join(ACTIONS), help="comma-separated primitives")
     parser.add_argument("--max-force", type=float, default=15.0, help="force cap, N")
     parser.add_argument("--distance", type=float, default=0.05, help="push distance, m")
-    parser.add_argument("--timeout", type=float, default=12.0, help="sim time limit per push, s")
+    parser.add_argument("--timeout", type=float, default=20.0, help="sim time limit per push, s")
     args = parser.parse_args(argv)
     names = [n for n in args.objects.split(",") if n] or object_names()
     actions = [a for a in args.actions.split(",") if a]

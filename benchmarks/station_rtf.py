@@ -7,6 +7,9 @@ movable link for a fixed simulated time. Real-time factor = simulated time / wal
 with a smaller image and with the camera slowed to 1 Hz (almost no rendering), which
 separates the cost of rendering from that of the physics and the controller.
 
+The CPU seconds of the process are printed too: on a shared, loaded machine sim/CPU is a
+fairer estimate of the real-time factor the code would reach with a core to itself.
+
 Never passes or fails on time. Usage::
 
     .venv/bin/python benchmarks/station_rtf.py [--object scissors] [--sim-time 10]
@@ -42,6 +45,7 @@ def measure(name: str, *, width: int, height: int, fps: float, sim_time: float) 
     pushes = 0
     t0 = pd.context.get_time()
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     while pd.context.get_time() - t0 < sim_time - 1e-9:
         points = link_points_W(pd.station, pd.plant_context, link)
         command = push_primitive(points, ACTIONS[pushes % len(ACTIONS)])
@@ -49,12 +53,15 @@ def measure(name: str, *, width: int, height: int, fps: float, sim_time: float) 
         execute_push(pd, command, timeout=remaining)
         pushes += 1
     wall = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0
     sim = pd.context.get_time() - t0
     return dict(
         camera=f"{width}x{height} @ {fps:g} Hz",
         sim=sim,
         wall=wall,
         rtf=sim / wall,
+        cpu=cpu,
+        rtf_cpu=sim / cpu,
         build=build,
         pushes=pushes,
     )
@@ -70,8 +77,8 @@ def main(argv=None) -> int:
     configs = [(640, 480, 30.0)]
     if not args.quick:
         configs += [(160, 120, 30.0), (640, 480, 1.0)]
-    header = ["camera", "sim s", "wall s", "RTF", "build s", "pushes"]
-    widths = [20, 6, 7, 5, 7, 6]
+    header = ["camera", "sim s", "wall s", "RTF", "CPU s", "sim/CPU", "build s", "pushes"]
+    widths = [20, 6, 7, 5, 6, 7, 7, 6]
     print("  ".join(h.rjust(w) for h, w in zip(header, widths, strict=True)))
     print("  ".join("-" * w for w in widths), flush=True)
     for width, height, fps in configs:
@@ -81,6 +88,8 @@ def main(argv=None) -> int:
             f"{r['sim']:.1f}",
             f"{r['wall']:.1f}",
             f"{r['rtf']:.2f}",
+            f"{r['cpu']:.1f}",
+            f"{r['rtf_cpu']:.2f}",
             f"{r['build']:.1f}",
             str(r["pushes"]),
         ]

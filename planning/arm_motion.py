@@ -34,6 +34,8 @@ __all__ = [
     "TrajectoryConfig",
     "arm_joint_indices",
     "arm_limits",
+    "piecewise_duration",
+    "piecewise_setpoint",
     "plan_joint_trajectory",
     "solve_fingertip_ik",
 ]
@@ -424,3 +426,40 @@ def plan_joint_trajectory(
     v_arr = np.array(vs)
     v_arr[-1] = 0.0
     return JointTrajectory(times=np.array(times), q=q_arr, v=v_arr, a=np.array(accs))
+
+
+def piecewise_setpoint(segments, t: float) -> tuple[float, float]:
+    """Travel along a path made of constant-speed segments, at time ``t``.
+
+    Used for Cartesian set points that move fast in free space and slowly where contact
+    is expected (the impact force grows with the speed at first touch).
+
+    Args:
+        segments: sequence of (length m >= 0, speed m/s > 0), in order.
+        t: time since the start, s (clipped at 0).
+
+    Returns:
+        (travel, speed): the distance covered (m) and the current speed (m/s; 0 at the end).
+
+    Raises:
+        ValueError: a negative length or a non-positive speed.
+    """
+    travel = 0.0
+    remaining = max(0.0, float(t))
+    for length, speed in segments:
+        length, speed = float(length), float(speed)
+        if not (np.isfinite(length) and length >= 0):
+            raise ValueError(f"segments: expected lengths >= 0 m, got {length}")
+        if not (np.isfinite(speed) and speed > 0):
+            raise ValueError(f"segments: expected speeds > 0 m/s, got {speed}")
+        duration = length / speed
+        if remaining < duration:
+            return travel + speed * remaining, speed
+        travel += length
+        remaining -= duration
+    return travel, 0.0
+
+
+def piecewise_duration(segments) -> float:
+    """Total time of :func:`piecewise_setpoint`'s segments, s."""
+    return float(sum(float(length) / float(speed) for length, speed in segments))

@@ -59,6 +59,8 @@ from planning.arm_motion import (
     TrajectoryConfig,
     arm_joint_indices,
     arm_limits,
+    piecewise_duration,
+    piecewise_setpoint,
     plan_joint_trajectory,
     solve_fingertip_ik,
 )
@@ -106,9 +108,13 @@ class PushControllerConfig:
         cartesian_damping: fingertip damping along world x, y, z, N*s/m.
         posture_kp, posture_kd: null-space posture gains, shaped by the mass matrix
             (explicit joint damping is unstable on the light wrist links), 1/s^2 and 1/s.
-        push_speed: speed of the spring set point along the push, m/s.
-        descend_speed: speed of the set point in the force-limited descent from the hover
-            point to the pre-push point, m/s.
+        push_speed: speed of the spring set point along the push once in contact, m/s.
+        contact_speed: speed of the set point where first touch is expected (the first
+            ``pre_push_offset + contact_zone`` of the push, the last ``contact_zone`` of the
+            descent): the impact force grows with the speed at first touch, m/s.
+        contact_zone: see ``contact_speed``, m.
+        descend_speed: speed of the set point in the rest of the force-limited descent from
+            the hover point to the pre-push point, m/s.
         descend_settle_time: time after the descent's end before the push starts (from the
             fingertip's height if it landed on something above the pre-push point), s.
         push_tolerance: the push ends when the fingertip is this close to its goal, m.
@@ -125,7 +131,7 @@ class PushControllerConfig:
     update_period: float = 0.01
     tip_frame: str = "pusher_tip"
     fingertip_radius: float = 0.015
-    pre_push_offset: float = 0.03
+    pre_push_offset: float = 0.015
     hover_height: float = 0.08
     travel_height: float = 0.12
     min_tip_height: float = 0.015
@@ -139,8 +145,10 @@ class PushControllerConfig:
     cartesian_damping: tuple[float, float, float] = (40.0, 40.0, 80.0)
     posture_kp: float = 25.0
     posture_kd: float = 10.0
-    push_speed: float = 0.03
-    descend_speed: float = 0.04
+    push_speed: float = 0.04
+    contact_speed: float = 0.015
+    contact_zone: float = 0.015
+    descend_speed: float = 0.1
     descend_settle_time: float = 0.3
     push_tolerance: float = 0.005
     push_timeout_margin: float = 1.0
@@ -340,6 +348,17 @@ class PushController(LeafSystem):
 
     # ------------------------------------------------------------------ planning
 
+    def _descent_segments(self, plan: _Plan) -> list[tuple[float, float]]:
+        c = self._config
+        length = float(np.linalg.norm(plan.p_pre - plan.p_hover))
+        slow = min(length, c.contact_zone)
+        return [(length - slow, c.descend_speed), (slow, c.contact_speed)]
+
+    def _push_segments(self, plan: _Plan) -> list[tuple[float, float]]:
+        c = self._config
+        slow = min(plan.push_length, c.pre_push_offset + c.contact_zone)
+        return [(slow, c.contact_speed), (plan.push_length - slow, c.push_speed)]
+
     def _plan(self, command, q, v) -> tuple[_Plan | None, str]:
         """Turns a command into a plan, or returns (None, reason)."""
         c = self._config
@@ -471,7 +490,7 @@ class PushController(LeafSystem):
                 return s
             # Force-limited descent to the pre-push point; if something is in the way the
             # fingertip rests on it (at most max_force) and the push starts from there.
-            descent = float(np.linalg.norm(plan.p_pre - plan.p_hover)) / c.descend_speed
+            descent = piecewise_duration(self._descent_segments(plan))
             in_stage = t - s.t_stage
             if in_stage < descent + c.descend_settle_time:
                 return s
@@ -493,7 +512,7 @@ class PushController(LeafSystem):
             progress = float(np.dot(p - s.p_from, d))
             if progress >= plan.push_length - c.push_tolerance:
                 return replace(s, phase=Phase.RETRACT, t_phase=t, p_from=p)
-            if elapsed > plan.push_length / c.push_speed + c.push_timeout_margin:
+            if elapsed > piecewise_duration(self._push_segments(plan)) + c.push_timeout_margin:
                 return replace(
                     s,
                     phase=Phase.RETRACT,
@@ -541,14 +560,15 @@ class PushController(LeafSystem):
                 delta = s.plan.p_pre - s.plan.p_hover
                 length = float(np.linalg.norm(delta))
                 tau_s = context.get_time() - s.t_stage
-                w = min(1.0, c.descend_speed * tau_s / length) if length > 0 else 1.0
-                p_d = s.plan.p_hover + w * delta
-                v_d = delta / length * c.descend_speed if 0 < w < 1 else np.zeros(3)
+                unit = delta / length if length > 0 else np.zeros(3)
+                travel, speed = piecewise_setpoint(self._descent_segments(s.plan), tau_s)
+                p_d = s.plan.p_hover + travel * unit
+                v_d = speed * unit
                 max_force = s.plan.command.max_force
             elif s.phase == Phase.PUSH:
-                travel = min(c.push_speed * t, s.plan.push_length)
+                travel, speed = piecewise_setpoint(self._push_segments(s.plan), t)
                 p_d = s.p_from + travel * d
-                v_d = d * c.push_speed if travel < s.plan.push_length else np.zeros(3)
+                v_d = speed * d
                 max_force = s.plan.command.max_force
             else:
                 w = float(np.clip(t / c.retract_duration, 0.0, 1.0))

@@ -12,6 +12,8 @@ from planning.arm_motion import (
     TrajectoryConfig,
     arm_joint_indices,
     arm_limits,
+    piecewise_duration,
+    piecewise_setpoint,
     plan_joint_trajectory,
     solve_fingertip_ik,
 )
@@ -146,3 +148,14 @@ def test_trajectory_rejects_bad_input():
         plan_joint_trajectory(np.zeros(7), np.zeros(7), np.zeros(7), velocity_limits=np.zeros(7))
     with pytest.raises(ValueError, match="velocity_scale"):
         TrajectoryConfig(velocity_scale=2.0)
+
+
+def test_piecewise_setpoint():
+    segments = [(0.02, 0.01), (0.05, 0.05)]
+    assert piecewise_duration(segments) == pytest.approx(3.0)
+    assert piecewise_setpoint(segments, -1.0) == (0.0, 0.01)
+    assert piecewise_setpoint(segments, 1.0) == (pytest.approx(0.01), 0.01)
+    assert piecewise_setpoint(segments, 2.5) == (pytest.approx(0.045), 0.05)
+    assert piecewise_setpoint(segments, 10.0) == (pytest.approx(0.07), 0.0)
+    with pytest.raises(ValueError, match="speeds"):
+        piecewise_setpoint([(0.1, 0.0)], 1.0)

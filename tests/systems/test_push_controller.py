@@ -69,6 +69,13 @@ class _Bench:
     def out(self, name):
         return self.dut.GetOutputPort(name).Eval(self.context)
 
+    def advance_until(self, phase, max_time):
+        """Advances in small steps until the phase is ``phase``; returns the time taken."""
+        t0 = self.context.get_time()
+        while self.phase != phase and self.context.get_time() - t0 < max_time:
+            self.advance(0.01)
+        return self.context.get_time() - t0
+
     @property
     def phase(self):
         return Phase(int(self.out("phase")[0]))
@@ -162,13 +169,15 @@ def test_phase_transitions_with_fixed_states(arm_plant):
     bench.advance(0.02)
     state = bench.dut.get_state(bench.context)
     assert bench.phase == Phase.APPROACH and state.descending
-    descent = np.linalg.norm(plan.p_pre - plan.p_hover) / config.descend_speed
+    # Slowest possible descent: all of it at the contact speed, then the settle time.
+    descent = np.linalg.norm(plan.p_pre - plan.p_hover) / config.contact_speed
     # During the descent the fingertip force is capped even far from the set point.
     bench.set_state(plan.q_pre)
     tau_descent = bench.out("torque")
-    # At the pre-push pose after the descent time: the push starts.
-    bench.advance(descent + config.descend_settle_time + 0.02)
+    # At the pre-push pose: the push starts after the descent and its settle time.
+    waited = bench.advance_until(Phase.PUSH, descent + config.descend_settle_time)
     assert bench.phase == Phase.PUSH
+    assert waited >= config.descend_settle_time
     tau_push = bench.out("torque")
     # At the push end: retract.
     ctx = plant.CreateDefaultContext()
@@ -217,15 +226,18 @@ def test_push_times_out_when_blocked(arm_plant):
     bench.set_state(plan.trajectory.q[-1])
     bench.advance(plan.trajectory.duration + 0.05)
     bench.set_state(plan.q_pre)
-    bench.advance(
-        np.linalg.norm(plan.p_pre - plan.p_hover) / config.descend_speed
-        + config.descend_settle_time
-        + 0.05
+    bench.advance_until(
+        Phase.PUSH,
+        np.linalg.norm(plan.p_pre - plan.p_hover) / config.contact_speed
+        + config.descend_settle_time,
     )
     assert bench.phase == Phase.PUSH
-    # Held at the pre-push pose (blocked): the push gives up after distance/speed + margin.
-    bench.advance(plan.push_length / config.push_speed + 0.6)
-    assert bench.phase in (Phase.RETRACT, Phase.DONE)
+    # Held at the pre-push pose (blocked): the push gives up after its duration + margin.
+    waited = bench.advance_until(
+        Phase.RETRACT, plan.push_length / config.contact_speed + config.push_timeout_margin
+    )
+    assert bench.phase == Phase.RETRACT
+    assert waited >= plan.push_length / config.push_speed + config.push_timeout_margin
     assert "timed out" in bench.out("status")
 
 
@@ -260,7 +272,7 @@ def test_closed_loop_push_on_the_arm():
     assert seen == ["approach", "push", "retract", "done"]
     xs = np.array(xs)
     # The fingertip pushed along +x from behind the contact point past it, at contact height.
-    assert xs[0, 0] < 0.6 - 0.03 and xs[-1, 0] > 0.6 + 0.02
+    assert xs[0, 0] < 0.6 - 0.025 and xs[-1, 0] > 0.6 + 0.02
     assert np.all(np.abs(xs[:, 1]) < 0.01) and np.all(np.abs(xs[:, 2] - 0.03) < 0.01)
     p_end = plant.CalcRelativeTransform(plant_ctx, plant.world_frame(), tip).translation()
     assert p_end[2] > 0.08
