@@ -13,9 +13,11 @@ A thin shell around :mod:`planning.arm_motion` (IK, ruckig) and :mod:`planning.i
    the pre-push point under the force-capped Cartesian impedance below (so landing on
    something on the way presses with at most ``max_force``);
 3. **push**: Cartesian impedance at the fingertip, the spring's set point moving along
-   the push direction at a fixed speed, the force's norm capped at the command's
-   ``max_force``, a null-space posture term toward the pre-push configuration; it ends
-   when the fingertip has covered the distance or at a timeout;
+   the push direction (slowly where first touch is expected, then faster), the force's
+   norm capped at the command's ``max_force``, a null-space posture term toward the
+   pre-push configuration (static projector: no fingertip force from it at rest); it ends
+   when the fingertip has covered the distance or at a timeout. If the descent landed
+   on something above the pre-push point, the push runs at the landing height;
 4. **retract**: the impedance set point moves up and back; then **done** (holds).
 
 The phase machine lives in abstract state changed only in a periodic unrestricted
