@@ -201,7 +201,7 @@ class JointFit:
             fitted); ``residual`` is the winning type's (inf for disconnected).
         residual: a residual of the winning model (rigid: ``Rel / min(dist)``;
             prismatic: RMS distance of the median trajectory from the cylinder axis in the
-            points' units, divided by ``k`` in the scale search; revolute: length-weighted
+            points' units; revolute: length-weighted
             RMS deviation from circles about the common axis, over ``c``); smaller is
             better. It breaks ties of
             the confidence in the scale search (a saturated confidence does not pick a k).
@@ -911,9 +911,8 @@ def fit_joint(
     near = np.flatnonzero((scores >= scores.max() - window) & (models == best_model))
 
     def key(i):
-        per_k = ks[i] if best_model == 1 else 1.0  # the prismatic residual scales with k
         res = fits[i].residuals[best_model]
-        return (res / per_k if np.isfinite(res) else np.inf, abs(ks[i] - 1.0))
+        return (res if np.isfinite(res) else np.inf, abs(ks[i] - 1.0))
 
     order = sorted(near, key=key)
     best, best_k = fits[order[0]], float(ks[order[0]])
