@@ -45,6 +45,10 @@ How one push is chosen (all in the world frame ``W``, metres and radians):
    less than ``stall_fraction`` of the prediction counts as a stall; ``max_stalls`` stalls
    in a row make the joint "infeasible" (blocked, or the force cap is too low).
 
+A configuration estimate maps joint names to values and, for a model whose base link floats
+(a tool lying free on the table), may also give that body's pose ``X_WB`` (4x4), so that
+the contact points follow the object as it slides.
+
 Plan statuses: "moving" (a command is given), "reached" (all target joints within
 tolerance), "infeasible" (with why: no reachable contact, stalled, range), "budget spent".
 
@@ -428,6 +432,11 @@ class TargetModel:
             )
         if not self._joints:
             raise ValueError("plant: the model has no revolute or prismatic joint to move")
+        self._floating = {}
+        for index in range(plant.num_bodies()):
+            body = plant.get_body(BodyIndex(index))
+            if body.is_floating_base_body():
+                self._floating[body.name()] = body
         link_points = dict(link_points or {})
         inspector = None if scene_graph is None else scene_graph.model_inspector()
         self._candidates: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -503,20 +512,67 @@ class TargetModel:
             )
         return self._candidates[body_name]
 
-    def set_configuration(self, q: Mapping[str, float]) -> None:
-        """Sets the model's own context to ``q`` (joint name -> rad or m; others unchanged).
+    @property
+    def floating_bodies(self) -> tuple[str, ...]:
+        """Names of the bodies with a floating base (e.g. a tool lying free on the table):
+        a configuration may give their pose ``X_WB`` (4x4, real world)."""
+        return tuple(self._floating)
+
+    def check_configuration(self, q: Mapping) -> dict:
+        """Validates a configuration: joint name -> finite value (rad or m), and optionally
+        floating body name -> (4, 4) pose ``X_WB`` in the real world.
+
+        Returns:
+            A copy with floats for joints and read-only arrays for poses.
 
         Raises:
-            ValueError: an unknown joint or a value that is not finite.
+            ValueError: not a mapping, a name that is neither a joint nor a floating body
+                (the message lists both), a non-finite value or a bad pose.
         """
+        if not isinstance(q, Mapping):
+            raise ValueError(f"q: expected a mapping joint name -> value, got {type(q).__name__}")
+        out = {}
         for name, value in q.items():
-            if name not in self._joints:
+            if name in self._joints:
+                try:
+                    value = float(value)
+                except (TypeError, ValueError) as e:
+                    raise ValueError(f"q[{name!r}]: expected a number, got {value!r}") from e
+                if not math.isfinite(value):
+                    raise ValueError(f"q[{name!r}]: expected a finite value, got {value}")
+            elif name in self._floating:
+                X = np.array(value, dtype=float)
+                if X.shape != (4, 4) or not np.all(np.isfinite(X)):
+                    raise ValueError(f"q[{name!r}]: expected a finite (4, 4) pose X_WB")
+                R = X[:3, :3]
+                if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+                    raise ValueError(f"q[{name!r}]: the rotation part is not a rotation")
+                X.setflags(write=False)
+                value = X
+            else:
                 raise ValueError(
                     f"q: the model has no joint {name!r}; its joints are {list(self._joints)}"
+                    + (f" and floating bodies {list(self._floating)}" if self._floating else "")
                 )
-            value = float(value)
-            if not math.isfinite(value):
-                raise ValueError(f"q[{name!r}]: expected a finite value, got {value}")
+            out[name] = value
+        return out
+
+    def set_configuration(self, q: Mapping) -> None:
+        """Sets the model's own context to ``q`` (others unchanged).
+
+        Args:
+            q: joint name -> rad or m, and optionally floating body name -> (4, 4) pose
+                ``X_WB`` in the real world (see :meth:`check_configuration`).
+
+        Raises:
+            ValueError: see :meth:`check_configuration`.
+        """
+        X_PW = self._X_WP.inverse()
+        for name, value in self.check_configuration(q).items():
+            if name in self._floating:
+                X_PB = X_PW @ RigidTransform(np.asarray(value))
+                self._plant.SetFreeBodyPose(self._context, self._floating[name], X_PB)
+                continue
             joint = self._joint_objects[name]
             if self._joints[name].type == "revolute":
                 joint.set_angle(self._context, value)
@@ -938,18 +994,7 @@ def check_target(model: TargetModel, target, config: TargetMpcConfig | None = No
 
 
 def _check_q(model: TargetModel, q, names) -> dict:
-    if not isinstance(q, Mapping):
-        raise ValueError(f"q: expected a mapping joint name -> value, got {type(q).__name__}")
-    out = {}
-    for name, value in q.items():
-        if name not in model.joints:
-            raise ValueError(
-                f"q: the model has no joint {name!r}; its joints are {list(model.joints)}"
-            )
-        value = float(value)
-        if not math.isfinite(value):
-            raise ValueError(f"q[{name!r}]: expected a finite value, got {value}")
-        out[name] = value
+    out = model.check_configuration(q)
     missing = [n for n in names if n not in out]
     if missing:
         raise ValueError(f"q: no estimate for the target joints {missing}")
@@ -1000,7 +1045,9 @@ def plan_push(
 
     Args:
         model: the discovered model.
-        q: the configuration estimate, joint name -> rad or m (must cover the target joints).
+        q: the configuration estimate, joint name -> rad or m (must cover the target joints),
+            and optionally floating body name -> (4, 4) pose ``X_WB`` (a tool lying free on
+            the table moves as a whole when pushed).
         target: a target string or mapping (validated with :func:`check_target`).
         state: what was learned so far (efficiencies, stalls); a fresh one by default.
         config: the planner parameters.

@@ -125,8 +125,9 @@ class TargetConfigurationPlanner(LeafSystem):
 
     Ports:
         q_estimate (input, abstract): the joint configuration estimate: a mapping joint name
-            -> value (rad or m), or a vector in the order of ``joint_names``; None or
-            unconnected while there is none.
+            -> value (rad or m; floating body name -> 4x4 pose ``X_WB`` allowed, see
+            :meth:`TargetModel.check_configuration`), or a vector in the order of
+            ``joint_names``; None or unconnected while there is none.
         done (input, abstract bool): the push controller's ``done``.
         model (input, abstract, optional): a revised :class:`TargetModel` (None or
             unconnected: the one given to the constructor).
@@ -222,12 +223,12 @@ class TargetConfigurationPlanner(LeafSystem):
                 )
             q = dict(zip(self._joint_names, vector.tolist(), strict=True))
         try:
-            q = {k: float(v) for k, v in q.items()}
-        except (TypeError, ValueError):
-            return None, "q_estimate: values must be numbers"
-        bad = [k for k in self._target if k not in q or not math.isfinite(q[k])]
-        if bad:
-            return None, f"no finite estimate yet for the target joints {bad}"
+            q = self._current_model(context).check_configuration(q)
+        except ValueError as e:
+            return None, f"q_estimate: {e}"
+        missing = [k for k in self._target if k not in q]
+        if missing:
+            return None, f"no estimate yet for the target joints {missing}"
         return q, ""
 
     def _done(self, context) -> bool:
@@ -265,9 +266,6 @@ class TargetConfigurationPlanner(LeafSystem):
         model = self._current_model(context)
         if q is None:
             return self._waiting(s, why)
-        unknown = [k for k in q if k not in model.joints]
-        if unknown:
-            return self._waiting(s, f"q_estimate: the model has no joints {unknown}")
         mpc = s.mpc
         if s.phase == "settling" and s.plan is not None:
             mpc = update_after_push(mpc, s.plan, q, c.mpc)

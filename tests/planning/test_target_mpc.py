@@ -470,3 +470,27 @@ def test_observed_ranges_override_the_plant_limits():
     assert model.joints["hinge"].upper == pytest.approx(math.radians(30.0))
     with pytest.raises(ValueError, match="outside the observed range"):
         check_target(model, "hinge=40deg")
+
+
+def test_floating_base_pose_moves_the_contacts(door):
+    # The same door with its post free (a tool lying on the table): its pose comes with q.
+    free = _build(
+        DOOR_SDF.format(cx=0.66, length=0.3, upper=DOOR_UPPER).replace(
+            '<joint name="fix" type="fixed"><parent>world</parent><child>body_0</child></joint>', ""
+        )
+    )
+    assert free.floating_bodies == ("body_0",)
+    # Rotate the whole object by -20 degrees about the hinge and shift it 3 cm along y.
+    a = math.radians(-20.0)
+    R = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+    p = HINGE_W + [0.0, 0.03, 0.0] - R @ HINGE_W
+    X_WB = np.eye(4)
+    X_WB[:3, :3], X_WB[:3, 3] = R, p
+    moved, _ = select_contact(free, {"hinge": 0.2, "body_0": X_WB}, "hinge", 1)
+    fixed, _ = select_contact(door, {"hinge": 0.2}, "hinge", 1)
+    assert np.allclose(moved.contact_point_W, R @ fixed.contact_point_W + p, atol=1e-9)
+    assert np.allclose(moved.direction_W, R @ fixed.direction_W, atol=1e-9)
+    with pytest.raises(ValueError, match="floating bodies \\['body_0'\\]"):
+        select_contact(free, {"hinge": 0.2, "nope": X_WB}, "hinge", 1)
+    with pytest.raises(ValueError, match="not a rotation"):
+        select_contact(free, {"hinge": 0.2, "body_0": 2 * np.eye(4)}, "hinge", 1)

@@ -74,7 +74,11 @@ def test_waits_for_an_estimate(door):
     assert _outputs(dut, context)[1].message == "no configuration estimate yet"
     dut.GetInputPort("q_estimate").FixValue(context, {"hinge": float("nan")})
     simulator.AdvanceTo(0.4)
-    assert "no finite estimate" in _outputs(dut, context)[1].message
+    assert "expected a finite value" in _outputs(dut, context)[1].message
+    dut.GetInputPort("q_estimate").FixValue(context, {"lid": 0.0})
+    simulator.AdvanceTo(0.5)
+    assert "no joint 'lid'" in _outputs(dut, context)[1].message
+    assert _outputs(dut, context)[1].status == "waiting"
 
 
 def test_one_push_per_interaction_and_replanning(door):
