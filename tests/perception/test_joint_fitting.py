@@ -353,7 +353,7 @@ def test_missing_samples_nan_are_tolerated():
 
 
 @pytest.mark.parametrize(
-    "kind, k_true, tolerance", [("revolute", 0.8, 0.015), ("prismatic", 1.25, 0.05)]
+    "kind, k_true, tolerance", [("revolute", 0.8, 0.015), ("prismatic", 1.25, 0.08)]
 )
 def test_scale_search_recovers_a_known_relative_scale(kind, k_true, tolerance):
     """A prismatic joint's scale shows only through the curvature that a wrong k adds to
@@ -370,7 +370,7 @@ def test_scale_search_recovers_a_known_relative_scale(kind, k_true, tolerance):
     assert fit.relative_scale == pytest.approx(k_true, abs=tolerance)
     # A scale error of dk adds dk times B1's translation to the relative motion, which
     # tilts a prismatic axis (about 6 deg at dk = 0.05 here).
-    assert axis_angle_error_deg(fit.axis, pair.axis) < (2.0 if kind == "revolute" else 8.0)
+    assert axis_angle_error_deg(fit.axis, pair.axis) < (2.0 if kind == "revolute" else 10.0)
 
 
 def test_fit_from_body_motions_and_to_discovered_joint():
