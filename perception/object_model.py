@@ -14,7 +14,8 @@ The model's geometry, one link per body:
   inertia about the box centre, in its principal axes, always positive definite and
   satisfying the triangle inequality (``min_box_size`` keeps a flat body's box valid).
 
-Frames: the SDF model frame ``M`` is the ``KinematicModel``'s frame (camera or world). Every
+Frames: the SDF model frame ``M`` is the ``KinematicModel``'s frame (camera or world; a
+camera-frame model belongs in the world at ``X_WM = X_WC``, else gravity is wrong). Every
 link frame coincides with ``M`` in the observed (first-frame) configuration, so a body's
 points are also its link-frame coordinates, and joint axes are written in ``M``:
 
