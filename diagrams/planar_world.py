@@ -99,7 +99,7 @@ class PlanarWorldConfig:
     revolute_damping: float = 2e-4
     prismatic_damping: float = 0.4
     free_damping: float = 2.0
-    revolute_limit: float = 1.3
+    revolute_limit: float = 0.8
     prismatic_limit: float = 0.04
     push_force: float = 0.3
     push_duration: float = 0.15
@@ -107,7 +107,7 @@ class PlanarWorldConfig:
     frames_per_push: int = 8
     time_step: float = 1e-3
     noise_px: float = 0.5
-    lost_fraction: float = 0.05
+    lost_fraction: float = 0.01
 
     def __post_init__(self):
         for name in (
@@ -274,12 +274,43 @@ class PlanarWorld:
                 out[name] = float(joint.get_angle(self._context))
         return out
 
+    def set_joint_positions(self, q: dict[str, float]) -> None:
+        """Sets revolute (rad) and prismatic (m) joints by name, clipped to their limits.
+
+        Raises:
+            ValueError: for a joint the world does not have (the error lists them).
+        """
+        for name, value in q.items():
+            joint = self._joints.get(name)
+            if joint is None or isinstance(joint, PlanarJoint):
+                known = sorted(n for n, j in self._joints.items() if not isinstance(j, PlanarJoint))
+                raise ValueError(f"q: no joint {name!r} (joints: {known})")
+            lo, hi = joint.position_lower_limits()[0], joint.position_upper_limits()[0]
+            value = float(np.clip(value, lo, hi))
+            if isinstance(joint, PrismaticJoint):
+                joint.set_translation(self._context, value)
+            else:
+                joint.set_angle(self._context, value)
+
+    def still(self, *, frames: int = 2, dt: float = 1.0 / 30.0) -> SyntheticMotion:
+        """The scene standing still: ``frames`` frames ending now."""
+        t0 = self._context.get_time()
+        times = t0 + dt * np.arange(-(frames - 1), 1)
+        q = {name: np.full(frames, value) for name, value in self.joint_positions().items()}
+        poses = {}
+        for name, j in self._joints.items():
+            if isinstance(j, PlanarJoint):
+                X = self._plant.EvalBodyPoseInWorld(self._context, j.child_body()).GetAsMatrix4()
+                poses[name] = np.repeat(X[None], frames, axis=0)
+        return SyntheticMotion(t=times, q=q, poses=poses)
+
     # -- action -------------------------------------------------------------------------------
-    def push(self, point_W, direction_W) -> SyntheticSequence:
+    def push(self, point_W, direction_W) -> SyntheticMotion:
         """Pushes at ``point_W`` along ``direction_W`` (projected into the table plane).
 
-        Returns the observed tracks of this push (``frames_per_push`` frames from
-        the configuration before the push to the one after it settles).
+        Returns the joint motion of this push: ``frames_per_push`` frames from the
+        configuration before the push to the one after it settles. Pass it to
+        :meth:`observe_motion` for the tracks a camera sees.
 
         Raises:
             ValueError: for a non-finite point or a direction without a table-plane part.
@@ -332,6 +363,11 @@ class PlanarWorld:
             q={k: np.array(v) for k, v in q.items() if v},
             poses={k: np.array(v) for k, v in poses.items()},
         )
+        return motion
+
+    def observe_motion(self, motion: SyntheticMotion) -> SyntheticSequence:
+        """The tracks the camera sees of ``motion`` (pixel noise, lost features)."""
+        cfg = self.config
         return generate(
             self.scene,
             motion,

@@ -132,15 +132,21 @@ def run_trial(
         raise ValueError(f"max_pushes: expected a positive count, got {max_pushes}")
     start = time.perf_counter()
     model = env.reset(rng)
+    if not model.ok or not model.bodies:
+        raise ValueError(f"env: the first perceived model is empty ({model.message})")
     state = state_from_model(model)
     rewards, states = [], [state.notation()]
     pushes = 0
     solved = env.solved(model)
     while not solved and pushes < max_pushes:
         link, action = policy.choose(state, rng)
-        model = env.push(model, link, action)
+        new_model = env.push(model, link, action)
         pushes += 1
-        next_state = state_from_model(model)
+        if new_model.ok and new_model.bodies:
+            model = new_model
+            next_state = state_from_model(model)
+        else:  # Too little evidence this time: nothing new was learned.
+            next_state = state
         reward = float(discovery_reward(state, next_state))
         if learn:
             policy.learn(state, link, action, reward, next_state)

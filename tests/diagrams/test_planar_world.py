@@ -8,7 +8,9 @@ from perception.synthetic import door_scene, planar_chain_scene, top_down_camera
 
 
 def _world(spec, seed=0, **config):
-    scene = planar_chain_scene(spec, np.random.default_rng(seed), yaw=0.0)
+    scene = planar_chain_scene(
+        spec, np.random.default_rng(seed), yaw=0.0, bend=(0.0, 0.0), moving_base=False
+    )
     world = PlanarWorld(
         scene,
         top_down_camera(),
@@ -22,7 +24,7 @@ def test_push_across_a_revolute_link_turns_its_joint():
     scene, world = _world("R")
     tip = scene.bodies[1].points_W[np.argmax(scene.bodies[1].points_W[:, 0])]
     assert world.body_at(tip) == 1
-    seq = world.push(tip, [0.0, 1.0, 0.0])
+    seq = world.observe_motion(world.push(tip, [0.0, 1.0, 0.0]))
     q = world.joint_positions()["joint0"]
     assert q > 0.05  # counter-clockwise about +z for a push toward +y at the tip
     assert seq.tracks.num_frames == world.config.frames_per_push
