@@ -27,20 +27,24 @@ more than half of the edges":
 the mean weight of the separated pairs over the mean weight of the pairs inside
 the sparser piece (densities are per pair, or per unit of an optional
 ``capacity``, see :func:`cluster_affinity`). The split is made only when
-``ratio <= stop_fraction`` (1/2): both pieces must hold together at least twice
-as strongly as they hold to each other; otherwise the graph is highly connected
+``ratio <= stop_fraction`` (1/2): both pieces hold together at least twice as
+strongly as they hold to each other; otherwise the graph is highly connected
 and becomes a cluster. A complete graph or a uniform random graph has ratio ~1
 and is never split; two bodies whose cross pairs are on average less than half
-as strong as their inner pairs are split, whatever their sizes (a rule on raw
-edge counts, ``cut > |E(A)|/2``, gets stricter with every extra body in the
-graph). Using the sparser piece (not the denser) keeps a body whose evidence
-has internal structure (a tight sub-group) from being cut around it.
+as strong as their inner pairs are split, whatever their sizes. Comparing with
+the sparser piece (not the denser) keeps a body whose evidence has internal
+structure (a tight sub-group near a hinge) from being cut around that group;
+the price is that a piece holding several bodies looks sparse, so the first
+split of a scene whose bodies barely move relative to each other may be
+refused (one body found where motion evidence is weak).
 
-After the recursion, any two clusters whose union the rule would not split are
-merged (an early cut that mainly separated other bodies may have cut one body
-in two), each kept vertex moves to the cluster it is most strongly tied to, and
-a vertex whose tie to its cluster is at most ``stop_fraction`` of the cluster's
-density is dropped as an outlier.
+After the recursion the same rule is applied to every pair of final
+clusters: while the cut between two clusters is more than half as strong as
+the inside of the sparser of them, the pair merges (an early cut that mainly
+separated other bodies may have cut one body in two on the way). Finally each
+kept vertex moves to the cluster it is most strongly tied to, and a vertex
+whose tie to its cluster is at most ``stop_fraction`` of the cluster's density
+is dropped as an outlier.
 
 The split is found with the standard spectral relaxation
 (the Fiedler vector of the normalized Laplacian, computed with LAPACK/ARPACK
@@ -69,6 +73,10 @@ __all__ = [
     "highly_connected_subgraphs",
     "split_ratio",
 ]
+
+#: Which piece's density the split and merge tests compare the cut with.
+_SPLIT_PIECE = "sparser"
+_MERGE_PIECE = "sparser"
 
 #: Graphs with at most this many vertices use a dense eigensolver.
 _DENSE_LIMIT = 2500
@@ -119,7 +127,13 @@ class ClusteringConfig:
             raise ValueError(f"max_depth: expected >= 1, got {self.max_depth}")
 
 
-def split_ratio(W: np.ndarray, in_a: np.ndarray, capacity: np.ndarray | None = None) -> float:
+def split_ratio(
+    W: np.ndarray,
+    in_a: np.ndarray,
+    capacity: np.ndarray | None = None,
+    *,
+    piece: str = "sparser",
+) -> float:
     """How strongly a split cuts, relative to how strongly its pieces hold together.
 
     Args:
@@ -128,12 +142,15 @@ def split_ratio(W: np.ndarray, in_a: np.ndarray, capacity: np.ndarray | None = N
         capacity: optional (n, n) symmetric non-negative baseline: the weight
             each pair would have if nothing spoke against it (None: 1 for
             every pair, i.e. densities are per pair).
+        piece: "sparser" (the rule used here, for splits and merges) or
+            "denser": which piece's density the cut is compared with.
 
     Returns:
-        ``density(cut) / min(density(A), density(B))`` where a density is the
-        sum of ``W`` over the pairs concerned divided by the sum of
-        ``capacity`` over them: the mean weight of the pairs the split
-        separates over the mean weight of the pairs inside the sparser piece.
+        ``density(cut) / min(density(A), density(B))`` (``max`` for
+        ``piece="denser"``) where a density is the sum of ``W`` over the pairs
+        concerned divided by the sum of ``capacity`` over them: the mean weight
+        of the pairs the split separates over the mean weight of the pairs
+        inside the sparser (denser) piece.
         Each piece's density is shrunk towards the whole graph's by ``n``
         pseudo-pairs (small pieces are not trusted to be dense). 1.0 when a
         piece is empty or the graph has no weight; 0.0 when the cut has no
@@ -150,10 +167,12 @@ def split_ratio(W: np.ndarray, in_a: np.ndarray, capacity: np.ndarray | None = N
             0.5 * float(M[np.ix_(in_a, in_a)].sum()),
             0.5 * float(M[np.ix_(~in_a, ~in_a)].sum()),
         ]
-    return float(_ratio(*sums, a, b))
+    if piece not in ("denser", "sparser"):
+        raise ValueError(f"piece: expected 'denser' or 'sparser', got {piece!r}")
+    return float(_ratio(*sums, a, b, piece=piece))
 
 
-def _ratio(cut_w, int_a_w, int_b_w, cut_c, int_a_c, int_b_c, a, b):
+def _ratio(cut_w, int_a_w, int_b_w, cut_c, int_a_c, int_b_c, a, b, piece="sparser"):
     """Vectorized :func:`split_ratio` from the cut and internal sums of W and capacity."""
     args = np.broadcast_arrays(
         *map(np.asarray, (cut_w, int_a_w, int_b_w, cut_c, int_a_c, int_b_c, a, b))
@@ -169,7 +188,10 @@ def _ratio(cut_w, int_a_w, int_b_w, cut_c, int_a_c, int_b_c, a, b):
         dens_a = (int_a_w + pseudo * dens_all) / np.maximum(int_a_c + pseudo, 1e-300)
         dens_b = (int_b_w + pseudo * dens_all) / np.maximum(int_b_c + pseudo, 1e-300)
         dens_cut = np.where(cut_c > 0, cut_w / np.where(cut_c > 0, cut_c, 1.0), 0.0)
-        inner = np.minimum(dens_a, dens_b)
+        if piece == "denser":
+            inner = np.maximum(dens_a, dens_b)
+        else:
+            inner = np.minimum(dens_a, dens_b)
         ratio = np.where(inner > 0, dens_cut / np.where(inner > 0, inner, 1.0), 1.0)
     return np.where((a > 0) & (b > 0), ratio, 1.0)
 
@@ -191,7 +213,9 @@ def _sweep(
     """Best prefix split of ``order`` by :func:`split_ratio`, vectorized."""
     n = order.size
     sizes = np.arange(1, n)
-    ratio = _ratio(*_prefix_sums(W, order), *_prefix_sums(C, order), sizes, n - sizes)
+    ratio = _ratio(
+        *_prefix_sums(W, order), *_prefix_sums(C, order), sizes, n - sizes, piece=_SPLIT_PIECE
+    )
     # Pieces smaller than a cluster would only be dropped: peeling them off one
     # at a time is what makes plain min-cut recursions fail, so they are not
     # candidates (unless the whole graph is too small for two clusters).
@@ -236,7 +260,7 @@ def _refine(
                 )
             )
         size_a = np.where(in_a, a - 1, a + 1)
-        r = _ratio(*new[0], *new[1], size_a, n - size_a)
+        r = _ratio(*new[0], *new[1], size_a, n - size_a, piece=_SPLIT_PIECE)
         r = np.where(np.minimum(size_a, n - size_a) >= floor, r, np.inf)
         v = int(np.argmin(r))
         if not r[v] < ratio - 1e-12:

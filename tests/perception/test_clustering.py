@@ -91,12 +91,12 @@ def test_split_ratio_matches_hand_computation():
     dens_piece = (3 + prior) / (3 + 6)
     assert split_ratio(W, in_a) == pytest.approx((1 / 9) / dens_piece)
     # Vertex 0 alone: 2 of its 5 pairs are edges; the rest {1..5} has 5 edges
-    # in 10 pairs; a lone vertex has no pairs, so its density is the prior's;
-    # the sparser piece counts.
+    # in 10 pairs; a lone vertex has no pairs, so its density is the prior's.
     single = np.zeros(6, dtype=bool)
     single[0] = True
     dens_rest = (5 + prior) / (10 + 6)
     assert split_ratio(W, single) == pytest.approx((2 / 5) / min(dens_rest, 7 / 15))
+    assert split_ratio(W, single, piece="denser") == pytest.approx((2 / 5) / dens_rest)
     # An empty piece is no split.
     assert split_ratio(W, np.zeros(6, dtype=bool)) == 1.0
 
