@@ -13,7 +13,8 @@ How one push is chosen (all in the world frame ``W``, metres and radians):
    error in units of its tolerance (2 degrees / 5 mm by default). Several joints are served
    one push at a time; the coupling of a push on one joint into the others is not modelled.
 2. **Where and which way.** Candidate contact points are sampled on the faces of the
-   oriented bounding boxes of the collision geometry of the joint's child link (or given
+   oriented bounding boxes of the collision geometry of the joint's child link, a
+   fingertip radius away from the face edges (or given
    link points, with normals pointing away from the link's centre). At the current
    configuration the model's ``CalcJacobianTranslationalVelocity`` gives each point's
    velocity ``v = dp/dq`` per unit joint velocity (the joint's column), signed so that it
@@ -289,20 +290,31 @@ class JointInfo:
     child: str
 
 
-def _box_face_samples(half: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points on the six faces of a box centred at the origin, and outward normals.
+def _box_face_samples(
+    half: np.ndarray, spacing: float, edge_margin: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points on the six faces of a box centred at the origin, outward normals, and each
+    point's edge score: the sum over the face's two directions of the distance to the
+    face's edges, each capped at twice ``edge_margin`` (larger: safer from slipping off).
 
-    Points are on a grid of about ``spacing`` inset half a cell from the edges (never on an
-    edge, where a push is ill-defined); a face thinner than two cells gets one row.
+    Points lie on a grid of about ``spacing`` that keeps ``edge_margin`` from the face's
+    edges (a fingertip touching nearer to an edge than its radius slips off); across a
+    face narrower than twice the margin, on its centre line.
     """
-    points, normals = [], []
+    points, normals, edges = [], [], []
     for axis in range(3):
         others = [a for a in range(3) if a != axis]
         grids = []
         for a in others:
-            n = max(1, int(round(2 * half[a] / spacing)))
-            grids.append((np.arange(n) + 0.5) / n * 2 * half[a] - half[a])
+            usable = max(float(half[a]) - edge_margin, 0.0)
+            n = max(2, int(round(2 * usable / spacing)) + 1) if usable > 0 else 1
+            grids.append(np.linspace(-usable, usable, n) if n > 1 else np.zeros(1))
         u, v = np.meshgrid(grids[0], grids[1], indexing="ij")
+        cap = 2 * edge_margin
+        edge = (
+            np.minimum(half[others[0]] - np.abs(u), cap)
+            + np.minimum(half[others[1]] - np.abs(v), cap)
+        ).ravel()
         for sign in (-1.0, 1.0):
             p = np.zeros((u.size, 3))
             p[:, others[0]] = u.ravel()
@@ -312,7 +324,8 @@ def _box_face_samples(half: np.ndarray, spacing: float) -> tuple[np.ndarray, np.
             nrm[:, axis] = sign
             points.append(p)
             normals.append(nrm)
-    return np.concatenate(points), np.concatenate(normals)
+            edges.append(edge)
+    return np.concatenate(points), np.concatenate(normals), np.concatenate(edges)
 
 
 def _check_link_points(name: str, value, R_WB: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -365,6 +378,8 @@ class TargetModel:
         X_WP: pose of the plant's world frame in the real world (4x4 or RigidTransform);
             identity by default.
         sample_spacing: spacing of the candidates on the box faces, m.
+        edge_margin: candidates keep this distance from the edges of their face where the
+            face is wide enough (a fingertip of this radius slips off an edge), m.
 
     Raises:
         ValueError: a plant that is not finalized, no revolute or prismatic joint, two
@@ -380,11 +395,14 @@ class TargetModel:
         link_points: Mapping[str, np.ndarray] | None = None,
         X_WP=None,
         sample_spacing: float = 0.01,
+        edge_margin: float = 0.015,
     ):
         if not isinstance(plant, MultibodyPlant) or not plant.is_finalized():
             raise ValueError("plant: expected a finalized MultibodyPlant")
         if not (math.isfinite(sample_spacing) and sample_spacing > 0):
             raise ValueError(f"sample_spacing: expected a positive value, got {sample_spacing}")
+        if not (math.isfinite(edge_margin) and edge_margin >= 0):
+            raise ValueError(f"edge_margin: expected a value >= 0 in m, got {edge_margin}")
         self._plant = plant
         self._context = plant.CreateDefaultContext()
         if X_WP is None:
@@ -440,11 +458,12 @@ class TargetModel:
         link_points = dict(link_points or {})
         inspector = None if scene_graph is None else scene_graph.model_inspector()
         self._candidates: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._edges: dict[str, np.ndarray] = {}
         self._boxes: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
         for index in range(plant.num_bodies()):
             body = plant.get_body(BodyIndex(index))
             name = body.name()
-            points, normals, boxes = [], [], []
+            points, normals, edges, boxes = [], [], [], []
             if inspector is not None:
                 for gid in plant.GetCollisionGeometriesForBody(body):
                     obb = inspector.GetObbInGeometryFrame(gid)
@@ -455,17 +474,19 @@ class TargetModel:
                     R, p0 = X_BO.rotation().matrix(), X_BO.translation()
                     boxes.append((R, p0, half))
                     if name not in link_points:
-                        p, n = _box_face_samples(half, sample_spacing)
+                        p, n, e = _box_face_samples(half, sample_spacing, edge_margin)
                         points.append(p @ R.T + p0)
                         normals.append(n @ R.T)
+                        edges.append(e)
             if name in link_points:
                 X_PB = plant.EvalBodyPoseInWorld(self._context, body)
                 R_WB = (X_WP @ X_PB).rotation().matrix()
                 p, n = _check_link_points(name, link_points.pop(name), R_WB)
-                points, normals = [p], [n]
+                points, normals, edges = [p], [n], [np.full(len(p), np.inf)]
             self._boxes[name] = boxes
             if points:
                 self._candidates[name] = (np.concatenate(points), np.concatenate(normals))
+                self._edges[name] = np.concatenate(edges)
         if link_points:
             raise ValueError(
                 f"link_points: the plant has no bodies {sorted(link_points)}; its bodies are "
@@ -511,6 +532,13 @@ class TargetModel:
                 f"{sorted(self._candidates)}"
             )
         return self._candidates[body_name]
+
+    def edge_scores(self, body_name: str) -> np.ndarray:
+        """(N,) each candidate's distance from its face's edges: the sum over the face's two
+        directions of the distance to the edges, each capped at twice the edge margin, m
+        (infinite for given link points)."""
+        self.candidates(body_name)
+        return self._edges[body_name]
 
     @property
     def floating_bodies(self) -> tuple[str, ...]:
@@ -763,10 +791,13 @@ def select_contact(
             "not planned"
         )
     # Largest gain; near-ties (within 1 %) go to the best face alignment (within 0.01),
-    # then to the contact height nearest the preferred one.
+    # then to the points farthest from their face's edges (capped, see
+    # TargetModel.edge_scores), then to the contact height nearest the preferred one.
     align = -np.einsum("ij,ij->i", n_W, u)
     near = ok & (gain >= 0.99 * np.max(np.where(ok, gain, -np.inf)))
     near &= align >= np.max(np.where(near, align, -np.inf)) - 0.01
+    edge = model.edge_scores(body)
+    near &= edge >= np.max(np.where(near, edge, -np.inf)) - 1e-9
     off = np.abs(contact[:, 2] - z0 - config.preferred_contact_height)
     i = int(np.argmin(np.where(near, off, np.inf)))
     return (

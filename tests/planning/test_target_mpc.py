@@ -142,8 +142,8 @@ def test_door_contact_far_from_axis_and_perpendicular(door, q, sign):
     r_vec = c.contact_point_W - HINGE_W
     r_vec[2] = 0.0
     r = np.linalg.norm(r_vec)
-    # The far end of the leaf (sampled half a cell from its edge), not near the hinge.
-    assert r == pytest.approx(LEAF_LENGTH, abs=0.012)
+    # The far end of the leaf (a fingertip radius from its edge), not near the hinge.
+    assert r == pytest.approx(LEAF_LENGTH - 0.015, abs=0.012)
     assert c.gain == pytest.approx(r, rel=0.02)
     # Perpendicular to the radius, in the table plane, turning the door the asked way.
     assert abs(c.direction_W @ r_vec) / r < 1e-6
@@ -295,8 +295,10 @@ def test_known_model_converges_in_the_expected_number_of_pushes(door, drawer):
     target = math.radians(60.0)
     result = manipulate(door, estimate, execute, {"hinge": target}, budget=20, config=config)
     assert result.reached and result.reason == "reached"
-    assert result.num_pushes == math.ceil(target * gain / config.max_push_distance)
-    assert abs(result.errors["hinge"]) < math.radians(0.1)
+    # Linear model, efficiency 1: full pushes until the error is within the tolerance.
+    tol = math.radians(config.tolerance_deg)
+    assert result.num_pushes == math.ceil((target - tol) * gain / config.max_push_distance)
+    assert abs(result.errors["hinge"]) <= tol
     # Drawer closing 12 cm -> 2 cm with efficiency 1: exactly two 50 mm pushes.
     real = SimulatedDrawer(0.12, 1.0, np.random.default_rng(0), noise=0.0)
     result = manipulate(drawer, real.estimate, real.execute, "slide=2cm", config=config)
@@ -312,7 +314,7 @@ def test_closed_loop_with_unknown_efficiency_reaches_the_door_target(door, eta):
     result = manipulate(door, real.estimate, real.execute, "hinge=70deg", budget=25)
     assert result.reason == "reached", result.message
     assert abs(real.q - math.radians(70)) <= math.radians(2.0) + 3 * real.noise
-    nominal = math.radians(70) * 0.305 / config.max_push_distance
+    nominal = math.radians(70) * 0.295 / config.max_push_distance
     assert result.num_pushes <= math.ceil(nominal / eta) + 3
     # The efficiency estimate learned the hidden efficiency (atan makes it a little lower).
     assert result.state.efficiency["hinge"] == pytest.approx(eta, rel=0.2)
@@ -422,8 +424,8 @@ def test_revised_model_is_used():
 
     result = manipulate(short, estimate, real.execute, "hinge=40deg")
     gains = [r.plan.contact.gain for r in result.history]
-    assert gains[0] == pytest.approx(0.205, abs=0.005)
-    assert all(g == pytest.approx(0.305, abs=0.005) for g in gains[1:])
+    assert gains[0] == pytest.approx(0.195, abs=0.005)
+    assert all(g == pytest.approx(0.295, abs=0.005) for g in gains[1:])
     assert result.reason == "reached"
 
 
@@ -494,3 +496,47 @@ def test_floating_base_pose_moves_the_contacts(door):
         select_contact(free, {"hinge": 0.2, "nope": X_WB}, "hinge", 1)
     with pytest.raises(ValueError, match="not a rotation"):
         select_contact(free, {"hinge": 0.2, "body_0": 2 * np.eye(4)}, "hinge", 1)
+
+
+@pytest.mark.slow
+def test_station_office_door_closed_loop():
+    """The MPC through the real push controller and physics (about a minute).
+
+    The model is the catalog door parsed into its own plant (a stand-in for the discovered
+    model: perception is not in this loop) and the estimate is the ground truth plus noise.
+    """
+    from diagrams.demo import build_push_diagram, execute_push
+    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
+
+    scenario = Scenario(
+        objects=[ObjectPlacement(name="office_door")],
+        camera=CameraConfig(width=64, height=48, fps=1.0),
+    )
+    pd = build_push_diagram(scenario)
+    obj, instances = next(iter(pd.station.objects.values()))
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    obj.add_to_plant(plant)
+    plant.Finalize()
+    truth = obj.ground_truth(pd.station.plant, pd.plant_context, instances)
+    ranges = {j.name: (j.lower, j.upper) for j in truth.joints if j.type == "revolute"}
+    model = TargetModel(plant, scene_graph=scene_graph, joint_ranges=ranges)
+    rng = np.random.default_rng(0)
+
+    def estimate():
+        gt = obj.ground_truth(pd.station.plant, pd.plant_context, instances)
+        return {j.name: j.q + rng.normal(0, DOOR_NOISE) for j in gt.joints if j.name in ranges}
+
+    outcomes = []
+
+    def execute(command):
+        outcomes.append(execute_push(pd, command, timeout=25.0))
+
+    result = manipulate(model, estimate, execute, "door_hinge=40deg", budget=8)
+    assert result.reason == "reached", result.message
+    assert all(o.phase == "done" for o in outcomes)
+    assert all(o.peak_force <= 15.0 * 1.5 for o in outcomes)
+    final = obj.ground_truth(pd.station.plant, pd.plant_context, instances)
+    q = next(j.q for j in final.joints if j.name == "door_hinge")
+    assert abs(q - math.radians(40.0)) <= math.radians(2.0) + 3 * DOOR_NOISE
+    assert result.num_pushes <= 5

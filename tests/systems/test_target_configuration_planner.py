@@ -157,7 +157,7 @@ def test_revised_model_on_the_input(door):
     dut.GetInputPort("model").FixValue(context, longer)
     simulator.Initialize()
     _, status = _outputs(dut, context)
-    assert status.plan.contact.gain == pytest.approx(0.205, abs=0.005)
+    assert status.plan.contact.gain == pytest.approx(0.195, abs=0.005)
 
 
 def test_bad_construction(door):
