@@ -16,11 +16,10 @@ A recursion on such cuts peels vertices one at a time and never finds bodies.
 
 What this module does instead
 -----------------------------
-Each split is chosen by *conductance* (the normalized minimum cut,
-``cut / min(vol(A), vol(B))``), which measures the cut against the edges of the
-pieces and so never prefers to peel off one vertex. The thesis's stopping rule
-is then applied as a weighted, size-independent form of "a split may not remove
-more than half of the edges":
+Each split minimizes, and is accepted by, one weighted and size-independent
+form of the thesis's "a split may not remove more than half of the edges",
+measured against the pieces rather than as a raw cut (so it never prefers to
+peel off one vertex; pieces smaller than ``min_size`` are not candidates):
 
     ratio(A, B) = density(cut) / min(density(A), density(B)),
 
