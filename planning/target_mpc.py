@@ -533,6 +533,11 @@ class TargetModel:
             )
         return self._candidates[body_name]
 
+    @property
+    def bodies_with_candidates(self) -> tuple[str, ...]:
+        """Names of the bodies that have contact candidates."""
+        return tuple(self._candidates)
+
     def edge_scores(self, body_name: str) -> np.ndarray:
         """(N,) each candidate's distance from its face's edges: the sum over the face's two
         directions of the distance to the edges, each capped at twice the edge margin, m
@@ -729,6 +734,11 @@ def select_contact(
     info = model.joints[joint_name]
     model.set_configuration(q)
     body = info.child
+    if body not in model.bodies_with_candidates:
+        return None, (
+            f"no contact candidates on {body!r}, the child link of {joint_name!r} (no "
+            "collision geometry and no link points)"
+        )
     p_B, n_B = model.candidates(body)
     X_WB = model.body_pose_W(body)
     R_WB = X_WB.rotation().matrix()
@@ -981,15 +991,13 @@ class PushPlan:
             raise ValueError(f"status: expected one of {STATUSES}, got {self.status!r}")
 
 
-def check_target(model: TargetModel, target, config: TargetMpcConfig | None = None) -> dict:
+def check_target(model: TargetModel, target) -> dict:
     """Validates a target against the model: joints it has, values inside the observed range.
 
     Args:
         model: the discovered model.
         target: a target string (see :func:`planning.targets.parse_target`) or a mapping
             joint name -> value (rad or m).
-        config: unused except for the range check (targets must lie within the observed
-            range itself, not the margin).
 
     Returns:
         Joint name -> target value, rad or m.
@@ -1092,7 +1100,7 @@ def plan_push(
     """
     config = config or TargetMpcConfig()
     state = state or MpcState()
-    target = check_target(model, target, config)
+    target = check_target(model, target)
     q = _check_q(model, q, target)
     errors = _errors(q, target)
     base = dict(q=dict(q), target=dict(target), errors=errors)
@@ -1250,7 +1258,7 @@ def reactive_plan(
     Args and Raises: as :func:`plan_push`.
     """
     config = config or TargetMpcConfig()
-    target = check_target(model, target, config)
+    target = check_target(model, target)
     q = _check_q(model, q, target)
     errors = _errors(q, target)
     base = dict(q=dict(q), target=dict(target), errors=errors)
@@ -1363,7 +1371,7 @@ def _run_loop(model, estimate_q, execute, target, budget, config, planner) -> Ma
     if int(budget) != budget or budget < 0:
         raise ValueError(f"budget: expected an integer number of pushes >= 0, got {budget}")
     config = config or TargetMpcConfig()
-    target = check_target(model, target, config)
+    target = check_target(model, target)
     q, model = _estimate(estimate_q, model)
     state = MpcState()
     history = []

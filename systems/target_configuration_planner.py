@@ -158,7 +158,7 @@ class TargetConfigurationPlanner(LeafSystem):
         config = config or TargetPlannerConfig()
         self._model = model
         self._config = config
-        self._target = check_target(model, target, config.mpc)
+        self._target = check_target(model, target)
         self._joint_names = tuple(model.joints)
         self._q_port = self.DeclareAbstractInputPort("q_estimate", AbstractValue.Make(object()))
         self._done_port = self.DeclareAbstractInputPort("done", AbstractValue.Make(False))

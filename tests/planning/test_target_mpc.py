@@ -540,3 +540,13 @@ def test_station_office_door_closed_loop():
     q = next(j.q for j in final.joints if j.name == "door_hinge")
     assert abs(q - math.radians(40.0)) <= math.radians(2.0) + 3 * DOOR_NOISE
     assert result.num_pushes <= 5
+
+
+def test_a_link_without_geometry_is_infeasible_not_an_error():
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlantSceneGraph(builder, 0.0)
+    Parser(plant).AddModelsFromString(DRAWER_SDF, "sdf")
+    plant.Finalize()
+    model = TargetModel(plant)  # no scene graph: no candidates anywhere
+    plan = plan_push(model, {"slide": 0.1}, "slide=5cm")
+    assert plan.status == "infeasible" and "no contact candidates on 'body_2'" in plan.message
