@@ -51,8 +51,10 @@ configurable in :class:`JointFittingConfig`):
   of one another, passes as prismatic);
 * the cylinder radius and the unit-circle interval are widened to 2 standard deviations of
   the feature noise measured on the data (the residuals of ``B2'`` about its own rigid
-  motion) when that is larger than 5 % / ``c`` (the thesis's values fit its noise; with
-  3 mm noise and a 10 cm radius, a fixed 3 % rejects half of a true circle's points);
+  motion, or the frame-to-frame jitter of the relative trajectories, which also carries
+  ``B1``'s pose noise, if larger) when that is larger than 5 % / ``c`` (the thesis's
+  values fit its noise; with 3 mm noise and a 10 cm radius, a fixed 3 % rejects half of
+  a true circle's points);
 * the prismatic and revolute shares are weighted by trajectory length (points near a
   revolute axis trace arcs shorter than the noise and say nothing about the joint);
 * a revolute point also has to be on a circle about the *common* rotation axis of the
@@ -68,6 +70,9 @@ configurable in :class:`JointFittingConfig`):
   poses (rotation axis of the relative rotations; the point on it by least squares on
   ``(I - R) p = t``); the circle-centre axis of the thesis is kept as ``axis_circles`` /
   ``point_circles`` for comparison;
+* the rigid confidence of eq. 9.15 is capped by the significance of the relative motion:
+  1 at the motion threshold, 0 at twice it (the ratio alone rates a clear hinge motion as
+  mostly rigid when the whole object moved much more, which merges real links);
 * "no relative motion" (relative displacement below the motion threshold while a body
   moved) is a rigid connection with confidence 1; no motion of either body, fewer than 6
   points, collinear points or fewer than 3 usable frames give ``ok=False`` with a reason.
@@ -121,6 +126,9 @@ class JointFittingConfig:
         max_prismatic_angle: largest relative rotation, radians, for a prismatic joint
             (a prismatic joint does not rotate; without this gate a long, gently curved
             relative path fits the 5 % cylinder).
+        rigid_significance: the rigid confidence falls linearly from 1 at a relative motion
+            of one motion threshold to 0 at this many thresholds (> 1), and is at most the
+            thesis's ratio ``1 - Rel / min(dist)``.
         min_motion: absolute motion threshold, metres (only used when the scale is known).
         min_motion_fraction: motion threshold as a fraction of the larger body extent.
         collinear_tolerance: a body whose second principal extent is below this fraction
@@ -144,6 +152,7 @@ class JointFittingConfig:
     noise_sigmas: float = 2.0
     min_revolute_angle: float = float(np.deg2rad(5.0))
     max_prismatic_angle: float = float(np.deg2rad(3.0))
+    rigid_significance: float = 2.0
     min_motion: float = 0.003
     min_motion_fraction: float = 0.02
     collinear_tolerance: float = 0.02
@@ -166,6 +175,8 @@ class JointFittingConfig:
                 raise ValueError(f"{name}: expected a fraction in (0, 1), got {v}")
         if not 0 < self.longest_quantile <= 1:
             raise ValueError(f"longest_quantile: expected (0, 1], got {self.longest_quantile}")
+        if not self.rigid_significance > 1:
+            raise ValueError(f"rigid_significance: expected > 1, got {self.rigid_significance}")
         if self.min_motion < 0 or self.min_motion_fraction < 0:
             raise ValueError("min_motion, min_motion_fraction: expected non-negative values")
         if not 0 < self.scale_min <= self.scale_max or self.scale_step <= 0:
@@ -348,6 +359,18 @@ def _nanmedian(x: np.ndarray, axis: int) -> np.ndarray:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return np.nanmedian(x, axis=axis)
+
+
+def _jitter(traj: np.ndarray) -> float:
+    """Per-axis noise of (M, T, 3) trajectories from their second temporal differences."""
+    if traj.shape[1] < 3:
+        return 0.0
+    d2 = traj[:, 2:] - 2.0 * traj[:, 1:-1] + traj[:, :-2]
+    d2 = d2[np.all(np.isfinite(d2), axis=2)]
+    if d2.size == 0:
+        return 0.0
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+    return float(np.sqrt(np.mean((1.4826 * mad) ** 2)) / np.sqrt(6.0))
 
 
 def _extent(points: np.ndarray) -> float:
@@ -712,6 +735,10 @@ def _analyze(traj1, traj2, R1, t1, config, scale_known, shape_scale):
     )
     res = np.linalg.norm(np.swapaxes(np.nan_to_num(rel), 0, 1) - pred, axis=2)[inl]
     noise = float(np.sqrt(np.mean(res**2) / 3.0)) if res.size else 0.0
+    # ... and the frame-to-frame jitter of the relative trajectories, which also holds
+    # B1's pose noise (a rigid jitter of B2' that the residual above cannot see): robust
+    # standard deviation of the second differences (smooth motion has almost none).
+    noise = max(noise, _jitter(rel))
     pose_ok = np.all(np.isfinite(R1), axis=(1, 2)) & np.all(np.isfinite(R2r), axis=(1, 2))
     used = int(pose_ok.sum())
     if used < config.min_frames:
@@ -763,7 +790,20 @@ def _analyze(traj1, traj2, R1, t1, config, scale_known, shape_scale):
             residual=rel_motion / max(threshold, 1e-300),
             residuals=np.array([rel_motion / max(threshold, 1e-300), np.nan, np.nan]),
         )
-    r = rigid_confidence(dist1, dist2, rel_motion)
+    # Eq. 9.15, capped by the significance of the relative motion: a relative motion of
+    # ``rigid_significance`` motion thresholds or more is real, whatever the global motion
+    # (the ratio alone calls a 0.3 rad hinge on a body pushed 6 cm "80 % rigid").
+    r = min(
+        rigid_confidence(dist1, dist2, rel_motion),
+        float(
+            np.clip(
+                (config.rigid_significance - rel_motion / threshold)
+                / (config.rigid_significance - 1.0),
+                0.0,
+                1.0,
+            )
+        ),
+    )
     p, _, p_res = prismatic_confidence(rel, config=config, noise=noise, return_residual=True)
     omega = _rot_log(np.where(pose_ok[:, None, None], R2r, np.eye(3)))
     angles = np.linalg.norm(omega, axis=1)
