@@ -112,9 +112,11 @@ class PushControllerConfig:
             (explicit joint damping is unstable on the light wrist links), 1/s^2 and 1/s.
         push_speed: speed of the spring set point along the push once in contact, m/s.
         contact_speed: speed of the set point where first touch is expected (the first
-            ``pre_push_offset + contact_zone`` of the push, the last ``contact_zone`` of the
-            descent): the impact force grows with the speed at first touch, m/s.
+            ``pre_push_offset + contact_zone`` of the push, the last ``descent_contact_zone``
+            of the descent): the impact force grows with the speed at first touch, m/s.
         contact_zone: see ``contact_speed``, m.
+        descent_contact_zone: see ``contact_speed`` (thin links under the descent: the
+            fingertip may land on one up to this high above the pre-push point), m.
         descend_speed: speed of the set point in the rest of the force-limited descent from
             the hover point to the pre-push point, m/s.
         descend_settle_time: time after the descent's end before the push starts (from the
@@ -148,8 +150,9 @@ class PushControllerConfig:
     posture_kp: float = 25.0
     posture_kd: float = 10.0
     push_speed: float = 0.04
-    contact_speed: float = 0.015
+    contact_speed: float = 0.02
     contact_zone: float = 0.015
+    descent_contact_zone: float = 0.04
     descend_speed: float = 0.1
     descend_settle_time: float = 0.3
     push_tolerance: float = 0.005
@@ -353,7 +356,7 @@ class PushController(LeafSystem):
     def _descent_segments(self, plan: _Plan) -> list[tuple[float, float]]:
         c = self._config
         length = float(np.linalg.norm(plan.p_pre - plan.p_hover))
-        slow = min(length, c.contact_zone)
+        slow = min(length, c.descent_contact_zone)
         return [(length - slow, c.descend_speed), (slow, c.contact_speed)]
 
     def _push_segments(self, plan: _Plan) -> list[tuple[float, float]]:
