@@ -273,12 +273,23 @@ def rigid_transform_2d(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def _body_motion(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(T, 2, 2) rotations and (T, 2) translations of a body from its first frame."""
-    T = uv.shape[1]
-    R = np.empty((T, 2, 2))
-    p = np.empty((T, 2))
-    for t in range(T):
-        R[t], p[t] = rigid_transform_2d(uv[:, 0], uv[:, t])
+    """(T, 2, 2) rotations and (T, 2) translations of a body from its first frame.
+
+    Batched Kabsch over the frames: ``uv[:, t] ~ R[t] uv[:, 0] + p[t]``.
+    """
+    P = uv[:, 0]
+    cp = P.mean(axis=0)
+    cq = uv.mean(axis=0)  # (T, 2)
+    H = np.einsum("mi,mtj->tij", P - cp, uv - cq[None])
+    U, _, Vt = np.linalg.svd(H)
+    V = np.transpose(Vt, (0, 2, 1))
+    det = np.sign(np.linalg.det(V @ np.transpose(U, (0, 2, 1))))
+    det[det == 0] = 1.0
+    D = np.zeros_like(H)
+    D[:, 0, 0] = 1.0
+    D[:, 1, 1] = det
+    R = V @ D @ np.transpose(U, (0, 2, 1))
+    p = cq - np.einsum("tij,j->ti", R, cp)
     return R, p
 
 
@@ -322,19 +333,21 @@ def _split_rigid(
     rng: np.random.Generator,
     *,
     hypotheses: int = 200,
+    score_px: float | None = None,
 ) -> list[np.ndarray]:
     """Splits features into groups that each move rigidly (sequential RANSAC).
 
     Each hypothesis is the per-frame rigid motion of a random pair of
-    features at least 10 px apart; a feature is an inlier when its largest
-    residual over the frames is below ``threshold_px`` / 2. The best
+    features at least 10 px apart, scored by the features whose largest
+    residual over the frames is below ``score_px`` (default ``threshold_px`` / 2). The best
     hypothesis is refitted (Kabsch) on its inliers and grown over all
-    remaining features, and that group is removed, until no hypothesis has
-    ``min_size`` inliers.
+    remaining features with residuals below ``threshold_px`` / 2, and that
+    group is removed, until no hypothesis has ``min_size`` inliers.
 
     Returns:
         Index arrays into ``uv``, one per rigid group with >= ``min_size`` features.
     """
+    score_px = threshold_px / 2 if score_px is None else score_px
     remaining = np.arange(uv.shape[0])
     groups: list[np.ndarray] = []
     while remaining.size >= min_size:
@@ -347,7 +360,7 @@ def _split_rigid(
                 continue
             R, p = _pair_motion(sub, int(i), int(j))
             pred = np.einsum("tij,mj->mti", R, sub[:, 0]) + p[None]
-            inl = np.linalg.norm(pred - sub, axis=2).max(axis=1) <= threshold_px / 2
+            inl = np.linalg.norm(pred - sub, axis=2).max(axis=1) <= score_px
             if best is None or inl.sum() > best.sum():
                 best = inl
         if best is None or best.sum() < min_size:
@@ -388,6 +401,10 @@ def planar_relative_motion(uv_a: np.ndarray, uv_b: np.ndarray) -> tuple[np.ndarr
     """
     Ra, pa = _body_motion(np.asarray(uv_a, dtype=float))
     Rb, pb = _body_motion(np.asarray(uv_b, dtype=float))
+    return _relative(Ra, pa, Rb, pb)
+
+
+def _relative(Ra, pa, Rb, pb) -> tuple[np.ndarray, np.ndarray]:
     RaT = np.transpose(Ra, (0, 2, 1))
     R = RaT @ Rb
     p = np.einsum("tij,tj->ti", RaT, pb - pa)
@@ -425,9 +442,13 @@ def _pair_relation(
     shared_uv0: np.ndarray,
     config: PlanarConfig,
     noise_px: float,
+    motions: tuple | None = None,
 ) -> PairRelation:
     T = uv_a.shape[1]
-    R, p = planar_relative_motion(uv_a, uv_b)
+    if motions is None:
+        R, p = planar_relative_motion(uv_a, uv_b)
+    else:
+        R, p = _relative(*motions[0], *motions[1])
     x0 = uv_b[:, 0]
     moved = np.einsum("tij,mj->mti", R, x0) + p[None]  # b in a's frame, (Mb, T, 2)
     disp = np.linalg.norm(moved - x0[:, None], axis=2)
@@ -710,6 +731,7 @@ def _all_pairs(
 ) -> list[PairRelation]:
     """The relation of every pair of bodies (``members`` index ``uv`` and ``A``)."""
     noise_px = tracking_noise(uv, members)
+    motions = [_body_motion(uv[m]) for m in members]
     # Shared features: connected to most members of two clusters.
     share = np.stack([A[:, m].mean(axis=1) for m in members], axis=1)  # (N, B)
     for k, m in enumerate(members):
@@ -731,6 +753,7 @@ def _all_pairs(
                     uv[both, 0],
                     config,
                     noise_px,
+                    (motions[a], motions[b]),
                 )
             )
     return pairs
