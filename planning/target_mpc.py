@@ -37,7 +37,9 @@ How one push is chosen (all in the world frame ``W``, metres and radians):
    errors to the target in units of the tolerance, plus push effort ``(d_k / d_max)^2``.
    Constraint: the joint stays within its observed range widened by ``range_margin`` even
    under a pessimistic efficiency ``eta * (1 + u / sqrt(n + 1))`` (``n`` pushes observed so
-   far), so an unknown efficiency never drives the joint out of range. The first push is
+   far), so an unknown efficiency never drives the joint out of range; by default the same
+   pessimistic prediction may not pass the target by more than the tolerance either (pushes
+   cannot pull back, e.g. a drawer pushed too far in). The first push is
    applied (receding horizon); the command carries the force cap ``max_force``.
 4. **Efficiency.** After each push the observed joint motion over the motion predicted with
    ``eta = 1`` is one observation of ``eta``; :func:`update_after_push` keeps a recursive
@@ -140,6 +142,8 @@ class TargetMpcConfig:
             arm base, m (inside the push controller's 0.25-0.9 m).
         reactive_gain_m_per_rad, reactive_gain_m_per_m: the baseline's push distance per
             unit joint error (revolute, prismatic).
+        overshoot_guard: if True the pessimistic prediction must also stay within the
+            tolerance past the target (pushing only: an overshoot may be impossible to undo).
         solver: the cvxpy solver name.
     """
 
@@ -176,6 +180,7 @@ class TargetMpcConfig:
     max_reach: float = 0.85
     reactive_gain_m_per_rad: float = 0.15
     reactive_gain_m_per_m: float = 0.8
+    overshoot_guard: bool = True
     solver: str = "CLARABEL"
 
     def __post_init__(self):
@@ -874,7 +879,8 @@ def solve_push_distances(
     Model: ``q_{k+1} = q_k + s * eta * d_k / gain`` with ``s = sign(target - q0)``; cost
     ``sum_k w_stage e_k^2 + w_term e_H^2 + w_effort sum_k (d_k / d_max)^2`` with
     ``e_k = (q_k - target) / tolerance``; constraints ``0 <= d_k <= d_max`` and, with the
-    pessimistic efficiency, ``q_k`` within ``[lower, upper]`` on the side the pushes move to.
+    pessimistic efficiency, ``q_k`` within ``[lower, upper]`` on the side the pushes move to
+    (and, with ``config.overshoot_guard``, no farther than one tolerance past the target).
 
     Args:
         q0: the current joint value, rad or m.
@@ -913,6 +919,10 @@ def solve_push_distances(
     s = 1.0 if target >= q0 else -1.0
     d_max = config.max_push_distance
     bound = upper if s > 0 else lower
+    if config.overshoot_guard:
+        # Pushing only: an overshoot may be impossible to undo, so even the pessimistic
+        # prediction stops within the tolerance past the target.
+        bound = min(bound, target + tolerance) if s > 0 else max(bound, target - tolerance)
     qp.e0.value = (q0 - target) / tolerance
     qp.b.value = s * efficiency * d_max / gain / tolerance
     qp.b_max_s.value = pessimistic_efficiency * d_max / gain / tolerance

@@ -212,7 +212,7 @@ def test_link_points_replace_geometry():
 
 
 def test_qp_full_pushes_far_from_target_and_exact_last_push():
-    config = TargetMpcConfig()
+    config = TargetMpcConfig(overshoot_guard=False)
     kw = dict(gain=0.3, efficiency=1.0, pessimistic_efficiency=1.5, tolerance=0.035)
     d, q, status = solve_push_distances(0.0, 1.0, lower=-10, upper=10, config=config, **kw)
     assert status == "optimal"
@@ -225,6 +225,11 @@ def test_qp_full_pushes_far_from_target_and_exact_last_push():
     # Downwards as well.
     d, q, _ = solve_push_distances(0.5, 0.4, lower=-10, upper=10, config=config, **kw)
     assert d[0] == pytest.approx(0.03, rel=2e-3) and q[1] == pytest.approx(0.4, abs=1e-3)
+    # With the overshoot guard the pessimistic (x1.5) motion stops one tolerance past it.
+    guarded = TargetMpcConfig(overshoot_guard=True)
+    d, q, _ = solve_push_distances(0.0, 0.1, lower=-10, upper=10, config=guarded, **kw)
+    assert 1.5 * d.sum() / 0.3 == pytest.approx(0.1 + 0.035, abs=1e-4)
+    assert q[1] < 0.1
 
 
 def test_qp_range_constraint_with_pessimistic_efficiency():
@@ -289,7 +294,7 @@ def _linear_door(door, q0):
 
 
 def test_known_model_converges_in_the_expected_number_of_pushes(door, drawer):
-    config = TargetMpcConfig()
+    config = TargetMpcConfig(overshoot_guard=False)
     estimate, execute = _linear_door(door, 0.0)
     gain = select_contact(door, {"hinge": 0.0}, "hinge", 1)[0].gain
     target = math.radians(60.0)
@@ -304,6 +309,14 @@ def test_known_model_converges_in_the_expected_number_of_pushes(door, drawer):
     result = manipulate(drawer, real.estimate, real.execute, "slide=2cm", config=config)
     assert result.reached and result.num_pushes == 2
     assert abs(real.q - 0.02) < 1e-4
+    # The overshoot guard (default) trusts the unproven efficiency less: 50 mm, then
+    # 55 mm / (1 + 0.5 / sqrt(2)) = 40.6 mm (the pessimistic motion ends 5 mm past the
+    # target), then the rest.
+    real = SimulatedDrawer(0.12, 1.0, np.random.default_rng(0), noise=0.0)
+    result = manipulate(drawer, real.estimate, real.execute, "slide=2cm")
+    distances = [r.plan.command.distance for r in result.history]
+    assert result.reached and len(distances) == 3
+    assert distances[:2] == pytest.approx([0.05, 0.055 / (1 + 0.5 / math.sqrt(2))], rel=1e-3)
 
 
 @pytest.mark.parametrize("eta", [0.6, 0.85, 1.0, 1.2])
