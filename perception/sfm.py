@@ -17,8 +17,9 @@ The pipeline (:func:`estimate_monocular_motion`), as in thesis section 8.2:
    push that moves a link by 20-40 px still yields 3-5 key frames and a long one
    is capped at ``max_keyframes``.
 2. **Initialisation** from the essential matrix (OpenCV ``findEssentialMat``
-   with RANSAC, ``recoverPose``) between frame 0 and the best-separated key frame
-   that still shares most features with it; triangulation of the inliers. The
+   with RANSAC, ``recoverPose``) between frame 0 and the key frame with the
+   most parallax (:func:`rotation_only_residual`) that still shares most
+   features with it; triangulation of the inliers. The
    remaining key frames are added by PnP (``solvePnPRansac``) and the remaining
    features triangulated from all initialised key frames (linear DLT).
 3. **Bundle adjustment** (appendix C) over the key frames: scipy
@@ -100,6 +101,13 @@ class MonocularConfig:
         gate_px: residuals above this get zero weight in the EKF, pixels.
         min_points_per_frame: fewest observed features for an EKF update; frames
             with fewer get a NaN pose.
+        min_depth: a point closer than this to a camera that sees it (gauge
+            units: the mean depth is 1) counts as behind the camera.
+        max_behind_share: a reconstruction with more points behind a camera than
+            this share is rejected as degenerate; otherwise those points are dropped.
+        max_depth_spread: a reconstruction whose depth standard deviation exceeds
+            this share of its mean depth is rejected as degenerate (one rigid
+            part of a table-top object spans well under half its distance).
     """
 
     min_features: int = 25
@@ -119,6 +127,9 @@ class MonocularConfig:
     huber_px: float = 2.0
     gate_px: float = 15.0
     min_points_per_frame: int = 6
+    min_depth: float = 0.05
+    max_behind_share: float = 0.1
+    max_depth_spread: float = 0.5
 
     def __post_init__(self):
         for name in ("min_features", "max_keyframes", "ba_max_nfev", "ekf_iterations"):
@@ -142,10 +153,16 @@ class MonocularConfig:
             "accel_sigma_lin",
             "huber_px",
             "gate_px",
+            "min_depth",
+            "max_depth_spread",
         ):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name}: expected a positive value, got {value}")
+        if not 0.0 <= self.max_behind_share <= 1.0:
+            raise ValueError(
+                f"max_behind_share: expected a share in [0, 1], got {self.max_behind_share}"
+            )
         if self.ba_loss not in ("linear", "huber", "soft_l1", "cauchy", "arctan"):
             raise ValueError(f"ba_loss: expected a least_squares loss name, got {self.ba_loss!r}")
 
@@ -738,20 +755,13 @@ def rotation_only_residual(K, uv_k, valid_k) -> np.ndarray:
     return out
 
 
-def _init_essential(K, uv_k, valid_k, n0, config):
-    """Two-view start: frame 0 and the best-separated key frame sharing most features."""
+def _init_essential(K, uv_k, valid_k, n0, config, homography=False):
+    """Two-view start: frame 0 and the key frame with most parallax sharing most features."""
     num_k = uv_k.shape[1]
     m = uv_k.shape[0]
     common0 = valid_k & valid_k[:, :1]
     shared = common0.sum(axis=0)
-    med = np.array(
-        [
-            np.median(np.linalg.norm(uv_k[common0[:, i], i] - uv_k[common0[:, i], 0], axis=1))
-            if shared[i]
-            else 0.0
-            for i in range(num_k)
-        ]
-    )
+    med = np.nan_to_num(rotation_only_residual(K, uv_k, valid_k), nan=0.0)
     eligible = (shared >= max(config.min_features, 0.5 * n0)) & (np.arange(num_k) > 0)
     if not np.any(eligible):
         eligible = (shared >= config.min_features) & (np.arange(num_k) > 0)
@@ -761,24 +771,49 @@ def _init_essential(K, uv_k, valid_k, n0, config):
     both = common0[:, k1]
     x0 = _normalize(K, uv_k[both, 0])
     x1 = _normalize(K, uv_k[both, k1])
-    two = _two_view(K, x0, x1, config.essential_threshold_px)
-    if two is None or two[2].sum() < config.min_features:
-        return None
-    R1, t1, inl = two
-    key_poses = np.full((num_k, 4, 4), np.nan)
-    key_poses[0] = np.eye(4)
-    key_poses[k1] = np.eye(4)
-    key_poses[k1, :3, :3] = R1
-    key_poses[k1, :3, 3] = t1
-    structure = np.full((m, 3), np.nan)
-    idx = np.flatnonzero(both)[inl]
-    pair = np.zeros_like(valid_k)
-    pair[idx, 0] = True
-    pair[idx, k1] = True
-    structure[idx] = _triangulate_many(K, key_poses, uv_k, pair, idx)
-    if np.all(np.isfinite(structure), axis=1).sum() < config.min_features:
-        return None
-    return key_poses, structure
+    if homography:
+        candidates = _homography_motions(x0, x1, K, config.essential_threshold_px)
+    else:
+        two = _two_view(K, x0, x1, config.essential_threshold_px)
+        candidates = [] if two is None else [two]
+    best = None
+    for R1, t1, inl in candidates:
+        if inl.sum() < config.min_features:
+            continue
+        key_poses = np.full((num_k, 4, 4), np.nan)
+        key_poses[0] = np.eye(4)
+        key_poses[k1] = np.eye(4)
+        key_poses[k1, :3, :3] = R1
+        key_poses[k1, :3, 3] = t1
+        structure = np.full((m, 3), np.nan)
+        idx = np.flatnonzero(both)[inl]
+        pair = np.zeros_like(valid_k)
+        pair[idx, 0] = True
+        pair[idx, k1] = True
+        structure[idx] = _triangulate_many(K, key_poses, uv_k, pair, idx)
+        n_good = int(np.all(np.isfinite(structure), axis=1).sum())
+        if n_good >= config.min_features and (best is None or n_good > best[0]):
+            best = (n_good, key_poses, structure)
+    return None if best is None else (best[1], best[2])
+
+
+def _init_homography(K, uv_k, valid_k, n0, config):
+    """Two-view start from a homography (near-planar bodies, where E is degenerate)."""
+    return _init_essential(K, uv_k, valid_k, n0, config, homography=True)
+
+
+def _homography_motions(x0, x1, K, threshold_px):
+    """Candidate (R, t, inliers) from the decomposition of the homography x1 ~ H x0."""
+    f = 0.5 * (K[0, 0] + K[1, 1])
+    if len(x0) < 4:
+        return []
+    H, mask = cv2.findHomography(x0, x1, cv2.RANSAC, threshold_px / f)
+    if H is None:
+        return []
+    inl = mask.ravel() > 0
+    n, Rs, ts, _ = cv2.decomposeHomographyMat(H, np.eye(3))
+    # The translation of a homography is t/d (plane distance d): scale is set later.
+    return [(Rs[i], ts[i].ravel(), inl) for i in range(n)]
 
 
 def _init_flat(K, uv_k, valid_k, n0, config):
@@ -880,6 +915,23 @@ def _adjust(K, uv_k, valid_k, key_poses, structure, config):
         obs_ok[pts[jj[bad]], good_k[kk[bad]]] = False
         drop = pts[obs_ok[pts].sum(axis=1) < 2]
         structure[drop] = np.nan
+    # Cheirality and plausibility: a reconstruction with many points behind a
+    # camera, or spread far in depth, is a degenerate fit of low-parallax data.
+    pts = np.flatnonzero(np.all(np.isfinite(structure), axis=1))
+    depth_k = (
+        np.einsum("kij,mj->mki", key_poses[good_k, :3, :3], structure[pts])[..., 2]
+        + key_poses[good_k, 2, 3][None, :]
+    )
+    behind = np.any((depth_k <= config.min_depth) & obs_ok[pts][:, good_k], axis=1)
+    if behind.mean() > config.max_behind_share:
+        return None
+    structure[pts[behind]] = np.nan
+    finite = np.all(np.isfinite(structure), axis=1)
+    if finite.sum() < config.min_features:
+        return None
+    z = structure[finite, 2]
+    if np.std(z) / np.mean(z) > config.max_depth_spread:
+        return None
     return key_poses, structure, obs_ok, ba, initial_rms
 
 
@@ -993,12 +1045,18 @@ def estimate_monocular_motion(
             f"{config.min_parallax_px} px); the depth is not observable",
         ), info
 
-    # Two initialisations, each completed by PnP and bundle adjusted; the one with
-    # the lower robust cost per observation wins. The essential matrix is the
-    # thesis's way; the "flat" start (all first-frame points at depth 1) is the
-    # fallback for low parallax, where the essential matrix is ill-conditioned.
+    # Three initialisations, each completed by PnP and bundle adjusted; the one
+    # with the lower robust cost per observation wins among those that pass the
+    # cheirality and depth-spread checks. The essential matrix is the thesis's
+    # way; the homography is for near-planar bodies (where the essential matrix
+    # is degenerate); the "flat" start (all first-frame points at depth 1) is the
+    # fallback for low parallax.
     candidates = []
-    for name, init in (("essential", _init_essential), ("flat", _init_flat)):
+    for name, init in (
+        ("essential", _init_essential),
+        ("homography", _init_homography),
+        ("flat", _init_flat),
+    ):
         start = init(K, uv_k, valid_k, n0, config)
         if start is None:
             continue
