@@ -807,14 +807,18 @@ def select_contact(
         )
     # Largest gain; near-ties (within 1 %) go to the best face alignment (within 0.01),
     # then to the points farthest from their face's edges (capped, see
-    # TargetModel.edge_scores), then to the contact height nearest the preferred one.
+    # TargetModel.edge_scores), then to the contact heights nearest the preferred one.
     align = -np.einsum("ij,ij->i", n_W, u)
     near = ok & (gain >= 0.99 * np.max(np.where(ok, gain, -np.inf)))
     near &= align >= np.max(np.where(near, align, -np.inf)) - 0.01
     edge = model.edge_scores(body)
     near &= edge >= np.max(np.where(near, edge, -np.inf)) - 1e-9
     off = np.abs(contact[:, 2] - z0 - config.preferred_contact_height)
-    i = int(np.argmin(np.where(near, off, np.inf)))
+    near &= off <= np.min(np.where(near, off, np.inf)) + 0.005
+    # Finally the middle of what is left (not an arbitrary end of a row of equal points).
+    middle = contact[near].mean(axis=0)
+    spread = np.linalg.norm(contact - middle, axis=1)
+    i = int(np.argmin(np.where(near, spread, np.inf)))
     return (
         ContactChoice(
             joint=joint_name,
