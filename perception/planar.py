@@ -354,8 +354,11 @@ def _split_rigid(
         sub = uv[remaining]
         n = sub.shape[0]
         best = None
-        for _ in range(hypotheses):
-            i, j = rng.choice(n, size=2, replace=False)
+        if n * (n - 1) // 2 <= hypotheses:  # Few features: try every pair.
+            candidates = [(i, j) for i in range(n) for j in range(i + 1, n)]
+        else:
+            candidates = [tuple(rng.choice(n, size=2, replace=False)) for _ in range(hypotheses)]
+        for i, j in candidates:
             if np.linalg.norm(sub[i, 0] - sub[j, 0]) < 10.0:
                 continue
             R, p = _pair_motion(sub, int(i), int(j))

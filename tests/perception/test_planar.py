@@ -84,9 +84,9 @@ def test_relative_motion_removes_the_common_motion():
         ("scissors", 0),
         ("prismatic", 1),
         ("PRPRPRP", 2),
-        ("RPRPRPR", 3),
-        ("RRRRRRRR", 4),
-        ("RRPRPRRPR", 5),
+        pytest.param("RPRPRPR", 3, marks=pytest.mark.slow),
+        pytest.param("RRRRRRRR", 4, marks=pytest.mark.slow),
+        pytest.param("RRPRPRRPR", 5, marks=pytest.mark.slow),
     ],
 )
 def test_structure_of_planar_objects_with_noise_bad_and_lost_features(name, seed):
