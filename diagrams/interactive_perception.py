@@ -1,0 +1,782 @@
+"""The full interactive-perception system and its interaction loop.
+
+Two Drake diagrams, run by :class:`InteractivePerception`:
+
+* the **world** diagram, simulated: the station (arm, table, object, RGB-D camera), the
+  :class:`~systems.feature_tracker.FeatureTracker` (color, depth and label images; the
+  arm's pixels are masked by the arm's own render labels) and the
+  :class:`~systems.push_controller.PushController`. Its inputs ``command`` (the push) and
+  ``interaction`` (the tracker restarts whenever it changes) are exported;
+* the **analysis** diagram, never time-stepped during a push:
+  :class:`~systems.rigid_body_segmenter.RigidBodySegmenter` ->
+  :class:`~systems.shape_motion_estimator.ShapeMotionEstimator` (rgbd or monocular), whose
+  ``body_motions`` are exported; then the exported input ``body_motions`` ->
+  :class:`~systems.kinematic_structure_estimator.KinematicStructureEstimator` ->
+  :class:`~systems.object_model_builder.ObjectModelBuilder`, and the planner slot (a
+  :class:`~systems.planners.PlannerSystem`, by default the seeded
+  :class:`~systems.planners.RandomPlanner`) reading the kinematic model and the exported
+  input ``link_points_W``.
+
+Why two diagrams: the tracks change every camera frame, and every perception output is
+computed from them; in one diagram, any periodic consumer (the structure estimator polls
+its input) would recompute seconds of analysis at every step. Here the loop runs outside
+the simulator, which is simpler to read and to time: one interaction =
+``run_interaction``: send the planned command, advance the world until the controller
+reports ``done`` (or ``rejected``, or a timeout) and a short settle, read the tracks ONCE,
+fix them on the analysis diagram, evaluate each stage once (timed), give the
+relabelled body motions to the structure estimator (one update event of its own
+simulator accumulates the interaction), and ask the planner for the next push.
+
+Body identity across interactions: the segmenter numbers the bodies of each interaction
+afresh. Before the structure estimator sees them, :func:`match_bodies` gives each new
+body the id of the body found before whose last known world points it overlaps most (a
+one-to-one assignment, Hungarian), or a new id. That is the simplest sound rule with a
+static camera and features re-detected every interaction; it lives here because no
+component provides it.
+
+Acting uses perception only: the links' world points come from the features' depth
+(camera frame -> world by the station's ``X_WC``) at the end of the last interaction;
+before the first push, the object is the set of depth pixels above the table (arm
+pixels masked), one link. No ground truth is read to act or to perceive; the loop only
+*records* each interaction's first label image so that evaluation (report, tests,
+benchmarks) can compare with the truth afterwards.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+from diagrams.scenario import Scenario
+from diagrams.station import MakeStation, Station
+from perception.evidence import BodyMotions, FeatureTracks, KinematicModel, PushCommand
+from perception.kinematics import KinematicsConfig
+from perception.segmentation import SegmentationConfig
+from perception.shape_motion import MODES, ShapeMotionConfig
+from perception.tracking import TrackerConfig
+from planning.push_primitives import PushPrimitiveConfig
+from systems.feature_tracker import FeatureTracker
+from systems.kinematic_structure_estimator import KinematicStructureEstimator
+from systems.object_model_builder import ObjectModelBuilder
+from systems.planners import PlannerSystem, RandomPlanner, RandomPlannerConfig
+from systems.push_controller import PushController, PushControllerConfig
+from systems.rigid_body_segmenter import RigidBodySegmenter
+from systems.shape_motion_estimator import ShapeMotionEstimator
+
+__all__ = [
+    "AnalysisDiagram",
+    "ExploreConfig",
+    "InteractionRecord",
+    "InteractivePerception",
+    "StageTimes",
+    "build_analysis_diagram",
+    "build_interactive_perception",
+    "match_bodies",
+    "model_signature",
+    "relabel_motions",
+]
+
+_KSE_PERIOD = 0.1
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExploreConfig:
+    """Parameters of the interaction loop.
+
+    Fields:
+        mode: "rgbd" (metric shape and motion from depth) or "monocular" (up to scale; the
+            pushes are still aimed from depth).
+        max_pushes: the push budget.
+        stable_interactions: stop once this many consecutive interactions left the model's
+            structure (bodies moving, joint types, parents) unchanged.
+        push_timeout_s: the most simulated time one interaction may take, s.
+        settle_s: simulated time after the controller reports done, before analysis, s.
+        step_s: simulation chunk between checks of the controller, s.
+        match_radius_m: a new body's point counts as overlapping an earlier body when
+            one of that body's last points is this close, m.
+        min_match_fraction: the least fraction of overlapping points for two bodies to be
+            the same body across interactions.
+        min_height_m: depth points higher than this above the table form the object
+            before anything was segmented, m.
+        workspace_min_W, workspace_max_W: the box (world, m) those points must lie in.
+        seed: seed of the planner's and the segmenter's random choices.
+        tracker, segmentation, shape_motion, kinematics: the components' parameters.
+        primitives: the push primitives (distance, force cap).
+        controller: the push controller's parameters.
+    """
+
+    mode: str = "rgbd"
+    max_pushes: int = 10
+    stable_interactions: int = 3
+    push_timeout_s: float = 20.0
+    settle_s: float = 0.3
+    step_s: float = 0.1
+    match_radius_m: float = 0.015
+    min_match_fraction: float = 0.3
+    min_height_m: float = 0.008
+    workspace_min_W: tuple[float, float, float] = (0.25, -0.6, -0.01)
+    workspace_max_W: tuple[float, float, float] = (1.2, 0.6, 1.0)
+    seed: int = 0
+    tracker: TrackerConfig = TrackerConfig()
+    segmentation: SegmentationConfig = SegmentationConfig()
+    shape_motion: ShapeMotionConfig = ShapeMotionConfig()
+    kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
+    primitives: PushPrimitiveConfig = PushPrimitiveConfig()
+    controller: PushControllerConfig = field(default_factory=PushControllerConfig)
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"mode: expected one of {MODES}, got {self.mode!r}")
+        if int(self.max_pushes) < 1:
+            raise ValueError(f"max_pushes: expected >= 1, got {self.max_pushes}")
+        if int(self.stable_interactions) < 1:
+            raise ValueError(f"stable_interactions: expected >= 1, got {self.stable_interactions}")
+        for name in ("push_timeout_s", "step_s", "match_radius_m"):
+            v = float(getattr(self, name))
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"{name}: expected a positive number, got {v}")
+        if not np.isfinite(self.settle_s) or self.settle_s < 0:
+            raise ValueError(f"settle_s: expected >= 0 s, got {self.settle_s}")
+        if not 0 < self.min_match_fraction <= 1:
+            raise ValueError(
+                f"min_match_fraction: expected in (0, 1], got {self.min_match_fraction}"
+            )
+        if int(self.seed) < 0:
+            raise ValueError(f"seed: expected a non-negative integer, got {self.seed}")
+
+
+@dataclass
+class StageTimes:
+    """Wall-clock seconds of each stage of one interaction."""
+
+    simulate: float = 0.0
+    segmentation: float = 0.0
+    shape_motion: float = 0.0
+    kinematics: float = 0.0
+    model: float = 0.0
+    planning: float = 0.0
+
+    @property
+    def analysis(self) -> float:
+        """The perception part (segmentation to the SDF), s."""
+        return self.segmentation + self.shape_motion + self.kinematics + self.model
+
+    def as_dict(self) -> dict[str, float]:
+        d = dataclasses.asdict(self)
+        d["analysis"] = self.analysis
+        return d
+
+
+@dataclass
+class InteractionRecord:
+    """What happened in one interaction.
+
+    Attributes:
+        index: the interaction's index (0, 1, ...).
+        command: the push sent (None: nothing to push).
+        phase: the controller's final phase name.
+        status: the controller's status (why a push was rejected or cut short).
+        sim_time: simulated seconds the interaction took.
+        tracks: the interaction's feature tracks.
+        labels: (N,) the model body id of each track's feature after relabelling, -1
+            when discarded.
+        segmentation_message: the segmenter's message.
+        model: the accumulated kinematic model after this interaction.
+        signature: :func:`model_signature` of that model.
+        times: the stage times.
+        first_label_image: (H, W) label image at the interaction's first frame (only for
+            evaluation against ground truth; perception never reads it).
+        first_rgb, last_rgb: (H, W, 3) uint8 images at the start and end.
+    """
+
+    index: int
+    command: PushCommand | None
+    phase: str
+    status: str
+    sim_time: float
+    tracks: FeatureTracks
+    labels: np.ndarray
+    segmentation_message: str
+    model: KinematicModel
+    signature: tuple
+    times: StageTimes
+    first_label_image: np.ndarray | None = None
+    first_rgb: np.ndarray | None = None
+    last_rgb: np.ndarray | None = None
+
+
+def model_signature(model: KinematicModel) -> tuple:
+    """The structure of a model, for the stability test: which bodies move, which joints.
+
+    Returns:
+        () for a model that is not ok, else a tuple of the moving body ids and the sorted
+        (parent, child, type) of every joint.
+    """
+    if not model.ok:
+        return ()
+    moving = tuple(sorted(b.id for b in model.bodies if not b.static))
+    joints = tuple(sorted((j.parent, j.child, j.type) for j in model.joints))
+    return (moving, joints)
+
+
+def match_bodies(
+    previous: dict[int, np.ndarray],
+    new: dict[int, np.ndarray],
+    *,
+    radius: float = 0.015,
+    min_fraction: float = 0.3,
+    next_id: int = 0,
+) -> dict[int, int]:
+    """Gives the bodies of a new interaction the ids of the same bodies seen before.
+
+    Args:
+        previous: earlier body id -> (M, 3) its last known points (world, m).
+        new: new body index -> (K, 3) its points at the start of the new interaction.
+        radius: a new point overlaps a body when one of its points is this close, m.
+        min_fraction: least fraction of a new body's points overlapping an earlier body
+            for them to be the same.
+        next_id: the first id given to a body not seen before (raised past every
+            earlier id).
+
+    Returns:
+        new body index -> id (one-to-one; unmatched bodies get fresh ids in index order).
+
+    Raises:
+        ValueError: for a non-positive radius or a fraction outside (0, 1].
+    """
+    if not np.isfinite(radius) or radius <= 0:
+        raise ValueError(f"radius: expected a positive distance in m, got {radius}")
+    if not 0 < min_fraction <= 1:
+        raise ValueError(f"min_fraction: expected in (0, 1], got {min_fraction}")
+    new_keys = sorted(new)
+    old_keys = sorted(previous)
+    score = np.zeros((len(new_keys), len(old_keys)))
+    trees = {}
+    for j, k in enumerate(old_keys):
+        p = np.asarray(previous[k], float)
+        p = p[np.isfinite(p).all(axis=1)]
+        trees[j] = cKDTree(p) if len(p) else None
+    for i, n in enumerate(new_keys):
+        q = np.asarray(new[n], float)
+        q = q[np.isfinite(q).all(axis=1)]
+        if not len(q):
+            continue
+        for j in range(len(old_keys)):
+            if trees[j] is None:
+                continue
+            d, _ = trees[j].query(q, k=1)
+            score[i, j] = float(np.mean(d <= radius))
+    mapping: dict[int, int] = {}
+    if score.size:
+        rows, cols = linear_sum_assignment(-score)
+        for r, c in zip(rows, cols, strict=True):
+            if score[r, c] >= min_fraction:
+                mapping[new_keys[r]] = old_keys[c]
+    fresh = max([next_id, *(k + 1 for k in old_keys)])
+    for n in new_keys:
+        if n not in mapping:
+            mapping[n] = fresh
+            fresh += 1
+    return mapping
+
+
+def relabel_motions(motions: BodyMotions, mapping: dict[int, int]) -> BodyMotions:
+    """The same body motions with body indices replaced by ``mapping`` (missing: kept)."""
+    bodies = tuple(
+        dataclasses.replace(b, body=int(mapping.get(b.body, b.body))) for b in motions.bodies
+    )
+    return dataclasses.replace(motions, bodies=bodies)
+
+
+def _first_valid(xyz: np.ndarray, valid: np.ndarray, last: bool) -> np.ndarray:
+    """(N, 3) each feature's first (or last) finite 3-D position; NaN when none."""
+    ok = valid & np.isfinite(xyz).all(axis=2)
+    n, t = ok.shape
+    out = np.full((n, 3), np.nan)
+    if t == 0:
+        return out
+    idx = (t - 1 - np.argmax(ok[:, ::-1], axis=1)) if last else np.argmax(ok, axis=1)
+    has = ok.any(axis=1)
+    out[has] = xyz[np.flatnonzero(has), idx[has]]
+    return out
+
+
+def _to_world(X_WC: np.ndarray, p_C: np.ndarray) -> np.ndarray:
+    return p_C @ X_WC[:3, :3].T + X_WC[:3, 3]
+
+
+@dataclass
+class AnalysisDiagram:
+    """The perception chain and the planner slot, evaluated once per interaction.
+
+    Attributes:
+        diagram: the built diagram; exported inputs ``tracks``, ``body_motions``,
+            ``link_points_W``, ``interaction``; exported outputs ``segmentation``,
+            ``body_motions``, ``kinematic_model``, ``sdf``, ``sdf_message``, ``command``.
+        simulator: its simulator (only advanced to fire the structure estimator's update).
+        context: the root context.
+        segmenter, shape_motion, kinematics, builder, planner: the systems.
+    """
+
+    diagram: object
+    simulator: Simulator
+    context: object
+    segmenter: RigidBodySegmenter
+    shape_motion: ShapeMotionEstimator
+    kinematics: KinematicStructureEstimator
+    builder: ObjectModelBuilder
+    planner: PlannerSystem
+
+    def out(self, name: str):
+        """Evaluates an exported output port."""
+        return self.diagram.GetOutputPort(name).Eval(self.context)
+
+    def fix(self, name: str, value) -> None:
+        """Fixes an exported input port to ``value``."""
+        self.diagram.GetInputPort(name).FixValue(self.context, value)
+
+    def analyze(self, tracks: FeatureTracks, times: StageTimes | None = None):
+        """Segmentation and shape-and-motion of one interaction's tracks, timed.
+
+        Returns:
+            (segmentation, body_motions).
+        """
+        times = times if times is not None else StageTimes()
+        self.fix("tracks", tracks)
+        t0 = time.perf_counter()
+        seg = self.out("segmentation")
+        t1 = time.perf_counter()
+        motions = self.out("body_motions")
+        t2 = time.perf_counter()
+        times.segmentation += t1 - t0
+        times.shape_motion += t2 - t1
+        return seg, motions
+
+    def accumulate(self, motions: BodyMotions, times: StageTimes | None = None):
+        """Gives ``motions`` to the structure estimator (one update) and reads the model.
+
+        Returns:
+            (kinematic_model, sdf_text, sdf_message).
+        """
+        times = times if times is not None else StageTimes()
+        self.fix("body_motions", motions)
+        t0 = time.perf_counter()
+        self.simulator.AdvanceTo(self.context.get_time() + _KSE_PERIOD)
+        model = self.out("kinematic_model")
+        t1 = time.perf_counter()
+        sdf = self.out("sdf")
+        message = self.out("sdf_message")
+        t2 = time.perf_counter()
+        times.kinematics += t1 - t0
+        times.model += t2 - t1
+        return model, sdf, message
+
+    def plan(self, links: dict[int, np.ndarray], interaction: int, times=None):
+        """The planner's command for ``interaction`` given the links' world points."""
+        times = times if times is not None else StageTimes()
+        t0 = time.perf_counter()
+        self.fix("link_points_W", links)
+        self.fix("interaction", int(interaction))
+        command = self.out("command")
+        times.planning += time.perf_counter() - t0
+        return command
+
+
+def build_analysis_diagram(
+    *, config: ExploreConfig | None = None, planner: PlannerSystem | None = None
+) -> AnalysisDiagram:
+    """Builds the analysis diagram (see the module docstring).
+
+    Args:
+        config: the parameters (mode, seed, component configs).
+        planner: the planner in the slot; None: a :class:`RandomPlanner` seeded with
+            ``config.seed``.
+
+    Raises:
+        ValueError: for a planner that is not a ``PlannerSystem``.
+    """
+    config = config or ExploreConfig()
+    if planner is None:
+        planner = RandomPlanner(
+            config=RandomPlannerConfig(seed=config.seed, primitives=config.primitives)
+        )
+    if not isinstance(planner, PlannerSystem):
+        raise ValueError(f"planner: expected a PlannerSystem, got {type(planner).__name__}")
+    builder = DiagramBuilder()
+    seg = builder.AddSystem(RigidBodySegmenter(config=config.segmentation, seed=config.seed))
+    seg.set_name("rigid_body_segmenter")
+    sme = builder.AddSystem(ShapeMotionEstimator(mode=config.mode, config=config.shape_motion))
+    sme.set_name("shape_motion_estimator")
+    kse = builder.AddSystem(
+        KinematicStructureEstimator(period=_KSE_PERIOD, config=config.kinematics)
+    )
+    kse.set_name("kinematic_structure_estimator")
+    omb = builder.AddSystem(ObjectModelBuilder(name="model"))
+    omb.set_name("object_model_builder")
+    planner = builder.AddSystem(planner)
+    planner.set_name("planner")
+    tracks_in = builder.ExportInput(seg.GetInputPort("tracks"), "tracks")
+    builder.ConnectInput(tracks_in, sme.GetInputPort("tracks"))
+    builder.Connect(seg.GetOutputPort("segmentation"), sme.GetInputPort("segmentation"))
+    builder.ExportOutput(seg.GetOutputPort("segmentation"), "segmentation")
+    builder.ExportOutput(sme.GetOutputPort("body_motions"), "body_motions")
+    builder.ExportInput(kse.GetInputPort("body_motions"), "body_motions")
+    builder.Connect(kse.GetOutputPort("kinematic_model"), omb.GetInputPort("kinematic_model"))
+    builder.Connect(kse.GetOutputPort("kinematic_model"), planner.GetInputPort("kinematic_model"))
+    builder.ExportInput(planner.GetInputPort("link_points_W"), "link_points_W")
+    builder.ExportInput(planner.GetInputPort("interaction"), "interaction")
+    builder.ExportOutput(kse.GetOutputPort("kinematic_model"), "kinematic_model")
+    builder.ExportOutput(omb.GetOutputPort("sdf"), "sdf")
+    builder.ExportOutput(omb.GetOutputPort("message"), "sdf_message")
+    builder.ExportOutput(planner.GetOutputPort("command"), "command")
+    diagram = builder.Build()
+    diagram.set_name("analysis")
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    result = AnalysisDiagram(
+        diagram=diagram,
+        simulator=simulator,
+        context=context,
+        segmenter=seg,
+        shape_motion=sme,
+        kinematics=kse,
+        builder=omb,
+        planner=planner,
+    )
+    result.fix("body_motions", BodyMotions(bodies=(), t=np.zeros(0), mode=config.mode))
+    result.fix("link_points_W", {})
+    result.fix("interaction", 0)
+    simulator.Initialize()
+    return result
+
+
+class InteractivePerception:
+    """The whole system: the simulated world, the perception chain, the planner, the loop.
+
+    Build one with :func:`build_interactive_perception`; then either call :meth:`run`
+    (interactions until the model is stable or the budget is spent) or
+    :meth:`run_interaction` step by step.
+
+    Attributes:
+        station: the built station.
+        config: the loop parameters.
+        world: the world diagram (station + tracker + controller).
+        simulator: the world's simulator.
+        analysis: the :class:`AnalysisDiagram`.
+        records: one :class:`InteractionRecord` per interaction run.
+        model: the accumulated kinematic model.
+        sdf: the SDFormat text of the model ("" while there is none).
+        link_points_W: body id -> (N, 3) world points of each link now.
+        stop_reason: why :meth:`run` stopped ("" before).
+    """
+
+    def __init__(
+        self,
+        station: Station,
+        world,
+        tracker: FeatureTracker,
+        controller: PushController,
+        analysis: AnalysisDiagram,
+        config: ExploreConfig,
+    ):
+        self.station = station
+        self.world = world
+        self.tracker = tracker
+        self.controller = controller
+        self.analysis = analysis
+        self.config = config
+        self.simulator = Simulator(world)
+        self.context = self.simulator.get_mutable_context()
+        world.GetInputPort("command").FixValue(self.context, None)
+        world.GetInputPort("interaction").FixValue(self.context, 0)
+        self.simulator.Initialize()
+        # The camera's images are blank until its first ticks: let it see the scene.
+        self.simulator.AdvanceTo(2.5 / station.camera.fps)
+        self.records: list[InteractionRecord] = []
+        self.model: KinematicModel = analysis.out("kinematic_model")
+        self.sdf = ""
+        self.sdf_message = ""
+        self.link_points_W: dict[int, np.ndarray] = {}
+        self.stop_reason = ""
+        self._next_id = 0
+        self._stable = 0
+        self._analysed = False
+        self._arm_labels = np.array(
+            sorted(int(b) for b in station.plant.GetBodyIndices(station.arm)), dtype=np.int64
+        )
+
+    # --- reading the world -------------------------------------------------------------
+    def _station_out(self, name: str):
+        ctx = self.station.diagram.GetMyContextFromRoot(self.context)
+        return self.station.diagram.GetOutputPort(name).Eval(ctx)
+
+    def rgb(self) -> np.ndarray:
+        """(H, W, 3) uint8 current camera color image."""
+        image = self._station_out(f"{self.station.camera.name}.rgb_image")
+        return np.array(image.data)[:, :, :3].copy()
+
+    def label_image(self) -> np.ndarray:
+        """(H, W) int current label image (for evaluation and arm masking only)."""
+        image = self._station_out(f"{self.station.camera.name}.label_image")
+        return np.array(image.data)[:, :, 0].astype(np.int64)
+
+    def depth_points_W(self) -> np.ndarray:
+        """(M, 3) world points of the depth pixels above the table inside the workspace.
+
+        The arm's pixels are masked (its own render labels); this is how the object is
+        found before anything has been segmented.
+        """
+        cam = self.station.camera
+        depth = np.array(self._station_out(f"{cam.name}.depth_image").data)[:, :, 0]
+        labels = self.label_image()
+        h, w = depth.shape
+        v, u = np.mgrid[0:h, 0:w]
+        ok = np.isfinite(depth) & (depth > 0) & ~np.isin(labels, self._arm_labels)
+        z = depth[ok]
+        K = cam.K
+        x = (u[ok] - K[0, 2]) / K[0, 0] * z
+        y = (v[ok] - K[1, 2]) / K[1, 1] * z
+        p_W = _to_world(np.asarray(cam.X_WC), np.stack([x, y, z], axis=1))
+        lo = np.asarray(self.config.workspace_min_W)
+        hi = np.asarray(self.config.workspace_max_W)
+        keep = (
+            (p_W[:, 2] > self.config.min_height_m)
+            & np.all(p_W >= lo, axis=1)
+            & np.all(p_W <= hi, axis=1)
+        )
+        return p_W[keep]
+
+    def _phase(self) -> str:
+        ctx = self.controller.GetMyContextFromRoot(self.context)
+        return self.controller.GetOutputPort("phase_name").Eval(ctx)
+
+    def _status(self) -> str:
+        ctx = self.controller.GetMyContextFromRoot(self.context)
+        return str(self.controller.GetOutputPort("status").Eval(ctx))
+
+    # --- the loop ----------------------------------------------------------------------
+    def plan_next(self, times: StageTimes | None = None) -> PushCommand | None:
+        """The planner's command for the next interaction (links found so far)."""
+        if not self.link_points_W:
+            blob = self.depth_points_W()
+            if len(blob) >= 3:
+                self.link_points_W = {0: blob}
+                self._next_id = max(self._next_id, 1)
+        return self.analysis.plan(dict(self.link_points_W), len(self.records), times)
+
+    def run_interaction(self, command: PushCommand | None = None) -> InteractionRecord:
+        """Runs one interaction: plan (unless given), push, analyse, accumulate.
+
+        Args:
+            command: the push to make; None asks the planner.
+
+        Returns:
+            The :class:`InteractionRecord` (also appended to ``records``).
+        """
+        cfg = self.config
+        k = len(self.records)
+        times = StageTimes()
+        if command is None:
+            command = self.plan_next(times)
+        world_in = self.world.GetInputPort
+        world_in("interaction").FixValue(self.context, k + 1)
+        first_labels = self.label_image()
+        first_rgb = self.rgb()
+        t_start = self.context.get_time()
+        wall0 = time.perf_counter()
+        phase, status = "idle", "no command"
+        if command is not None:
+            world_in("command").FixValue(self.context, command)
+            min_time = 2 * cfg.controller.update_period
+            while self.context.get_time() - t_start < cfg.push_timeout_s:
+                self.simulator.AdvanceTo(self.context.get_time() + cfg.step_s)
+                phase = self._phase()
+                if phase in ("done", "rejected") and self.context.get_time() - t_start > min_time:
+                    break
+            status = self._status()
+            self.simulator.AdvanceTo(self.context.get_time() + cfg.settle_s)
+        else:
+            self.simulator.AdvanceTo(self.context.get_time() + max(cfg.settle_s, 0.2))
+        times.simulate = time.perf_counter() - wall0
+        tracker_ctx = self.tracker.GetMyContextFromRoot(self.context)
+        tracks = self.tracker.GetOutputPort("tracks").Eval(tracker_ctx)
+        labels = np.full(tracks.num_features, -1, dtype=np.int64)
+        seg_message = ""
+        if phase == "done" and tracks.num_features > 0 and tracks.num_frames >= 2:
+            seg, motions = self.analysis.analyze(tracks, times)
+            seg_message = seg.message
+            motions, labels = self._relabel(tracks, seg, motions)
+            model, sdf, message = self.analysis.accumulate(motions, times)
+            self.model = model
+            if sdf:
+                self.sdf = sdf
+            self.sdf_message = message
+            self._update_links(tracks, labels)
+        signature = model_signature(self.model)
+        previous = self.records[-1].signature if self.records else None
+        self._stable = self._stable + 1 if (signature and signature == previous) else 0
+        record = InteractionRecord(
+            index=k,
+            command=command,
+            phase=phase,
+            status=status,
+            sim_time=self.context.get_time() - t_start,
+            tracks=tracks,
+            labels=labels,
+            segmentation_message=seg_message,
+            model=self.model,
+            signature=signature,
+            times=times,
+            first_label_image=first_labels,
+            first_rgb=first_rgb,
+            last_rgb=self.rgb(),
+        )
+        self.records.append(record)
+        return record
+
+    def _relabel(self, tracks: FeatureTracks, seg, motions: BodyMotions):
+        """Maps this interaction's body indices onto the ids of the bodies seen before."""
+        labels = np.full(tracks.num_features, -1, dtype=np.int64)
+        if tracks.xyz is None or tracks.X_WC is None:
+            mapping = {b.body: b.body for b in motions.bodies}
+        else:
+            start = _to_world(tracks.X_WC, _first_valid(tracks.xyz, tracks.valid, last=False))
+            new = {b.body: start[b.feature_rows] for b in motions.bodies}
+            mapping = match_bodies(
+                self.link_points_W,
+                new,
+                radius=self.config.match_radius_m,
+                min_fraction=self.config.min_match_fraction,
+                next_id=self._next_id,
+            )
+        if mapping:
+            self._next_id = max(self._next_id, max(mapping.values()) + 1)
+        rows = {int(fid): r for r, fid in enumerate(tracks.ids)}
+        for fid, lab in zip(seg.feature_ids, seg.labels, strict=True):
+            r = rows.get(int(fid))
+            if r is not None and lab >= 0:
+                labels[r] = mapping.get(int(lab), int(lab))
+        return relabel_motions(motions, mapping), labels
+
+    def _update_links(self, tracks: FeatureTracks, labels: np.ndarray) -> None:
+        """The links' world points now: each body's features at their last depth."""
+        if tracks.xyz is None or tracks.X_WC is None:
+            return
+        end = _to_world(tracks.X_WC, _first_valid(tracks.xyz, tracks.valid, last=True))
+        links = {}
+        for body in np.unique(labels[labels >= 0]):
+            p = end[labels == body]
+            p = p[np.isfinite(p).all(axis=1)]
+            if len(p):
+                links[int(body)] = p
+        if links:
+            # Bodies not seen in this interaction keep their last known points; the
+            # pre-segmentation blob (id 0 before any analysis) is replaced.
+            if self._analysed:
+                kept = {i: p for i, p in self.link_points_W.items() if i not in links}
+            else:
+                kept = {}
+            self._analysed = True
+            self.link_points_W = {**kept, **links}
+
+    @property
+    def stable_count(self) -> int:
+        """How many consecutive interactions ended with an unchanged model structure."""
+        return self._stable
+
+    def run(
+        self, *, on_interaction: Callable[[InteractionRecord], None] | None = None
+    ) -> list[InteractionRecord]:
+        """Interactions until the model is stable, the budget is spent, or nothing to push.
+
+        Args:
+            on_interaction: called after each interaction with its record (progress).
+
+        Returns:
+            The records of every interaction run (also in ``records``).
+        """
+        cfg = self.config
+        while len(self.records) < cfg.max_pushes:
+            command = self.plan_next()
+            if command is None:
+                self.stop_reason = f"nothing to push ({self.analysis.planner.last_message})"
+                break
+            record = self.run_interaction(command)
+            if on_interaction is not None:
+                on_interaction(record)
+            if self._stable >= cfg.stable_interactions:
+                self.stop_reason = f"model unchanged for {cfg.stable_interactions} interactions"
+                break
+        if not self.stop_reason:
+            self.stop_reason = f"push budget of {cfg.max_pushes} spent"
+        return self.records
+
+
+def build_interactive_perception(
+    scenario: Scenario,
+    *,
+    config: ExploreConfig | None = None,
+    planner: PlannerSystem | None = None,
+    meshcat=None,
+) -> InteractivePerception:
+    """Builds the station, the tracker, the controller, the analysis chain and the planner.
+
+    Args:
+        scenario: the station scenario (object, camera; its camera rate is the tracker's).
+        config: the loop parameters.
+        planner: the planner in the slot (None: the seeded :class:`RandomPlanner`).
+        meshcat: a Meshcat to visualize into, or None.
+
+    Returns:
+        The :class:`InteractivePerception`, initialized, the arm at rest.
+
+    Raises:
+        ValueError: a bad scenario, config or planner.
+    """
+    config = config or ExploreConfig()
+    if not isinstance(config, ExploreConfig):
+        raise ValueError(f"config: expected an ExploreConfig, got {type(config).__name__}")
+    station = MakeStation(scenario, meshcat=meshcat)
+    cam = station.camera
+    arm_labels = [int(b) for b in station.plant.GetBodyIndices(station.arm)]
+    builder = DiagramBuilder()
+    builder.AddSystem(station.diagram)
+    tracker = builder.AddSystem(
+        FeatureTracker(
+            cam.K,
+            period_s=1.0 / cam.fps,
+            config=config.tracker,
+            arm_labels=arm_labels,
+            X_WC=np.asarray(cam.X_WC),
+        )
+    )
+    tracker.set_name("feature_tracker")
+    controller = builder.AddSystem(
+        PushController(station.plant, station.arm, config=config.controller)
+    )
+    controller.set_name("push_controller")
+    sd = station.diagram
+    builder.Connect(sd.GetOutputPort(f"{cam.name}.rgb_image"), tracker.GetInputPort("color_image"))
+    builder.Connect(
+        sd.GetOutputPort(f"{cam.name}.depth_image"), tracker.GetInputPort("depth_image")
+    )
+    builder.Connect(
+        sd.GetOutputPort(f"{cam.name}.label_image"), tracker.GetInputPort("label_image")
+    )
+    builder.Connect(sd.GetOutputPort("arm.state"), controller.GetInputPort("arm.state"))
+    builder.Connect(controller.GetOutputPort("torque"), sd.GetInputPort("arm.torque"))
+    builder.ExportInput(controller.GetInputPort("command"), "command")
+    builder.ExportInput(tracker.GetInputPort("interaction"), "interaction")
+    builder.ExportOutput(tracker.GetOutputPort("tracks"), "tracks")
+    world = builder.Build()
+    world.set_name("interactive_perception_world")
+    analysis = build_analysis_diagram(config=config, planner=planner)
+    return InteractivePerception(station, world, tracker, controller, analysis, config)
