@@ -48,6 +48,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from perception.evidence import FeatureTracks, as_frozen_array
@@ -587,6 +588,7 @@ def generate(
     lost_fraction: float = 0.0,
     with_xyz: bool = True,
     color_noise: int = 10,
+    with_first_image: bool = False,
 ) -> SyntheticSequence:
     """Generates feature tracks of ``scene`` moving by ``motion`` seen by ``camera``.
 
@@ -601,6 +603,9 @@ def generate(
         bad_fraction: share of features made bad (jump, drift or swap), in [0, 1].
         lost_fraction: share of features that end early, in [0, 1].
         with_xyz: if True the tracks carry camera-frame ``xyz`` (an RGB-D camera).
+        with_first_image: if True the tracks carry a ``first_image``: each
+            body's convex hull (of its features' first-frame projections)
+            filled with its colour, far bodies first, on a black background.
         color_noise: per-feature colour variation around the body colour (0..255).
 
     Returns:
@@ -726,6 +731,9 @@ def generate(
         K=K,
         image_size=(w, h),
         xyz=xyz,
+        first_image=_first_image(source, uv_true[:, 0], p_C[:, 0, 2], base_colors, w, h)
+        if with_first_image
+        else None,
         X_WC=camera.X_WC,
     )
 
@@ -762,6 +770,18 @@ def generate(
         scene=scene,
         camera=camera,
     )
+
+
+def _first_image(source, uv0, z0, colors, width, height) -> np.ndarray:
+    """Each body's convex hull filled with its colour, far bodies first."""
+    image = np.zeros((height, width, 3), np.uint8)
+    bodies = [b for b in np.unique(source) if (source == b).sum() >= 3]
+    bodies.sort(key=lambda b: -float(np.mean(z0[source == b])))
+    for b in bodies:
+        pts = np.rint(uv0[source == b]).astype(np.int32)
+        hull = cv2.convexHull(pts)
+        cv2.fillConvexPoly(image, hull, tuple(int(c) for c in colors[b]))
+    return image
 
 
 # --------------------------------------------------------------------------- motions

@@ -170,3 +170,17 @@ def test_validation_errors():
         syn.generate(scene, bad, syn.top_down_camera(), rng)
     with pytest.raises(ValueError, match="type"):
         syn.SyntheticJoint(name="j", type="ball", parent=-1, child=0)
+
+
+def test_first_image_shows_body_colours():
+    rng = np.random.default_rng(5)
+    scene = syn.prismatic_pair_scene(rng, yaw=0.0, moving_base=False)
+    motion = syn.random_motion(scene, rng, num_frames=5)
+    seq = syn.generate(scene, motion, syn.top_down_camera(), rng, with_first_image=True)
+    image = seq.tracks.first_image
+    assert image.shape == (480, 640, 3)
+    for b, body in enumerate(scene.bodies):
+        # The body's centroid pixel has the body's colour.
+        uv = seq.tracks.uv[seq.labels == b, 0].mean(axis=0)
+        np.testing.assert_array_equal(image[int(round(uv[1])), int(round(uv[0]))], body.color)
+    assert (image[0, 0] == 0).all()
