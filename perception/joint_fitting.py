@@ -710,15 +710,15 @@ def merge_confidences(r: float, p: float, v: float) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
-def _rms_motion(R, t, points, weights=None) -> float:
-    """Largest RMS displacement of ``points`` (M,3) under the poses (T,...)."""
+def _rms_motion(R, t, points, quantile: float = 1.0) -> float:
+    """Largest (or the ``quantile`` over frames) RMS displacement of ``points`` (M,3)."""
     good = np.all(np.isfinite(R), axis=(1, 2))
     pts = points[np.all(np.isfinite(points), axis=1)]
     if not np.any(good) or len(pts) == 0:
         return 0.0
     moved = np.einsum("tij,mj->tmi", R[good], pts) + t[good][:, None, :]
     d = np.sqrt(np.mean(np.sum((moved - pts[None]) ** 2, axis=2), axis=1))
-    return float(d.max())
+    return float(np.quantile(d, quantile))
 
 
 def _analyze(traj1, traj2, R1, t1, config, scale_known, shape_scale):
@@ -793,12 +793,16 @@ def _analyze(traj1, traj2, R1, t1, config, scale_known, shape_scale):
     # Eq. 9.15, capped by the significance of the relative motion: a relative motion of
     # ``rigid_significance`` motion thresholds or more is real, whatever the global motion
     # (the ratio alone calls a 0.3 rad hinge on a body pushed 6 cm "80 % rigid").
+    # The significance test uses the 90th percentile over frames and a threshold no lower
+    # than what the registration noise alone displaces (about noise * sqrt(6 / M)).
+    rel_typical = _rms_motion(R2r, t2r, p2, quantile=0.9)
+    pose_noise = config.noise_sigmas * noise * np.sqrt(6.0 / max(len(p2), 1))
+    tau = max(threshold, pose_noise)
     r = min(
         rigid_confidence(dist1, dist2, rel_motion),
         float(
             np.clip(
-                (config.rigid_significance - rel_motion / threshold)
-                / (config.rigid_significance - 1.0),
+                (config.rigid_significance - rel_typical / tau) / (config.rigid_significance - 1.0),
                 0.0,
                 1.0,
             )
