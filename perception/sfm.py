@@ -89,6 +89,8 @@ class MonocularConfig:
         ba_loss: robust loss of ``scipy.optimize.least_squares``.
         ba_f_scale_px: scale of the robust loss, pixels.
         ba_max_nfev: evaluation budget per bundle adjustment.
+        ba_candidate_nfev: evaluation budget of the short adjustment that
+            ranks the initialisations (only the best is adjusted fully).
         outlier_px: observations with a bundle-adjustment residual above this are
             removed and the adjustment rerun, pixels; a feature left with fewer
             than two observations is dropped.
@@ -119,6 +121,7 @@ class MonocularConfig:
     ba_loss: str = "huber"
     ba_f_scale_px: float = 2.0
     ba_max_nfev: int = 100
+    ba_candidate_nfev: int = 30
     outlier_px: float = 4.0
     pixel_sigma: float = 1.0
     accel_sigma_rot: float = 3.0
@@ -132,7 +135,13 @@ class MonocularConfig:
     max_depth_spread: float = 0.5
 
     def __post_init__(self):
-        for name in ("min_features", "max_keyframes", "ba_max_nfev", "ekf_iterations"):
+        for name in (
+            "min_features",
+            "max_keyframes",
+            "ba_max_nfev",
+            "ba_candidate_nfev",
+            "ekf_iterations",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
         if int(self.max_keyframes) < 2:
@@ -867,8 +876,8 @@ def _complete(K, uv_k, valid_k, key_poses, structure, config):
     return key_poses, structure
 
 
-def _adjust(K, uv_k, valid_k, key_poses, structure, config):
-    """Bundle adjustment at mean depth 1 with one outlier-removal pass.
+def _adjust(K, uv_k, valid_k, key_poses, structure, config, *, max_nfev=None, passes=2):
+    """Bundle adjustment at mean depth 1 with ``passes - 1`` outlier-removal passes.
 
     Returns ``(key_poses, structure, obs_ok, ba_result, initial_rms)`` or None
     when fewer than ``min_features`` points are left.
@@ -888,7 +897,7 @@ def _adjust(K, uv_k, valid_k, key_poses, structure, config):
     key_poses[:, :3, 3] /= mean_depth
     initial_rms = None
     ba = None
-    for _ in range(2):
+    for _ in range(passes):
         pts = np.flatnonzero(np.all(np.isfinite(structure), axis=1) & (obs_ok.sum(axis=1) >= 2))
         if len(pts) < config.min_features:
             return None
@@ -902,7 +911,7 @@ def _adjust(K, uv_k, valid_k, key_poses, structure, config):
             uv_k[pts[jj], good_k[kk]],
             loss=config.ba_loss,
             f_scale_px=config.ba_f_scale_px,
-            max_nfev=config.ba_max_nfev,
+            max_nfev=config.ba_max_nfev if max_nfev is None else max_nfev,
             gauge_mean_depth=1.0,
         )
         if initial_rms is None:
@@ -1061,7 +1070,16 @@ def estimate_monocular_motion(
         if start is None:
             continue
         key_poses, structure = _complete(K, uv_k, valid_k, *start, config)
-        fit = _adjust(K, uv_k, valid_k, key_poses, structure, config)
+        fit = _adjust(
+            K,
+            uv_k,
+            valid_k,
+            key_poses,
+            structure,
+            config,
+            max_nfev=config.ba_candidate_nfev,
+            passes=1,
+        )
         if fit is not None:
             candidates.append((fit[3].cost / max(len(fit[3].residuals), 1), name, fit))
     if not candidates:
@@ -1073,7 +1091,11 @@ def estimate_monocular_motion(
             f"{num_k} key frames",
         ), info
     candidates.sort(key=lambda c: c[0])
-    _, info["initialisation"], (key_poses, structure, obs_ok, ba, initial_rms) = candidates[0]
+    _, info["initialisation"], fit = candidates[0]
+    # Full adjustment (with outlier removal) of the winner only.
+    full = _adjust(K, uv_k, valid_k, fit[0], fit[1], config)
+    key_poses, structure, obs_ok, ba, initial_rms = fit if full is None else full
+    initial_rms = fit[4]
     info["ba_initial_rms"] = initial_rms
     info["ba_final_rms"] = ba.final_rms
     info["ba_residuals"] = ba.residuals
