@@ -544,3 +544,30 @@ if __name__ == "__main__":
         print(format_table(rows, title))
         print()
     print(monocular_table(10, noise=0.001))
+
+
+def test_small_hinge_motion_on_a_far_pushed_object_is_not_rigid():
+    """Eq. 9.15 alone rates this about 80 % rigid (the object moved 5x more than the hinge);
+    the relative motion is far above the noise, so it must stay a revolute joint."""
+    rng = np.random.default_rng(14)
+    num_t = 60
+    s = 0.5 - 0.5 * np.cos(np.linspace(0.0, np.pi, num_t))
+    p1 = box_cloud(rng, 40, np.array([0.0, 0.0, 0.8]), np.array([0.25, 0.2, 0.1]))
+    p2 = box_cloud(rng, 40, np.array([0.0, 0.1, 0.8]), np.array([0.08, 0.06, 0.02]))
+    axis, point = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.07, 0.8])
+    traj1, traj2 = [], []
+    for t in range(num_t):
+        R1 = rotation([0.0, 0.0, 1.0], 0.5 * s[t])
+        X1 = transform(R1, np.array([0.0, 0.0, 0.8]) - R1 @ [0.0, 0.0, 0.8] + [0.25 * s[t], 0, 0])
+        Rj = rotation(axis, 0.3 * s[t])
+        X2 = X1 @ transform(Rj, point - Rj @ point)
+        traj1.append(p1 @ X1[:3, :3].T + X1[:3, 3])
+        traj2.append(p2 @ X2[:3, :3].T + X2[:3, 3])
+    traj1 = np.swapaxes(np.array(traj1), 0, 1) + rng.normal(0, 0.001, (40, num_t, 3))
+    traj2 = np.swapaxes(np.array(traj2), 0, 1) + rng.normal(0, 0.001, (40, num_t, 3))
+    fit = fit_joint(traj1, traj2)
+    ratio = 1 - fit.motion[2] / min(fit.motion[0], fit.motion[1])
+    assert ratio > 0.6  # what eq. 9.15 alone would say
+    assert fit.type == "revolute", fit.message
+    assert fit.raw[0] == 0.0
+    assert axis_angle_error_deg(fit.axis, axis) < 2.0
