@@ -19,6 +19,9 @@ __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 #: (or its ``--help`` is asked for).
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("diagrams.demo", "push an object in the simulated station and watch it"),
+    "explore": ("diagrams.explore", "push an unknown object until its kinematic model is found"),
+    "analyze": ("diagrams.analyze", "find bodies and joints in recorded feature tracks or a video"),
+    "learn": ("diagrams.learn", "learning curves of the relational planner vs random"),
 }
 
 
