@@ -1,0 +1,134 @@
+"""Tests of the planner slot (systems.planners): PlannerSystem and the RandomPlanner."""
+
+import numpy as np
+import pytest
+
+from perception.evidence import DiscoveredBody, DiscoveredJoint, KinematicModel, PushCommand
+from planning.push_primitives import ACTIONS
+from systems.planners import (
+    PlannerSystem,
+    RandomPlanner,
+    RandomPlannerConfig,
+    candidate_links,
+    random_push,
+)
+
+
+def _box(center, size=(0.1, 0.04, 0.01), n=200, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.asarray(center) + (rng.random((n, 3)) - 0.5) * np.asarray(size)
+
+
+def _model(static_ids=(0,), moving_ids=(1, 2)):
+    bodies = [
+        DiscoveredBody(
+            id=i,
+            points=_box((0.6, 0.1 * i, 0.005)),
+            feature_ids=np.full(200, -1),
+            static=i in static_ids,
+        )
+        for i in (*static_ids, *moving_ids)
+    ]
+    joints = [
+        DiscoveredJoint(
+            parent=static_ids[0],
+            child=i,
+            type="revolute",
+            confidences=[0, 0, 1, 0],
+            axis=[0, 0, 1],
+            point=[0.6, 0.0, 0.0],
+        )
+        for i in moving_ids
+    ]
+    return KinematicModel(
+        bodies=tuple(bodies), joints=tuple(joints), root=static_ids[0], frame="world"
+    )
+
+
+def _links():
+    return {0: _box((0.6, 0.0, 0.005)), 1: _box((0.6, 0.1, 0.005)), 2: _box((0.7, -0.1, 0.005))}
+
+
+def _eval(planner, model, links, k):
+    ctx = planner.CreateDefaultContext()
+    planner.GetInputPort("kinematic_model").FixValue(ctx, model)
+    planner.GetInputPort("link_points_W").FixValue(ctx, links)
+    planner.GetInputPort("interaction").FixValue(ctx, k)
+    return planner.GetOutputPort("command").Eval(ctx)
+
+
+def test_same_seed_and_interaction_give_the_same_push():
+    model, links = _model(), _links()
+    a = _eval(RandomPlanner(config=RandomPlannerConfig(seed=4)), model, links, 3)
+    b = _eval(RandomPlanner(config=RandomPlannerConfig(seed=4)), model, links, 3)
+    assert isinstance(a, PushCommand)
+    assert (a.link, a.action) == (b.link, b.action)
+    assert np.allclose(a.contact_point_W, b.contact_point_W)
+
+
+def test_choices_are_uniform_over_movable_links_and_the_six_primitives():
+    model, links = _model(), _links()
+    picks = [random_push(model, links, k, config=RandomPlannerConfig(seed=1)) for k in range(300)]
+    assert {p.link for p in picks} == {1, 2}  # never the static body
+    counts = {a: sum(p.action == a for p in picks) for a in ACTIONS}
+    assert set(counts) == set(ACTIONS)
+    assert min(counts.values()) > 300 / 6 * 0.5  # every primitive drawn about equally
+    # A different seed gives a different sequence.
+    other = [random_push(model, links, k, config=RandomPlannerConfig(seed=2)) for k in range(30)]
+    assert [(p.link, p.action) for p in other] != [(p.link, p.action) for p in picks[:30]]
+
+
+def test_push_is_aimed_at_the_chosen_link():
+    model, links = _model(), _links()
+    for k in range(12):
+        c = random_push(model, links, k)
+        pts = links[c.link]
+        # The contact point lies on the link's footprint (within a few mm of its points).
+        d = np.min(np.linalg.norm(pts[:, :2] - c.contact_point_W[:2], axis=1))
+        assert d < 0.01
+        assert abs(c.direction_W[2]) < 1e-9  # in the table plane
+
+
+def test_no_model_pushes_any_link_and_no_links_gives_none():
+    empty = KinematicModel(bodies=(), joints=(), ok=False, message="no model yet")
+    assert candidate_links(empty, {0: _box((0.6, 0, 0))}) == [0]
+    assert random_push(empty, {}, 0) is None
+    assert random_push(empty, {0: np.zeros((2, 3))}, 0) is None  # too few points
+    planner = RandomPlanner()
+    assert _eval(planner, empty, {}, 0) is None
+    assert planner.last_message == "no link to push"
+
+
+def test_only_static_links_are_still_pushed():
+    model = _model(static_ids=(0,), moving_ids=())
+    links = {0: _box((0.6, 0.0, 0.005))}
+    assert random_push(model, links, 0).link == 0
+
+
+def test_plannersystem_takes_any_policy_and_reports_its_errors():
+    seen = []
+
+    def policy(model, links, k):
+        seen.append((model.ok, sorted(links), k))
+        if k == 1:
+            raise ValueError("degenerate link")
+        return PushCommand(contact_point_W=[0.6, 0, 0.02], direction_W=[1, 0, 0], distance=0.05)
+
+    planner = PlannerSystem(policy)
+    assert isinstance(_eval(planner, _model(), _links(), 0), PushCommand)
+    assert _eval(planner, _model(), _links(), 1) is None
+    assert "degenerate link" in planner.last_message
+    assert seen[0] == (True, [0, 1, 2], 0)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="policy"):
+        PlannerSystem(3)
+    with pytest.raises(ValueError, match="seed"):
+        RandomPlannerConfig(seed=-1)
+    with pytest.raises(ValueError, match="min_link_points"):
+        RandomPlannerConfig(min_link_points=1)
+    with pytest.raises(ValueError, match="config"):
+        RandomPlanner(config="x")
+    with pytest.raises(ValueError, match="interaction"):
+        random_push(_model(), _links(), -1)
