@@ -1,0 +1,194 @@
+"""Benchmark of the 3-D rigid-body segmentation on recorded simulated catalog scenes.
+
+Each catalog scene is recorded once (:mod:`diagrams.recording`: the arm pushes every
+joint, aimed with ground truth; LK features are tracked in the rendered images) and
+cached in ``out/recordings/``. The segmentation (:func:`perception.segmentation.
+segment_rigid_bodies`) then runs with each predictor alone and with all six together
+(like thesis Figures 7.10 and 7.11), and the table prints per scene and predictor set:
+
+* ``found/true``: clusters found vs true bodies. The true bodies are the *moving
+  groups* of the recording (:meth:`~diagrams.recording.Recording.moving_groups`): bodies
+  that did not move relative to each other count as one, and everything fixed to the
+  world, table and distractors included, is one static body;
+* ``ARI``: adjusted Rand index of the labels against the true groups, over the kept
+  features whose true label is consistent (the label image under the feature shows
+  the same body in >= 90 % of its frames);
+* ``kept``: the share of those features the segmentation kept (not discarded);
+* ``missed``: true bodies with no cluster whose majority is theirs;
+* ``s``: seconds of the clustering (the predictor matrices are computed once per scene
+  and timed in the second table).
+
+Perception never reads the ground truth; it is used here to aim the pushes and to score.
+Timings are on a 2-core machine shared with other jobs: read them as rough.
+
+Usage::
+
+    .venv/bin/python benchmarks/sim_segmentation.py [--objects laptop,drawers] \
+        [--width 320 --height 240] [--refresh]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from benchmarks.common import (
+    THESIS_SCENES,
+    adjusted_rand_index,
+    format_table,
+    load_recordings,
+    majority_group,
+)
+from diagrams.objects import object_names
+from perception.predictors import (
+    color_segmentation,
+    fundamental_matrix,
+    long_distance,
+    relative_motion,
+    short_distance,
+    triangulation,
+)
+from perception.segmentation import segment_rigid_bodies
+
+PREDICTORS = (
+    ("relative motion", relative_motion),
+    ("short distance", short_distance),
+    ("long distance", long_distance),
+    ("color", color_segmentation),
+    ("triangulation", triangulation),
+    ("fundamental", fundamental_matrix),
+)
+
+
+def _cached(name, matrix):
+    def predictor(tracks, *, rng=None):
+        if matrix.shape != (tracks.num_features,) * 2:
+            raise ValueError(f"{name}: cached for {matrix.shape[0]} features")
+        return matrix
+
+    predictor.__name__ = name.replace(" ", "_")
+    return predictor
+
+
+def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0):
+    """Segments one recording with every predictor set.
+
+    Returns:
+        (rows, timing): table rows (predictor set, found/true, ARI, kept, missed, s) and
+        predictor name -> seconds.
+    """
+    tracks = recording.tracks
+    usable = np.flatnonzero(tracks.valid.sum(axis=1) >= 2)
+    sub = tracks.subset(usable)
+    truth = recording.true_groups()[usable]
+    good = recording.label_consistency()[usable] >= consistency
+    num_true = len(np.unique(truth))
+    matrices, timing = {}, {}
+    for name, p in PREDICTORS:
+        t0 = time.perf_counter()
+        matrices[name] = p(sub, rng=np.random.default_rng(seed))
+        timing[name] = time.perf_counter() - t0
+    wrapped = {name: _cached(name, m) for name, m in matrices.items()}
+    variants = [(name, (wrapped[name],), ()) for name, _ in PREDICTORS]
+    variants.append(
+        (
+            "all six",
+            tuple(wrapped[name] for name, _ in PREDICTORS),
+            (wrapped["short distance"], wrapped["long distance"]),
+        )
+    )
+    rows = []
+    for label, preds, baseline in variants:
+        t0 = time.perf_counter()
+        seg = segment_rigid_bodies(
+            sub, predictors=preds, baseline=baseline, rng=np.random.default_rng(seed)
+        )
+        seconds = time.perf_counter() - t0
+        kept = seg.labels >= 0
+        sel = good & kept
+        ari = adjusted_rand_index(truth[sel], seg.labels[sel]) if sel.any() else float("nan")
+        owners = {
+            majority_group(truth, np.flatnonzero(seg.labels == b))[0] for b in range(seg.num_bodies)
+        }
+        missed = num_true - len(owners & set(np.unique(truth).tolist()))
+        rows.append(
+            [
+                label,
+                f"{seg.num_bodies}/{num_true}",
+                f"{ari:.3f}",
+                f"{np.mean(kept[good]):.2f}",
+                str(missed),
+                f"{seconds:.1f}",
+            ]
+        )
+    return rows, timing, sub
+
+
+def main(argv=None) -> int:
+    """Records or loads the scenes, prints the accuracy and timing tables."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument(
+        "--objects",
+        default="thesis",
+        help="comma-separated catalog objects, 'thesis' (the ten 3-D scenes) or 'all'",
+    )
+    parser.add_argument("--width", type=int, default=320, help="camera width, px")
+    parser.add_argument("--height", type=int, default=240, help="camera height, px")
+    parser.add_argument("--refresh", action="store_true", help="record again")
+    args = parser.parse_args(argv)
+    if args.objects == "thesis":
+        names = list(THESIS_SCENES)
+    elif args.objects == "all":
+        names = object_names()
+    else:
+        names = [n.strip() for n in args.objects.split(",") if n.strip()]
+    header = ["scene", "predictors", "found/true", "ARI", "kept", "missed", "s"]
+    timing_rows = []
+    all_rows = []
+    for name in names:
+        recordings = load_recordings(
+            [name], width=args.width, height=args.height, refresh=args.refresh
+        )
+        if name not in recordings:
+            continue
+        rec = recordings[name]
+        rows, timing, sub = evaluate_scene(rec)
+        rows = [[name] + r for r in rows]
+        all_rows += rows
+        print(format_table(header, rows), flush=True)
+        timing_rows.append(
+            [name, str(sub.num_features), str(sub.num_frames)]
+            + [f"{timing[n]:.2f}" for n, _ in PREDICTORS]
+        )
+    print(
+        format_table(
+            header,
+            all_rows,
+            title=(
+                f"\nSegmentation on recorded catalog scenes ({args.width}x{args.height}); true "
+                "bodies = moving groups (static world = one body); ARI over kept features "
+                "with a consistent true label."
+            ),
+        )
+    )
+    all_six = [r for r in all_rows if r[1] == "all six"]
+    good = [r for r in all_six if float(r[3]) >= 0.95 and r[2].split("/")[0] == r[2].split("/")[1]]
+    print(f"\nall six: ARI >= 0.95 and the right number of bodies on {len(good)}/{len(all_six)}")
+    for label, _ in PREDICTORS:
+        alone = [r for r in all_rows if r[1] == label]
+        ok = [r for r in alone if float(r[3]) >= 0.95 and r[2].split("/")[0] == r[2].split("/")[1]]
+        print(f"{label} alone: {len(ok)}/{len(alone)}")
+    print(
+        format_table(
+            ["scene", "features", "frames"] + [n for n, _ in PREDICTORS],
+            timing_rows,
+            title="\nPredictor time, s (shared, loaded 2-core machine: rough)",
+        )
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
