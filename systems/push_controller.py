@@ -99,6 +99,8 @@ class PushControllerConfig:
             pre-push pose, m.
         hover_height: the approach passes this far above the pre-push point, m.
         travel_height: lowest fingertip height of the hover pose above the table, m.
+        hover_clearance: the hover pose is at least this far above twice the contact
+            height (the top of a link pushed at half its height), m.
         min_tip_height: lowest allowed fingertip-centre height above the table, m.
         table_height: z of the table top, m.
         min_reach, max_reach: allowed horizontal distance of the fingertip path from the
@@ -138,6 +140,7 @@ class PushControllerConfig:
     pre_push_offset: float = 0.015
     hover_height: float = 0.08
     travel_height: float = 0.12
+    hover_clearance: float = 0.05
     min_tip_height: float = 0.015
     table_height: float = 0.0
     min_reach: float = 0.25
@@ -394,8 +397,14 @@ class PushController(LeafSystem):
                     f"command: unreachable, the fingertip {name} is {r:.3f} m from the arm's "
                     f"base axis (allowed {c.min_reach}..{c.max_reach} m)"
                 )
+        # Hover above the pushed link: the primitives put the contact at half the link's
+        # height, so the link's top is about twice the contact height above the table.
         p_hover = p_pre.copy()
-        p_hover[2] = max(p_pre[2] + c.hover_height, c.table_height + c.travel_height)
+        p_hover[2] = max(
+            p_pre[2] + c.hover_height,
+            c.table_height + c.travel_height,
+            c.table_height + 2.0 * (p_c[2] - c.table_height) + c.hover_clearance,
+        )
         ik = c.ik
         seeds = q
         solutions = []
