@@ -247,14 +247,19 @@ def ground_truth_errors(model: KinematicModel, body_names: dict[int, str], truth
                 entry["point_error_m"] = _line_distance(j.point, g.point_W, g.axis_W)
         correct &= entry["type_correct"]
         entries.append(entry)
-    movable_true = {frozenset((g.parent, g.child)) for g in truth.joints if g.type != "rigid"}
+
+    def world_or(name: str) -> str:
+        return "world" if name in fixed else name
+
+    true_pairs = {
+        frozenset((world_or(g.parent), world_or(g.child)))
+        for g in truth.joints
+        if g.type != "rigid"
+    }
     for key, js in pairs.items():
-        if len(key) == 1 and any(j.type in ("revolute", "prismatic") for j in js):
-            correct = False  # a joint inside one true body (over-segmentation)
-        elif len(key) == 2 and key not in movable_true:
-            names = set(key)
-            if any(j.type in ("revolute", "prismatic") for j in js) and not names & fixed:
-                correct = False
+        moving = any(j.type in ("revolute", "prismatic") for j in js)
+        if moving and (len(key) == 1 or key not in true_pairs):
+            correct = False  # a joint inside one true body, or between unjoined bodies
     return {
         "object": truth.name,
         "bodies": {str(k): v for k, v in sorted(body_names.items())},
