@@ -1,0 +1,171 @@
+"""Tests of the full interactive-perception system (diagrams.interactive_perception)."""
+
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+
+from diagrams.interactive_perception import (
+    ExploreConfig,
+    build_analysis_diagram,
+    build_interactive_perception,
+    match_bodies,
+    model_signature,
+    relabel_motions,
+)
+from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
+from perception import synthetic
+from perception.evidence import BodyMotion, BodyMotions, PushCommand
+from perception.tracking import TrackerConfig
+
+
+def _cloud(center, n=50, size=0.05, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.asarray(center, float) + (rng.random((n, 3)) - 0.5) * size
+
+
+def test_match_bodies_keeps_ids_of_overlapping_bodies_and_gives_new_ones():
+    previous = {0: _cloud((0.6, 0, 0)), 4: _cloud((0.8, 0.2, 0))}
+    new = {
+        0: _cloud((0.8, 0.2, 0), seed=1),  # the old body 4
+        1: _cloud((0.6, 0, 0), seed=2),  # the old body 0
+        2: _cloud((0.3, -0.3, 0), seed=3),  # never seen
+    }
+    mapping = match_bodies(previous, new, radius=0.02, next_id=2)
+    assert mapping[0] == 4 and mapping[1] == 0
+    assert mapping[2] == 5  # past every earlier id and next_id
+    assert len(set(mapping.values())) == 3
+    # One-to-one: two new bodies on one old body do not both take its id.
+    two = match_bodies(
+        {0: _cloud((0.6, 0, 0))},
+        {0: _cloud((0.6, 0, 0), seed=5), 1: _cloud((0.6, 0, 0), seed=6)},
+        radius=0.02,
+    )
+    assert sorted(two.values()) == [0, 1]
+    assert match_bodies({}, {3: _cloud((0, 0, 0))}) == {3: 0}
+    with pytest.raises(ValueError, match="radius"):
+        match_bodies({}, {}, radius=0.0)
+    with pytest.raises(ValueError, match="min_fraction"):
+        match_bodies({}, {}, min_fraction=2.0)
+
+
+def test_relabel_motions_and_signature():
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    motions = BodyMotions(
+        bodies=tuple(
+            BodyMotion(
+                body=b, feature_rows=np.arange(3), points=np.eye(3), poses=poses, scale_known=True
+            )
+            for b in (0, 1)
+        ),
+        t=np.arange(3.0),
+        mode="rgbd",
+    )
+    out = relabel_motions(motions, {0: 7, 1: 2})
+    assert [b.body for b in out.bodies] == [7, 2]
+    assert [b.body for b in motions.bodies] == [0, 1]  # the input is untouched
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="mode"):
+        ExploreConfig(mode="stereo")
+    with pytest.raises(ValueError, match="max_pushes"):
+        ExploreConfig(max_pushes=0)
+    with pytest.raises(ValueError, match="stable_interactions"):
+        ExploreConfig(stable_interactions=0)
+    with pytest.raises(ValueError, match="settle_s"):
+        ExploreConfig(settle_s=-1.0)
+
+
+def _door(seed):
+    rng = np.random.default_rng(seed)
+    scene = synthetic.door_scene(rng, features_per_body=60)
+    motion = synthetic.random_motion(scene, rng, num_frames=30)
+    cam = synthetic.default_camera(width=320, height=240)
+    seq = synthetic.generate(scene, motion, cam, rng, noise_px=0.3, depth_noise_m=0.0005)
+    return seq, cam
+
+
+def test_analysis_diagram_finds_the_door_accumulates_and_plans_on_it():
+    """The analysis chain and planner, from synthetic tracks (no simulation)."""
+    seq, cam = _door(0)
+    tracks = dataclasses.replace(seq.tracks, X_WC=cam.X_WC)
+    analysis = build_analysis_diagram(config=ExploreConfig(seed=3))
+    seg, motions = analysis.analyze(tracks)
+    assert seg.ok and seg.num_bodies >= 2
+    model, sdf, message = analysis.accumulate(motions)
+    assert model.ok and model.frame == "world", model.message
+    revolute = [j for j in model.joints if j.type == "revolute"]
+    assert len(revolute) == 1
+    assert np.degrees(np.arccos(min(1.0, abs(revolute[0].axis @ [0, 0, 1])))) < 5.0
+    assert "<sdf" in sdf and message == ""
+    assert (
+        analysis.kinematics.num_interactions(
+            analysis.kinematics.GetMyContextFromRoot(analysis.context)
+        )
+        == 1
+    )
+    # A second interaction (later timestamps) is accumulated, not re-counted.
+    later = dataclasses.replace(motions, t=motions.t + 10.0)
+    model2, _, _ = analysis.accumulate(later)
+    assert (
+        analysis.kinematics.num_interactions(
+            analysis.kinematics.GetMyContextFromRoot(analysis.context)
+        )
+        == 2
+    )
+    assert model_signature(model2) == model_signature(model)
+    # The planner pushes the moving door, not the static frame.
+    door = revolute[0].child
+    links = {b.id: b.points for b in model.bodies}
+    commands = [analysis.plan(links, k) for k in range(5)]
+    assert all(isinstance(c, PushCommand) and c.link == door for c in commands)
+    assert analysis.plan(links, 2).action == commands[2].action  # seeded
+
+
+def _small_scenario(name="hinged_lid"):
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "diagrams/models/objects/hinged_lid.sdf"
+    return Scenario(
+        objects=[ObjectPlacement(name=str(path), pose=[0.6, 0.0, 0.0, 0.0, 0.0, 0.0])],
+        camera=CameraConfig(width=160, height=120, fps=10.0),
+    )
+
+
+def test_world_diagram_sees_the_object_before_any_push():
+    ip = build_interactive_perception(
+        _small_scenario(), config=ExploreConfig(tracker=TrackerConfig(max_features=100))
+    )
+    blob = ip.depth_points_W()
+    assert len(blob) > 20
+    assert np.all(blob[:, 2] > ip.config.min_height_m)
+    assert np.linalg.norm(np.median(blob, axis=0)[:2] - [0.6, 0.0]) < 0.15
+    # The arm is masked out: no blob point near the arm's base.
+    assert np.all(np.linalg.norm(blob[:, :2], axis=1) > 0.2)
+    command = ip.plan_next()
+    assert isinstance(command, PushCommand) and command.link == 0
+    assert not ip.records  # planning runs nothing
+
+
+@pytest.mark.slow
+def test_one_interaction_end_to_end_on_a_small_scene():
+    """Push, track, analyse, accumulate and re-plan on a small camera (slow: ~30-60 s)."""
+    ip = build_interactive_perception(
+        _small_scenario(),
+        config=ExploreConfig(max_pushes=1, tracker=TrackerConfig(max_features=150)),
+    )
+    t0 = time.perf_counter()
+    records = ip.run()
+    assert time.perf_counter() - t0 < 600
+    (rec,) = records
+    assert rec.phase == "done", rec.status
+    assert rec.tracks.num_frames > 20 and rec.tracks.num_features > 10
+    assert rec.first_label_image.shape == (120, 160)
+    assert ip.stop_reason.startswith("push budget")
+    assert rec.times.simulate > 0 and rec.times.analysis > 0
+    if ip.model.ok:
+        assert ip.link_points_W  # perceived links to aim the next push at
+        assert set(ip.link_points_W) >= {int(b) for b in np.unique(rec.labels[rec.labels >= 0])}
+        assert isinstance(ip.plan_next(), PushCommand)
