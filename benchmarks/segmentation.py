@@ -36,6 +36,7 @@ from perception.predictors import (
     triangulation,
 )
 from perception.segmentation import (
+    DEFAULT_BASELINE,
     DEFAULT_PREDICTORS,
     adjusted_rand_index,
     segment_rigid_bodies,
@@ -200,34 +201,30 @@ def evaluate(seq, seg):
 
 
 def accuracy_table(seeds, num_frames):
+    names = ("relative_motion", "short_distance", "long_distance", "color", "triangulation")
     variants = {
-        name: (p,)
-        for name, p in zip(
-            (
-                "relative_motion",
-                "short_distance",
-                "long_distance",
-                "color",
-                "triangulation",
-                "fundamental",
-            ),
-            DEFAULT_PREDICTORS,
-            strict=True,
-        )
+        name: ((p,), ())
+        for name, p in zip((*names, "fundamental"), DEFAULT_PREDICTORS, strict=True)
     }
-    variants["all six"] = DEFAULT_PREDICTORS
+    variants["all six"] = (DEFAULT_PREDICTORS, DEFAULT_BASELINE)
+    variants["all six, no baseline"] = (DEFAULT_PREDICTORS, ())
     print(
         f"\nAccuracy: {len(seeds)} seeds per scene, {num_frames} frames, noise 0.5 px, "
-        "10% bad, 10% lost features"
+        "10% bad, 10% lost features. A predictor alone is clustered with per-pair densities "
+        "(no baseline); 'all six' uses the distance predictors as the baseline (capacity)."
     )
-    print(f"{'scene':<10} {'predictors':<16} {'bodies found/true':>18} {'ARI':>6} {'kept':>6}")
+    print(f"{'scene':<10} {'predictors':<21} {'bodies found/true':>18} {'ARI':>6} {'kept':>6}")
     for scene in SCENES:
         runs = [make_sequence(scene, s, num_frames=num_frames) for s in seeds]
-        for vname, preds in variants.items():
+        for vname, (preds, baseline) in variants.items():
             rows = []
             for seq, image in runs:
                 seg = segment_rigid_bodies(
-                    seq.tracks, predictors=preds, image=image, rng=np.random.default_rng(0)
+                    seq.tracks,
+                    predictors=preds,
+                    baseline=baseline,
+                    image=image,
+                    rng=np.random.default_rng(0),
                 )
                 rows.append(evaluate(seq, seg))
             found = "/".join(str(r[0]) for r in rows)
@@ -235,7 +232,8 @@ def accuracy_table(seeds, num_frames):
             ari = np.mean([r[2] for r in rows])
             kept = np.mean([r[3] for r in rows])
             print(
-                f"{scene:<10} {vname:<16} {found + ' of ' + str(true):>18} {ari:6.3f} {kept:6.2f}"
+                f"{scene:<10} {vname:<21} {found + ' of ' + str(true):>18} {ari:6.3f} {kept:6.2f}",
+                flush=True,
             )
 
 
@@ -274,7 +272,7 @@ def timing_table(num_features=500, num_frames=300, thesis_hypotheses=True):
     for label, f in rows:
         t0 = time.perf_counter()
         mats[label] = f(tracks, rng=np.random.default_rng(0))
-        print(f"{label:<40} {time.perf_counter() - t0:8.2f}")
+        print(f"{label:<40} {time.perf_counter() - t0:8.2f}", flush=True)
     W = np.ones_like(mats["relative motion"])
     for label, _ in rows[:6]:
         W = W * mats[label]

@@ -25,6 +25,7 @@ import numpy as np
 import scipy.spatial
 import skimage.segmentation
 
+from perception.eight_point import eight_point, sampson_inliers
 from perception.evidence import FeatureTracks
 from perception.jlinkage import JLinkageConfig, jlinkage
 
@@ -342,11 +343,34 @@ def _widest_frame_pair(tracks: FeatureTracks, *, quantile: float = 0.9) -> tuple
     return start, int(np.argmax(score))
 
 
+def _agree_with_a_cluster_model(x1, x2, labels, moving, threshold_px) -> np.ndarray:
+    """(n, n) True where both features fit one cluster's least-squares F.
+
+    J-Linkage keeps merging only while some *sampled* hypothesis fits every
+    point of both clusters; with noisy minimal samples none may, and one body
+    comes out as several clusters. The thesis selects each cluster's final model
+    by least squares; two moving features agree with the same motion model when
+    both are inliers of one such model (clusters of at least 8 features).
+    """
+    n = labels.size
+    members = [np.flatnonzero(labels == c) for c in np.unique(labels[moving])]
+    members = [m for m in members if m.size >= 8]
+    if not members:
+        return np.zeros((n, n), dtype=bool)
+    F = eight_point(np.stack([x1[m][:8] for m in members]), np.stack([x2[m][:8] for m in members]))
+    for k, m in enumerate(members):  # least squares on all members
+        F[k] = eight_point(x1[m], x2[m])
+    inl = sampson_inliers(F, x1, x2, threshold_px) & moving[None, :]  # (C, n)
+    inl_f = inl.astype(np.float32)
+    return (inl_f.T @ inl_f) > 0
+
+
 def fundamental_matrix(
     tracks: FeatureTracks,
     *,
     config: JLinkageConfig | None = None,
     frame_pairs: tuple[tuple[int, int], ...] | None = None,
+    refit: bool = True,
     rng: np.random.Generator | None = None,
 ) -> np.ndarray:
     """Fundamental Matrix predictor (thesis 7.3.6): J-Linkage over 8-point hypotheses.
@@ -367,6 +391,9 @@ def fundamental_matrix(
             and the frame with the largest motion from it (the 90th percentile
             of the feature displacements), among the frames where at least half
             of the first frame's features are still valid.
+        refit: also count two moving features as agreeing when both fit the
+            least-squares F of one J-Linkage cluster (see
+            ``_agree_with_a_cluster_model``); False: same cluster only.
         rng: random generator for the sampling (``default_rng(0)`` if None).
 
     Returns:
@@ -400,12 +427,15 @@ def fundamental_matrix(
         # threshold form one group, J-Linkage groups the others.
         labels = np.zeros(rows.size, dtype=np.int64)
         moving = np.linalg.norm(x2 - x1, axis=1) > cfg.threshold_px
+        block = np.zeros((rows.size, rows.size), dtype=bool)
         if np.count_nonzero(moving) >= 8:
             result = jlinkage(x1[moving], x2[moving], config=cfg, rng=rng)
             labels[moving] = result.labels + 1
+            if refit:
+                block = _agree_with_a_cluster_model(x1, x2, labels, moving, cfg.threshold_px)
         else:
             labels[moving] = np.arange(1, np.count_nonzero(moving) + 1)  # no model
-        block = labels[:, None] == labels[None, :]
+        block |= labels[:, None] == labels[None, :]
         ix = np.ix_(rows, rows)
         same[ix] &= block
         seen[ix] = True

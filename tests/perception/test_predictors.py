@@ -241,6 +241,10 @@ def test_fundamental_matrix_groups_rigid_motions():
     # Most same-body pairs agree with one motion model; cross-body pairs do not.
     assert P[same & off].mean() > 0.9
     assert P[~same].mean() < 0.55
+    # Without the least-squares refit only same-cluster pairs count: a subset.
+    P_plain = fundamental_matrix(seq.tracks, refit=False, rng=np.random.default_rng(0))
+    assert np.all(P_plain <= P)
+    assert P_plain[~same].mean() < 0.55
     with pytest.raises(ValueError, match="frame_pairs"):
         fundamental_matrix(seq.tracks, frame_pairs=((0, 99),))
 
