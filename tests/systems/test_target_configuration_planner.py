@@ -171,3 +171,88 @@ def test_bad_construction(door):
         TargetConfigurationPlanner(object(), "hinge=20deg")
     with pytest.raises(ValueError, match="budget"):
         TargetPlannerConfig(budget=-2)
+
+
+@pytest.mark.slow
+def test_in_the_station_with_the_push_controller():
+    """The planner wired to the real PushController in the station (about a minute).
+
+    The estimate comes from a test-only system that reads the door's true hinge angle from
+    the plant's body poses (perception is not in this loop), and the model is the catalog
+    door parsed into its own plant (a stand-in for the discovered model).
+    """
+    from pydrake.common.value import AbstractValue
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder, LeafSystem
+
+    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
+    from diagrams.station import MakeStation
+    from planning.target_mpc import TargetModel
+    from systems.push_controller import PushController
+
+    station = MakeStation(
+        Scenario(
+            objects=[ObjectPlacement(name="office_door")],
+            camera=CameraConfig(width=64, height=48, fps=1.0),
+        )
+    )
+    obj, instances = next(iter(station.objects.values()))
+    plant = station.plant
+    frame = plant.GetBodyByName("door_frame").index()
+    panel = plant.GetBodyByName("door_panel").index()
+    context0 = plant.CreateDefaultContext()
+    R0 = (
+        plant.EvalBodyPoseInWorld(context0, plant.get_body(frame)).rotation().inverse()
+        @ plant.EvalBodyPoseInWorld(context0, plant.get_body(panel)).rotation()
+    )
+
+    class HingeAngle(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self.DeclareAbstractInputPort(
+                "body_poses", plant.get_body_poses_output_port().Allocate()
+            )
+            self.DeclareAbstractOutputPort("q", lambda: AbstractValue.Make(object()), self._calc)
+
+        def _calc(self, context, output):
+            poses = self.get_input_port(0).Eval(context)
+            R = poses[int(frame)].rotation().inverse() @ poses[int(panel)].rotation()
+            rel = (R0.inverse() @ R).matrix()
+            output.set_value({"door_hinge": math.atan2(rel[1, 0], rel[0, 0])})
+
+    builder = DiagramBuilder()
+    builder.AddSystem(station.diagram)
+    controller = builder.AddSystem(PushController(plant, station.arm))
+    model_builder = DiagramBuilder()
+    model_plant, model_sg = AddMultibodyPlantSceneGraph(model_builder, 0.0)
+    obj.add_to_plant(model_plant)
+    model_plant.Finalize()
+    truth = obj.ground_truth(plant, context0, instances)
+    ranges = {j.name: (j.lower, j.upper) for j in truth.joints if j.name == "door_hinge"}
+    model = TargetModel(model_plant, scene_graph=model_sg, joint_ranges=ranges)
+    planner = builder.AddSystem(
+        TargetConfigurationPlanner(model, "door_hinge=35deg", config=TargetPlannerConfig(budget=6))
+    )
+    hinge = builder.AddSystem(HingeAngle())
+    sd = station.diagram
+    builder.Connect(sd.GetOutputPort("arm.state"), controller.GetInputPort("arm.state"))
+    builder.Connect(controller.GetOutputPort("torque"), sd.GetInputPort("arm.torque"))
+    builder.Connect(planner.GetOutputPort("command"), controller.GetInputPort("command"))
+    builder.Connect(controller.GetOutputPort("done"), planner.GetInputPort("done"))
+    builder.Connect(sd.GetOutputPort("plant.body_poses"), hinge.get_input_port(0))
+    builder.Connect(hinge.GetOutputPort("q"), planner.GetInputPort("q_estimate"))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    planner_context = planner.GetMyContextFromRoot(context)
+    simulator.Initialize()
+    status = planner.GetOutputPort("status").Eval(planner_context)
+    while context.get_time() < 60.0 and status.status in ("waiting", "moving"):
+        simulator.AdvanceTo(context.get_time() + 1.0)
+        status = planner.GetOutputPort("status").Eval(planner_context)
+    assert status.status == "reached", status.message
+    assert 1 <= status.pushes <= 4
+    plant_context = plant.GetMyContextFromRoot(context)
+    final = obj.ground_truth(plant, plant_context, instances)
+    q = next(j.q for j in final.joints if j.name == "door_hinge")
+    assert abs(q - math.radians(35.0)) <= math.radians(2.0)
