@@ -610,7 +610,8 @@ class InteractivePerception:
         tracks = self.tracker.GetOutputPort("tracks").Eval(tracker_ctx)
         labels = np.full(tracks.num_features, -1, dtype=np.int64)
         seg_message = ""
-        if phase == "done" and tracks.num_features > 0 and tracks.num_frames >= 2:
+        analysed = phase == "done" and tracks.num_features > 0 and tracks.num_frames >= 2
+        if analysed:
             seg, motions = self.analysis.analyze(tracks, times)
             seg_message = seg.message
             motions, labels = self._relabel(tracks, seg, motions)
@@ -622,7 +623,8 @@ class InteractivePerception:
             self._update_links(tracks, labels)
         signature = model_signature(self.model)
         previous = self.records[-1].signature if self.records else None
-        self._stable = self._stable + 1 if (signature and signature == previous) else 0
+        if analysed:  # a rejected push or an empty interaction says nothing either way
+            self._stable = self._stable + 1 if (signature and signature == previous) else 0
         record = InteractionRecord(
             index=k,
             command=command,

@@ -124,13 +124,13 @@ def test_analysis_diagram_finds_the_door_accumulates_and_plans_on_it():
     assert analysis.plan(links, 2).action == commands[2].action  # seeded
 
 
-def _small_scenario(name="hinged_lid"):
+def _small_scenario(width=160, height=120):
     from pathlib import Path
 
     path = Path(__file__).resolve().parents[2] / "diagrams/models/objects/hinged_lid.sdf"
     return Scenario(
         objects=[ObjectPlacement(name=str(path), pose=[0.6, 0.0, 0.0, 0.0, 0.0, 0.0])],
-        camera=CameraConfig(width=160, height=120, fps=10.0),
+        camera=CameraConfig(width=width, height=height, fps=10.0),
     )
 
 
@@ -153,7 +153,7 @@ def test_world_diagram_sees_the_object_before_any_push():
 def test_one_interaction_end_to_end_on_a_small_scene():
     """Push, track, analyse, accumulate and re-plan on a small camera (slow: ~30-60 s)."""
     ip = build_interactive_perception(
-        _small_scenario(),
+        _small_scenario(320, 240),
         config=ExploreConfig(max_pushes=1, tracker=TrackerConfig(max_features=150)),
     )
     t0 = time.perf_counter()
@@ -162,7 +162,7 @@ def test_one_interaction_end_to_end_on_a_small_scene():
     (rec,) = records
     assert rec.phase == "done", rec.status
     assert rec.tracks.num_frames > 20 and rec.tracks.num_features > 10
-    assert rec.first_label_image.shape == (120, 160)
+    assert rec.first_label_image.shape == (240, 320)
     assert ip.stop_reason.startswith("push budget")
     assert rec.times.simulate > 0 and rec.times.analysis > 0
     if ip.model.ok:
