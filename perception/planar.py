@@ -682,12 +682,22 @@ def segment_planar(
         )
         return seg, A, rows
     A = constant_distance_graph(uv, threshold_px=config.distance_threshold_px)
-    labels = cluster_affinity(
-        A.astype(float),
-        config=ClusteringConfig(
-            min_size=int(config.min_cluster_size), stop_fraction=config.stop_fraction
-        ),
-    )
+    try:
+        labels = cluster_affinity(
+            A.astype(float),
+            config=ClusteringConfig(
+                min_size=int(config.min_cluster_size), stop_fraction=config.stop_fraction
+            ),
+        )
+    except np.linalg.LinAlgError as e:  # A numerical failure is reported, not raised.
+        seg = Segmentation(
+            feature_ids=tracks.ids,
+            labels=labels_all,
+            num_bodies=0,
+            ok=False,
+            message=f"clustering failed: {e}",
+        )
+        return seg, A, rows
     labels_all[rows] = labels
     num = int(labels.max()) + 1 if labels.size and labels.max() >= 0 else 0
     motion = np.linalg.norm(uv - uv[:, :1], axis=2).max(axis=1)
