@@ -69,10 +69,13 @@ from dataclasses import dataclass, field, replace
 import cvxpy as cp
 import numpy as np
 from pydrake.math import RigidTransform
-from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
+from pydrake.systems.framework import DiagramBuilder
 
-from perception.evidence import PushCommand
+from perception.evidence import KinematicModel, PushCommand
+from perception.object_model import ObjectModelConfig, joint_name, object_model_sdf
 from planning.targets import format_target, parse_target
 
 __all__ = [
@@ -91,6 +94,7 @@ __all__ = [
     "reactive_push",
     "select_contact",
     "solve_push_distances",
+    "target_model_from_kinematic_model",
     "update_after_push",
 ]
 
@@ -661,6 +665,69 @@ class TargetModel:
         them), else -1."""
         m = re.fullmatch(r"body_(\d+)", body_name)
         return int(m.group(1)) if m else -1
+
+
+def target_model_from_kinematic_model(
+    model: KinematicModel,
+    *,
+    X_WM=None,
+    name: str = "discovered_object",
+    object_model_config: ObjectModelConfig | None = None,
+    sample_spacing: float = 0.01,
+    edge_margin: float = 0.015,
+) -> TargetModel:
+    """Builds the :class:`TargetModel` of a perceived ``KinematicModel``.
+
+    The model is written as SDFormat by :func:`perception.object_model.object_model_sdf`
+    (box geometry per body, joints named ``joint_<parent>_<child>``, links ``body_<id>``),
+    parsed into its own ``MultibodyPlant`` and ``SceneGraph``; the observed joint ranges are
+    the joints' ``q_range`` (widened to any observed ``q``), not the SDF limits (which carry
+    the object model's own margin).
+
+    Args:
+        model: an ok ``KinematicModel`` (frame "world", or "camera" with ``X_WM``).
+        X_WM: (4, 4) pose of the model's frame in the world (e.g. the camera pose ``X_WC``
+            for a camera-frame model); identity by default.
+        name: the SDF model name.
+        object_model_config: geometry and inertia of the SDF (see ``ObjectModelConfig``).
+        sample_spacing, edge_margin: as for :class:`TargetModel`.
+
+    Returns:
+        The target model; joint coordinates are relative to the first observed frame.
+
+    Raises:
+        ValueError: a model that is not ok or has no revolute or prismatic joint, or a bad
+            ``X_WM``.
+    """
+    if not isinstance(model, KinematicModel):
+        raise ValueError(f"model: expected a KinematicModel, got {type(model).__name__}")
+    if model.frame == "camera" and X_WM is None:
+        raise ValueError(
+            "X_WM: a camera-frame model needs the camera pose in the world (X_WM = X_WC)"
+        )
+    sdf = object_model_sdf(model, name=name, config=object_model_config, X_WM=X_WM)
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    Parser(plant).AddModelsFromString(sdf, "sdf")
+    plant.Finalize()
+    ranges = {}
+    for j in model.joints:
+        if j.type not in ("revolute", "prismatic"):
+            continue
+        lo, hi = float(j.q_range[0]), float(j.q_range[1])
+        if j.q is not None and np.any(np.isfinite(j.q)):
+            q = j.q[np.isfinite(j.q)]
+            lo, hi = min(lo, float(q.min())), max(hi, float(q.max()))
+        ranges[joint_name(j.parent, j.child)] = (lo, hi)
+    target_model = TargetModel(
+        plant,
+        scene_graph=scene_graph,
+        joint_ranges=ranges,
+        sample_spacing=sample_spacing,
+        edge_margin=edge_margin,
+    )
+    target_model._owner = builder.Build()  # keeps the plant's owner alive
+    return target_model
 
 
 # --------------------------------------------------------------------------- contact choice

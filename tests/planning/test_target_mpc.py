@@ -8,6 +8,7 @@ moves by ``eta * d . axis``, with an efficiency ``eta`` the planner does not kno
 on the estimate.
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -16,6 +17,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
+from perception.evidence import DiscoveredBody, DiscoveredJoint, KinematicModel
 from planning.target_mpc import (
     MpcState,
     TargetModel,
@@ -26,6 +28,7 @@ from planning.target_mpc import (
     reactive_push,
     select_contact,
     solve_push_distances,
+    target_model_from_kinematic_model,
     update_after_push,
 )
 
@@ -563,3 +566,55 @@ def test_a_link_without_geometry_is_infeasible_not_an_error():
     model = TargetModel(plant)  # no scene graph: no candidates anywhere
     plan = plan_push(model, {"slide": 0.1}, "slide=5cm")
     assert plan.status == "infeasible" and "no contact candidates on 'body_2'" in plan.message
+
+
+def _discovered_door() -> KinematicModel:
+    """A perceived door as perception reports it: point clouds and a revolute joint."""
+    x, y, z = np.meshgrid(
+        np.linspace(0.52, 0.8, 15), [0.19, 0.21], np.linspace(0.01, 0.16, 6), indexing="ij"
+    )
+    leaf = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
+    post = np.array([[0.49, 0.19, 0.0], [0.51, 0.21, 0.2], [0.49, 0.21, 0.1], [0.51, 0.19, 0.1]])
+    return KinematicModel(
+        bodies=(
+            DiscoveredBody(id=0, points=post, feature_ids=-np.ones(4, int), static=True),
+            DiscoveredBody(id=1, points=leaf, feature_ids=-np.ones(len(leaf), int)),
+        ),
+        joints=(
+            DiscoveredJoint(
+                parent=0,
+                child=1,
+                type="revolute",
+                confidences=[0.0, 0.0, 0.95, 0.05],
+                axis=[0.0, 0.0, 1.0],
+                point=[0.5, 0.2, 0.0],
+                q_range=[0.0, 1.2],
+            ),
+        ),
+        root=0,
+        frame="world",
+    )
+
+
+def test_target_model_from_a_perceived_kinematic_model():
+    model = target_model_from_kinematic_model(_discovered_door())
+    assert list(model.joints) == ["joint_0_1"]
+    info = model.joints["joint_0_1"]
+    assert (info.lower, info.upper) == (0.0, 1.2)  # observed, not the SDF's wider limits
+    c, why = select_contact(model, {"joint_0_1": 0.3}, "joint_0_1", 1)
+    assert c is not None, why
+    assert c.body == "body_1" and model.body_id(c.body) == 1
+    assert c.gain == pytest.approx(0.3 - 0.015, abs=0.012)  # far end of the leaf's box
+    real = SimulatedDoor(0.1, 0.9, np.random.default_rng(5))
+
+    def estimate():
+        return {"joint_0_1": real.estimate()["hinge"]}
+
+    result = manipulate(model, estimate, real.execute, "joint_0_1=50deg", budget=15)
+    assert result.reason == "reached", result.message
+    assert all(r.plan.command.link == 1 for r in result.history)
+    with pytest.raises(ValueError, match=r"outside the observed range \[0.00 deg, 68.75 deg\]"):
+        check_target(model, "joint_0_1=80deg")
+    camera = dataclasses.replace(_discovered_door(), frame="camera")
+    with pytest.raises(ValueError, match="X_WM"):
+        target_model_from_kinematic_model(camera)
