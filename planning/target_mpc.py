@@ -14,8 +14,8 @@ How one push is chosen (all in the world frame ``W``, metres and radians):
    one push at a time; the coupling of a push on one joint into the others is not modelled.
 2. **Where and which way.** Candidate contact points are sampled on the faces of the
    oriented bounding boxes of the collision geometry of the joint's child link, a
-   fingertip radius away from the face edges (or given
-   link points, with normals pointing away from the link's centre). At the current
+   fingertip radius away from the face edges (or on given link points, with side normals
+   from the principal axes of their footprint on the table). At the current
    configuration the model's ``CalcJacobianTranslationalVelocity`` gives each point's
    velocity ``v = dp/dq`` per unit joint velocity (the joint's column), signed so that it
    moves the joint toward the target. The push direction is ``v``'s unit direction, projected
@@ -40,7 +40,9 @@ How one push is chosen (all in the world frame ``W``, metres and radians):
    far), so an unknown efficiency never drives the joint out of range; by default the same
    pessimistic prediction may not pass the target by more than the tolerance either (pushes
    cannot pull back, e.g. a drawer pushed too far in). The first push is
-   applied (receding horizon); the command carries the force cap ``max_force``.
+   applied (receding horizon). The force cap is not in the QP (the model has no friction
+   or stiffness to predict a force from): every command carries ``max_force`` for the
+   controller, and a joint that does not move under it is found by the stall test below.
 4. **Efficiency.** After each push the observed joint motion over the motion predicted with
    ``eta = 1`` is one observation of ``eta``; :func:`update_after_push` keeps a recursive
    mean with a floor on the gain (it follows a slowly changing efficiency, e.g. the
