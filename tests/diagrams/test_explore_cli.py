@@ -74,6 +74,7 @@ def test_unwritable_output_folder(tmp_path, capsys):
     assert blocker.read_text() == "x"
 
 
+@pytest.mark.slow
 def test_error_has_no_traceback_from_the_console_script(tmp_path):
     result = subprocess.run(
         [str(IPM), "explore", "--object", "teapot", "--out", str(tmp_path / "o")],
