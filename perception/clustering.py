@@ -291,7 +291,9 @@ def _spectral_orders(W: np.ndarray, count: int) -> list[np.ndarray]:
     if n <= _DENSE_LIMIT:
         # The largest eigenvalues of D^-1/2 W D^-1/2 (= smallest of the
         # normalized Laplacian); the very largest is the trivial one.
-        vals, vecs = scipy.linalg.eigh(A, subset_by_index=[n - 1 - count, n - 1])
+        # driver "evx": LAPACK's default for subsets (MRRR, "evr") can return fewer
+        # vectors than asked on highly degenerate spectra (e.g. a complete graph).
+        vals, vecs = scipy.linalg.eigh(A, subset_by_index=[n - 1 - count, n - 1], driver="evx")
     else:
         vals, vecs = scipy.sparse.linalg.eigsh(scipy.sparse.csr_array(A), k=count + 1, which="LA")
     vecs = vecs[:, np.argsort(-vals, kind="stable")]

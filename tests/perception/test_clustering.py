@@ -167,3 +167,14 @@ def test_bad_parameters_are_refused():
     with pytest.raises(ValueError, match="graph"):
         highly_connected_subgraphs(nx.DiGraph([(0, 1)]))
     assert highly_connected_subgraphs(nx.Graph()) == []
+
+
+def test_complete_graph_spectrum_is_handled():
+    # A complete graph has a (n-1)-fold degenerate spectrum; LAPACK's MRRR subset
+    # driver returned a single eigenvector for it and the split search crashed.
+    from perception.clustering import _spectral_orders
+
+    W = np.ones((45, 45)) - np.eye(45)
+    orders = _spectral_orders(W, 4)
+    assert len(orders) == 4
+    assert all(sorted(o) == list(range(45)) for o in orders)
