@@ -6,7 +6,8 @@ ch. 11), runs ``--trials`` trials with different seeds (a new random pose,
 shape sample and random joint motion each), with pixel noise, bad features
 (jumping, drifting, swapped) and lost features, seen by an overhead 640x480
 camera, and prints a table: structure found (x/trials), joints right, mean
-revolute point error, mean prismatic axis error, and the analysis time.
+revolute point error, mean prismatic axis error, the trials in which the
+analysis raised (counted as not found, the error printed), and the analysis time.
 
 Timings are wall-clock on whatever machine runs this (shared CPUs distort them).
 """
@@ -58,8 +59,9 @@ def make_sequence(
 def run(args: argparse.Namespace) -> list[dict]:
     """Runs the trials and returns one row of results per object."""
     rows = []
-    for k, name in enumerate(args.objects):
-        ok = right = expected = extra = 0
+    for name in args.objects:
+        k = OBJECTS.index(name)  # Seeds depend on the object, not on its place in the list.
+        ok = right = expected = extra = errors = 0
         point_err: list[float] = []
         axis_err: list[float] = []
         times: list[float] = []
@@ -75,9 +77,15 @@ def run(args: argparse.Namespace) -> list[dict]:
                 background_features=args.background,
             )
             start = time.perf_counter()
-            result = analyze_planar(seq.tracks)
-            times.append(time.perf_counter() - start)
             features.append(seq.tracks.num_features)
+            try:
+                result = analyze_planar(seq.tracks)
+            except Exception as e:  # noqa: BLE001 (a crash is counted and reported)
+                times.append(time.perf_counter() - start)
+                errors += 1
+                print(f"  {name} seed {args.seed + 1000 * k + trial}: {type(e).__name__}: {e}")
+                continue
+            times.append(time.perf_counter() - start)
             match = syn.match_planar_structure(seq, result.segmentation, result.model)
             ok += match.structure_ok
             right += match.joints_right
@@ -93,6 +101,7 @@ def run(args: argparse.Namespace) -> list[dict]:
                 right=right,
                 expected=expected,
                 extra=extra,
+                errors=errors,
                 point=float(np.mean(point_err)) if point_err else float("nan"),
                 axis=float(np.mean(axis_err)) if axis_err else float("nan"),
                 mean_s=float(np.mean(times)),
@@ -111,14 +120,15 @@ def print_header(args: argparse.Namespace) -> None:
     )
     print(
         f"{'object':<11} {'features':>8} {'structure':>9} {'joints right':>12} "
-        f"{'extra':>5} {'rev pt err px':>13} {'pri axis deg':>12} {'mean s':>7} {'max s':>6}"
+        f"{'extra':>5} {'errors':>6} {'rev pt err px':>13} {'pri axis deg':>12} "
+        f"{'mean s':>7} {'max s':>6}"
     )
 
 
 def print_row(r: dict, trials: int) -> None:
     print(
         f"{r['name']:<11} {r['features']:>8.0f} {r['ok']:>6}/{trials:<2} "
-        f"{r['right']:>8}/{r['expected']:<3} {r['extra']:>5} {r['point']:>13.2f} "
+        f"{r['right']:>8}/{r['expected']:<3} {r['extra']:>5} {r['errors']:>6} {r['point']:>13.2f} "
         f"{r['axis']:>12.2f} {r['mean_s']:>7.2f} {r['max_s']:>6.2f}",
         flush=True,
     )
