@@ -36,6 +36,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -44,7 +45,10 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
-from benchmarks.common import (
+if __package__ in (None, ""):  # run as a script: make the repository importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks.common import (  # noqa: E402
     THESIS_SCENES,
     axis_angle_deg,
     format_table,
@@ -205,7 +209,11 @@ def evaluate(recording, seg, mode: str, out_dir: Path):
         )
     scale = _monocular_scale(model, tracks) if mode == "monocular" else 1.0
     # True groups with enough consistently labelled features to be found at all.
-    present = [g for g, c in zip(*np.unique(truth_g[consistent], return_counts=True)) if c >= 8]
+    present = [
+        g
+        for g, c in zip(*np.unique(truth_g[consistent], return_counts=True), strict=True)
+        if c >= 8
+    ]
     mapped = sorted(body_group.values())
     bijective = mapped == sorted(present)
     true_joints = {}

@@ -30,11 +30,16 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import (
+if __package__ in (None, ""):  # run as a script: make the repository importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks.common import (  # noqa: E402
     THESIS_SCENES,
     adjusted_rand_index,
     format_table,
@@ -132,7 +137,8 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--objects",
         default="thesis",
-        help="comma-separated catalog objects, 'thesis' (the ten 3-D scenes) or 'all'",
+        help="comma-separated catalog objects, 'thesis' (the ten 3-D scenes) or 'all' (every "
+        "catalog object but the parametric planar_chain, which the four thesis chains cover)",
     )
     parser.add_argument("--width", type=int, default=320, help="camera width, px")
     parser.add_argument("--height", type=int, default=240, help="camera height, px")
@@ -141,7 +147,7 @@ def main(argv=None) -> int:
     if args.objects == "thesis":
         names = list(THESIS_SCENES)
     elif args.objects == "all":
-        names = object_names()
+        names = [n for n in object_names() if n != "planar_chain"]  # the chains cover it
     else:
         names = [n.strip() for n in args.objects.split(",") if n.strip()]
     header = ["scene", "predictors", "found/true", "ARI", "kept", "missed", "s"]

@@ -17,7 +17,9 @@ whole time, and returns a :class:`Recording`:
 Ground truth is for benchmarks, tests and evaluation only: the pushes here are
 aimed with it (that is what *scripted* means), perception never reads it.
 
-The pushes (:class:`ScriptedPush`), one per joint by default (:func:`default_pushes`):
+The pushes (:class:`ScriptedPush`), one per joint by default (:func:`default_pushes`:
+the first ``auto``, the others ``force``, since a second arm approach would sweep the
+arm through the view and lose the features tracked so far):
 
 * ``method="arm"``: the fingertip pushes the joint's child. A revolute child is
   pushed, perpendicular to the lever, at the surface point with the largest
@@ -53,7 +55,7 @@ import json
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -112,7 +114,7 @@ class ScriptedPush:
 
     joint: str
     method: str = "auto"
-    distance: float = 0.06
+    distance: float = 0.15
     max_force: float = 15.0
     force_n: float = 6.0
     duration_s: float = 1.2
