@@ -1,5 +1,6 @@
 """Tests of the planar skill (thesis chapter 6) on synthetic planar objects."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -14,6 +15,7 @@ from perception.planar import (
     rigid_transform_2d,
     target_joint_displacement,
 )
+from perception.tracking import FeatureTrackerCore
 
 CAMERA = syn.top_down_camera(height_m=1.0)
 
@@ -190,3 +192,51 @@ def test_link_angle_and_target_displacement_reach_ninety_degrees():
     assert link_angle(a, b @ R.T) == pytest.approx(np.pi / 2, abs=1e-9)
     with pytest.raises(ValueError, match="target_angle"):
         target_joint_displacement(a, b, target_angle=2.0)
+
+
+def _render_scissors(num_frames=30, size=(320, 240)):
+    """Images of two textured bars turning about a pivot, and the pivot's image track."""
+    w, h = size
+    rng = np.random.default_rng(0)
+    pivot = np.array([160.0, 120.0])
+    layers = []
+    for ang0 in (0.0, 0.6):
+        tex = cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), 1.5)
+        tex = cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+        mask = np.zeros((h, w), np.uint8)
+        c, s = np.cos(ang0), np.sin(ang0)
+        corners = np.array([[-30, -9], [110, -9], [110, 9], [-30, 9]], float)
+        poly = corners @ np.array([[c, s], [-s, c]]) + pivot
+        cv2.fillConvexPoly(mask, np.rint(poly).astype(np.int32), 1)
+        layers.append((tex, mask))
+    frames, pivots = [], []
+    for t in range(num_frames):
+        s = t / (num_frames - 1)
+        base = cv2.getRotationMatrix2D(tuple(pivot), -10.0 * s, 1.0)  # The pair turns 10 deg
+        base[:, 2] += [12.0 * s, 6.0 * s]  # and slides.
+        rel = cv2.getRotationMatrix2D(tuple(pivot), -35.0 * s, 1.0)  # Link 1 opens 35 deg.
+        image = np.full((h, w), 128, np.uint8)
+        for k, (tex, mask) in enumerate(layers):
+            M = base if k == 0 else np.vstack([base, [0, 0, 1]])[:2] @ np.vstack([rel, [0, 0, 1]])
+            warped = cv2.warpAffine(tex, M, (w, h))
+            m = cv2.warpAffine(mask, M, (w, h), flags=cv2.INTER_NEAREST).astype(bool)
+            image[m] = warped[m]
+        frames.append(np.dstack([image] * 3))
+        pivots.append(base[:, :2] @ pivot + base[:, 2])
+    return frames, np.array(pivots)
+
+
+def test_lk_tracks_of_rendered_scissors_give_a_revolute_joint():
+    frames, pivots = _render_scissors()
+    K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
+    tracker = FeatureTrackerCore(K)
+    tracker.start(frames[0])
+    for t, image in enumerate(frames[1:], start=1):
+        tracker.step(image, t / 30.0)
+    result = analyze_planar(tracker.tracks())
+    model = result.model
+    assert len(model.bodies) == 2
+    (joint,) = [j for j in model.joints if j.type != "disconnected"]
+    assert joint.type == "revolute"
+    assert np.linalg.norm(joint.point[:2] - pivots[0]) < 4.0
+    assert np.ptp(joint.q) == pytest.approx(np.radians(35.0), abs=np.radians(3.0))
