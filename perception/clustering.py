@@ -274,6 +274,27 @@ def _refine(
     return in_a, ratio
 
 
+def _top_eigenpairs(A: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` largest eigenpairs of the symmetric ``A``, robustly.
+
+    LAPACK's subset drivers can return fewer vectors than asked, or fail to
+    converge, on highly degenerate spectra (a complete graph, say); the full
+    divide-and-conquer solver is the fallback, then numpy's.
+    """
+    n = A.shape[0]
+    try:
+        vals, vecs = scipy.linalg.eigh(A, subset_by_index=[n - k, n - 1], driver="evx")
+        if vecs.shape[1] == k:
+            return vals, vecs
+    except np.linalg.LinAlgError:
+        pass
+    try:
+        vals, vecs = scipy.linalg.eigh(A, driver="evd")
+    except np.linalg.LinAlgError:
+        vals, vecs = np.linalg.eigh(A)
+    return vals[-k:], vecs[:, -k:]
+
+
 def _spectral_orders(W: np.ndarray, count: int) -> list[np.ndarray]:
     """Vertex orders by the first non-trivial eigenvectors of the normalized Laplacian.
 
@@ -291,9 +312,7 @@ def _spectral_orders(W: np.ndarray, count: int) -> list[np.ndarray]:
     if n <= _DENSE_LIMIT:
         # The largest eigenvalues of D^-1/2 W D^-1/2 (= smallest of the
         # normalized Laplacian); the very largest is the trivial one.
-        # driver "evx": LAPACK's default for subsets (MRRR, "evr") can return fewer
-        # vectors than asked on highly degenerate spectra (e.g. a complete graph).
-        vals, vecs = scipy.linalg.eigh(A, subset_by_index=[n - 1 - count, n - 1], driver="evx")
+        vals, vecs = _top_eigenpairs(A, count + 1)
     else:
         vals, vecs = scipy.sparse.linalg.eigsh(scipy.sparse.csr_array(A), k=count + 1, which="LA")
     vecs = vecs[:, np.argsort(-vals, kind="stable")]
