@@ -32,6 +32,7 @@ def map_tasks(
     scheduler: str | None = None,
     progress: bool = False,
     desc: str = "runs",
+    connect_timeout_s: float = 10.0,
 ) -> list[Any]:
     """Returns ``[fn(*t) for t in tasks]``, computed serially, on processes, or on Dask.
 
@@ -43,6 +44,7 @@ def map_tasks(
         scheduler: address of a running Dask scheduler (e.g. "tcp://127.0.0.1:8786").
         progress: show a progress bar on stderr.
         desc: the progress bar's label.
+        connect_timeout_s: how long to try to reach the scheduler, seconds.
 
     Raises:
         ValueError: for a non-positive worker count, or a scheduler address when
@@ -50,7 +52,7 @@ def map_tasks(
     """
     tasks = list(tasks)
     if scheduler is not None:
-        return _map_dask(fn, tasks, scheduler, progress, desc)
+        return _map_dask(fn, tasks, scheduler, progress, desc, connect_timeout_s)
     if workers is None:
         workers = os.cpu_count() or 1
     if int(workers) < 1:
@@ -73,7 +75,7 @@ def map_tasks(
     return results
 
 
-def _map_dask(fn, tasks, scheduler: str, progress: bool, desc: str) -> list[Any]:
+def _map_dask(fn, tasks, scheduler: str, progress: bool, desc: str, timeout: float) -> list[Any]:
     try:
         from dask.distributed import Client
         from dask.distributed import as_completed as dask_completed
@@ -82,7 +84,7 @@ def _map_dask(fn, tasks, scheduler: str, progress: bool, desc: str) -> list[Any]
             f"scheduler: {scheduler!r} needs dask.distributed (pip install 'ipm[cluster]')"
         ) from e
     try:
-        client = Client(scheduler, timeout="10s")
+        client = Client(scheduler, timeout=f"{timeout}s")
     except (OSError, TimeoutError) as e:
         raise ValueError(f"scheduler: cannot reach the Dask scheduler at {scheduler!r}: {e}") from e
     try:

@@ -35,4 +35,4 @@ def test_dask_local_cluster_on_loopback():
 
 def test_unreachable_scheduler_is_a_clear_error():
     with pytest.raises(ValueError, match="cannot reach the Dask scheduler"):
-        map_tasks(_square_plus, [(1, 1)], scheduler="tcp://127.0.0.1:9")
+        map_tasks(_square_plus, [(1, 1)], scheduler="tcp://127.0.0.1:9", connect_timeout_s=1.0)
