@@ -11,10 +11,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from diagrams.recording import DEFAULT_CACHE_DIR, Recording, load_or_record
+from diagrams.recording import DEFAULT_CACHE_DIR, Recording, ScriptedPush, load_or_record
 from perception.segmentation import adjusted_rand_index
 
 __all__ = [
+    "PUSH_OVERRIDES",
     "THESIS_SCENES",
     "adjusted_rand_index",
     "axis_angle_deg",
@@ -39,6 +40,14 @@ THESIS_SCENES = (
     "elevator",
     "drawers",
 )
+
+
+#: Scripted pushes that differ from :func:`diagrams.recording.default_pushes`: the laptop's
+#: screen leans back past upright, so a 40-degree push tips it over and it falls shut
+#: (hiding the screen and the keyboard); a 20-degree push leaves it standing.
+PUSH_OVERRIDES = {
+    "laptop": (ScriptedPush(joint="laptop_hinge", max_turn_deg=20.0),),
+}
 
 
 def load_recordings(
@@ -74,6 +83,7 @@ def load_recordings(
                 width=width,
                 height=height,
                 progress=progress,
+                pushes=PUSH_OVERRIDES.get(name),
             )
         except (ValueError, RuntimeError) as e:
             if progress is not None:

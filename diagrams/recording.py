@@ -107,6 +107,7 @@ class ScriptedPush:
             force if the joint moved too little).
         distance: push distance past the contact point, m.
         max_force: the controller's force cap, N.
+        max_turn_deg: an arm push on a revolute joint is shortened to about this turn.
         force_n: the applied force of the "force" method, N.
         duration_s: how long the applied force acts, s.
         min_motion: (degrees, millimetres) a joint must move for "auto" to be satisfied.
@@ -116,6 +117,7 @@ class ScriptedPush:
     method: str = "auto"
     distance: float = 0.15
     max_force: float = 15.0
+    max_turn_deg: float = 40.0
     force_n: float = 6.0
     duration_s: float = 1.2
     min_motion: tuple[float, float] = (5.0, 10.0)
@@ -222,13 +224,24 @@ def push_direction(
     return d, centre
 
 
+def _limit_turn(joint: JointGroundTruth, p_W, distance: float, max_turn_deg: float) -> float:
+    """``distance`` capped at lever x ``max_turn_deg`` for a revolute joint (>= 2 cm)."""
+    if joint.type != "revolute":
+        return distance
+    a = joint.axis_W / np.linalg.norm(joint.axis_W)
+    r = np.asarray(p_W, dtype=float) - joint.point_W
+    lever = float(np.linalg.norm(r - (r @ a) * a))
+    return float(np.clip(lever * math.radians(max_turn_deg), 0.02, distance))
+
+
 def aim_push(
     pd: PushDiagram,
     object_key: str,
     joint_name: str,
     *,
-    distance: float = 0.06,
+    distance: float = 0.15,
     max_force: float = 15.0,
+    max_turn_deg: float = 40.0,
 ) -> tuple[PushCommand, np.ndarray, str]:
     """The fingertip push that works ``joint_name`` at the current configuration.
 
@@ -238,6 +251,9 @@ def aim_push(
         joint_name: the ground-truth joint to work.
         distance: push distance, m.
         max_force: force cap, N.
+        max_turn_deg: a revolute push is shortened to about this turn of the joint
+            (distance = lever x angle), so that a lid or a screen is not slammed shut
+            (which hides its features).
 
     Returns:
         (command, p_W, how): the command, the aimed point on the child (for a force) and
@@ -265,6 +281,7 @@ def aim_push(
         if joint.type == "revolute":
             d, _ = push_direction(joint, child, hook_W[None, :])
         if d @ out_W > 0.5:
+            distance = _limit_turn(joint, hook_W, distance, max_turn_deg)
             contact = hook_W + (radius + offset) * d
             command = PushCommand(
                 contact_point_W=contact,
@@ -277,6 +294,7 @@ def aim_push(
     contact = _boundary_point(points, p, d)
     contact = contact.copy()
     contact[2] = max(contact[2], radius + 0.001)
+    distance = _limit_turn(joint, contact, distance, max_turn_deg)
     command = PushCommand(
         contact_point_W=contact,
         direction_W=d,
@@ -737,7 +755,12 @@ def record_interaction(
         moved_unit, moved = "mm", 0.0
         if push.method in ("arm", "auto"):
             command, _, how = aim_push(
-                pd, key, push.joint, distance=push.distance, max_force=push.max_force
+                pd,
+                key,
+                push.joint,
+                distance=push.distance,
+                max_force=push.max_force,
+                max_turn_deg=push.max_turn_deg,
             )
             if aim_jitter_m > 0:
                 side = np.cross([0.0, 0.0, 1.0], command.direction_W)
