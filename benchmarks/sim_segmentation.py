@@ -46,7 +46,8 @@ from benchmarks.common import (  # noqa: E402
     load_recordings,
     majority_group,
 )
-from diagrams.objects import object_names
+from diagrams.objects import object_names  # noqa: E402
+from diagrams.recording import DEFAULT_CACHE_DIR  # noqa: E402
 from perception.predictors import (
     color_segmentation,
     fundamental_matrix,
@@ -143,6 +144,9 @@ def main(argv=None) -> int:
     parser.add_argument("--width", type=int, default=320, help="camera width, px")
     parser.add_argument("--height", type=int, default=240, help="camera height, px")
     parser.add_argument("--refresh", action="store_true", help="record again")
+    parser.add_argument(
+        "--cached-only", action="store_true", help="skip scenes without a cached recording"
+    )
     args = parser.parse_args(argv)
     if args.objects == "thesis":
         names = list(THESIS_SCENES)
@@ -154,6 +158,10 @@ def main(argv=None) -> int:
     timing_rows = []
     all_rows = []
     for name in names:
+        cached = DEFAULT_CACHE_DIR / f"{name}_{args.width}x{args.height}.npz"
+        if args.cached_only and not cached.is_file():
+            print(f"{name}: no cached recording, skipped")
+            continue
         recordings = load_recordings(
             [name], width=args.width, height=args.height, refresh=args.refresh
         )
