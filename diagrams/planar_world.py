@@ -14,10 +14,19 @@ Physics: gravity is off (the object lies on the table; table friction on the
 links is modelled as linear damping of each free link and the joints have
 viscous damping and limits), so a push moves the joints that the force has
 leverage on, as pushing a chain on a table does.
+
+Latches: a joint may be *latched* by a key joint (a door held by a bolt): while
+the key joint is less than a threshold away from where it started, the locked
+joint's viscous damping is raised by a large factor so that no push of the
+world moves it visibly; once the key has moved far enough, the locked joint has
+its normal damping again. The damping is a context parameter of the plant that
+the discrete solver treats implicitly, so a stiff lock stays stable at the plant's
+time step (a huge explicit Coulomb force from :class:`JointFriction` would not).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,6 +99,8 @@ class PlanarWorldConfig:
         time_step: discrete plant step, s.
         noise_px: pixel noise of the observed tracks, px.
         lost_fraction: share of features lost during a push.
+        latched_damping_factor: a latched joint's viscous damping is its normal
+            damping times this factor while its latch holds.
     """
 
     link_mass: float = 0.02
@@ -108,9 +119,11 @@ class PlanarWorldConfig:
     time_step: float = 1e-3
     noise_px: float = 0.5
     lost_fraction: float = 0.01
+    latched_damping_factor: float = 1e5
 
     def __post_init__(self):
         for name in (
+            "latched_damping_factor",
             "link_mass",
             "push_force",
             "push_duration",
@@ -134,6 +147,18 @@ class PlanarWorld:
         camera: the camera that observes the scene.
         rng: random generator for observation noise and lost features.
         config: physical and observation parameters.
+        latches: locked joint name -> (key joint name, threshold): the locked
+            joint (revolute or prismatic) cannot move while the key joint
+            (revolute or prismatic) is less than ``threshold`` (rad or m) away
+            from its reference, the coordinate it had when the world was built
+            or when :meth:`set_joint_positions` last ran.
+
+    Raises:
+        ValueError: for a scene that is not planar, or a latch that names a joint
+            the scene does not have, a free joint, a locked joint as its own key,
+            or a non-positive threshold.
+        joint_damping: joint name -> viscous damping (N*m*s/rad or N*s/m) that
+            replaces the config's for that joint (a stiff bolt, say).
     """
 
     def __init__(
@@ -143,21 +168,84 @@ class PlanarWorld:
         rng: np.random.Generator,
         *,
         config: PlanarWorldConfig = PlanarWorldConfig(),
+        latches: Mapping[str, tuple[str, float]] | None = None,
+        joint_damping: Mapping[str, float] | None = None,
     ):
         if not scene.planar:
             raise ValueError("scene: expected a planar scene (scene.planar is False)")
+        self._damping = dict(joint_damping or {})
+        names = {j.name for j in scene.joints if j.type in ("revolute", "prismatic")}
+        for name, value in self._damping.items():
+            if name not in names:
+                raise ValueError(
+                    f"joint_damping: no revolute or prismatic joint {name!r} "
+                    f"(joints: {sorted(names)})"
+                )
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(
+                    f"joint_damping[{name!r}]: expected a finite value >= 0, got {value}"
+                )
         self.scene = scene
         self.camera = camera
         self.config = config
         self._rng = rng
         self._plant, self._joints, self._bodies = self._build()
+        self.latches = self._check_latches(latches or {})
         self._diagram = self._add_friction()
         self._simulator = Simulator(self._diagram)
         self._simulator.Initialize()
         self._context = self._plant.GetMyMutableContextFromRoot(
             self._simulator.get_mutable_context()
         )
+        self._latch_reference = {}
+        self._reset_latches()
         self.pushes = 0
+
+    def _check_latches(self, latches) -> dict[str, tuple[str, float]]:
+        movable = sorted(n for n, j in self._joints.items() if not isinstance(j, PlanarJoint))
+        out = {}
+        for locked, value in latches.items():
+            try:
+                key, threshold = value
+                threshold = float(threshold)
+            except (TypeError, ValueError) as e:
+                raise ValueError(
+                    f"latches[{locked!r}]: expected (key joint, threshold), got {value!r}"
+                ) from e
+            for name in (locked, key):
+                if name not in movable:
+                    raise ValueError(
+                        f"latches[{locked!r}]: no revolute or prismatic joint {name!r} "
+                        f"(joints: {movable})"
+                    )
+            if key == locked:
+                raise ValueError(f"latches[{locked!r}]: a joint cannot be its own key")
+            if not np.isfinite(threshold) or threshold <= 0:
+                raise ValueError(
+                    f"latches[{locked!r}]: expected a finite positive threshold, got {threshold}"
+                )
+            out[str(locked)] = (str(key), threshold)
+        return out
+
+    def _reset_latches(self) -> None:
+        """Takes the key joints' current coordinates as their references and re-locks."""
+        q = self.joint_positions()
+        self._latch_reference = {key: q[key] for key, _ in self.latches.values()}
+        self._apply_latches()
+
+    def latched(self) -> dict[str, bool]:
+        """Whether each latched joint is locked now (locked joint name -> locked)."""
+        q = self.joint_positions()
+        return {
+            locked: abs(q[key] - self._latch_reference[key]) < threshold
+            for locked, (key, threshold) in self.latches.items()
+        }
+
+    def _apply_latches(self) -> None:
+        for locked, is_locked in self.latched().items():
+            joint = self._joints[locked]
+            factor = self.config.latched_damping_factor if is_locked else 1.0
+            joint.SetDampingVector(self._context, joint.default_damping_vector() * factor)
 
     # -- model --------------------------------------------------------------------------------
     def _build(self):
@@ -195,7 +283,13 @@ class PlanarWorld:
                 frame_p = plant.AddFrame(FixedOffsetFrame(f"{j.name}_F", parent.body_frame(), X))
                 frame_c = plant.AddFrame(FixedOffsetFrame(f"{j.name}_M", child.body_frame(), X))
                 joint = plant.AddJoint(
-                    RevoluteJoint(j.name, frame_p, frame_c, j.axis_W, damping=cfg.revolute_damping)
+                    RevoluteJoint(
+                        j.name,
+                        frame_p,
+                        frame_c,
+                        j.axis_W,
+                        damping=self._damping.get(j.name, cfg.revolute_damping),
+                    )
                 )
                 joint.set_position_limits([-cfg.revolute_limit], [cfg.revolute_limit])
             elif j.type == "prismatic":
@@ -205,7 +299,7 @@ class PlanarWorld:
                         parent.body_frame(),
                         child.body_frame(),
                         j.axis_W,
-                        damping=cfg.prismatic_damping,
+                        damping=self._damping.get(j.name, cfg.prismatic_damping),
                     )
                 )
                 joint.set_position_limits([-cfg.prismatic_limit], [cfg.prismatic_limit])
@@ -291,6 +385,7 @@ class PlanarWorld:
                 joint.set_translation(self._context, value)
             else:
                 joint.set_angle(self._context, value)
+        self._reset_latches()
 
     def still(self, *, frames: int = 2, dt: float = 1.0 / 30.0) -> SyntheticMotion:
         """The scene standing still: ``frames`` frames ending now."""
@@ -324,6 +419,7 @@ class PlanarWorld:
             raise ValueError(f"direction_W: expected a direction in the table plane, got {d}")
         d /= np.linalg.norm(d)
         cfg = self.config
+        self._apply_latches()  # A key moved by the last push may have opened a latch.
         target = self.body_at(p)
         body = self._bodies[target]
         X_WB = self._plant.EvalBodyPoseInWorld(self._context, body)
@@ -357,6 +453,7 @@ class PlanarWorld:
                 else:
                     q[name].append(float(joint.get_angle(self._context)))
         port.FixValue(root, [])
+        self._apply_latches()
         self.pushes += 1
         motion = SyntheticMotion(
             t=t0 + times,

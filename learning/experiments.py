@@ -16,6 +16,7 @@ and the camera.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -23,7 +24,7 @@ import numpy as np
 
 from learning.qfunction import InstanceQFunction, QConfig
 from learning.relational_state import ACTIONS, RelationalState, discovery_reward, state_from_model
-from perception.evidence import KinematicModel
+from perception.evidence import DiscoveredJoint, KinematicModel
 
 __all__ = [
     "Environment",
@@ -59,16 +60,26 @@ class Policy(Protocol):
     ) -> None: ...
 
 
-def _movable_links(state: RelationalState) -> list[int]:
+def _movable_links(state: RelationalState, include_background: bool = False) -> list[int]:
+    if include_background:
+        return list(state.links)
     links = [n for n in state.links if n != state.background]
     return links or list(state.links)
 
 
+@dataclass
 class RandomPolicy:
-    """The baseline: a link and an action uniformly at random; learns nothing."""
+    """The baseline: a link and an action uniformly at random; learns nothing.
+
+    Attributes:
+        include_background: also push the background link (where links not yet
+            separated from a fixed base hide; the thesis pushes only the others).
+    """
+
+    include_background: bool = False
 
     def choose(self, state: RelationalState, rng: np.random.Generator) -> tuple[int, str]:
-        links = _movable_links(state)
+        links = _movable_links(state, self.include_background)
         if not links:
             raise ValueError("state: no link to act on (the model has no link)")
         return int(links[int(rng.integers(len(links)))]), ACTIONS[int(rng.integers(len(ACTIONS)))]
@@ -79,16 +90,43 @@ class RandomPolicy:
 
 @dataclass
 class RelationalPolicy:
-    """The thesis's planner: instance-based Q-learning over relational states."""
+    """The thesis's planner: instance-based Q-learning over relational states.
+
+    Attributes:
+        q: the Q table (its ``config.discount`` > 0 makes it a multi-step planner).
+        include_background: also push the background link (see :class:`RandomPolicy`).
+        joint_configuration: None for the thesis's relational state, or a
+            function of a perceived joint giving the edges' configuration
+            attribute (e.g. :func:`learning.relational_state.joint_displacement_level`):
+            the state the policy chooses and learns in; :func:`run_trial` uses
+            :meth:`state` for it.
+    """
 
     q: InstanceQFunction = field(default_factory=InstanceQFunction)
+    include_background: bool = False
+    joint_configuration: Callable[[DiscoveredJoint], str] | None = None
 
     @classmethod
-    def with_config(cls, config: QConfig) -> RelationalPolicy:
-        return cls(q=InstanceQFunction(config=config))
+    def with_config(
+        cls,
+        config: QConfig,
+        *,
+        include_background: bool = False,
+        joint_configuration: Callable[[DiscoveredJoint], str] | None = None,
+    ) -> RelationalPolicy:
+        return cls(
+            q=InstanceQFunction(config=config),
+            include_background=include_background,
+            joint_configuration=joint_configuration,
+        )
+
+    def state(self, model: KinematicModel) -> RelationalState:
+        """The relational state this policy sees of ``model``."""
+        return state_from_model(model, joint_configuration=self.joint_configuration)
 
     def choose(self, state: RelationalState, rng: np.random.Generator) -> tuple[int, str]:
-        link, action, _ = self.q.choose(state, rng, links=_movable_links(state))
+        links = _movable_links(state, self.include_background)
+        link, action, _ = self.q.choose(state, rng, links=links)
         return link, action
 
     def learn(self, state, link, action, reward, next_state) -> None:
@@ -134,7 +172,10 @@ def run_trial(
     model = env.reset(rng)
     if not model.ok or not model.bodies:
         raise ValueError(f"env: the first perceived model is empty ({model.message})")
-    state = state_from_model(model)
+    # A policy may see a richer state (the joint configuration attribute); the
+    # reward counts discoveries only, so it is the same in either state.
+    perceive = getattr(policy, "state", state_from_model)
+    state = perceive(model)
     rewards, states = [], [state.notation()]
     pushes = 0
     solved = env.solved(model)
@@ -144,7 +185,7 @@ def run_trial(
         pushes += 1
         if new_model.ok and new_model.bodies:
             model = new_model
-            next_state = state_from_model(model)
+            next_state = perceive(model)
         else:  # Too little evidence this time: nothing new was learned.
             next_state = state
         reward = float(discovery_reward(state, next_state))

@@ -57,7 +57,10 @@ def _node_match(keep: tuple[str, ...]):
 
 
 def _edge_match(a: dict, b: dict) -> bool:
-    return a["joint"] == b["joint"]
+    """Same joint label and, where both edges carry one, the same configuration."""
+    if a["joint"] != b["joint"]:
+        return False
+    return "config" not in a or "config" not in b or a["config"] == b["config"]
 
 
 #: At most this many equivalent mappings are compared when choosing among symmetries.
@@ -111,7 +114,8 @@ def match_graphs(
     """The closest unification of ``stored`` with ``current``, or None.
 
     Args:
-        current: the current state's graph (node attr ``props``, edge attr ``joint``).
+        current: the current state's graph (node attr ``props``, edge attr
+            ``joint`` and optionally ``config``, compared where both edges have it).
         stored: a stored experience's graph, same attributes.
         property_names: link property names, least discriminative first.
         allow_partial: also try subgraph monomorphisms in either direction.

@@ -13,7 +13,8 @@ experience, explore (an untried action, uniformly) when ``U(0, 1) < exp(-beta
 phi)`` (beta = 2, as the thesis); otherwise Interval Estimation (Kaelbling)
 picks the experienced action with the highest upper confidence bound on Q.
 
-The table saves to and loads from versioned JSON, written atomically.
+The table saves to and loads from versioned JSON, written atomically (an
+edge with a joint configuration attribute has it as a fifth field).
 """
 
 from __future__ import annotations
@@ -243,6 +244,7 @@ class InstanceQFunction:
                     ],
                     "edges": [
                         [int(a), int(b), d["joint"], int(d.get("order", 0))]
+                        + ([str(d["config"])] if "config" in d else [])
                         for a, b, d in e.graph.edges(data=True)
                     ],
                     "values": [[int(v), a, *vals] for (v, a), vals in e.values.items()],
@@ -292,10 +294,15 @@ class InstanceQFunction:
                 g = nx.Graph()
                 for n, props in e["nodes"]:
                     g.add_node(int(n), props=tuple((str(k), str(v)) for k, v in props))
-                for a, b, joint, order in e["edges"]:
+                for edge in e["edges"]:
+                    if len(edge) not in (4, 5):
+                        raise ValueError(f"an edge has {len(edge)} fields, expected 4 or 5")
+                    a, b, joint, order = edge[:4]
                     if joint not in ("R", "P", "D"):
                         raise ValueError(f"unknown joint label {joint!r}")
                     g.add_edge(int(a), int(b), joint=joint, order=int(order))
+                    if len(edge) == 5:  # the joint configuration attribute
+                        g.edges[int(a), int(b)]["config"] = str(edge[4])
                 values = {}
                 for v, a, qv, n, s1, s2 in e["values"]:
                     if a not in ACTIONS or int(v) not in g:

@@ -12,6 +12,13 @@ connected are contracted into one link (the over-segmentation case).
 
 The state prints in the thesis's nested notation, the joint discovered first
 nested deepest, e.g. ``D(l_b, R(L(s, f_1), L(l, f_2)))``.
+
+Beyond the thesis, an optional *joint configuration* attribute on the edges
+(``config``, e.g. ``"c1"``: how far the joint has moved from where it was at the
+start of the trial, see :func:`joint_displacement_level`) lets a multi-step
+planner tell a bolt slid halfway from a bolt at rest. It is off by default (the
+thesis's state), is compared by matching when present, prints as
+``P[c1](...)`` and is never counted as a discovery by :func:`discovery_reward`.
 """
 
 from __future__ import annotations
@@ -22,14 +29,16 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 
-from perception.evidence import DiscoveredBody, KinematicModel
+from perception.evidence import DiscoveredBody, DiscoveredJoint, KinematicModel
 from planning.push_primitives import ACTIONS as PRIMITIVE_ACTIONS
 
 __all__ = [
     "ACTIONS",
     "JOINT_LABELS",
     "RelationalState",
+    "JointConfiguration",
     "discovery_reward",
+    "joint_displacement_level",
     "link_size",
     "state_from_model",
 ]
@@ -57,6 +66,57 @@ def link_size(body: DiscoveredBody, *, large_above: float = 0.12) -> str:
     _, _, vt = np.linalg.svd(centred, full_matrices=False)
     extents = np.ptp(centred @ vt.T, axis=0)
     return "l" if float(extents.max()) > large_above else "s"
+
+
+@dataclass(frozen=True, kw_only=True)
+class JointConfiguration:
+    """Bins of :func:`joint_displacement_level`.
+
+    Attributes:
+        prismatic_step: width of a displacement bin of a prismatic joint, m.
+        revolute_step: width of a displacement bin of a revolute joint, rad.
+        levels: number of bins; the last one is open-ended.
+    """
+
+    prismatic_step: float = 0.01
+    revolute_step: float = 0.15
+    levels: int = 3
+
+    def __post_init__(self):
+        for name in ("prismatic_step", "revolute_step"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}: expected a finite positive step, got {value}")
+        if self.levels < 2:
+            raise ValueError(f"levels: expected >= 2 bins, got {self.levels}")
+
+
+def joint_displacement_level(
+    joint: DiscoveredJoint, config: JointConfiguration = JointConfiguration()
+) -> str:
+    """How far a perceived joint now is from its first observed coordinate, binned.
+
+    The perceived coordinate ``q`` is relative to the first frame of the
+    evidence (the start of the trial); its last value's magnitude, divided by
+    the step of the joint's type and capped, names the bin: ``"c0"`` (within
+    one step of the start), ``"c1"``, ... ``"c{levels-1}"``. The sign is not
+    used (a perceived axis has no preferred direction). A joint without ``q``
+    is ``"c0"``.
+
+    Args:
+        joint: a revolute or prismatic perceived joint of a metric model
+            (``q`` in rad or m).
+        config: the bins.
+
+    Raises:
+        ValueError: for a joint that is not revolute or prismatic.
+    """
+    if joint.type not in ("revolute", "prismatic"):
+        raise ValueError(f"joint: expected a revolute or prismatic joint, got {joint.type!r}")
+    if joint.q is None or joint.q.size == 0 or not np.isfinite(joint.q[-1]):
+        return "c0"
+    step = config.prismatic_step if joint.type == "prismatic" else config.revolute_step
+    return f"c{min(int(abs(float(joint.q[-1])) / step), config.levels - 1)}"
 
 
 #: Property name -> function of a body. Ordered from the least to the most
@@ -92,19 +152,25 @@ class RelationalState:
     ) -> RelationalState:
         """Builds a state by hand: ``links`` id -> properties, ``edges`` in discovery order.
 
+        An edge is ``(a, b, label)`` or ``(a, b, label, config)`` with a joint
+        configuration attribute (see :func:`joint_displacement_level`).
+
         Raises:
             ValueError: for an edge label other than R, P, D or an unknown link.
         """
         graph = nx.Graph()
         for n, props in links.items():
             graph.add_node(int(n), props=tuple((k, props[k]) for k in property_names if k in props))
-        for rank, (a, b, label) in enumerate(edges):
+        for rank, edge in enumerate(edges):
+            a, b, label = edge[:3]
             if label not in ("R", "P", "D"):
                 raise ValueError(f"edges[{rank}]: expected a label R, P or D, got {label!r}")
             for end in (a, b):
                 if end not in graph:
                     raise ValueError(f"edges[{rank}]: link {end} is not in links {sorted(links)}")
             graph.add_edge(int(a), int(b), joint=label, order=rank)
+            if len(edge) > 3 and edge[3] is not None:
+                graph.edges[int(a), int(b)]["config"] = str(edge[3])
         if background is not None and background not in graph:
             raise ValueError(f"background: link {background} is not in links {sorted(links)}")
         return cls(graph=graph, property_names=tuple(property_names), background=background)
@@ -147,10 +213,11 @@ class RelationalState:
 
         for a, b, data in edges:
             ga, gb = find(a), find(b)
+            label = data["joint"] + (f"[{data['config']}]" if "config" in data else "")
             if ga == gb:  # A kinematic loop: name the closing link again.
-                term[ga] = f"{data['joint']}({term[ga]}, {self._link_term(b)})"
+                term[ga] = f"{label}({term[ga]}, {self._link_term(b)})"
                 continue
-            term[ga] = f"{data['joint']}({term[ga]}, {term[gb]})"
+            term[ga] = f"{label}({term[ga]}, {term[gb]})"
             group[gb] = ga
             del term[gb]
         roots = sorted(term)
@@ -177,6 +244,7 @@ def state_from_model(
     *,
     properties: Mapping[str, Callable[[DiscoveredBody], str]] = DEFAULT_PROPERTIES,
     discovery_order: Sequence[int] | None = None,
+    joint_configuration: Callable[[DiscoveredJoint], str] | None = None,
 ) -> RelationalState:
     """Abstracts a perceived kinematic model to its relational state.
 
@@ -187,6 +255,10 @@ def state_from_model(
         properties: link property functions, least discriminative first.
         discovery_order: indices into ``model.joints`` in the order they were
             discovered (default: the model's order).
+        joint_configuration: None (the thesis's state) or a function of a
+            revolute or prismatic perceived joint giving its edge's ``config``
+            attribute, e.g. :func:`joint_displacement_level`. Disconnections
+            get none.
 
     Raises:
         ValueError: if ``model`` has no bodies or ``discovery_order`` is not a
@@ -230,6 +302,8 @@ def state_from_model(
         if a == b or graph.has_edge(a, b):
             continue
         graph.add_edge(a, b, joint=JOINT_LABELS[j.type], order=rank)
+        if joint_configuration is not None and j.type in ("revolute", "prismatic"):
+            graph.edges[a, b]["config"] = str(joint_configuration(j))
     background = find(model.root) if model.root in parent else None
     return RelationalState(
         graph=graph,
@@ -241,6 +315,9 @@ def state_from_model(
 
 def discovery_reward(before: RelationalState | None, after: RelationalState) -> int:
     """The thesis's reward: links, link properties and joints newly discovered.
+
+    A change of a joint's configuration attribute is not a discovery and earns
+    nothing.
 
     Links and joints are counted (joints per label: a new ``R`` counts once even
     if the links were renumbered); link properties count the (property, value)
