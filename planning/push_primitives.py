@@ -60,8 +60,9 @@ class PushPrimitiveConfig:
         min_contact_height: lowest height of the contact point above the table, m
             (a 15 mm fingertip sphere centred here clears the table by 0.5 mm:
             the planar objects are only 8-12 mm thick).
-        contact_height_fraction: the contact height as a fraction of the link's
-            height above the table (used when that is above ``min_contact_height``).
+        contact_height_fraction: where the contact is between the link's bottom (0) and
+            top (1) above the table (used when that is above ``min_contact_height``); a
+            raised link (a flap, a screen) is touched on itself, not below it.
         outlier_factor: points farther from the in-plane median than this many
             times the median distance are outliers (dropped before the PCA).
         band_half_width: half width of the band around the line through the link
@@ -110,7 +111,8 @@ class LinkAxes:
         minor_W: (3,) unit minor axis in the table plane, signed to point away from the arm.
         normal_W: (3,) unit table normal.
         extents: (2,) standard deviations of the inliers along the major and minor axes, m.
-        height: the link's height above the table (a high quantile of the inliers), m.
+        height: the link's top above the table (a high quantile of the inliers), m.
+        bottom: the link's bottom above the table (a low quantile of the inliers), m.
         inliers: (N,) bool mask of the points used.
     """
 
@@ -120,6 +122,7 @@ class LinkAxes:
     normal_W: np.ndarray
     extents: np.ndarray
     height: float
+    bottom: float
     inliers: np.ndarray
 
 
@@ -231,6 +234,7 @@ def link_axes_in_plane(
         return v2[0] * a + v2[1] * b
 
     height = float(np.quantile(heights[inliers], 0.98))
+    bottom = float(np.quantile(heights[inliers], 0.02))
     return LinkAxes(
         centre_W=o + lift(centre),
         major_W=lift(e1),
@@ -238,6 +242,7 @@ def link_axes_in_plane(
         normal_W=n,
         extents=extents,
         height=height,
+        bottom=bottom,
         inliers=inliers,
     )
 
@@ -314,7 +319,10 @@ def _command(
     if np.count_nonzero(band) < config.min_band_points:
         band = np.ones(len(s), dtype=bool)
     s_contact = float(np.quantile(s[band], config.boundary_quantile))
-    height = max(config.min_contact_height, config.contact_height_fraction * axes.height)
+    height = max(
+        config.min_contact_height,
+        axes.bottom + config.contact_height_fraction * (axes.height - axes.bottom),
+    )
     o = np.asarray(table_point_W, dtype=float)
     # The centre lies on the table plane; move along d to the boundary, then up.
     contact = axes.centre_W + s_contact * d

@@ -397,8 +397,8 @@ class PushController(LeafSystem):
                     f"command: unreachable, the fingertip {name} is {r:.3f} m from the arm's "
                     f"base axis (allowed {c.min_reach}..{c.max_reach} m)"
                 )
-        # Hover above the pushed link: the primitives put the contact at half the link's
-        # height, so the link's top is about twice the contact height above the table.
+        # Hover above the pushed link: the primitives put the contact halfway between the
+        # link's bottom and top, so its top is at most twice the contact height.
         p_hover = p_pre.copy()
         p_hover[2] = max(
             p_pre[2] + c.hover_height,

@@ -81,6 +81,14 @@ def test_contact_height_follows_a_tall_link():
     assert cmd.contact_point_W[2] == pytest.approx(0.06, abs=0.004)
 
 
+def test_contact_is_on_a_raised_link():
+    rng = np.random.default_rng(6)
+    # A flap from 12 to 24 cm above the table (standing on a box): touch it at 18 cm.
+    pts = _rectangle((0.5, 0.1, 0.12), 0.0, 0.15, 0.01, 0.12, 3000, rng)
+    cmd = push_primitive(pts, "push_minor")
+    assert cmd.contact_point_W[2] == pytest.approx(0.18, abs=0.005)
+
+
 def test_noise_and_outliers_do_not_move_the_answer():
     rng = np.random.default_rng(3)
     yaw = np.radians(20.0)
