@@ -106,7 +106,19 @@ def explore_row(name: str, args) -> list[str]:
     truth = obj.ground_truth(
         ip.station.plant, ip.station.plant.GetMyContextFromRoot(ip.context), instances
     )
-    ip.run()
+
+    def progress(rec) -> None:
+        c = rec.command
+        print(
+            f"  {name} #{rec.index + 1}: {c.action if c else '-'} on link "
+            f"{c.link if c else '-'}: {rec.phase}; {rec.tracks.num_features} features, "
+            f"{len(set(rec.labels[rec.labels >= 0].tolist()))} bodies; joints "
+            f"{[(j.parent, j.child, j.type) for j in rec.model.joints]}; "
+            f"analysis {rec.times.analysis:.1f} s",
+            flush=True,
+        )
+
+    ip.run(on_interaction=progress)
     wall = time.perf_counter() - wall0
     gt = ground_truth_errors(ip.model, ground_truth_body_names(ip.records, truth), truth)
     totals = StageTimes()
