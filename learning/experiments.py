@@ -51,7 +51,10 @@ class Environment(Protocol):
 
 
 class Policy(Protocol):
-    """Chooses pushes from relational states and learns from their rewards."""
+    """Chooses pushes from relational states and learns from their rewards.
+
+    ``learn`` gets ``next_state=None`` after the push that ended the trial.
+    """
 
     def choose(self, state: RelationalState, rng: np.random.Generator) -> tuple[int, str]: ...
 
@@ -189,12 +192,13 @@ def run_trial(
         else:  # Too little evidence this time: nothing new was learned.
             next_state = state
         reward = float(discovery_reward(state, next_state))
+        solved = env.solved(model)
         if learn:
-            policy.learn(state, link, action, reward, next_state)
+            # The trial ends when the structure is found: nothing follows that state.
+            policy.learn(state, link, action, reward, None if solved else next_state)
         rewards.append(reward)
         states.append(next_state.notation())
         state = next_state
-        solved = env.solved(model)
     return TrialResult(
         pushes=pushes,
         solved=solved,

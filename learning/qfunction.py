@@ -129,7 +129,21 @@ class InstanceQFunction:
             std = self.config.prior_std
         return q + self.config.ie_z * std / math.sqrt(max(n, 1.0))
 
-    def max_value(self, state: RelationalState) -> float:
+    def max_value(self, state: RelationalState, *, exact_only: bool = False) -> float:
+        """max_a Q(state, a) from the closest stored state (0 without experience).
+
+        Args:
+            state: the state.
+            exact_only: use a stored state only if it unifies with ``state`` by an
+                isomorphism (link properties may be dropped); otherwise 0. The
+                bootstrap of :meth:`update` uses this: a partial match instantiates
+                the values of another structure, and backing those up makes
+                values grow without a reward behind them.
+        """
+        if exact_only:
+            found = self._lookup(state)
+            if found is None or not found[1].exact:
+                return 0.0
         vals = self.values(state)
         return max((v.q for v in vals.values()), default=0.0)
 
@@ -189,6 +203,10 @@ class InstanceQFunction:
     ) -> float:
         """Q-learning update of ``(state, A(link, alpha))``; returns the new Q value.
 
+        The target is ``reward + discount * max_a' Q(next_state, a')``, the max
+        over a stored state that unifies exactly with ``next_state`` (0 when none
+        does, and when ``next_state`` is None: the end of a trial).
+
         Raises:
             ValueError: if ``link`` is not a link of ``state`` or ``alpha`` not an action.
         """
@@ -200,7 +218,7 @@ class InstanceQFunction:
             raise ValueError(f"reward: expected a finite number, got {reward}")
         future = 0.0
         if next_state is not None and self.config.discount > 0:
-            future = self.max_value(next_state)
+            future = self.max_value(next_state, exact_only=True)
         target = float(reward) + self.config.discount * future
         found = self._lookup(state)
         if found is not None and found[1].exact and found[1].dropped == 0:
