@@ -32,7 +32,8 @@ arm through the view and lose the features tracked so far):
   elevator's doors have no edge a fingertip can reach (the scene says "a scripted
   push or force moves them").
 * ``method="auto"`` (default): the arm first; if the joint moved less than
-  ``min_motion`` (5 degrees / 10 mm) the force follows.
+  ``min_motion`` (5 degrees / 10 mm; the largest excursion during the push counts, so
+  a screen that springs back after the push has moved) the force follows.
 
 Tracking runs in the recording loop on :class:`perception.tracking.FeatureTrackerCore`
 (the algorithm inside the :class:`~systems.feature_tracker.FeatureTracker` system),
@@ -645,6 +646,21 @@ def _moved(
     return "mm", float(1000 * np.linalg.norm(X1[:3, 3] - X0[:3, 3]))
 
 
+def _peak_excursion(rec: _Recorder, joint_name: str, first_frame: int) -> float | None:
+    """Largest excursion (deg / mm) of a one-dof joint over the frames since ``first_frame``."""
+    names = [j.name() for j in rec.joints]
+    if joint_name not in names or len(rec.q) <= first_frame:
+        return None
+    k = names.index(joint_name)
+    joint = rec.joints[k]
+    if joint.num_positions() != 1:
+        return None
+    q = np.array([frame[k] for frame in rec.q[max(first_frame - 1, 0) :]])
+    dq = q - q[0]
+    peak = float(dq[int(np.argmax(np.abs(dq)))])
+    return float(np.degrees(peak)) if joint.type_name() == "revolute" else 1000 * peak
+
+
 def _apply_force(pd: PushDiagram, body_name: str, p_W, f_W) -> None:
     plant = pd.station.plant
     port = plant.get_applied_spatial_force_input_port()
@@ -751,6 +767,7 @@ def record_interaction(
     log = []
     for push in pushes:
         before = truth_now()
+        first_frame = len(rec.q)
         entry = dict(joint=push.joint, method=push.method)
         moved_unit, moved = "mm", 0.0
         if push.method in ("arm", "auto"):
@@ -772,6 +789,9 @@ def record_interaction(
                 pd, command, timeout=push_timeout_s, step=period, on_step=on_step
             )
             moved_unit, moved = _moved(before, truth_now(), push.joint)
+            peak = _peak_excursion(rec, push.joint, first_frame)
+            if peak is not None and abs(peak) > abs(moved):
+                moved = peak  # e.g. a screen that springs back after the push
             entry.update(
                 used=f"arm-{how}",
                 phase=outcome.phase,
