@@ -3,8 +3,18 @@
 import numpy as np
 import pytest
 
-from diagrams.planar_learning import PlanarChainEnvironment, structure_matches
-from learning.experiments import RandomPolicy, run_trial
+from diagrams.planar_learning import (
+    LATCHED_DOOR_STRUCTURE,
+    LatchedDoorConfig,
+    PlanarChainEnvironment,
+    PlanarSceneEnvironment,
+    latched_door_environment,
+    structure_matches,
+    structure_matches_edges,
+)
+from learning.experiments import RandomPolicy, RelationalPolicy, run_experiment, run_trial
+from learning.qfunction import QConfig
+from learning.relational_state import ACTIONS, joint_displacement_level
 from perception.evidence import DiscoveredBody, DiscoveredJoint, KinematicModel
 
 
@@ -59,3 +69,56 @@ def test_external_observer():
     assert not structure_matches(_model(["revolute"]), "RP")
     with pytest.raises(ValueError, match="spec"):
         PlanarChainEnvironment("RX")
+
+
+def test_perceived_prismatic_coordinate_is_in_metres():
+    env = PlanarChainEnvironment("P")
+    rng = np.random.default_rng(2)
+    model = env.reset(rng)
+    start = env.world.joint_positions()["joint0"]
+    for action in ACTIONS:
+        model = env.push(model, model.bodies[-1].id, action)
+        if model.ok and any(j.type == "prismatic" for j in model.joints):
+            break
+    joint = next(j for j in model.joints if j.type == "prismatic")
+    moved = abs(env.world.joint_positions()["joint0"] - start)
+    assert moved > 0.005
+    assert abs(abs(joint.q[-1]) - moved) < 0.002
+    assert joint.q_range[1] - joint.q_range[0] == pytest.approx(np.ptp(joint.q))
+
+
+def test_latched_door_environment_starts_locked_and_as_one_body():
+    env = latched_door_environment()
+    model = env.reset(np.random.default_rng(0))
+    assert len(model.bodies) == 1
+    assert env.world.latched() == {"hinge": True}
+    assert not env.solved(model)
+    # The observer: frame -R- door and frame -P- bolt, nothing less, nothing more.
+    tree = _model(["revolute", "prismatic"])
+    assert structure_matches_edges(tree, LATCHED_DOOR_STRUCTURE)
+    assert not structure_matches_edges(_model(["prismatic"]), LATCHED_DOOR_STRUCTURE)
+    assert not structure_matches_edges(_model(["revolute", "revolute"]), LATCHED_DOOR_STRUCTURE)
+    with pytest.raises(ValueError, match="structure"):
+        PlanarSceneEnvironment(lambda rng: None, [(0, 1, "X")])
+    with pytest.raises(ValueError, match="latch_threshold"):
+        LatchedDoorConfig(latch_threshold=0.0)
+
+
+@pytest.mark.slow
+def test_multi_step_planner_opens_the_latched_door_the_one_step_planner_stalls():
+    def late(policy):
+        runs = run_experiment(
+            latched_door_environment(), policy, np.random.default_rng(0), trials=10, max_pushes=25
+        )
+        return np.mean([r.pushes for r in runs[-4:]]), [r.solved for r in runs[-4:]]
+
+    multi, multi_solved = late(
+        RelationalPolicy.with_config(
+            QConfig(discount=0.8),
+            include_background=True,
+            joint_configuration=joint_displacement_level,
+        )
+    )
+    one, _ = late(RelationalPolicy.with_config(QConfig(discount=0.0), include_background=True))
+    assert all(multi_solved)
+    assert multi < 0.6 * one

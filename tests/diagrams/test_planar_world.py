@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from diagrams.planar_learning import LatchedDoorConfig, latched_door_scene
 from diagrams.planar_world import PlanarWorld, PlanarWorldConfig
 from perception.synthetic import door_scene, planar_chain_scene, top_down_camera
 
@@ -63,3 +64,55 @@ def test_bad_input():
         )
     with pytest.raises(ValueError, match="push_force"):
         PlanarWorldConfig(push_force=0.0)
+
+
+def _latched_door_world(seed=0):
+    door = LatchedDoorConfig(yaw_range=0.0)
+    scene = latched_door_scene(np.random.default_rng(seed), config=door)
+    world = PlanarWorld(
+        scene,
+        top_down_camera(),
+        np.random.default_rng(seed + 1),
+        latches={"hinge": ("bolt", door.latch_threshold)},
+        joint_damping={"bolt": door.bolt_damping},
+    )
+    return scene, world
+
+
+def test_latch_holds_the_door_until_the_bolt_has_slid():
+    scene, world = _latched_door_world()
+    door_tip = scene.bodies[1].points_W[np.argmax(scene.bodies[1].points_W[:, 1])]
+    bolt_centre = scene.bodies[2].points_W.mean(axis=0)
+    assert world.latched() == {"hinge": True}
+    for direction in ([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]):
+        world.push(door_tip, direction)
+        assert abs(world.joint_positions()["hinge"]) < 2e-3  # locked: it does not turn
+    # One push slides the stiff bolt part of the way: still latched.
+    world.push(bolt_centre, [1.0, 0.0, 0.0])
+    slid = world.joint_positions()["bolt"]
+    assert 0.005 < slid < 0.02
+    assert world.latched() == {"hinge": True}
+    world.push(door_tip, [1.0, 0.0, 0.0])
+    assert abs(world.joint_positions()["hinge"]) < 2e-3
+    # A second push past the threshold frees the door, which then swings.
+    world.push(bolt_centre + [slid, 0.0, 0.0], [1.0, 0.0, 0.0])
+    assert world.joint_positions()["bolt"] >= 0.02
+    assert world.latched() == {"hinge": False}
+    world.push(door_tip, [1.0, 0.0, 0.0])
+    assert abs(world.joint_positions()["hinge"]) > 0.1
+    # Setting the configuration takes the key's reference anew: latched again.
+    world.set_joint_positions({"hinge": 0.0})
+    assert world.latched() == {"hinge": True}
+
+
+def test_latch_arguments_are_checked():
+    scene, _ = _latched_door_world()
+    cam, rng = top_down_camera(), np.random.default_rng(0)
+    with pytest.raises(ValueError, match="no revolute or prismatic joint 'knob'"):
+        PlanarWorld(scene, cam, rng, latches={"hinge": ("knob", 0.02)})
+    with pytest.raises(ValueError, match="its own key"):
+        PlanarWorld(scene, cam, rng, latches={"hinge": ("hinge", 0.02)})
+    with pytest.raises(ValueError, match="positive threshold"):
+        PlanarWorld(scene, cam, rng, latches={"hinge": ("bolt", 0.0)})
+    with pytest.raises(ValueError, match="joint_damping"):
+        PlanarWorld(scene, cam, rng, joint_damping={"bolt": -1.0})
