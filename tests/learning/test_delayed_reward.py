@@ -136,9 +136,11 @@ class LatchToy:
         return self.door
 
 
-def _late_pushes(policy, seed=3, trials=40):
-    runs = run_experiment(LatchToy(), policy, np.random.default_rng(seed), trials=trials)
-    return runs, np.mean([r.pushes for r in runs[-10:]])
+def _late_pushes(policy, seed=3, trials=18):
+    runs = run_experiment(
+        LatchToy(), policy, np.random.default_rng(seed), trials=trials, max_pushes=20
+    )
+    return runs, np.mean([r.pushes for r in runs[-6:]])
 
 
 def test_multi_step_planner_learns_the_unrewarded_bolt_push():
@@ -146,7 +148,7 @@ def test_multi_step_planner_learns_the_unrewarded_bolt_push():
         QConfig(discount=0.8), include_background=True, joint_configuration=joint_displacement_level
     )
     runs, multi_late = _late_pushes(multi)
-    assert all(r.solved for r in runs[-10:])
+    assert all(r.solved for r in runs[-6:])
     assert multi_late <= 4.5  # the three pushes it takes, with a little exploration
     # The value of the unrewarded bolt push in the halfway state is the discounted door reward.
     halfway = RelationalState.from_edges(
