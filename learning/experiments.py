@@ -8,6 +8,13 @@ discovered). The trial ends when an external observer says the perceived
 structure is the true one, or at a step cap. An *experiment* is a sequence of
 trials with one policy whose experience carries over from trial to trial.
 
+Beyond the thesis, delayed reward: a :class:`RelationalPolicy` with a discount
+> 0 and the joint-configuration edge attribute
+(:func:`learning.relational_state.joint_displacement_level`) is the multi-step
+planner; it learns a push that is worth nothing by itself but opens the way to
+a later discovery (a bolt slid before a door swings). The push that ends a
+trial is learned with no future value.
+
 The environment is anything with the :class:`Environment` methods: the fast
 planar world (``diagrams.planar_learning``) or the full diagram with the arm
 and the camera.

@@ -7,6 +7,10 @@ closely related stored state is used, and its actions are instantiated through
 the match. Updates follow Q-learning,
 ``Q(s, a) <- (1 - alpha) Q(s, a) + alpha (r + gamma max_a' Q(s', a'))``;
 an exact match updates the stored instance, otherwise a new instance is added.
+The bootstrap ``max_a' Q(s', a')`` is taken only from a stored state that
+unifies with ``s'`` exactly (0 otherwise): a partial match would back up the
+values of another structure, and with a discount those grow without a reward
+behind them.
 
 Action choice: with ``phi`` the share of available actions that have
 experience, explore (an untried action, uniformly) when ``U(0, 1) < exp(-beta
