@@ -12,7 +12,8 @@ segment_rigid_bodies`) then runs with each predictor alone and with all six toge
   world, table and distractors included, is one static body;
 * ``ARI``: adjusted Rand index of the labels against the true groups, over the kept
   features whose true label is consistent (the label image under the feature shows
-  the same body in >= 90 % of its frames);
+  the same body in >= 90 % of its frames); true groups with fewer than 8 such features
+  (the smallest cluster the segmentation keeps) are left out of the count and the ARI;
 * ``kept``: the share of those features the segmentation kept (not discarded);
 * ``missed``: true bodies with no cluster whose majority is theirs;
 * ``s``: seconds of the clustering (the predictor matrices are computed once per scene
@@ -78,7 +79,7 @@ def _cached(name, matrix):
     return predictor
 
 
-def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0):
+def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0, min_size: int = 8):
     """Segments one recording with every predictor set.
 
     Returns:
@@ -90,7 +91,13 @@ def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0):
     sub = tracks.subset(usable)
     truth = recording.true_groups()[usable]
     good = recording.label_consistency()[usable] >= consistency
-    num_true = len(np.unique(truth))
+    # A true body with fewer consistently labelled features than the segmentation's
+    # smallest cluster (8) cannot be found by design: it is left out of the count and
+    # of the ARI (e.g. two stray table features in the shelf scene).
+    values, counts = np.unique(truth[good], return_counts=True)
+    present = {int(v) for v, c in zip(values, counts, strict=True) if c >= min_size}
+    good &= np.isin(truth, list(present))
+    num_true = len(present)
     matrices, timing = {}, {}
     for name, p in PREDICTORS:
         t0 = time.perf_counter()
@@ -118,7 +125,7 @@ def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0):
         owners = {
             majority_group(truth, np.flatnonzero(seg.labels == b))[0] for b in range(seg.num_bodies)
         }
-        missed = num_true - len(owners & set(np.unique(truth).tolist()))
+        missed = num_true - len(owners & present)
         rows.append(
             [
                 label,
