@@ -206,3 +206,22 @@ def test_short_force_push_records_the_door_with_true_labels():
     p_B = (p_W - X_WB[:3, 3]) @ X_WB[:3, :3]
     assert np.nanmax(np.abs(p_B[:, 1])) < 0.05  # within the panel's thickness band
     assert "force" in rec.pushes[0]["used"]
+
+
+@pytest.mark.slow
+def test_arm_push_on_the_office_door_is_recorded_from_the_push_phase(tmp_path):
+    """The arm pushes the door (aimed with ground truth); tracking starts at the push."""
+    rec = record_interaction("office_door", width=160, height=120, settle_s=0.2)
+    assert rec.pushes[0]["used"] == "arm-push", rec.pushes
+    k = rec.joint_names.index("door_hinge")
+    turn = np.degrees(np.nanmax(np.abs(rec.joint_q[k] - rec.joint_q[k, 0])))
+    assert 10.0 < turn < 60.0  # about 40 degrees at most (the push is capped)
+    # Tracking started in the push phase: the first frame is well after t = 0 (the approach).
+    assert rec.tracks.t[0] > 1.0
+    panel = rec.truth.body("door_panel").body_index
+    # At 160x120, with the arm in front of the door, only a few features start on it.
+    assert np.count_nonzero(rec.true_label == panel) >= 3
+    assert rec.moving_groups()[panel] != 0
+    back = Recording.load(rec.save(tmp_path / "door"))
+    np.testing.assert_array_equal(back.true_label, rec.true_label)
+    np.testing.assert_array_equal(back.joint_q, rec.joint_q)
