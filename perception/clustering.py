@@ -45,6 +45,15 @@ kept vertex moves to the cluster it is most strongly tied to, and a vertex
 whose tie to its cluster is at most ``stop_fraction`` of the cluster's density
 is dropped as an outlier.
 
+Last, the same rule is applied to whole clusters (``drop_sparse_clusters``,
+added by engineer K, beyond E's version): a cluster whose internal density is at
+most ``stop_fraction`` of the densest cluster's is dropped (labels -1). Bad
+features (jumping, drifting, swapped tracks) are weakly tied to every body and
+to each other; as a group their graph is nearly uniform, so no split divides
+them and, with 8 or more of them, they came out as an extra "body" (measured in
+``benchmarks/segmentation.py``: on the synthetic scenes, 5 of 24 runs had such
+a cluster, mostly bad features; the drop removes them without losing a body).
+
 The split is found with the standard spectral relaxation
 (the Fiedler vector of the normalized Laplacian, computed with LAPACK/ARPACK
 through scipy), a sweep over all prefixes of the Fiedler order (vectorized,
@@ -69,6 +78,7 @@ import scipy.sparse.linalg
 __all__ = [
     "ClusteringConfig",
     "cluster_affinity",
+    "cluster_densities",
     "highly_connected_subgraphs",
     "split_ratio",
 ]
@@ -102,14 +112,19 @@ class ClusteringConfig:
             the largest mean weight to it, correcting early mistakes of the
             recursion (0 disables).
         max_depth: safety bound on the recursion depth.
+        drop_sparse_clusters: drop every final cluster whose internal density
+            is at most ``stop_fraction`` of the densest cluster's (a group of
+            outliers, not a body; see the module docstring). False keeps them
+            (E's first version).
     """
 
     min_size: int = 8
     stop_fraction: float = 0.5
     refine_moves: int = 50
     num_eigenvectors: int = 4
-    polish_passes: int = 3
+    polish_passes: int = 10
     max_depth: int = 64
+    drop_sparse_clusters: bool = True
 
     def __post_init__(self):
         if int(self.min_size) < 1:
@@ -429,6 +444,8 @@ def cluster_affinity(
         labels[c] = i
     labels = _merge(W, C, labels, float(config.stop_fraction))
     labels = _polish(W, C, labels, int(config.polish_passes), float(config.stop_fraction))
+    if config.drop_sparse_clusters:
+        labels = _drop_sparse(W, C, labels, float(config.stop_fraction))
     # Largest first, ties by smallest vertex.
     kept = [np.flatnonzero(labels == c) for c in range(len(clusters))]
     kept = [c for c in kept if c.size >= min_size]
@@ -524,6 +541,42 @@ def _polish(
         outlier = own <= stop_fraction * dens[labels[rows]]
         labels = labels.copy()
         labels[rows[outlier]] = -1
+    return labels
+
+
+def cluster_densities(W: np.ndarray, C: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Internal density of each cluster: ``sum W / sum C`` over its pairs.
+
+    Args:
+        W: (n, n) symmetric affinity, zero diagonal.
+        C: (n, n) symmetric capacity, zero diagonal.
+        labels: (n,) int labels, -1 for dropped vertices.
+
+    Returns:
+        (m,) densities of clusters 0..m-1 (``m = labels.max() + 1``); 0 for a
+        cluster without internal capacity.
+    """
+    labels = np.asarray(labels, dtype=np.int64)
+    num = int(labels.max()) + 1 if np.any(labels >= 0) else 0
+    rows = np.flatnonzero(labels >= 0)
+    H = np.zeros((labels.size, num))
+    H[rows, labels[rows]] = 1.0
+    inner_w = np.einsum("ic,ij,jc->c", H, W, H)
+    inner_c = np.einsum("ic,ij,jc->c", H, C, H)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(inner_c > 0, inner_w / np.where(inner_c > 0, inner_c, 1.0), 0.0)
+
+
+def _drop_sparse(
+    W: np.ndarray, C: np.ndarray, labels: np.ndarray, stop_fraction: float
+) -> np.ndarray:
+    """Drops clusters held together at most ``stop_fraction`` as strongly as the densest."""
+    dens = cluster_densities(W, C, labels)
+    if dens.size < 2 or not dens.max() > 0:
+        return labels
+    labels = labels.copy()
+    for c in np.flatnonzero(dens <= stop_fraction * dens.max()):
+        labels[labels == c] = -1
     return labels
 
 

@@ -7,6 +7,15 @@ are dropped and the graph is split by recursive min-cut into highly connected
 subgraphs (:mod:`perception.clustering`), stopping when a split would remove
 more than half of the edge weight; clusters with fewer than 8 features are
 discarded (label -1).
+
+Beyond the thesis (engineer K): after the recursion, a whole cluster whose
+internal density is at most ``stop_fraction`` of the densest cluster's is
+discarded too (``SegmentationConfig.drop_sparse_clusters``): bad features
+(jumping, drifting, swapped) are weakly tied to everything, and eight or more
+of them otherwise came out as an extra body. The vertex polish runs to
+convergence (up to 10 passes, was 3). ``benchmarks/segmentation.py`` prints
+the thesis-literal row (``drop_sparse_clusters=False, polish_passes=3``) next
+to the default.
 """
 
 from __future__ import annotations
@@ -69,12 +78,20 @@ class SegmentationConfig:
         motion_threshold_px: if no pair of features changes its image distance
             by more than this (eps_RM, pixels), nothing moved relative to
             anything: one body, ``no_relative_motion=True``.
+        polish_passes: at most this many passes moving each kept feature to the
+            cluster it is most strongly tied to (see
+            :class:`perception.clustering.ClusteringConfig`).
+        drop_sparse_clusters: discard clusters whose internal density is at
+            most ``stop_fraction`` of the densest cluster's (groups of bad
+            features; see the module docstring). False: E's first version.
     """
 
     min_cluster_size: int = 8
     stop_fraction: float = 0.5
     min_valid_frames: int = 2
     motion_threshold_px: float = 5.0
+    polish_passes: int = 10
+    drop_sparse_clusters: bool = True
 
     def __post_init__(self):
         if int(self.min_cluster_size) < 1:
@@ -86,6 +103,8 @@ class SegmentationConfig:
         value = float(self.motion_threshold_px)
         if not np.isfinite(value) or value < 0:
             raise ValueError(f"motion_threshold_px: expected a finite value >= 0, got {value}")
+        if int(self.polish_passes) < 0:
+            raise ValueError(f"polish_passes: expected >= 0, got {self.polish_passes}")
 
 
 def _predictor_name(p: Predictor) -> str:
@@ -241,7 +260,12 @@ def segment_rigid_bodies(
     sub_labels = cluster_affinity(
         W,
         capacity=C,
-        config=ClusteringConfig(min_size=min_size, stop_fraction=float(config.stop_fraction)),
+        config=ClusteringConfig(
+            min_size=min_size,
+            stop_fraction=float(config.stop_fraction),
+            polish_passes=int(config.polish_passes),
+            drop_sparse_clusters=bool(config.drop_sparse_clusters),
+        ),
     )
     labels[usable] = sub_labels
     num_bodies = int(sub_labels.max()) + 1 if sub_labels.size else 0
