@@ -189,8 +189,22 @@ def evaluate(recording, seg, mode: str, out_dir: Path):
     estimate = analyze_kinematic_structure(motions, feature_ids=tracks.ids)
     timing["kinematics"] = time.perf_counter() - t0
     model = estimate.model
+    # True groups with enough consistently labelled features to be found at all.
+    counts = np.unique(truth_g[consistent], return_counts=True)
+    present = [g for g, c in zip(*counts, strict=True) if c >= 8]
+    true_joints = {}
+    for a in present:
+        for b in present:
+            if a < b:
+                kind, jt = true_relation(recording, groups, a, b)
+                if kind in ("revolute", "prismatic"):
+                    true_joints[frozenset((a, b))] = (kind, jt)
     result = dict(timing=timing, pairs=[], joints=[], structure=False, message=model.message)
     if not model.ok:
+        result["joints"] = [
+            dict(name=jt.name, type=kind, right=False, conf=np.nan)
+            for kind, jt in true_joints.values()
+        ]
         return result
     body_group, body_name = {}, {}
     for b in model.bodies:
@@ -208,21 +222,8 @@ def evaluate(recording, seg, mode: str, out_dir: Path):
             + [str(fit.type), true_type]
         )
     scale = _monocular_scale(model, tracks) if mode == "monocular" else 1.0
-    # True groups with enough consistently labelled features to be found at all.
-    present = [
-        g
-        for g, c in zip(*np.unique(truth_g[consistent], return_counts=True), strict=True)
-        if c >= 8
-    ]
     mapped = sorted(body_group.values())
     bijective = mapped == sorted(present)
-    true_joints = {}
-    for a in present:
-        for b in present:
-            if a < b:
-                kind, jt = true_relation(recording, groups, a, b)
-                if kind in ("revolute", "prismatic"):
-                    true_joints[frozenset((a, b))] = (kind, jt)
     tree_ok = True
     found = {}
     for j in model.joints:
@@ -237,12 +238,10 @@ def evaluate(recording, seg, mode: str, out_dir: Path):
         j = found.get(key)
         right = j is not None and j.type == kind
         tree_ok &= right
+        # The confidence of the TRUE type for this pair (as the thesis's tables are read).
         row = dict(name=jt.name, type=kind, right=right, conf=np.nan)
         if j is not None:
-            fit = estimate.tree_fits.get((j.parent, j.child))
-            row["conf"] = float(j.confidences[JOINT_TYPES.index(j.type)])
-            if fit is not None:
-                row["conf"] = float(fit.confidences[JOINT_TYPES.index(j.type)])
+            row["conf"] = float(j.confidences[JOINT_TYPES.index(kind)])
         if right:
             row["orient_deg"] = axis_angle_deg(j.axis, jt.axis_W)
             sign = 1.0 if float(j.axis @ jt.axis_W) >= 0 else -1.0
@@ -365,8 +364,8 @@ def main(argv=None) -> int:
                     "bodies",
                     "structure",
                     "joints",
-                    "true-joint conf.",
-                    "min conf",
+                    "conf. of the true type",
+                    "min chosen conf",
                     "RT px",
                     "seg s",
                     "s/m s",
