@@ -178,3 +178,25 @@ def test_complete_graph_spectrum_is_handled():
     orders = _spectral_orders(W, 4)
     assert len(orders) == 4
     assert all(sorted(o) == list(range(45)) for o in orders)
+
+
+def test_a_weakly_tied_group_of_outliers_is_dropped_not_a_body():
+    # Two bodies of 60 (inner weights ~0.8, cross ~0.1) and 20 outliers tied
+    # weakly to each other (~0.35) and barely to the bodies (~0.1): the
+    # outliers' graph is uniform, so no split divides them, and each outlier is
+    # as strongly tied to the others as they are among themselves (the
+    # single-vertex rule keeps them).
+    rng = np.random.default_rng(4)
+    truth = np.repeat([0, 1, 2], [60, 60, 20])
+    same = truth[:, None] == truth[None, :]
+    W = np.where(same, rng.uniform(0.7, 0.9, same.shape), rng.uniform(0.05, 0.15, same.shape))
+    outlier = truth == 2
+    W = np.where(outlier[:, None] & outlier[None, :], rng.uniform(0.3, 0.4, same.shape), W)
+    W = np.triu(W, 1)
+    W = W + W.T
+    kept = cluster_affinity(W, config=ClusteringConfig(min_size=8, drop_sparse_clusters=False))
+    assert int(kept.max()) + 1 == 3  # the outliers come out as a "body"
+    assert np.all(kept[outlier] == kept[outlier][0]) and kept[outlier][0] >= 0
+    labels = cluster_affinity(W, config=ClusteringConfig(min_size=8))
+    assert np.all(labels[outlier] == -1)
+    assert _same_partition(labels[~outlier], truth[~outlier])

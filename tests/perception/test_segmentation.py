@@ -233,3 +233,89 @@ def test_adjusted_rand_index():
     assert abs(adjusted_rand_index(a, rng.integers(0, 3, 2000))) < 0.02
     with pytest.raises(ValueError, match="labels_pred"):
         adjusted_rand_index([0, 1], [0, 1, 2])
+
+
+def _imaged_sequence(seed, *, weak):
+    """The small two-box scene (70 features per body, 50 frames) with a first image."""
+    rng = np.random.default_rng(seed)
+    scene = _scene(rng, 70)
+    if weak:  # a push of 1-2.5 cm and a few degrees
+        amounts = {"free_translation": (0.01, 0.025), "free_rotation": (0.03, 0.1)}
+    else:
+        amounts = {"free_translation": (0.04, 0.08), "free_rotation": (0.2, 0.5)}
+    motion = synthetic.random_motion(scene, rng, num_frames=50, **amounts)
+    return synthetic.generate(
+        scene,
+        motion,
+        synthetic.default_camera(),
+        rng,
+        noise_px=0.5,
+        bad_fraction=0.1,
+        lost_fraction=0.1,
+        with_xyz=False,
+        with_first_image=True,
+    )
+
+
+def _cached_predictors(seq, seed):
+    """The six predictors evaluated once; each returns its matrix for any subset of ids."""
+    pos = {int(i): k for k, i in enumerate(seq.tracks.ids)}
+    mats = [p(seq.tracks, rng=np.random.default_rng(seed)) for p in DEFAULT_PREDICTORS]
+
+    def make(P):
+        def cached(tracks, *, rng=None):
+            rows = np.array([pos[int(i)] for i in tracks.ids])
+            return P[np.ix_(rows, rows)]
+
+        return cached
+
+    return tuple(make(P) for P in mats)
+
+
+def _bad_feature_bodies(seq, seg):
+    """How many clusters are made mostly of bad features."""
+    return sum(int(np.mean(seq.labels[seg.labels == c] < 0) > 0.5) for c in range(seg.num_bodies))
+
+
+_BEFORE = SegmentationConfig(polish_passes=3, drop_sparse_clusters=False)
+
+
+def test_bad_features_do_not_form_a_body():
+    # A weak push: with E's first version the bad features came out as a
+    # fourth body; dropping clusters held together at most half as strongly as
+    # the densest one removes it, and the true bodies stay as they were.
+    seq = _imaged_sequence(4, weak=True)
+    predictors = _cached_predictors(seq, 4)
+    before = segment_rigid_bodies(
+        seq.tracks, predictors=predictors, baseline=predictors[1:3], config=_BEFORE
+    )
+    after = segment_rigid_bodies(seq.tracks, predictors=predictors, baseline=predictors[1:3])
+    assert before.num_bodies == 4 and _bad_feature_bodies(seq, before) == 1
+    assert after.num_bodies == 3 and _bad_feature_bodies(seq, after) == 0
+    _check_recovered(seq, after, min_ari=0.9)
+
+
+@pytest.mark.slow
+def test_no_body_of_bad_features_over_seeds():
+    # Rates over 16 small scenes (8 strong, 8 weak pushes), 10% bad features.
+    # Measured: E's version gave a cluster made mostly of bad features in 4 of
+    # 16 runs; now in none, and never more clusters than before. (What is
+    # still weak: on these small scenes about half of the runs merge two
+    # bodies: the true partition's cut ratio is itself near the 1/2 rule.)
+    extra_before = extra_after = 0
+    for weak in (False, True):
+        for seed in range(8):
+            seq = _imaged_sequence(seed, weak=weak)
+            predictors = _cached_predictors(seq, seed)
+            kw = {"predictors": predictors, "baseline": predictors[1:3]}
+            before = segment_rigid_bodies(seq.tracks, config=_BEFORE, **kw)
+            after = segment_rigid_bodies(seq.tracks, **kw)
+            extra_before += _bad_feature_bodies(seq, before)
+            extra_after += _bad_feature_bodies(seq, after)
+            assert after.num_bodies <= before.num_bodies
+            good = seq.labels >= 0
+            ari_before = adjusted_rand_index(seq.labels[good], before.labels[good])
+            ari_after = adjusted_rand_index(seq.labels[good], after.labels[good])
+            assert ari_after >= ari_before - 0.03
+    assert extra_before >= 3
+    assert extra_after == 0
