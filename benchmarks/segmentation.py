@@ -38,6 +38,7 @@ from perception.predictors import (
 from perception.segmentation import (
     DEFAULT_BASELINE,
     DEFAULT_PREDICTORS,
+    SegmentationConfig,
     adjusted_rand_index,
     segment_rigid_bodies,
 )
@@ -203,36 +204,51 @@ def evaluate(seq, seg):
 def accuracy_table(seeds, num_frames):
     names = ("relative_motion", "short_distance", "long_distance", "color", "triangulation")
     variants = {
-        name: ((p,), ())
+        name: ((p,), (), None)
         for name, p in zip((*names, "fundamental"), DEFAULT_PREDICTORS, strict=True)
     }
-    variants["all six"] = (DEFAULT_PREDICTORS, DEFAULT_BASELINE)
-    variants["all six, no baseline"] = (DEFAULT_PREDICTORS, ())
+    # E's first version (no sparse-cluster drop, 3 polish passes): the "before" row.
+    before = SegmentationConfig(polish_passes=3, drop_sparse_clusters=False)
+    variants["all six, before (E)"] = (DEFAULT_PREDICTORS, DEFAULT_BASELINE, before)
+    variants["all six"] = (DEFAULT_PREDICTORS, DEFAULT_BASELINE, None)
+    variants["all six, no baseline"] = (DEFAULT_PREDICTORS, (), None)
     print(
         f"\nAccuracy: {len(seeds)} seeds per scene, {num_frames} frames, noise 0.5 px, "
         "10% bad, 10% lost features. A predictor alone is clustered with per-pair densities "
-        "(no baseline); 'all six' uses the distance predictors as the baseline (capacity)."
+        "(no baseline); 'all six' uses the distance predictors as the baseline (capacity). "
+        "'before (E)': without the sparse-cluster drop, 3 polish passes. "
+        "'bad bodies': clusters made mostly of bad features, summed over seeds."
     )
-    print(f"{'scene':<10} {'predictors':<21} {'bodies found/true':>18} {'ARI':>6} {'kept':>6}")
+    print(
+        f"{'scene':<10} {'predictors':<21} {'bodies found/true':>18} {'ARI':>6} {'kept':>6} "
+        f"{'bad bodies':>10}"
+    )
     for scene in SCENES:
         runs = [make_sequence(scene, s, num_frames=num_frames) for s in seeds]
-        for vname, (preds, baseline) in variants.items():
+        for vname, (preds, baseline, config) in variants.items():
             rows = []
+            bad_bodies = 0
             for seq, image in runs:
                 seg = segment_rigid_bodies(
                     seq.tracks,
                     predictors=preds,
                     baseline=baseline,
+                    config=config,
                     image=image,
                     rng=np.random.default_rng(0),
                 )
                 rows.append(evaluate(seq, seg))
+                bad_bodies += sum(
+                    int(np.mean(seq.labels[seg.labels == c] < 0) > 0.5)
+                    for c in range(seg.num_bodies)
+                )
             found = "/".join(str(r[0]) for r in rows)
             true = rows[0][1]
             ari = np.mean([r[2] for r in rows])
             kept = np.mean([r[3] for r in rows])
             print(
-                f"{scene:<10} {vname:<21} {found + ' of ' + str(true):>18} {ari:6.3f} {kept:6.2f}",
+                f"{scene:<10} {vname:<21} {found + ' of ' + str(true):>18} {ari:6.3f} {kept:6.2f} "
+                f"{bad_bodies:>10}",
                 flush=True,
             )
 
