@@ -491,6 +491,8 @@ def run(args: argparse.Namespace) -> int:
         meshcat.StartRecording()
     primitive_config = PushPrimitiveConfig(distance=args.distance, max_force=args.max_force)
     wall0 = time.perf_counter()
+    # The discrete camera publishes its first image at its first tick: let it take one.
+    pd.simulator.AdvanceTo(pd.context.get_time() + 1.5 / pd.station.camera.fps)
     _save_png(pd, out / "frame_00_start.png")
     outcomes = []
     for k in range(pushes):

@@ -408,6 +408,7 @@ def save_meshcat_replay(meshcat: Meshcat, path: str | Path) -> Path:
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(html)
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; a replay is for sharing
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -98,6 +98,10 @@ def test_short_demo_run_writes_frames_and_replay(tmp_path, capsys):
     folder = tmp_path / "out"
     pngs = sorted(p.name for p in folder.glob("*.png"))
     assert pngs == ["frame_00_start.png", "frame_01_push_minor.png"]
+    import cv2
+
+    start = cv2.imread(str(folder / "frame_00_start.png"))
+    assert start.max() > 0  # the camera had taken an image (not the blank before its tick)
     html = (folder / "replay.html").read_text()
     assert len(html) > 10_000 and "<html" in html.lower()
     assert not list(folder.glob(".*.tmp"))

@@ -226,6 +226,7 @@ def test_meshcat_visualizer_and_replay(tmp_path):
     assert html.lstrip().lower().startswith("<!doctype html") or "<html" in html[:200].lower()
     assert len(html) > len(empty_html) + 10_000  # the scene and its animation are embedded
     assert [p.name for p in tmp_path.iterdir()] == ["replay.html"]  # no temporary left
+    assert path.stat().st_mode & 0o777 == 0o644
 
 
 @pytest.mark.skipif(not _catalog_available(), reason="diagrams.objects not available yet")
