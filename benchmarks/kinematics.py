@@ -4,7 +4,7 @@ Each of the ten 3-D scenes of thesis chapter 10 is recorded once with scripted p
 (:mod:`diagrams.recording`, aimed with ground truth; cached in ``out/recordings/``).
 Then, as perception would: the segmentation (all six predictors), shape and motion per
 body in ``rgbd`` and in ``monocular`` mode, the kinematic structure, and the SDFormat
-model written to ``out/models/<mode>/`` and parsed back into a ``MultibodyPlant``.
+model written to ``out/models/<segmentation>/<mode>/`` and parsed back into a ``MultibodyPlant``.
 
 Printed per scene and mode (like thesis Tables 10.1-10.10): for every pair of found
 bodies, the four merged confidences (rigid, prismatic, revolute, disconnected), the
@@ -26,11 +26,19 @@ that did not move relative to it in the recording). Then a summary per mode:
   into the image vs the tracked features, pixels;
 * the time of each stage.
 
+Segmentation: ``--segmentation perceived`` runs the segmenter (all six predictors);
+``--segmentation truth`` labels the features with the recording's ground truth (the true
+moving group of the body under each feature; features whose label changes and groups with
+fewer than 8 features discarded) - evaluation only, clearly labelled in every table, so
+that the errors of shape/motion and kinematics are told apart from the segmentation's;
+``both`` (the default) prints both.
+
 Timings are on a 2-core machine shared with other jobs: read them as rough.
 
 Usage::
 
-    .venv/bin/python benchmarks/kinematics.py [--objects laptop,drawers] [--width 320 --height 240]
+    .venv/bin/python benchmarks/kinematics.py [--objects laptop,drawers] [--width 640 --height 480]
+        [--segmentation perceived|truth|both] [--modes rgbd,monocular]
 """
 
 from __future__ import annotations
@@ -58,7 +66,7 @@ from benchmarks.common import (  # noqa: E402
     majority_group,
     true_relation,
 )
-from perception.evidence import JOINT_TYPES
+from perception.evidence import JOINT_TYPES, Segmentation
 from perception.kinematics import analyze_kinematic_structure
 from perception.object_model import joint_name, link_name, write_object_model
 from perception.segmentation import segment_rigid_bodies
@@ -66,6 +74,45 @@ from perception.shape_motion import estimate_shape_and_motion
 
 MODES = ("rgbd", "monocular")
 SHORT = {"rigid": "R", "prismatic": "P", "revolute": "V", "disconnected": "D"}
+
+
+SEGMENTATIONS = ("perceived", "truth")
+
+
+def truth_segmentation(recording, *, min_features: int = 8) -> Segmentation:
+    """The ground-truth segmentation of a recording (evaluation only, never perception).
+
+    Each feature is labelled with the true moving group of the body it shows
+    (:meth:`diagrams.recording.Recording.true_groups`; everything fixed to the world is
+    one group). Features whose label is inconsistent over the recording (< 90% of their
+    valid frames show their first body: they slid over an edge) are discarded (-1), and
+    so are groups with fewer than ``min_features`` consistent features (the segmenter's
+    own minimum cluster size). This separates the errors of shape/motion and kinematics
+    from those of the segmentation.
+
+    Args:
+        recording: a :class:`diagrams.recording.Recording`.
+        min_features: fewest features a group keeps.
+
+    Returns:
+        A ``Segmentation`` over ``recording.tracks.ids``, bodies numbered by group id.
+    """
+    groups = recording.true_groups()
+    consistent = recording.label_consistency() >= 0.9
+    labels = np.full(groups.shape, -1, dtype=np.int64)
+    kept = [
+        g
+        for g in np.unique(groups[consistent])
+        if np.sum(consistent & (groups == g)) >= min_features
+    ]
+    for k, g in enumerate(kept):
+        labels[consistent & (groups == g)] = k
+    return Segmentation(
+        feature_ids=recording.tracks.ids,
+        labels=labels,
+        num_bodies=len(kept),
+        message=f"ground truth: {len(kept)} bodies from {int(np.sum(labels >= 0))} features",
+    )
 
 
 def _rows_of_ids(tracks, ids) -> np.ndarray:
@@ -289,18 +336,33 @@ def main(argv=None) -> int:
     """Records or loads the scenes and prints the tables."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--objects", default="thesis", help="comma-separated scenes or 'thesis'")
-    parser.add_argument("--width", type=int, default=320, help="camera width, px")
-    parser.add_argument("--height", type=int, default=240, help="camera height, px")
+    parser.add_argument("--width", type=int, default=640, help="camera width, px")
+    parser.add_argument("--height", type=int, default=480, help="camera height, px")
     parser.add_argument("--refresh", action="store_true", help="record again")
     parser.add_argument("--out", default="out/models", help="where the SDF models go")
+    parser.add_argument(
+        "--segmentation",
+        choices=(*SEGMENTATIONS, "both"),
+        default="both",
+        help="'perceived' (the segmenter), 'truth' (ground-truth labels of the recording: "
+        "evaluation only, to separate segmentation errors from these stages) or both",
+    )
+    parser.add_argument(
+        "--modes", default=",".join(MODES), help="comma-separated modes (rgbd, monocular)"
+    )
     args = parser.parse_args(argv)
     names = (
         list(THESIS_SCENES)
         if args.objects == "thesis"
         else [n.strip() for n in args.objects.split(",") if n.strip()]
     )
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    for m in modes:
+        if m not in MODES:
+            parser.error(f"--modes: expected a subset of {MODES}, got {m!r}")
+    kinds = SEGMENTATIONS if args.segmentation == "both" else (args.segmentation,)
     out_dir = Path(args.out)
-    results = {m: {} for m in MODES}
+    results = {(k, m): {} for k in kinds for m in modes}
     seg_time = {}
     for name in names:
         recordings = load_recordings(
@@ -309,32 +371,50 @@ def main(argv=None) -> int:
         if name not in recordings:
             continue
         rec = recordings[name]
-        t0 = time.perf_counter()
-        seg = segment_rigid_bodies(rec.tracks, rng=np.random.default_rng(0))
-        seg_time[name] = time.perf_counter() - t0
-        print(
-            f"\n=== {name}: {rec.tracks.num_features} features x {rec.tracks.num_frames} frames; "
-            f"pushes {[p.get('used') + ' ' + p.get('moved', '') for p in rec.pushes]}; "
-            f"segmentation: {seg.message}",
-            flush=True,
-        )
-        for mode in MODES:
-            r = evaluate(rec, seg, mode, out_dir)
-            results[mode][name] = r
-            header = ["body 1", "body 2", "rigid", "prism.", "revol.", "disc.", "chosen", "true"]
+        for kind in kinds:
+            t0 = time.perf_counter()
+            if kind == "truth":
+                seg = truth_segmentation(rec)
+            else:
+                seg = segment_rigid_bodies(rec.tracks, rng=np.random.default_rng(0))
+            seg_time[(kind, name)] = time.perf_counter() - t0
             print(
-                format_table(
-                    header,
-                    r["pairs"] or [["-"] * len(header)],
-                    title=f"[{mode}] {name}: structure {'correct' if r['structure'] else 'WRONG'}"
-                    + (f" ({r['message']})" if r.get("message") else ""),
-                ),
+                f"\n=== {name} [{kind} segmentation]: {rec.tracks.num_features} features x "
+                f"{rec.tracks.num_frames} frames; pushes "
+                f"{[p.get('used') + ' ' + p.get('moved', '') for p in rec.pushes]}; "
+                f"segmentation: {seg.message}",
                 flush=True,
             )
-    for mode in MODES:
-        rs = results[mode]
+            for mode in modes:
+                r = evaluate(rec, seg, mode, out_dir / kind)
+                results[(kind, mode)][name] = r
+                header = [
+                    "body 1",
+                    "body 2",
+                    "rigid",
+                    "prism.",
+                    "revol.",
+                    "disc.",
+                    "chosen",
+                    "true",
+                ]
+                print(
+                    format_table(
+                        header,
+                        r["pairs"] or [["-"] * len(header)],
+                        title=f"[{mode}, {kind} segmentation] {name}: structure "
+                        + ("correct" if r["structure"] else "WRONG")
+                        + (f" ({r['message']})" if r.get("message") else ""),
+                    ),
+                    flush=True,
+                )
+    for (kind, mode), rs in results.items():
         joints = [j for r in rs.values() for j in r["joints"]]
-        print(f"\n--- summary, {mode} mode ({args.width}x{args.height}) ---")
+        print(
+            f"\n--- summary, {mode} mode, {kind.upper()} segmentation"
+            + (" (ground-truth labels: evaluation only)" if kind == "truth" else "")
+            + f" ({args.width}x{args.height}) ---"
+        )
         rows = []
         for name, r in rs.items():
             rows.append(
@@ -351,7 +431,7 @@ def main(argv=None) -> int:
                     or "-",
                     f"{r.get('min_conf', float('nan')):.3f}",
                     f"{r.get('rms_px', float('nan')):.2f}",
-                    f"{seg_time[name]:.1f}",
+                    f"{seg_time[(kind, name)]:.1f}",
                     f"{r['timing']['shape/motion']:.1f}",
                     f"{r['timing']['kinematics']:.1f}",
                     f"{r['timing'].get('sdf round trip', float('nan')):.1f}",
