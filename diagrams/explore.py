@@ -33,7 +33,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DEFAULT_FILE_POSE", "add_arguments", "parse_pose", "prepare_out_dir", "run"]
+__all__ = [
+    "DEFAULT_FILE_POSE",
+    "abort_out_dir",
+    "add_arguments",
+    "commit_out_dir",
+    "explore_setup",
+    "parse_pose",
+    "prepare_out_dir",
+    "run",
+]
 
 #: Where a user's model file is placed (x, y, z in m; roll, pitch, yaw in degrees).
 DEFAULT_FILE_POSE = (0.6, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -157,6 +166,71 @@ def _check_args(args) -> None:
             raise ValueError(f"--{name}: expected a positive number, got {v}")
 
 
+def explore_setup(
+    object_name: str,
+    *,
+    object_pose: str | None = None,
+    mode: str = "rgbd",
+    pushes: int = 10,
+    stable: int = 3,
+    seed: int = 0,
+    width: int = 640,
+    height: int = 480,
+    fps: float = 30.0,
+    max_features: int = 500,
+    distance: float = 0.05,
+):
+    """The object, station scenario and loop parameters of one explore run.
+
+    The same options as the command line (``ipm explore``, ``ipm bench explore``).
+
+    Args:
+        object_name: a catalog name or a .sdf/.urdf model file.
+        object_pose: "X,Y,Z,ROLL,PITCH,YAW" (m, degrees); None: the catalog pose, or
+            :data:`DEFAULT_FILE_POSE` for a model file.
+        mode: "rgbd" or "monocular".
+        pushes: the push budget.
+        stable: interactions without a model change that end the run.
+        seed: seed of the scenario's and the loop's random choices.
+        width, height: camera image size, px.
+        fps: camera rate, frames per s.
+        max_features: features tracked per push.
+        distance: push distance past contact, m.
+
+    Returns:
+        (CatalogObject, Scenario, ExploreConfig).
+
+    Raises:
+        ValueError: an unknown object, a model file missing or not parsing, a bad pose or
+            a bad number.
+    """
+    from diagrams.interactive_perception import ExploreConfig
+    from diagrams.objects import get_object, object_names
+    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
+    from perception.tracking import TrackerConfig
+    from planning.push_primitives import PushPrimitiveConfig
+
+    obj = get_object(object_name)  # ValueError: unknown, missing or unparsable
+    is_file = object_name not in object_names()
+    pose = parse_pose(object_pose) if object_pose is not None else None
+    if pose is None and is_file:
+        pose = list(DEFAULT_FILE_POSE)
+    scenario = Scenario(
+        objects=[ObjectPlacement(name=object_name, pose=pose)],
+        camera=CameraConfig(width=int(width), height=int(height), fps=float(fps)),
+        random_seed=int(seed),
+    )
+    config = ExploreConfig(
+        mode=mode,
+        max_pushes=int(pushes),
+        stable_interactions=int(stable),
+        seed=int(seed),
+        tracker=TrackerConfig(max_features=int(max_features)),
+        primitives=PushPrimitiveConfig(distance=float(distance)),
+    )
+    return obj, scenario, config
+
+
 def _draw_axes_in_meshcat(meshcat, model) -> None:
     from pydrake.geometry import Cylinder, Rgba
     from pydrake.math import RigidTransform, RotationMatrix
@@ -188,30 +262,19 @@ def run(args: argparse.Namespace) -> int:
             malformed pose or number); reported by ``ipm`` as one line, exit 2.
         OSError: the output folder cannot be written (exit 2).
     """
-    from diagrams.interactive_perception import ExploreConfig
-    from diagrams.objects import get_object, object_names
-    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
-    from perception.tracking import TrackerConfig
-    from planning.push_primitives import PushPrimitiveConfig
-
     _check_args(args)
-    obj = get_object(args.object)  # ValueError: unknown, missing or unparsable
-    is_file = args.object not in object_names()
-    pose = parse_pose(args.object_pose) if args.object_pose is not None else None
-    if pose is None and is_file:
-        pose = list(DEFAULT_FILE_POSE)
-    scenario = Scenario(
-        objects=[ObjectPlacement(name=args.object, pose=pose)],
-        camera=CameraConfig(width=int(args.width), height=int(args.height), fps=float(args.fps)),
-        random_seed=int(args.seed),
-    )
-    config = ExploreConfig(
+    obj, scenario, config = explore_setup(
+        args.object,
+        object_pose=args.object_pose,
         mode=args.mode,
-        max_pushes=int(args.pushes),
-        stable_interactions=int(args.stable),
-        seed=int(args.seed),
-        tracker=TrackerConfig(max_features=int(args.max_features)),
-        primitives=PushPrimitiveConfig(distance=float(args.distance)),
+        pushes=args.pushes,
+        stable=args.stable,
+        seed=args.seed,
+        width=args.width,
+        height=args.height,
+        fps=args.fps,
+        max_features=args.max_features,
+        distance=args.distance,
     )
     out, staging, created = prepare_out_dir(args.out)
     try:

@@ -33,6 +33,7 @@ def map_tasks(
     progress: bool = False,
     desc: str = "runs",
     connect_timeout_s: float = 10.0,
+    on_result: Callable[[int, Any], None] | None = None,
 ) -> list[Any]:
     """Returns ``[fn(*t) for t in tasks]``, computed serially, on processes, or on Dask.
 
@@ -45,6 +46,8 @@ def map_tasks(
         progress: show a progress bar on stderr.
         desc: the progress bar's label.
         connect_timeout_s: how long to try to reach the scheduler, seconds.
+        on_result: called in this process as ``on_result(index, result)`` when each
+            run finishes (in completion order), e.g. to print progress.
 
     Raises:
         ValueError: for a non-positive worker count, or a scheduler address when
@@ -52,7 +55,7 @@ def map_tasks(
     """
     tasks = list(tasks)
     if scheduler is not None:
-        return _map_dask(fn, tasks, scheduler, progress, desc, connect_timeout_s)
+        return _map_dask(fn, tasks, scheduler, progress, desc, connect_timeout_s, on_result)
     if workers is None:
         workers = os.cpu_count() or 1
     if int(workers) < 1:
@@ -63,6 +66,7 @@ def map_tasks(
         if workers == 1:
             for i, t in enumerate(tasks):
                 results[i] = fn(*t)
+                _done(on_result, i, results[i])
                 bar.update()
             return results
         # "spawn": each worker starts clean (pydrake and forked threads do not mix).
@@ -70,12 +74,21 @@ def map_tasks(
         with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             futures = {pool.submit(fn, *t): i for i, t in enumerate(tasks)}
             for future in as_completed(futures):
-                results[futures[future]] = future.result()
+                i = futures[future]
+                results[i] = future.result()
+                _done(on_result, i, results[i])
                 bar.update()
     return results
 
 
-def _map_dask(fn, tasks, scheduler: str, progress: bool, desc: str, timeout: float) -> list[Any]:
+def _done(on_result, index: int, result) -> None:
+    if on_result is not None:
+        on_result(index, result)
+
+
+def _map_dask(
+    fn, tasks, scheduler: str, progress: bool, desc: str, timeout: float, on_result=None
+) -> list[Any]:
     try:
         from dask.distributed import Client
         from dask.distributed import as_completed as dask_completed
@@ -93,7 +106,9 @@ def _map_dask(fn, tasks, scheduler: str, progress: bool, desc: str, timeout: flo
         results: list[Any] = [None] * len(tasks)
         with _progress(len(tasks), desc, progress) as bar:
             for future in dask_completed(futures):
-                results[index[future.key]] = future.result()
+                i = index[future.key]
+                results[i] = future.result()
+                _done(on_result, i, results[i])
                 bar.update()
         return results
     finally:

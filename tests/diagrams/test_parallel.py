@@ -36,3 +36,12 @@ def test_dask_local_cluster_on_loopback():
 def test_unreachable_scheduler_is_a_clear_error():
     with pytest.raises(ValueError, match="cannot reach the Dask scheduler"):
         map_tasks(_square_plus, [(1, 1)], scheduler="tcp://127.0.0.1:9", connect_timeout_s=1.0)
+
+
+def test_on_result_sees_every_run_once_with_its_index():
+    tasks = [(k, 0) for k in range(4)]
+    for workers in (1, 2):
+        seen: dict[int, int] = {}
+        got = map_tasks(_square_plus, tasks, workers=workers, on_result=seen.setdefault)
+        assert got == [0, 1, 4, 9]
+        assert seen == {0: 0, 1: 1, 2: 4, 3: 9}
