@@ -22,6 +22,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "explore": ("diagrams.explore", "push an unknown object until its kinematic model is found"),
     "analyze": ("diagrams.analyze", "find bodies and joints in recorded feature tracks or a video"),
     "learn": ("diagrams.learn", "learning curves of the relational planner vs random"),
+    "bench": ("diagrams.bench", "batch evaluation: explore catalog objects, summary tables"),
 }
 
 
