@@ -18,8 +18,9 @@ that did not move relative to it in the recording). Then a summary per mode:
 * joints right: true revolute/prismatic joints found as a tree joint of that type;
 * axis orientation error (degrees) and revolute axis position error (mm: distance
   between the estimated and the true axis lines); monocular models are first scaled by
-  the least-squares factor that maps their first-frame points onto the depth-measured
-  ones (evaluation only);
+  the least-squares factor that maps the joint's child body's first-frame points onto the
+  depth-measured ones (evaluation only; per child, since the children of a static body
+  are each up to their own scale);
 * joint range error: the observed range vs the true range of the recording (deg / mm);
 * round-trip RMS: the SDF model parsed into a MultibodyPlant, set to the estimated joint
   coordinates (free bodies to their estimated poses) frame by frame, its points projected
@@ -120,11 +121,19 @@ def _rows_of_ids(tracks, ids) -> np.ndarray:
     return np.array([index[int(i)] for i in ids if int(i) in index], dtype=np.int64)
 
 
-def _monocular_scale(model, tracks) -> float:
-    """Least-squares factor from the model's camera-frame points to the depth ones."""
+def _monocular_scale(model, tracks, body_ids=None) -> float:
+    """Least-squares factor from the model's camera-frame points to the depth ones.
+
+    Over the bodies ``body_ids`` (default: the bodies that moved; a static body's depth
+    is not observable from a static camera and says nothing about the scale).
+    """
     X_CW = np.linalg.inv(tracks.X_WC) if model.frame == "world" else np.eye(4)
+    if body_ids is None:
+        body_ids = {b.id for b in model.bodies if not b.static} or {b.id for b in model.bodies}
     num, den = 0.0, 0.0
     for b in model.bodies:
+        if b.id not in body_ids:
+            continue
         keep = b.feature_ids >= 0
         rows = _rows_of_ids(tracks, b.feature_ids[keep])
         if rows.size == 0 or tracks.xyz is None:
@@ -295,6 +304,10 @@ def evaluate(recording, seg, mode: str, out_dir: Path):
             k = recording.joint_names.index(jt.name)
             q_true = recording.joint_q[k] - recording.joint_q[k, 0]
             true_range = np.array([np.nanmin(q_true), np.nanmax(q_true)])
+            # Monocular: each jointed child is up to its own scale (a joint to a static
+            # body does not fix it): the child's least-squares factor to the depth.
+            if mode == "monocular":
+                scale = _monocular_scale(model, tracks, {j.child})
             est = np.asarray(j.q_range, dtype=float)
             if kind == "prismatic":
                 est = est * scale

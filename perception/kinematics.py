@@ -29,7 +29,12 @@
    evidence either way - it is simply fixed);
 7. monocular input (``mode="monocular"``): each tree edge's relative scale ``k`` is applied
    to the child's subtree so that the whole tree shares the root's scale
-   (``scale_known=False`` in the model).
+   (``scale_known=False`` in the model). A body whose motion is exactly the identity (a
+   static body seen by the static camera, :mod:`perception.sfm`) has no observable depth,
+   so neither is the relative scale of a body jointed to it: such pairs are fitted with
+   ``k = 1`` (the child keeps its own gauge, mean depth 1, which is also the static body's
+   points' depth); independently moving children of the static body are each up to their
+   own scale.
 
 Frames: the model's points, axes and points on axes are in the camera frame of the first
 frame, or in the world frame when ``BodyMotions.X_WC`` is known (``frame="world"``).
@@ -238,6 +243,19 @@ def analyze_kinematic_structure(
         )
     scales = {b: 1.0 for b in trajs}
     merged: dict[int, tuple[int, ...]] = {}
+    # Monocular bodies with the identity motion in every frame: seen by a static camera,
+    # their depth is not observable, so the relative scale to them is not either (any k
+    # fits a joint to a body that does not move): those pairs are fitted with k = 1, the
+    # child keeps its own gauge (mean depth 1, like the static body's points).
+    unscaled = set()
+    if not scale_known:
+        for bm in body_motions.bodies:
+            if bm.body in trajs and np.allclose(bm.poses, np.eye(4)[None], atol=1e-12):
+                unscaled.add(bm.body)
+
+    def fit(i: int, j: int) -> JointFit:
+        known = scale_known or bool({i, j} & unscaled)
+        return fit_joint(trajs[i], trajs[j], config=jcfg, scale_known=known)
 
     def static_threshold(b: int) -> float:
         th = config.static_motion_fraction * _extent(
@@ -250,8 +268,7 @@ def analyze_kinematic_structure(
     for _ in range(int(config.max_merge_rounds)):
         ids = sorted(trajs)
         pair_fits = {
-            (i, j): pair_fits.get((i, j))
-            or fit_joint(trajs[i], trajs[j], config=jcfg, scale_known=scale_known)
+            (i, j): pair_fits.get((i, j)) or fit(i, j)
             for a, i in enumerate(ids)
             for j in ids[a + 1 :]
         }
@@ -286,10 +303,7 @@ def analyze_kinematic_structure(
                 pair_fits.pop(key)
     ids = sorted(trajs)
     pair_fits = {
-        (i, j): pair_fits.get((i, j))
-        or fit_joint(trajs[i], trajs[j], config=jcfg, scale_known=scale_known)
-        for a, i in enumerate(ids)
-        for j in ids[a + 1 :]
+        (i, j): pair_fits.get((i, j)) or fit(i, j) for a, i in enumerate(ids) for j in ids[a + 1 :]
     }
     motion = {b: _motion_of(trajs[b], jcfg) for b in ids}
     static = {b for b in ids if motion[b] < static_threshold(b)}
@@ -354,7 +368,7 @@ def analyze_kinematic_structure(
             parent_of[child] = parent
             f = pair_fits.get((parent, child))  # already fitted in this orientation
             if f is None:
-                f = fit_joint(trajs[parent], trajs[child], config=jcfg, scale_known=scale_known)
+                f = fit(parent, child)
             tree_fits[(parent, child)] = f
         if top == root:
             continue

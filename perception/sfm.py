@@ -75,6 +75,13 @@ class MonocularConfig:
             makes a new key frame, pixels (thesis: "some threshold"; see module doc).
         max_keyframes: key frames kept for bundle adjustment (evenly subsampled
             beyond this, first and last kept).
+        min_keyframes: when the body's largest mean motion from the first frame
+            is too small for this many key frames at ``keyframe_motion_px``, the
+            threshold is lowered to that motion divided by ``min_keyframes - 1``
+            (not below ``min_keyframe_motion_px``): a door seen edge-on or a
+            laptop screen turned 20 degrees moves only 5-10 px in the image.
+        min_keyframe_motion_px: the lowest key-frame threshold, pixels (about ten
+            times the tracking noise of rendered images).
         static_motion_px: a body whose features' median motion from the first
             frame never exceeds this is static: its motion is the identity and
             its structure is not observable from a static camera, pixels (the
@@ -115,6 +122,8 @@ class MonocularConfig:
     min_features: int = 25
     keyframe_motion_px: float = 10.0
     max_keyframes: int = 20
+    min_keyframes: int = 3
+    min_keyframe_motion_px: float = 1.0
     static_motion_px: float = 2.0
     min_parallax_px: float = 3.0
     essential_threshold_px: float = 1.5
@@ -146,12 +155,15 @@ class MonocularConfig:
                 raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
         if int(self.max_keyframes) < 2:
             raise ValueError(f"max_keyframes: expected >= 2, got {self.max_keyframes}")
+        if int(self.min_keyframes) < 2:
+            raise ValueError(f"min_keyframes: expected >= 2, got {self.min_keyframes}")
         if int(self.min_points_per_frame) < 3:
             raise ValueError(
                 f"min_points_per_frame: expected >= 3, got {self.min_points_per_frame}"
             )
         for name in (
             "keyframe_motion_px",
+            "min_keyframe_motion_px",
             "static_motion_px",
             "essential_threshold_px",
             "min_parallax_px",
@@ -704,6 +716,33 @@ def _failed(body, rows, num_t, message, *, static=False) -> BodyMotion:
     )
 
 
+def _static(body, rows, uv, valid, K, num_t, config) -> BodyMotion:
+    """A body that does not move in the image: identity motion, depth unobservable.
+
+    A static camera sees a static body from one viewpoint only, so its structure has no
+    parallax at all. Its motion is still known (the identity, which is what a joint to it
+    needs), and every point lies on its viewing ray; the points are placed on their rays
+    at depth 1 (the gauge of every monocular body: mean depth 1), which reprojects them
+    exactly and keeps them at the scale of the other bodies' reconstructions.
+    """
+    keep = valid[:, 0]
+    x = _normalize(K, uv[keep, 0])
+    points = np.c_[x, np.ones(len(x))]
+    return BodyMotion(
+        body=body,
+        feature_rows=rows[keep],
+        points=points,
+        poses=np.tile(np.eye(4), (num_t, 1, 1)),
+        scale_known=False,
+        ok=True,
+        message=(
+            f"static: the median feature motion stays below {config.static_motion_px} px; "
+            "identity motion, depth not observable from a static camera "
+            f"({len(points)} points on their rays at depth 1)"
+        ),
+    )
+
+
 def _two_view(K, x0, x1, threshold_px):
     """Essential matrix, relative pose and inlier mask between normalized point sets."""
     f = 0.5 * (K[0, 0] + K[1, 1])
@@ -971,8 +1010,11 @@ def estimate_monocular_motion(
         features that were reconstructed are kept), and a dict of diagnostics
         (``keyframes``, ``ba_initial_rms``, ``ba_final_rms``, ``scale``: the factor
         applied to fix the gauge). ``ok=False`` with a message for fewer than
-        ``min_features`` features, a static body (poses identity), too little
-        parallax or a failed reconstruction.
+        ``min_features`` features, too little parallax or a failed reconstruction. A
+        static body (median feature motion below ``static_motion_px``) is ok with
+        identity poses and its first-frame points on their viewing rays at depth 1:
+        its depth is not observable from a static camera (no minimum feature count:
+        no reconstruction is needed).
 
     Raises:
         ValueError: on malformed input.
@@ -998,6 +1040,15 @@ def estimate_monocular_motion(
     valid = valid & np.all(np.isfinite(uv), axis=2)
     info: dict = {"keyframes": np.zeros(0, np.int64)}
     n0 = int(valid[:, 0].sum())
+
+    # Static body? (median over features, so a few bad tracks do not make it move)
+    disp = np.where(valid & valid[:, :1], np.linalg.norm(uv - uv[:, :1], axis=2), np.nan)
+    counts = np.sum(valid & valid[:, :1], axis=0)
+    med_disp = np.zeros(num_t)
+    has = counts > 0
+    med_disp[has] = np.nanmedian(disp[:, has], axis=0)
+    if n0 > 0 and np.max(med_disp) < config.static_motion_px:
+        return _static(body, rows, uv, valid, K, num_t, config), info
     if n0 < config.min_features:
         return _failed(
             body,
@@ -1007,26 +1058,19 @@ def estimate_monocular_motion(
             "for monocular shape and motion",
         ), info
 
-    # Static body? (median over features, so a few bad tracks do not make it move)
-    disp = np.where(valid & valid[:, :1], np.linalg.norm(uv - uv[:, :1], axis=2), np.nan)
-    counts = np.sum(valid & valid[:, :1], axis=0)
-    med_disp = np.zeros(num_t)
-    has = counts > 0
-    med_disp[has] = np.nanmedian(disp[:, has], axis=0)
-    if np.max(med_disp) < config.static_motion_px:
-        return _failed(
-            body,
-            rows,
-            num_t,
-            f"static: the median feature motion stays below {config.static_motion_px} px; the "
-            "motion is the identity but the structure is not observable from a static camera",
-            static=True,
-        ), info
-
+    # The key-frame threshold, lowered for a body that moves little in the image.
+    mean_disp = np.zeros(num_t)
+    mean_disp[has] = np.nanmean(disp[:, has], axis=0)
+    peak = float(np.max(mean_disp))
+    motion_px = min(
+        config.keyframe_motion_px,
+        max(config.min_keyframe_motion_px, peak / (int(config.min_keyframes) - 1)),
+    )
+    info["keyframe_motion_px"] = motion_px
     keys = select_keyframes(
         uv,
         valid,
-        motion_px=config.keyframe_motion_px,
+        motion_px=motion_px,
         min_common=config.min_features,
         max_keyframes=config.max_keyframes,
     )
@@ -1036,7 +1080,7 @@ def estimate_monocular_motion(
             body,
             rows,
             num_t,
-            f"too little motion: the features never move {config.keyframe_motion_px} px on "
+            f"too little motion: the features never move {motion_px:.3g} px on "
             "average, one key frame only",
         ), info
     uv_k = uv[:, keys]

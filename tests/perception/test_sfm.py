@@ -188,8 +188,15 @@ def test_monocular_not_ok_cases():
     static, _ = estimate_monocular_motion(
         tracks.uv[frame], tracks.valid[frame], tracks.t, tracks.K, body=0, feature_rows=frame
     )
-    assert not static.ok and static.message.startswith("static")
+    # A static body: its motion is known (the identity), its depth is not observable;
+    # its points lie on their viewing rays at depth 1 (the gauge) and reproject exactly.
+    assert static.ok and static.message.startswith("static")
+    assert not static.scale_known
     np.testing.assert_allclose(static.poses, np.tile(np.eye(4), (40, 1, 1)))
+    np.testing.assert_allclose(static.points[:, 2], 1.0)
+    rows = static.feature_rows
+    uv0 = static.points @ tracks.K.T
+    np.testing.assert_allclose(uv0[:, :2] / uv0[:, 2:], tracks.uv[rows, 0], atol=1e-9)
 
 
 def test_monocular_validation():

@@ -8,6 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from perception import synthetic
 from perception.evidence import BodyMotions, Segmentation
+from perception.kinematics import analyze_kinematic_structure
 from perception.shape_motion import ShapeMotionConfig, estimate_shape_and_motion
 
 
@@ -51,9 +52,25 @@ def test_monocular_mode(door):
     out = estimate_shape_and_motion(door.tracks, _segmentation(door), mode="monocular")
     assert out.mode == "monocular"
     frame, moving = out.bodies
-    assert not frame.ok and frame.message.startswith("static")
+    # The static frame: identity motion, points on their rays (depth not observable).
+    assert frame.ok and frame.message.startswith("static") and not frame.scale_known
+    np.testing.assert_allclose(frame.poses, np.eye(4)[None].repeat(len(out.t), axis=0))
     assert moving.ok and not moving.scale_known
     assert _rotation_errors_deg(moving, door.body_poses_C[1]).max() < 1.5
+
+
+def test_monocular_door_hinge_to_the_static_frame(door):
+    # The static frame's identity motion is what the hinge needs: a revolute joint to it,
+    # fitted with k = 1 (the relative scale to a body of unobservable depth is not searched).
+    out = estimate_shape_and_motion(door.tracks, _segmentation(door), mode="monocular")
+    est = analyze_kinematic_structure(out)
+    model = est.model
+    assert model.ok, model.message
+    assert not model.scale_known
+    (joint,) = [j for j in model.joints if j.child == 1]
+    assert joint.parent == 0 and joint.type == "revolute", est.pair_fits[(0, 1)].message
+    assert est.pair_fits[(0, 1)].relative_scale == 1.0
+    assert model.body(0).static and not model.body(1).static
 
 
 def test_rows_follow_ids_not_positions(door):
