@@ -45,10 +45,14 @@ relative motion in one push only says that the push did not actuate that joint. 
 child body (bodies are matched by id, as the segmenter keeps them): a revolute or prismatic
 joint found in the new interaction replaces the old one (its geometry is in the current
 configuration) and its observed range is widened by the old range; a joint found "rigid" or
-"disconnected" now does *not* erase an old revolute/prismatic joint with the same parent,
-which is kept (moved into the new configuration when the parent is the static root, or
-with shared feature ids when the parent moved). Bodies not seen in the new interaction are
-kept as they were. Re-running on concatenated evidence instead would need the same features
+"disconnected" now does *not* erase an old revolute/prismatic joint, even when the new
+tree hangs the child from another parent (a push that does not actuate a joint says nothing
+about it, and the tree of such a push is free to attach the unmoved child to any static
+body): the old joint is kept with its old parent, moved into the new configuration when
+that parent is static (identity) or from shared feature ids when it moved, else kept with
+its earlier geometry and a note; it is only replaced by new evidence of motion (a revolute
+or prismatic joint of the child found now), and never kept where it would close a cycle.
+Bodies not seen in the new interaction are kept as they were. Re-running on concatenated evidence instead would need the same features
 tracked across interactions, which the tracks do not guarantee.
 """
 
@@ -518,10 +522,42 @@ def merge_kinematic_models(previous: KinematicModel, new: KinematicModel) -> Kin
         raise ValueError(f"new: frame {new.frame!r} differs from the previous {previous.frame!r}")
     new_ids = {b.id for b in new.bodies}
     bodies = list(new.bodies) + [b for b in previous.bodies if b.id not in new_ids]
+    body_ids = {b.id for b in bodies}
     prev_by_child = {j.child: j for j in previous.joints}
+    new_parent = {j.child: j.parent for j in new.joints}
     joints = []
     notes = []
     moving = ("revolute", "prismatic")
+
+    def is_static(body_id: int) -> bool:
+        if body_id == -1:
+            return True
+        for m in (new, previous):
+            if any(b.id == body_id for b in m.bodies):
+                return any(b.id == body_id and b.static for b in m.bodies)
+        return False
+
+    def parent_motion(parent: int) -> np.ndarray | None:
+        """The old parent's motion from the previous model's configuration to the new one."""
+        if is_static(parent) and (new.frame == "world" or previous.root == new.root):
+            return np.eye(4)  # a fixed parent seen by a static camera
+        if parent in new_ids and any(b.id == parent for b in previous.bodies):
+            try:
+                return _body_transform(previous.body(parent), new.body(parent))
+            except ValueError:
+                return None
+        return None
+
+    def creates_cycle(parent: int, child: int) -> bool:
+        seen = set()
+        p = parent
+        while p != -1 and p not in seen:
+            if p == child:
+                return True
+            seen.add(p)
+            p = new_parent.get(p, -1)
+        return False
+
     for j in new.joints:
         old = prev_by_child.get(j.child)
         same = old is not None and old.parent == j.parent
@@ -535,53 +571,46 @@ def merge_kinematic_models(previous: KinematicModel, new: KinematicModel) -> Kin
                 j = dataclasses.replace(j, q_range=np.array([lo, hi]))
             joints.append(j)
             continue
-        if same and old.type in moving:
-            # No relative motion now: keep the earlier evidence of a degree of freedom.
-            X = None
-            parent_static = j.parent == -1 or (
-                j.parent == new.root
-                and j.parent == previous.root
-                and any(b.id == j.parent and b.static for b in new.bodies)
-            )
-            if parent_static and new.frame == "world":
-                X = np.eye(4)
-            elif j.parent != -1 and j.parent in new_ids:
-                try:
-                    X = _body_transform(previous.body(j.parent), new.body(j.parent))
-                except ValueError:
-                    X = None
-            if X is None and parent_static:
-                X = np.eye(4)  # a static parent seen by a static camera
+        # No relative motion now ("rigid" or "disconnected", maybe from another parent:
+        # the tree of a push that did not actuate the joint can hang the child elsewhere).
+        # That is no evidence against the earlier degree of freedom: keep it, with its
+        # parent, moved into the new configuration where the parent's motion is known.
+        if (
+            old is not None
+            and old.type in moving
+            and (old.parent == -1 or old.parent in body_ids)
+            and not creates_cycle(old.parent, j.child)
+        ):
+            X = parent_motion(old.parent)
+            shift = 0.0
+            if old.q is not None and np.any(np.isfinite(old.q)):
+                shift = float(old.q[np.isfinite(old.q)][-1])
+            kept = dataclasses.replace(old, q_range=old.q_range - shift, q=None)
             if X is not None:
-                shift = 0.0
-                if old.q is not None and np.any(np.isfinite(old.q)):
-                    shift = float(old.q[np.isfinite(old.q)][-1])
                 point = old.point
                 if np.all(np.isfinite(point)):
                     point = _transform_points(X, point)
-                joints.append(
-                    dataclasses.replace(
-                        old,
-                        axis=X[:3, :3] @ old.axis,
-                        point=point,
-                        q_range=old.q_range - shift,
-                        q=None,
-                    )
-                )
+                kept = dataclasses.replace(kept, axis=X[:3, :3] @ old.axis, point=point)
                 notes.append(f"kept the earlier {old.type} joint of body {j.child}")
-                continue
-            notes.append(
-                f"body {j.child}: earlier {old.type} joint dropped (its parent's motion since "
-                "is unknown)"
-            )
+            else:
+                notes.append(
+                    f"kept the earlier {old.type} joint of body {j.child} (its geometry is "
+                    f"from the earlier configuration: the motion of body {old.parent} since "
+                    "is unknown)"
+                )
+            new_parent[j.child] = old.parent
+            joints.append(kept)
+            continue
         joints.append(j)
     have = {j.child for j in joints}
     for j in previous.joints:
         if (
             j.child not in have
             and j.child not in new_ids
-            and (j.parent in new_ids or j.parent == -1 or j.parent in {b.id for b in bodies})
+            and (j.parent == -1 or j.parent in body_ids)
+            and not creates_cycle(j.parent, j.child)
         ):
+            new_parent[j.child] = j.parent
             joints.append(j)
     # A body whose kept joint can move is not static, even if it did not move this time.
     movable = {j.child for j in joints if j.type in moving}

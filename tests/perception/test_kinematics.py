@@ -337,3 +337,35 @@ def test_laptop_from_synthetic_tracks_end_to_end():
 def test_catalog_like_scenes_from_synthetic_tracks(scene_name, seed):
     seq, model = _synthetic_model(scene_name, seed)
     _check_against_truth(seq, model)
+
+
+def test_joint_kept_when_its_parent_changes_between_interactions():
+    """Push 1 opens the door (its hinge is on the static cabinet, body 1, beside a static
+    background 0); push 2 moves only the drawer, so the unmoved door is just static and
+    the new tree fixes it to the root 0, another parent. The hinge must survive; a later
+    push that moves the door again replaces it with the new evidence."""
+    rng = np.random.default_rng(11)
+    first = estimate_kinematic_structure(cabinet_scene(rng, drawer=0.0).motions)
+    hinge = joint_of(first, 2)
+    assert hinge.type == "revolute" and hinge.parent == 1
+    second = estimate_kinematic_structure(cabinet_scene(rng, door=0.0).motions)
+    assert joint_of(second, 2).type == "rigid" and joint_of(second, 2).parent == 0
+    model = merge_kinematic_models(first, second)
+    door = joint_of(model, 2)
+    assert door.type == "revolute" and door.parent == 1
+    np.testing.assert_allclose(door.axis, hinge.axis)  # static parent: same geometry
+    np.testing.assert_allclose(door.point, hinge.point)
+    assert joint_of(model, 3).type == "prismatic"
+    assert not model.body(2).static
+    # Over several interactions: a third push that moves nothing keeps both joints.
+    third = estimate_kinematic_structure(cabinet_scene(rng, door=0.0, drawer=0.0).motions)
+    model = merge_kinematic_models(model, third)
+    assert joint_of(model, 2).type == "revolute" and joint_of(model, 3).type == "prismatic"
+    # New motion evidence of the door replaces the kept joint.
+    fourth = estimate_kinematic_structure(cabinet_scene(rng, door=0.5, drawer=0.0).motions)
+    model = merge_kinematic_models(model, fourth)
+    door, now = joint_of(model, 2), joint_of(fourth, 2)
+    assert door.type == now.type == "revolute" and door.parent == now.parent
+    np.testing.assert_allclose(door.axis, now.axis)
+    np.testing.assert_allclose(door.q, now.q)
+    assert joint_of(model, 3).type == "prismatic"
