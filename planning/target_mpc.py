@@ -292,6 +292,7 @@ class JointInfo:
         type: "revolute" or "prismatic".
         lower, upper: the observed range of the joint coordinate, rad or m (may be infinite).
         child: the name of the joint's child body (the link the pushes act on).
+        parent: the name of the joint's parent body ("" when not given).
     """
 
     name: str
@@ -299,6 +300,7 @@ class JointInfo:
     lower: float
     upper: float
     child: str
+    parent: str = ""
 
 
 def _box_face_samples(
@@ -451,7 +453,9 @@ class TargetModel:
                 hi = float(joint.position_upper_limits()[0])
             if math.isnan(lo) or math.isnan(hi) or lo > hi:
                 raise ValueError(f"joint_ranges[{name!r}]: expected lower <= upper, got {lo, hi}")
-            self._joints[name] = JointInfo(name, kind, lo, hi, joint.child_body().name())
+            self._joints[name] = JointInfo(
+                name, kind, lo, hi, joint.child_body().name(), joint.parent_body().name()
+            )
             self._joint_objects[name] = joint
         unknown = sorted(set(joint_ranges) - set(self._joints))
         if unknown:
@@ -661,6 +665,49 @@ class TargetModel:
             for R_BO, p_BO, half in boxes:
                 out.append((R @ R_BO, R @ p_BO + p, half))
         return out
+
+    def body_boxes_W(self, body_name: str) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """One body's oriented boxes in the real world at the configuration last set:
+        (R_WO, p_WO, half widths); empty for a body without collision geometry.
+
+        Raises:
+            ValueError: a body the model does not have (the message lists its bodies).
+        """
+        if body_name not in self._boxes:
+            raise ValueError(
+                f"body_name: the model has no body {body_name!r}; its bodies are "
+                f"{sorted(self._boxes)}"
+            )
+        X = self.body_pose_W(body_name)
+        R, p = X.rotation().matrix(), X.translation()
+        return [(R @ R_BO, R @ p_BO + p, half) for R_BO, p_BO, half in self._boxes[body_name]]
+
+    def joint_motion_W(self, joint_name: str, q: Mapping, step: float = 1e-4) -> np.ndarray:
+        """The child's world motion per unit joint coordinate at ``q``: (6,) angular then
+        linear velocity (of the point of the child at the world origin), rad or m per rad or
+        m of the joint, from a finite difference of the model's forward kinematics.
+
+        Raises:
+            ValueError: an unknown joint, a bad configuration or a non-positive step.
+        """
+        if joint_name not in self._joints:
+            raise ValueError(
+                f"joint_name: the model has no joint {joint_name!r}; its joints are "
+                f"{list(self._joints)}"
+            )
+        if not (math.isfinite(step) and step > 0):
+            raise ValueError(f"step: expected a positive value, got {step}")
+        q = dict(self.check_configuration(q))
+        q.setdefault(joint_name, 0.0)
+        child = self._joints[joint_name].child
+        self.set_configuration(q)
+        X0 = self.body_pose_W(child)
+        self.set_configuration({**q, joint_name: q[joint_name] + step})
+        X1 = self.body_pose_W(child)
+        self.set_configuration(q)
+        D = X1 @ X0.inverse()
+        w = D.rotation().ToAngleAxis()
+        return np.concatenate([w.axis() * w.angle(), D.translation()]) / step
 
     def body_id(self, body_name: str) -> int:
         """The perceived body id of ``body_<id>`` links (as the object-model writer names

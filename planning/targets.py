@@ -23,7 +23,7 @@ import math
 import re
 from collections.abc import Iterable, Mapping
 
-__all__ = ["JOINT_UNITS", "format_target", "parse_target"]
+__all__ = ["JOINT_UNITS", "check_target_syntax", "format_target", "parse_target"]
 
 #: Unit name -> (joint type, factor to SI).
 JOINT_UNITS: dict[str, tuple[str, float]] = {
@@ -152,6 +152,47 @@ def parse_target(text: str, joint_names) -> dict[str, float]:
                 )
             value *= factor
         out[name] = value
+    return out
+
+
+def check_target_syntax(text: str) -> list[tuple[str | None, float, str | None]]:
+    """Checks a target string's form and units without a model (before any simulation).
+
+    Args:
+        text: one or more items ``[JOINT=]VALUE[UNIT]`` (see :func:`parse_target`).
+
+    Returns:
+        The items as ``(joint name or None, value as written, unit or None)``.
+
+    Raises:
+        ValueError: an empty or unparseable text, an unknown unit, or a value that is not
+            finite (the message gives the item and the expected form).
+    """
+    if not isinstance(text, str):
+        raise ValueError(f"text: expected a string like 'joint=90deg', got {text!r}")
+    items = _split_items(text)
+    if not items:
+        raise ValueError(
+            f"text: expected at least one target like 'joint=90deg' or '10cm', got {text!r}"
+        )
+    out = []
+    for item in items:
+        m = _ITEM.match(item)
+        if m is None:
+            raise ValueError(
+                f"text: cannot parse {item!r} in {text!r}; expected [JOINT=]VALUE[UNIT] with "
+                "UNIT one of deg, rad, m, cm, mm"
+            )
+        value = float(m.group("value"))
+        if not math.isfinite(value):
+            raise ValueError(f"text: the value in {item!r} is not finite")
+        unit = m.group("unit")
+        if unit is not None and unit.lower() not in JOINT_UNITS:
+            raise ValueError(
+                f"text: unknown unit {unit!r} in {item!r}; expected one of deg, rad "
+                "(revolute) or m, cm, mm (prismatic)"
+            )
+        out.append((m.group("name"), value, unit))
     return out
 
 

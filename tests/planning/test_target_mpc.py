@@ -618,3 +618,22 @@ def test_target_model_from_a_perceived_kinematic_model():
     camera = dataclasses.replace(_discovered_door(), frame="camera")
     with pytest.raises(ValueError, match="X_WM"):
         target_model_from_kinematic_model(camera)
+
+
+def test_body_boxes_and_joint_motion_follow_the_configuration(door):
+    assert door.joints["hinge"].parent == "body_0"
+    door.set_configuration({"hinge": 0.0})
+    ((R, p, half),) = door.body_boxes_W("body_1")
+    assert np.allclose(p, [0.51 + LEAF_LENGTH / 2, 0.2, 0.085])
+    door.set_configuration({"hinge": math.pi / 2})
+    ((R, p, half),) = door.body_boxes_W("body_1")
+    assert np.allclose(p, [0.5, 0.2 + 0.01 + LEAF_LENGTH / 2, 0.085])
+    assert np.allclose(sorted(half), sorted([LEAF_LENGTH / 2, 0.01, 0.075]))
+    motion = door.joint_motion_W("hinge", {"hinge": 0.3})
+    assert np.allclose(motion[:3], [0, 0, 1], atol=1e-6)
+    # The child point at the world origin moves as if on the leaf: v = w x (0 - hinge point).
+    assert np.allclose(motion[3:], np.cross([0, 0, 1], -np.array([0.5, 0.2, 0.0])), atol=1e-4)
+    with pytest.raises(ValueError, match="no body 'nope'"):
+        door.body_boxes_W("nope")
+    with pytest.raises(ValueError, match="no joint 'nope'"):
+        door.joint_motion_W("nope", {})

@@ -80,3 +80,15 @@ def test_format_target():
     assert format_target(0.1, "prismatic") == "100.0 mm"
     with pytest.raises(ValueError, match="joint_type"):
         format_target(1.0, "ball")
+
+
+def test_check_target_syntax_without_a_model():
+    from planning.targets import check_target_syntax
+
+    assert check_target_syntax("door=90deg, 10 cm") == [("door", 90.0, "deg"), (None, 10.0, "cm")]
+    with pytest.raises(ValueError, match="unknown unit 'furlongs'"):
+        check_target_syntax("3furlongs")
+    with pytest.raises(ValueError, match="cannot parse"):
+        check_target_syntax("door=abc")
+    with pytest.raises(ValueError, match="at least one target"):
+        check_target_syntax("  ")

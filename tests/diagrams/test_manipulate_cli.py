@@ -1,0 +1,370 @@
+"""Tests of ``ipm manipulate`` (diagrams.manipulate): bad input before any simulation, the
+model-based re-perception on synthetic tracks, and a short closed loop in the station (slow).
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from diagrams import cli
+from diagrams.manipulate import (
+    ReperceptionConfig,
+    label_features,
+    load_target_model,
+    observe_change,
+)
+from perception.evidence import FeatureTracks
+
+DOOR_SDF = """<?xml version="1.0"?>
+<sdf version="1.9"><model name="door">
+  <link name="body_0">
+    <collision name="post"><pose>0.5 0.2 0.1 0 0 0</pose>
+      <geometry><box><size>0.02 0.02 0.2</size></box></geometry></collision>
+  </link>
+  {fix}
+  <link name="body_1">
+    <inertial><mass>1</mass></inertial>
+    <collision name="leaf"><pose>0.66 0.2 0.085 0 0 0</pose>
+      <geometry><box><size>0.3 0.02 0.15</size></box></geometry></collision>
+  </link>
+  <joint name="{joint}" type="revolute"><parent>body_0</parent><child>body_1</child>
+    <pose relative_to="body_1">0.5 0.2 0 0 0 0</pose>
+    <axis><xyz>0 0 1</xyz><limit><lower>{lower}</lower><upper>{upper}</upper></limit></axis>
+  </joint>
+</model></sdf>
+"""
+
+UPPER = math.radians(100.0) + 0.1  # the observed range [0, 100] deg plus the margin
+FIX = '<joint name="fix" type="fixed"><parent>world</parent><child>body_0</child></joint>'
+
+DRAWER_SDF = """<?xml version="1.0"?>
+<sdf version="1.9"><model name="drawer">
+  <link name="body_0">
+    <collision name="cabinet"><pose>0.8 0 0.06 0 0 0</pose>
+      <geometry><box><size>0.3 0.3 0.12</size></box></geometry></collision>
+  </link>
+  <joint name="fix" type="fixed"><parent>world</parent><child>body_0</child></joint>
+  <link name="body_2">
+    <inertial><mass>1</mass></inertial>
+    <collision name="box"><pose>0.55 0 0.05 0 0 0</pose>
+      <geometry><box><size>0.1 0.25 0.08</size></box></geometry></collision>
+  </link>
+  <joint name="joint_0_2" type="prismatic"><parent>body_0</parent><child>body_2</child>
+    <axis><xyz>-1 0 0</xyz><limit><lower>-0.01</lower><upper>0.21</upper></limit></axis>
+  </joint>
+</model></sdf>
+"""
+
+
+def _write(tmp_path, text, name="model.sdf") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _door_file(tmp_path, joint="joint_0_1", lower=-0.1, upper=UPPER, fix=FIX) -> Path:
+    text = DOOR_SDF.format(joint=joint, lower=lower, upper=upper, fix=fix)
+    return _write(tmp_path, text)
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def _expect_error(capsys, argv, words, out_dir):
+    status = cli.main(argv)
+    err = capsys.readouterr().err.strip()
+    assert status == 2, err
+    line = err.splitlines()[-1]
+    assert line.startswith("ipm manipulate: error:"), err
+    assert "Traceback" not in err
+    for w in words:
+        assert w in line, line
+    out_dir = Path(out_dir)
+    assert not out_dir.exists() or (out_dir.is_dir() and not any(out_dir.iterdir()))
+    assert not [p for p in out_dir.parent.iterdir() if p.name.startswith(".")]
+
+
+def _argv(out, *extra, target="45deg", obj="office_door"):
+    return ["manipulate", "--object", obj, f"--target={target}", *extra, "--out", str(out)]
+
+
+def test_unknown_object(tmp_path, capsys):
+    out = tmp_path / "out"
+    _expect_error(capsys, _argv(out, obj="teapot"), ["teapot"], out)
+
+
+def test_missing_model_file(tmp_path, capsys):
+    out = tmp_path / "out"
+    argv = _argv(out, "--model", str(tmp_path / "none.sdf"))
+    _expect_error(capsys, argv, ["--model", "does not exist"], out)
+
+
+def test_model_file_that_does_not_parse(tmp_path, capsys):
+    bad = _write(tmp_path, "<sdf version='1.9'><model name='x'><link name='a'></model>")
+    out = tmp_path / "out"
+    _expect_error(capsys, _argv(out, "--model", str(bad)), ["--model", "parse"], out)
+
+
+def test_model_without_a_movable_joint(tmp_path, capsys):
+    text = '<?xml version="1.0"?><sdf version="1.9"><model name="m"><link name="a"/></model></sdf>'
+    path = _write(tmp_path, text)
+    out = tmp_path / "out"
+    _expect_error(capsys, _argv(out, "--model", str(path)), ["--model", "no revolute"], out)
+
+
+def test_target_for_a_joint_the_model_lacks_lists_its_joints(tmp_path, capsys):
+    model = _door_file(tmp_path)
+    out = tmp_path / "out"
+    argv = _argv(out, "--model", str(model), target="hinge=30deg")
+    _expect_error(capsys, argv, ["--target", "'hinge'", "joint_0_1"], out)
+
+
+def test_target_outside_the_observed_range_is_refused_with_the_range(tmp_path, capsys):
+    model = _door_file(tmp_path)  # limits = observed [0, 100] deg plus the 0.1 rad margin
+    out = tmp_path / "out"
+    argv = _argv(out, "--model", str(model), target="joint_0_1=102deg")
+    _expect_error(capsys, argv, ["--target", "outside the observed range", "100.00 deg"], out)
+    argv = _argv(out, "--model", str(model), target="-3deg")
+    _expect_error(capsys, argv, ["outside the observed range", "0.00 deg"], out)
+
+
+@pytest.mark.parametrize(
+    ("target", "words"),
+    [
+        ("45furlongs", ["--target", "unknown unit", "furlongs"]),
+        ("door=abc", ["--target", "cannot parse"]),
+        ("", ["--target"]),
+    ],
+)
+def test_unparseable_targets_fail_before_exploring(tmp_path, capsys, target, words):
+    out = tmp_path / "out"
+    _expect_error(capsys, _argv(out, target=target), words, out)
+
+
+def test_unit_of_the_wrong_kind_for_the_joint(tmp_path, capsys):
+    model = _door_file(tmp_path)
+    out = tmp_path / "out"
+    argv = _argv(out, "--model", str(model), target="10cm")
+    _expect_error(capsys, argv, ["--target", "revolute", "deg or rad"], out)
+
+
+@pytest.mark.parametrize(
+    ("extra", "words"),
+    [
+        (["--pushes", "0"], ["--pushes"]),
+        (["--explore-pushes", "0"], ["--explore-pushes"]),
+        (["--width", "0"], ["--width"]),
+        (["--fps", "-2"], ["--fps"]),
+        (["--seed", "-1"], ["--seed"]),
+        (["--object-pose", "1,2"], ["--object-pose"]),
+    ],
+)
+def test_bad_options(tmp_path, capsys, extra, words):
+    out = tmp_path / "out"
+    _expect_error(capsys, _argv(out, *extra), words, out)
+
+
+def test_unwritable_output_folder(tmp_path, capsys):
+    model = _door_file(tmp_path)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    argv = ["manipulate", "--object", "office_door", "--model", str(model)]
+    argv += ["--target", "30deg", "--out", str(blocker)]
+    _expect_error(capsys, argv, ["--out"], tmp_path / "none")
+    assert blocker.read_text() == "x"
+
+
+def test_observed_ranges_of_a_discovered_model_file(tmp_path):
+    model = load_target_model(_door_file(tmp_path))
+    j = model.joints["joint_0_1"]
+    assert j.lower == pytest.approx(0.0) and j.upper == pytest.approx(math.radians(100.0))
+    assert j.parent == "body_0" and j.child == "body_1"
+    other = load_target_model(_door_file(tmp_path, joint="hinge", lower=-0.1, upper=1.0))
+    assert other.joints["hinge"].lower == pytest.approx(-0.1)  # not a discovered name: as is
+
+
+# --------------------------------------------------------------------------- re-perception
+
+
+def _camera():
+    """A camera 0.8 m from the scene looking at it (world -> camera frame transform)."""
+    eye = np.array([0.6, -0.8, 0.75])
+    at = np.array([0.6, 0.0, 0.05])
+    z = (at - eye) / np.linalg.norm(at - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    X_WC = np.eye(4)
+    X_WC[:3, :3] = np.stack([x, y, z], axis=1)
+    X_WC[:3, 3] = eye
+    return X_WC
+
+
+def _tracks(p0_W, p1_W, X_WC, lost=None):
+    """Two-frame tracks (with a middle frame) of world points, as the tracker gives them."""
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    X_CW = np.linalg.inv(X_WC)
+    frames = [p0_W, 0.5 * (p0_W + p1_W), p1_W]
+    xyz = np.stack([p @ X_CW[:3, :3].T + X_CW[:3, 3] for p in frames], axis=1)
+    uv = xyz[..., :2] / xyz[..., 2:] * 500.0 + np.array([320.0, 240.0])
+    valid = np.ones(xyz.shape[:2], dtype=bool)
+    if lost is not None:
+        valid[lost, -1] = False
+        uv[lost, -1] = np.nan
+        xyz[lost, -1] = np.nan
+    n = len(p0_W)
+    return FeatureTracks(
+        ids=np.arange(n),
+        uv=uv,
+        valid=valid,
+        colors=np.zeros((n, 3), np.uint8),
+        t=np.array([0.0, 1.0, 2.0]),
+        K=K,
+        image_size=(640, 480),
+        xyz=xyz,
+        X_WC=X_WC,
+    )
+
+
+def _rotz(points, centre, angle):
+    c, s = math.cos(angle), math.sin(angle)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    return (points - centre) @ R.T + centre
+
+
+def _leaf_points(rng, n, angle):
+    """Points on both faces of the door leaf at hinge angle ``angle``."""
+    x = rng.uniform(0.53, 0.8, n)
+    z = rng.uniform(0.02, 0.15, n)
+    y = 0.2 + rng.choice([-0.01, 0.01], n)
+    return _rotz(np.stack([x, y, z], axis=1), np.array([0.5, 0.2, 0.0]), angle)
+
+
+@pytest.fixture(scope="module")
+def door(tmp_path_factory):
+    return load_target_model(_door_file(tmp_path_factory.mktemp("door")))
+
+
+def test_features_go_to_the_link_whose_box_holds_them(door):
+    rng = np.random.default_rng(0)
+    leaf = _leaf_points(rng, 20, 0.5)
+    table = np.stack([rng.uniform(0.3, 0.9, 10), rng.uniform(-0.3, 0.0, 10), np.zeros(10)], 1)
+    labels, names = label_features(door, {"joint_0_1": 0.5}, np.concatenate([leaf, table]))
+    assert set(names) == {"body_0", "body_1"}
+    assert np.all(labels[:20] == names.index("body_1"))
+    assert np.all(labels[20:] == -1)
+    # At another configuration the same points (but those near the hinge) are not in the
+    # leaf's box any more.
+    far = np.linalg.norm(leaf[:, :2] - [0.5, 0.2], axis=1) > 0.05
+    labels, _ = label_features(door, {"joint_0_1": 1.2}, leaf[far])
+    assert np.count_nonzero(labels == names.index("body_1")) == 0
+
+
+@pytest.mark.parametrize("change_deg", [7.0, -12.0, 0.0])
+def test_revolute_change_from_tracks_with_noise_and_outliers(door, change_deg):
+    rng = np.random.default_rng(1)
+    q0 = 0.4
+    change = math.radians(change_deg)
+    p0 = _leaf_points(rng, 60, q0)
+    p1 = _rotz(p0, np.array([0.5, 0.2, 0.0]), change) + rng.normal(0, 0.001, p0.shape)
+    p1[:6] += rng.normal(0, 0.05, (6, 3))  # bad features
+    static = np.stack([rng.uniform(0.3, 0.9, 30), rng.uniform(-0.3, 0.0, 30), np.zeros(30)], 1)
+    P0, P1 = np.concatenate([p0, static]), np.concatenate([p1, static])
+    q1, details, labels = observe_change(
+        door, {"joint_0_1": q0}, _tracks(P0, P1, _camera(), lost=[70, 71])
+    )
+    assert q1["joint_0_1"] - q0 == pytest.approx(change, abs=math.radians(0.3))
+    d = details["joint_0_1"]
+    assert d["observed"] and d["features"] == 60 and 54 <= d["inliers"] <= 60
+    assert d["rms_m"] < 0.003
+    assert np.all(labels[60:] == -1)
+
+
+def test_prismatic_change_and_too_few_features(tmp_path):
+    drawer = load_target_model(_write(tmp_path, DRAWER_SDF))
+    assert drawer.joints["joint_0_2"].lower == pytest.approx(0.0)
+    rng = np.random.default_rng(2)
+    q0 = 0.05  # the drawer is out by 5 cm (along -x)
+    p0 = np.stack(
+        [rng.uniform(0.51, 0.59, 40) - q0, rng.uniform(-0.12, 0.12, 40), np.full(40, 0.09)], 1
+    )
+    p1 = p0 + np.array([-0.023, 0.0, 0.0]) + rng.normal(0, 0.0005, p0.shape)
+    q1, details, _ = observe_change(drawer, {"joint_0_2": q0}, _tracks(p0, p1, _camera()))
+    assert q1["joint_0_2"] == pytest.approx(q0 + 0.023, abs=0.001)
+    # Only 4 features on the drawer: not observed, the estimate is kept.
+    q2, details, _ = observe_change(drawer, {"joint_0_2": q0}, _tracks(p0[:4], p1[:4], _camera()))
+    assert q2["joint_0_2"] == q0 and not details["joint_0_2"]["observed"]
+
+
+def test_floating_base_and_joint_together(tmp_path):
+    """A door whose post floats: the base's motion is found first, then the hinge's."""
+    model = load_target_model(_door_file(tmp_path, fix=""))
+    assert model.floating_bodies == ("body_0",)
+    rng = np.random.default_rng(3)
+    post = np.stack(
+        [rng.uniform(0.491, 0.509, 20), rng.choice([0.191, 0.209], 20), rng.uniform(0.01, 0.2, 20)],
+        1,
+    )
+    leaf = _leaf_points(rng, 40, 0.3)
+    X0 = np.eye(4)
+    q0 = {"joint_0_1": 0.3, "body_0": X0}
+    # The whole door turns 5 degrees about z through (0.6, 0, 0) and slides 1 cm; the leaf
+    # turns 10 degrees more about the hinge.
+    base_turn, hinge_turn = math.radians(5.0), math.radians(10.0)
+
+    def base_motion(p):
+        return _rotz(p, np.array([0.6, 0.0, 0.0]), base_turn) + np.array([0.01, 0.0, 0.0])
+
+    p1_post = base_motion(post)
+    p1_leaf = base_motion(_rotz(leaf, np.array([0.5, 0.2, 0.0]), hinge_turn))
+    tracks = _tracks(np.concatenate([post, leaf]), np.concatenate([p1_post, p1_leaf]), _camera())
+    q1, details, _ = observe_change(model, q0, tracks, ReperceptionConfig(min_features=6))
+    assert details["body_0"]["observed"]
+    X = np.asarray(q1["body_0"])
+    assert math.atan2(X[1, 0], X[0, 0]) == pytest.approx(base_turn, abs=1e-6)
+    assert q1["joint_0_1"] - 0.3 == pytest.approx(hinge_turn, abs=math.radians(0.1))
+
+
+def test_tracks_without_depth_are_refused(door):
+    t = _tracks(np.zeros((3, 3)) + [0.6, 0.2, 0.1], np.zeros((3, 3)) + [0.6, 0.2, 0.1], _camera())
+    no_depth = FeatureTracks(
+        ids=t.ids, uv=t.uv, valid=t.valid, colors=t.colors, t=t.t, K=t.K, image_size=(640, 480)
+    )
+    with pytest.raises(ValueError, match="xyz"):
+        observe_change(door, {"joint_0_1": 0.0}, no_depth)
+
+
+# --------------------------------------------------------------------------- closed loop
+
+
+@pytest.mark.slow
+def test_closed_loop_in_the_station_on_scissors(tmp_path, capsys):
+    """Scissors lying free on the table, pushed to +12 degrees of their pivot with small
+    images (a few minutes under load): the model is the catalog's own SDF (known geometry,
+    joint at 0 at the start), every joint change is re-perceived from the camera."""
+    from diagrams.objects import get_object
+
+    (name, text), *_ = get_object("scissors").model_texts()
+    model = _write(tmp_path, text, "scissors.sdf")
+    out = tmp_path / "out"
+    argv = ["manipulate", "--object", "scissors", "--model", str(model)]
+    argv += ["--target", "scissors_pivot=12deg", "--pushes", "4", "--width", "320"]
+    argv += ["--height", "240", "--fps", "15", "--out", str(out)]
+    status = cli.main(argv)
+    captured = capsys.readouterr()
+    report = json.loads((out / "report.json").read_text())
+    assert report["schema"] == "ipm.manipulate"
+    assert report["pushes_used"] >= 1
+    assert report["stop_reason"] in ("reached", "budget spent", "infeasible")
+    first = report["pushes"][0]
+    assert first["phase"] == "done", captured.out
+    # The re-perceived change of the first push agrees with the truth within 2 degrees.
+    assert first["true_change"] is not None
+    assert abs(first["observed_change"] - first["true_change"]) < math.radians(2.0)
+    assert (out / "push_01_before.png").is_file() and (out / "push_01_after.png").is_file()
+    if status == 0:
+        assert report["reached"]
+        assert abs(report["error_estimated"]["scissors_pivot"]) <= math.radians(2.0)
