@@ -23,6 +23,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("diagrams.analyze", "find bodies and joints in recorded feature tracks or a video"),
     "learn": ("diagrams.learn", "learning curves of the relational planner vs random"),
     "bench": ("diagrams.bench", "batch evaluation: explore catalog objects, summary tables"),
+    "manipulate": (
+        "diagrams.manipulate",
+        "push a discovered object to a target joint configuration",
+    ),
 }
 
 
