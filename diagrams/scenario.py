@@ -30,6 +30,7 @@ __all__ = [
     "CONTACT_MODELS",
     "DEFAULT_COMPLIANCES",
     "DISCRETE_CONTACT_APPROXIMATIONS",
+    "LABEL_IMAGE_MODES",
     "CameraConfig",
     "ObjectPlacement",
     "Scenario",
@@ -42,6 +43,8 @@ CONTACT_MODELS = ("point", "hydroelastic", "hydroelastic_with_fallback")
 #: Discrete solvers accepted by ``MultibodyPlantConfig.discrete_contact_approximation``.
 DISCRETE_CONTACT_APPROXIMATIONS = ("sap", "similar", "lagged", "tamsi")
 
+#: How the camera's label image is rendered (``CameraConfig.label_image``).
+LABEL_IMAGE_MODES = ("sampled", "on_demand")
 #: Hydroelastic compliance types accepted by SceneGraph's default proximity properties.
 DEFAULT_COMPLIANCES = ("compliant", "rigid", "undefined")
 
@@ -70,6 +73,12 @@ class CameraConfig:
     clipping_far_m: float = 5.0  #: renderer far clipping plane, m
     depth_min_m: float = 0.1  #: closest measured depth, m (closer reads as 0)
     depth_max_m: float = 3.0  #: farthest measured depth, m (farther reads as +inf)
+    #: how the label image is made: "sampled" (default) renders it at every camera tick
+    #: with the color and depth images, like them held until the next tick; "on_demand"
+    #: renders it only when the ``{name}.label_image`` port is evaluated, at the current
+    #: configuration (nothing is rendered for it when nobody reads it: about a third less
+    #: rendering; see benchmarks/station_rtf.py). One of LABEL_IMAGE_MODES.
+    label_image: str = "sampled"
 
     def validate(self, prefix: str = "camera") -> None:
         """Raise ``ValueError`` naming the first bad field (``prefix.field``)."""
@@ -147,6 +156,12 @@ class CameraConfig:
             f"{prefix}.depth_max_m",
             self.depth_max_m,
             "a distance in (depth_min_m, clipping_far_m] (m)",
+        )
+        _check(
+            self.label_image in LABEL_IMAGE_MODES,
+            f"{prefix}.label_image",
+            self.label_image,
+            f"one of {LABEL_IMAGE_MODES}",
         )
 
 

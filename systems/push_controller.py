@@ -21,12 +21,14 @@ A thin shell around :mod:`planning.arm_motion` (IK, ruckig) and :mod:`planning.i
 4. **retract**: the impedance set point moves up and back; then **done** (holds).
 
 The phase machine lives in abstract state changed only in a periodic unrestricted
-update event; the torque output is computed from that state, the time and the arm
-state. The controller keeps its own plant context (``plant.CreateDefaultContext()``)
-and never writes into the diagram's plant context. Nothing throws inside a simulation:
-a bad command is reported on ``status``. A command equal to the last one seen is
-ignored (so a command held on the input runs once); a new command arriving while an
-interaction is under way waits until it is done.
+update event; the torque is computed from that state, the time and the arm state in a
+periodic discrete update every ``control_period`` (4 ms) and held in between (with
+``control_period=0`` it is computed whenever the output is evaluated). The controller
+keeps its own plant context (``plant.CreateDefaultContext()``) and never writes into
+the diagram's plant context. Nothing throws inside a simulation: a bad command is
+reported on ``status``. A command equal to the last one seen is ignored (so a command
+held on the input runs once); a new command arriving while an interaction is under way
+waits until it is done.
 
 .. pydrake_system::
 
@@ -93,6 +95,13 @@ class PushControllerConfig:
 
     Fields:
         update_period: period of the phase-machine update event, s.
+        control_period: period of the torque law, s: the torque is computed in a periodic
+            discrete update and held in between (a zero-order hold, as a real robot's
+            control loop; the plant's 2 ms step reads the held value). 0 computes the
+            torque whenever the output is evaluated (direct feedthrough of the arm
+            state: every plant step, and right away on fixed inputs in tests). 4 ms
+            (250 Hz) halves the controller's share of the simulation time with the same
+            pushes (benchmarks/station_rtf.py).
         tip_frame: the fingertip frame of the arm model (at the sphere centre).
         fingertip_radius: radius of the fingertip sphere, m.
         pre_push_offset: gap between the fingertip surface and the contact point at the
@@ -135,6 +144,7 @@ class PushControllerConfig:
     """
 
     update_period: float = 0.01
+    control_period: float = 0.004
     tip_frame: str = "pusher_tip"
     fingertip_radius: float = 0.015
     pre_push_offset: float = 0.015
@@ -175,6 +185,8 @@ class PushControllerConfig:
             if isinstance(value, float | int) and not isinstance(value, bool):
                 if f.name == "table_height":
                     ok = np.isfinite(value)
+                elif f.name == "control_period":
+                    ok = np.isfinite(value) and value >= 0
                 else:
                     ok = np.isfinite(value) and value > 0
                 if not ok:
@@ -291,16 +303,24 @@ class PushController(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.update_period, 0.0, self._update)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
         state_ticket = self.abstract_state_ticket(self._state_index)
-        self._torque_port = self.DeclareVectorOutputPort(
-            "torque",
-            n,
-            self._calc_torque,
-            prerequisites_of_calc={
-                state_ticket,
-                self.input_port_ticket(self._state_port.get_index()),
-                self.time_ticket(),
-            },
-        )
+        if config.control_period > 0:
+            # The torque law runs at its own rate; the output is the held torque.
+            self._torque_state = self.DeclareDiscreteState(n)
+            self.DeclarePeriodicDiscreteUpdateEvent(config.control_period, 0.0, self._update_torque)
+            self.DeclareInitializationDiscreteUpdateEvent(self._update_torque)
+            self._torque_port = self.DeclareStateOutputPort("torque", self._torque_state)
+        else:
+            self._torque_state = None
+            self._torque_port = self.DeclareVectorOutputPort(
+                "torque",
+                n,
+                self._calc_torque,
+                prerequisites_of_calc={
+                    state_ticket,
+                    self.input_port_ticket(self._state_port.get_index()),
+                    self.time_ticket(),
+                },
+            )
         self.DeclareVectorOutputPort(
             "phase", 1, self._calc_phase, prerequisites_of_calc={state_ticket}
         )
@@ -545,13 +565,20 @@ class PushController(LeafSystem):
     # ------------------------------------------------------------------ outputs
 
     def _calc_torque(self, context, output):
+        output.SetFromVector(self._torque(context))
+
+    def _update_torque(self, context, discrete_state) -> EventStatus:
+        discrete_state.get_mutable_vector(self._torque_state).SetFromVector(self._torque(context))
+        return EventStatus.Succeeded()
+
+    def _torque(self, context) -> np.ndarray:
+        """The joint torques (N*m) of the control law at ``context``, clipped."""
         c = self._config
         s = self.get_state(context)
         q, v = self._read(context)
         n = self._n
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
-            output.SetFromVector(np.zeros(n))
-            return
+            return np.zeros(n)
         plant, ctx = self._plant, self._context
         self._set_arm(q, v)
         g = -plant.CalcGravityGeneralizedForces(ctx)[self._v_idx]
@@ -609,7 +636,7 @@ class PushController(LeafSystem):
             tau = joint_pd_torque(
                 q, v, q_hold, np.zeros(n), kp=c.joint_kp, kd=c.joint_kd, gravity_torque=g, M=M
             )
-        output.SetFromVector(clip_torque(tau, self._limits.effort))
+        return clip_torque(tau, self._limits.effort)
 
     def _calc_phase(self, context, output: BasicVector):
         output.SetAtIndex(0, float(int(self.get_state(context).phase)))

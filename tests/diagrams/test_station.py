@@ -151,6 +151,33 @@ def test_images_show_the_table_and_the_arm_bodies(station):
     assert np.mean(rgb[tip][:, 0]) > np.mean(rgb[tip][:, 2])
 
 
+def test_label_image_on_demand_matches_the_sampled_one():
+    sampled = MakeStation(load_scenario(SMALL))
+    lazy = MakeStation(load_scenario("camera: {width: 160, height: 120, label_image: on_demand}"))
+    assert lazy.diagram.HasSubsystemNamed("camera0_label")
+    assert not sampled.diagram.HasSubsystemNamed("camera0_label")
+    q = np.deg2rad([0.0, 60.0, 0.0, -60.0, 0.0, 60.0, 0.0])
+    label_sampled, depth_sampled, _ = _images(sampled, q)
+    label_lazy, depth_lazy, _ = _images(lazy, q)
+    # Same camera, same scene: the same labels (the arm reaching over the table included).
+    np.testing.assert_array_equal(label_lazy, label_sampled)
+    np.testing.assert_array_equal(depth_lazy, depth_sampled)
+    assert len(np.unique(label_lazy)) >= 4
+    # On demand follows the current configuration; the sampled image waits for a tick.
+    diagram = lazy.diagram
+    context = diagram.CreateDefaultContext()
+    before = diagram.GetOutputPort("camera0.label_image").Eval(context).data[..., 0].copy()
+    lazy.plant.SetPositions(lazy.plant.GetMyContextFromRoot(context), lazy.arm, q)
+    after = diagram.GetOutputPort("camera0.label_image").Eval(context).data[..., 0]
+    np.testing.assert_array_equal(after, label_sampled)
+    assert np.any(after != before)
+
+
+def test_bad_label_image_mode_names_the_field():
+    with pytest.raises(ValueError, match="camera.label_image"):
+        load_scenario("camera: {label_image: sometimes}")
+
+
 def test_scenario_yaml_round_trip(tmp_path):
     scenario = Scenario(
         time_step_s=0.001,

@@ -51,7 +51,9 @@ class _Bench:
     """The controller alone with fixed inputs, advanced by its own simulator."""
 
     def __init__(self, plant, arm, config=None):
-        self.dut = PushController(plant, arm, config=config or PushControllerConfig())
+        # Direct feedthrough (control_period=0): the torque follows the fixed inputs at once.
+        config = config or PushControllerConfig(control_period=0.0)
+        self.dut = PushController(plant, arm, config=config)
         self.context = self.dut.CreateDefaultContext()
         self.sim = Simulator(self.dut, self.context)
         self.set_state(Q_HOME)
@@ -154,7 +156,7 @@ def test_torque_limits_respected(arm_plant):
 
 def test_phase_transitions_with_fixed_states(arm_plant):
     plant, arm = arm_plant
-    config = PushControllerConfig()
+    config = PushControllerConfig(control_period=0.0)
     bench = _Bench(plant, arm, config)
     bench.command(GOOD)
     bench.advance(0.02)
@@ -216,9 +218,37 @@ def test_phase_transitions_with_fixed_states(arm_plant):
         assert np.linalg.norm(F) <= GOOD.max_force + 1e-6
 
 
+def test_sampled_torque_is_held_between_control_ticks(arm_plant):
+    plant, arm = arm_plant
+    period = 0.004
+    sampled = _Bench(plant, arm, PushControllerConfig(control_period=period))
+    direct = _Bench(plant, arm)
+    for bench in (sampled, direct):
+        bench.command(GOOD)
+        bench.advance(0.02)
+        assert bench.phase == Phase.APPROACH
+    q1 = Q_HOME + 0.05
+    v1 = np.full(7, 0.1)
+    sampled.set_state(q1, v1)
+    direct.set_state(q1, v1)
+    # Right after the state changed the sampled torque is still the old one ...
+    held = sampled.out("torque").copy()
+    assert np.max(np.abs(held - direct.out("torque"))) > 1.0
+    # ... and after the next control tick it is the control law's at that time.
+    t_tick = (np.floor(sampled.context.get_time() / period + 1e-9) + 1) * period
+    sampled.sim.AdvanceTo(t_tick + 1e-6)
+    direct.sim.AdvanceTo(t_tick)
+    np.testing.assert_allclose(sampled.out("torque"), direct.out("torque"), atol=1e-6)
+    # It stays there until the tick after.
+    sampled.set_state(Q_HOME)
+    np.testing.assert_allclose(sampled.out("torque"), direct.out("torque"), atol=1e-6)
+    with pytest.raises(ValueError, match="control_period"):
+        PushControllerConfig(control_period=-0.001)
+
+
 def test_push_times_out_when_blocked(arm_plant):
     plant, arm = arm_plant
-    config = PushControllerConfig(push_timeout_margin=0.5)
+    config = PushControllerConfig(push_timeout_margin=0.5, control_period=0.0)
     bench = _Bench(plant, arm, config)
     bench.command(GOOD)
     bench.advance(0.02)
