@@ -35,11 +35,16 @@ static camera and features re-detected every interaction; it lives here because 
 component provides it.
 
 Acting uses perception only: the links' world points come from the features' depth
-(camera frame -> world by the station's ``X_WC``) at the end of the last interaction;
-before the first push, the object is the set of depth pixels above the table (arm
-pixels masked), one link. No ground truth is read to act or to perceive; the loop only
-*records* each interaction's first label image so that evaluation (report, tests,
-benchmarks) can compare with the truth afterwards.
+(camera frame -> world by the station's ``X_WC``) at the end of the last interaction,
+keeping only the points above the table inside the workspace box (a static body also
+holds the table's and the background's features: aimed at those, a push would hit
+the air). Until some body has been seen to move, the links are the *objects seen in
+depth*: the depth pixels above the table (arm pixels masked), split into connected
+pieces (:func:`object_blobs`), so that two separate objects are two links and a push is
+aimed at one of them, not at the gap between them; they are refreshed from depth after
+every interaction in which nothing moved. No ground truth is read to act or to
+perceive; the loop only *records* each interaction's first label image so that
+evaluation (report, tests, benchmarks) can compare with the truth afterwards.
 """
 
 from __future__ import annotations
@@ -53,6 +58,8 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from diagrams.scenario import Scenario
@@ -81,6 +88,7 @@ __all__ = [
     "build_interactive_perception",
     "match_bodies",
     "model_signature",
+    "object_blobs",
     "relabel_motions",
 ]
 
@@ -107,6 +115,9 @@ class ExploreConfig:
         min_height_m: depth points higher than this above the table form the object
             before anything was segmented, m.
         workspace_min_W, workspace_max_W: the box (world, m) those points must lie in.
+        blob_radius_m: depth points closer than this belong to the same object piece
+            before anything was segmented, m.
+        min_blob_points: object pieces with fewer depth points are ignored (specks).
         seed: seed of the planner's and the segmenter's random choices.
         tracker, segmentation, shape_motion, kinematics: the components' parameters.
         primitives: the push primitives (distance, force cap).
@@ -124,6 +135,8 @@ class ExploreConfig:
     min_height_m: float = 0.008
     workspace_min_W: tuple[float, float, float] = (0.25, -0.6, -0.01)
     workspace_max_W: tuple[float, float, float] = (1.2, 0.6, 1.0)
+    blob_radius_m: float = 0.01
+    min_blob_points: int = 30
     seed: int = 0
     tracker: TrackerConfig = TrackerConfig()
     segmentation: SegmentationConfig = SegmentationConfig()
@@ -139,7 +152,7 @@ class ExploreConfig:
             raise ValueError(f"max_pushes: expected >= 1, got {self.max_pushes}")
         if int(self.stable_interactions) < 1:
             raise ValueError(f"stable_interactions: expected >= 1, got {self.stable_interactions}")
-        for name in ("push_timeout_s", "step_s", "match_radius_m"):
+        for name in ("push_timeout_s", "step_s", "match_radius_m", "blob_radius_m"):
             v = float(getattr(self, name))
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: expected a positive number, got {v}")
@@ -149,6 +162,8 @@ class ExploreConfig:
             raise ValueError(
                 f"min_match_fraction: expected in (0, 1], got {self.min_match_fraction}"
             )
+        if int(self.min_blob_points) < 1:
+            raise ValueError(f"min_blob_points: expected >= 1, got {self.min_blob_points}")
         if int(self.seed) < 0:
             raise ValueError(f"seed: expected a non-negative integer, got {self.seed}")
 
@@ -286,6 +301,44 @@ def match_bodies(
             mapping[n] = fresh
             fresh += 1
     return mapping
+
+
+def object_blobs(points_W, *, radius: float = 0.01, min_points: int = 30) -> list[np.ndarray]:
+    """Splits a point cloud into connected pieces (Euclidean clustering).
+
+    Two points are connected when they are closer than ``radius``; a piece is a connected
+    component of that graph (``scipy.sparse.csgraph.connected_components``).
+
+    Args:
+        points_W: (N, 3) points, m (non-finite rows are dropped).
+        radius: the linking distance, m.
+        min_points: pieces with fewer points are dropped.
+
+    Returns:
+        The pieces' (M_i, 3) points, largest first (possibly an empty list).
+
+    Raises:
+        ValueError: points not (N, 3), a non-positive radius or ``min_points`` < 1.
+    """
+    p = np.asarray(points_W, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points_W: expected an (N, 3) array, got shape {p.shape}")
+    if not np.isfinite(radius) or radius <= 0:
+        raise ValueError(f"radius: expected a positive distance in m, got {radius}")
+    if int(min_points) < 1:
+        raise ValueError(f"min_points: expected >= 1, got {min_points}")
+    p = p[np.isfinite(p).all(axis=1)]
+    if len(p) < int(min_points):
+        return []
+    pairs = cKDTree(p).query_pairs(float(radius), output_type="ndarray")
+    graph = coo_matrix(
+        (np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])) if len(pairs) else ([], ([], [])),
+        shape=(len(p), len(p)),
+    )
+    _, labels = connected_components(graph, directed=False)
+    sizes = np.bincount(labels)
+    order = [c for c in np.argsort(-sizes, kind="stable") if sizes[c] >= int(min_points)]
+    return [p[labels == c] for c in order]
 
 
 def relabel_motions(motions: BodyMotions, mapping: dict[int, int]) -> BodyMotions:
@@ -505,6 +558,7 @@ class InteractivePerception:
         self.sdf = ""
         self.sdf_message = ""
         self.link_points_W: dict[int, np.ndarray] = {}
+        self._match_points_W: dict[int, np.ndarray] = {}
         self.stop_reason = ""
         self._next_id = 0
         self._stable = 0
@@ -545,14 +599,38 @@ class InteractivePerception:
         x = (u[ok] - K[0, 2]) / K[0, 0] * z
         y = (v[ok] - K[1, 2]) / K[1, 1] * z
         p_W = _to_world(np.asarray(cam.X_WC), np.stack([x, y, z], axis=1))
+        return p_W[self._in_workspace(p_W)]
+
+    def _in_workspace(self, p_W: np.ndarray) -> np.ndarray:
+        """(N,) whether each world point is above the table inside the workspace box."""
         lo = np.asarray(self.config.workspace_min_W)
         hi = np.asarray(self.config.workspace_max_W)
-        keep = (
-            (p_W[:, 2] > self.config.min_height_m)
-            & np.all(p_W >= lo, axis=1)
-            & np.all(p_W <= hi, axis=1)
-        )
-        return p_W[keep]
+        finite = np.isfinite(p_W).all(axis=1)
+        with np.errstate(invalid="ignore"):
+            return (
+                finite
+                & (p_W[:, 2] > self.config.min_height_m)
+                & np.all(p_W >= lo, axis=1)
+                & np.all(p_W <= hi, axis=1)
+            )
+
+    def object_links(self) -> dict[int, np.ndarray]:
+        """The objects seen in depth now, as links: id -> (M, 3) world points.
+
+        The depth points above the table (:meth:`depth_points_W`) split into connected
+        pieces (:func:`object_blobs`), largest first, ids 0, 1, ... The linking distance
+        is ``config.blob_radius_m``, or three pixels' footprint at the points' median
+        distance from the camera when that is larger (small images).
+        """
+        points = self.depth_points_W()
+        cam = self.station.camera
+        radius = self.config.blob_radius_m
+        if len(points):
+            X_WC = np.asarray(cam.X_WC)
+            distance = float(np.median(np.linalg.norm(points - X_WC[:3, 3], axis=1)))
+            radius = max(radius, 3.0 * distance / float(cam.K[0, 0]))
+        blobs = object_blobs(points, radius=radius, min_points=self.config.min_blob_points)
+        return {i: b for i, b in enumerate(blobs)}
 
     def _phase(self) -> str:
         ctx = self.controller.GetMyContextFromRoot(self.context)
@@ -566,10 +644,7 @@ class InteractivePerception:
     def plan_next(self, times: StageTimes | None = None) -> PushCommand | None:
         """The planner's command for the next interaction (links found so far)."""
         if not self.link_points_W:
-            blob = self.depth_points_W()
-            if len(blob) >= 3:
-                self.link_points_W = {0: blob}
-                self._next_id = max(self._next_id, 1)
+            self._use_object_links()
         return self.analysis.plan(dict(self.link_points_W), len(self.records), times)
 
     def run_interaction(self, command: PushCommand | None = None) -> InteractionRecord:
@@ -653,7 +728,7 @@ class InteractivePerception:
             start = _to_world(tracks.X_WC, _first_valid(tracks.xyz, tracks.valid, last=False))
             new = {b.body: start[b.feature_rows] for b in motions.bodies}
             mapping = match_bodies(
-                self.link_points_W,
+                self._match_points_W or self.link_points_W,
                 new,
                 radius=self.config.match_radius_m,
                 min_fraction=self.config.min_match_fraction,
@@ -668,26 +743,50 @@ class InteractivePerception:
                 labels[r] = mapping.get(int(lab), int(lab))
         return relabel_motions(motions, mapping), labels
 
+    def _use_object_links(self) -> None:
+        """Links = the objects seen in depth (nothing has been seen to move yet)."""
+        links = self.object_links()
+        if links:
+            self.link_points_W = links
+            self._match_points_W = dict(links)
+            self._next_id = max(self._next_id, max(links) + 1)
+
     def _update_links(self, tracks: FeatureTracks, labels: np.ndarray) -> None:
-        """The links' world points now: each body's features at their last depth."""
+        """The links' world points now: each body's features at their last depth.
+
+        Two sets: every feature of each body (``_match_points_W``, to recognise the
+        bodies in the next interaction, whose static body holds table features too) and
+        only those above the table in the workspace (``link_points_W``, to aim pushes
+        at). While the model has no moving body, the links stay the objects seen in
+        depth (:meth:`object_links`), refreshed now.
+        """
+        if not (self.model.ok and any(not b.static for b in self.model.bodies)):
+            self._use_object_links()
+            return
         if tracks.xyz is None or tracks.X_WC is None:
             return
         end = _to_world(tracks.X_WC, _first_valid(tracks.xyz, tracks.valid, last=True))
-        links = {}
+        every, on_object = {}, {}
+        inside = self._in_workspace(end)
         for body in np.unique(labels[labels >= 0]):
-            p = end[labels == body]
-            p = p[np.isfinite(p).all(axis=1)]
+            mine = labels == body
+            p = end[mine & np.isfinite(end).all(axis=1)]
             if len(p):
-                links[int(body)] = p
-        if links:
+                every[int(body)] = p
+            q = end[mine & inside]
+            if len(q):
+                on_object[int(body)] = q
+        if every:
             # Bodies not seen in this interaction keep their last known points; the
-            # pre-segmentation blob (id 0 before any analysis) is replaced.
+            # pre-segmentation objects (seen in depth) are replaced.
             if self._analysed:
-                kept = {i: p for i, p in self.link_points_W.items() if i not in links}
+                kept = {i: p for i, p in self._match_points_W.items() if i not in every}
+                kept_links = {i: p for i, p in self.link_points_W.items() if i not in every}
             else:
-                kept = {}
+                kept, kept_links = {}, {}
             self._analysed = True
-            self.link_points_W = {**kept, **links}
+            self._match_points_W = {**kept, **every}
+            self.link_points_W = {**kept_links, **on_object}
 
     @property
     def stable_count(self) -> int:

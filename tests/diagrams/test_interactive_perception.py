@@ -12,6 +12,7 @@ from diagrams.interactive_perception import (
     build_interactive_perception,
     match_bodies,
     model_signature,
+    object_blobs,
     relabel_motions,
 )
 from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
@@ -50,6 +51,29 @@ def test_match_bodies_keeps_ids_of_overlapping_bodies_and_gives_new_ones():
         match_bodies({}, {}, min_fraction=2.0)
 
 
+def test_object_blobs_splits_separate_objects_largest_first():
+    rng = np.random.default_rng(0)
+    grid = np.stack(np.meshgrid(np.arange(0, 0.2, 0.004), np.arange(0, 0.1, 0.004)), -1)
+    big = np.c_[grid.reshape(-1, 2) + [0.5, 0.0], np.full(grid.size // 2, 0.02)]
+    small = big[: len(big) // 3] + [0.0, 0.3, 0.0]  # 20 cm away: another object
+    specks = rng.random((5, 3)) + [2.0, 2.0, 0.0]  # a few isolated points
+    pieces = object_blobs(np.vstack([small, specks, big]), radius=0.01, min_points=10)
+    assert [len(b) for b in pieces] == [len(big), len(small)]
+    np.testing.assert_allclose(np.sort(pieces[0], axis=0), np.sort(big, axis=0))
+    # Bridged by a row of points 8 mm apart, the two are one object.
+    bridge = np.c_[np.full(40, 0.6), np.arange(0.1, 0.3, 0.005), np.full(40, 0.02)]
+    (one,) = object_blobs(np.vstack([big, small, bridge]), radius=0.01, min_points=10)
+    assert len(one) == len(big) + len(small) + len(bridge)
+    assert object_blobs(np.zeros((0, 3))) == []
+    assert object_blobs(np.full((50, 3), np.nan)) == []
+    with pytest.raises(ValueError, match="points_W"):
+        object_blobs(np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="radius"):
+        object_blobs(big, radius=-1.0)
+    with pytest.raises(ValueError, match="min_points"):
+        object_blobs(big, min_points=0)
+
+
 def test_relabel_motions_and_signature():
     poses = np.tile(np.eye(4), (3, 1, 1))
     motions = BodyMotions(
@@ -76,6 +100,10 @@ def test_config_validation():
         ExploreConfig(stable_interactions=0)
     with pytest.raises(ValueError, match="settle_s"):
         ExploreConfig(settle_s=-1.0)
+    with pytest.raises(ValueError, match="blob_radius_m"):
+        ExploreConfig(blob_radius_m=0.0)
+    with pytest.raises(ValueError, match="min_blob_points"):
+        ExploreConfig(min_blob_points=0)
 
 
 def _door(seed):
@@ -144,9 +172,15 @@ def test_world_diagram_sees_the_object_before_any_push():
     assert np.linalg.norm(np.median(blob, axis=0)[:2] - [0.6, 0.0]) < 0.15
     # The arm is masked out: no blob point near the arm's base.
     assert np.all(np.linalg.norm(blob[:, :2], axis=1) > 0.2)
+    # The objects seen in depth: the lid on its base is one connected piece.
+    links = ip.object_links()
+    assert list(links) == [0] and len(links[0]) >= 0.9 * len(blob)
     command = ip.plan_next()
     assert isinstance(command, PushCommand) and command.link == 0
     assert not ip.records  # planning runs nothing
+    # Link points for aiming keep only what is above the table in the workspace.
+    inside = ip._in_workspace(np.array([[0.6, 0.0, 0.05], [0.6, 0.0, -0.001], [3.0, 0, 0.1]]))
+    assert inside.tolist() == [True, False, False]
 
 
 @pytest.mark.slow
