@@ -15,12 +15,14 @@ The closed loop, one push at a time, in the real (simulated) station:
 3. **Re-perceive** the configuration (:func:`observe_change`): every feature tracked from
    the first to the last frame of the push is given to the model link whose oriented box
    (at the configuration estimated before the push) contains its first 3-D position (from
-   depth, in the world); a floating link's new pose is the robust Kabsch fit of its features'
-   motion; then, parents before children, each joint's new value is the one whose model
-   motion of the child (the model's forward kinematics, the parent at its new estimate)
-   best maps the child's features from their first to their last positions (a grid search
-   and a bounded Brent refinement of the squared error, then once more without the features
-   farther than ``outlier_factor`` times the median error). This is registration of the
+   depth, in the world); a floating link's new pose is the RANSAC Kabsch fit of its
+   features' motion; then, parents before children, each joint's new value is the one whose
+   model motion of the child (the model's forward kinematics, the parent at its new
+   estimate) maps most of the child's features from their first to their last positions
+   within ``inlier_m`` (a grid search and a bounded Brent refinement of the truncated
+   squared error, then least squares over the features that fit). Features of the table
+   or of another link that fall in a link's box do not pull the estimate. This is
+   registration of the
    discovered model to the tracked features: it measures each push's joint change from the
    camera only.
 4. **Update** the estimate and the MPC's push efficiency, **re-plan**; stop when every target
@@ -66,6 +68,7 @@ __all__ = [
     "add_arguments",
     "initial_estimate",
     "label_features",
+    "link_truth_from_pushes",
     "load_target_model",
     "observe_change",
     "run",
@@ -88,9 +91,13 @@ class ReperceptionConfig:
         box_inflate_m: a feature belongs to a link when its first 3-D position is inside the
             link's oriented box grown by this much, m.
         min_features: a link needs at least this many features to be observed.
-        outlier_factor: after the first fit, features with an error above this many times
-            the median error are dropped (but see ``min_outlier_m``).
-        min_outlier_m: an error below this is never an outlier, m (depth noise).
+        inlier_m: a feature fits a motion when the motion maps its first position within
+            this distance of its last one, m. The fits maximize the fitting features (a
+            truncated squared error: features of the table or of another link that fall in
+            a link's box, and bad tracks, do not pull the estimate), then refine by least
+            squares over the features that fit.
+        ransac_iterations: 3-point samples tried for the rigid motion of a floating link.
+        seed: seed of those samples (the result is deterministic).
         window_rad, window_m: the joint change searched, either side of the estimate before
             the push (revolute rad, prismatic m).
         grid: the number of grid samples over the window before the Brent refinement.
@@ -98,23 +105,28 @@ class ReperceptionConfig:
 
     box_inflate_m: float = 0.005
     min_features: int = 6
-    outlier_factor: float = 3.0
-    min_outlier_m: float = 0.003
+    inlier_m: float = 0.004
+    ransac_iterations: int = 200
+    seed: int = 0
     window_rad: float = math.radians(60.0)
     window_m: float = 0.15
     grid: int = 121
 
     def __post_init__(self):
-        for name in ("outlier_factor", "window_rad", "window_m"):
+        for name in ("inlier_m", "window_rad", "window_m"):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: expected a finite positive value, got {v}")
-        for name in ("box_inflate_m", "min_outlier_m"):
+        for name in ("box_inflate_m",):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0 in m, got {v}")
         if int(self.min_features) < 3:
             raise ValueError(f"min_features: expected an integer >= 3, got {self.min_features}")
+        if int(self.ransac_iterations) < 1:
+            raise ValueError(
+                f"ransac_iterations: expected an integer >= 1, got {self.ransac_iterations}"
+            )
         if int(self.grid) < 3:
             raise ValueError(f"grid: expected an integer >= 3, got {self.grid}")
 
@@ -156,22 +168,47 @@ def label_features(model, q, p_W: np.ndarray, *, inflate: float = 0.005):
 
 
 def _robust_rigid(P: np.ndarray, Q: np.ndarray, config: ReperceptionConfig):
-    """Kabsch fit of ``Q ~ R P + t``, refitted once without the outliers; (4x4, rms, n)."""
+    """RANSAC (3-point Kabsch) fit of ``Q ~ R P + t``, refitted on the features that fit.
+
+    Returns:
+        (4x4 transform, rms error of the fitting features in m, number of them).
+
+    Raises:
+        ValueError: no sample of 3 non-collinear points.
+    """
     from perception.registration import kabsch
 
     def fit(mask):
         R, t = kabsch(P[mask], Q[mask])
         X = np.eye(4)
         X[:3, :3], X[:3, 3] = R, t
-        err = np.linalg.norm(P @ R.T + t - Q, axis=1)
-        return X, err
+        return X, np.linalg.norm(P @ R.T + t - Q, axis=1)
 
-    mask = np.ones(len(P), dtype=bool)
-    X, err = fit(mask)
-    keep = err <= max(config.min_outlier_m, config.outlier_factor * float(np.median(err)))
-    if config.min_features <= np.count_nonzero(keep) < len(P):
+    rng = np.random.default_rng(config.seed)
+    best, best_count = None, -1
+    for _ in range(int(config.ransac_iterations)):
+        sample = np.zeros(len(P), dtype=bool)
+        sample[rng.choice(len(P), 3, replace=False)] = True
+        try:
+            _, err = fit(sample)
+        except ValueError:
+            continue
+        count = int(np.count_nonzero(err <= config.inlier_m))
+        if count > best_count:
+            best, best_count = err <= config.inlier_m, count
+    if best is None:
+        raise ValueError("points: no 3 non-collinear points to fit a rigid motion")
+    mask = best if np.count_nonzero(best) >= 3 else np.ones(len(P), dtype=bool)
+    for _ in range(3):
+        try:
+            X, err = fit(mask)
+        except ValueError:
+            break
+        keep = err <= config.inlier_m
+        if np.count_nonzero(keep) < 3 or np.array_equal(keep, mask):
+            break
         mask = keep
-        X, err = fit(mask)
+    X, err = fit(mask)
     return X, float(np.sqrt(np.mean(err[mask] ** 2))), int(np.count_nonzero(mask))
 
 
@@ -280,30 +317,42 @@ def observe_change(model, q, tracks, config: ReperceptionConfig | None = None):
 
         window = config.window_rad if info.type == "revolute" else config.window_m
         q0 = float(q_before[name])
-        mask = np.ones(len(sel), dtype=bool)
-        value = q0
-        for _ in range(2):
-            grid = np.linspace(q0 - window, q0 + window, int(config.grid))
+        c2 = config.inlier_m**2
+        grid = np.linspace(q0 - window, q0 + window, int(config.grid))
+        step = grid[1] - grid[0]
 
-            def cost(v, mask=mask):
+        def truncated(v, c2=c2):
+            return float(np.sum(np.minimum(errors(v) ** 2, c2)))
+
+        costs = [truncated(v) for v in grid]
+        k = int(np.argmin(costs))
+        res = minimize_scalar(
+            truncated,
+            bounds=(grid[k] - step, grid[k] + step),
+            method="bounded",
+            options={"xatol": 1e-7},
+        )
+        value = float(res.x) if res.fun <= costs[k] else float(grid[k])
+        mask = errors(value) <= config.inlier_m
+        for _ in range(3):
+            if np.count_nonzero(mask) < 3:
+                break
+
+            def squared(v, mask=mask):
                 return float(np.mean(errors(v)[mask] ** 2))
 
-            costs = [cost(v) for v in grid]
-            k = int(np.argmin(costs))
-            step = grid[1] - grid[0]
             res = minimize_scalar(
-                cost,
-                bounds=(grid[k] - step, grid[k] + step),
+                squared,
+                bounds=(value - step, value + step),
                 method="bounded",
-                options={"xatol": 1e-6},
+                options={"xatol": 1e-7},
             )
-            value = float(res.x) if res.fun <= costs[k] else float(grid[k])
-            err = errors(value)
-            keep = err <= max(config.min_outlier_m, config.outlier_factor * float(np.median(err)))
-            if np.count_nonzero(keep) < config.min_features or np.all(keep == mask):
+            value = float(res.x)
+            keep = errors(value) <= config.inlier_m
+            if np.array_equal(keep, mask):
                 break
             mask = keep
-        err = errors(value)[mask]
+        err = errors(value)[mask] if np.any(mask) else errors(value)
         q_after[name] = value
         record.update(
             observed=True,
@@ -532,23 +581,16 @@ def run_closed_loop(
 # --------------------------------------------------------------------------- evaluation
 
 
-def true_joint_alignment(model, q0: dict, pushes, truth, link_names) -> dict:
-    """Evaluation only: which true joint each model joint is, and the sign between them.
-
-    Each model link is the true body under most of its features (label image at the
-    features' first pixel, first frame of each push); a model joint is the true joint
-    between the same bodies (either way round; reversed: the sign flips); the sign is that
-    of the model's child motion per unit coordinate along the true axis.
+def link_truth_from_pushes(pushes, truth, link_names) -> dict[str, str]:
+    """Evaluation only: the true body under most of each model link's features.
 
     Args:
-        model: the :class:`~planning.target_mpc.TargetModel`.
-        q0: the configuration estimate at the start (where the axes are compared).
-        pushes: the :class:`PushLog` list (their records hold the label images).
-        truth: the object's ``ObjectGroundTruth`` at the start.
-        link_names: ``model.bodies_with_candidates`` (the labels' names).
+        pushes: the :class:`PushLog` list (their records hold the first label image).
+        truth: the object's ``ObjectGroundTruth``.
+        link_names: ``model.bodies_with_candidates`` (the names the labels index).
 
     Returns:
-        Model joint name -> ``(true joint name, sign)`` for the joints that were matched.
+        Model link name -> true body name ("world" for no object body).
     """
     from diagrams.report import ground_truth_body_names
 
@@ -559,21 +601,43 @@ def true_joint_alignment(model, q0: dict, pushes, truth, link_names) -> dict:
         for p in pushes
     ]
     names = ground_truth_body_names(fake, truth) if fake else {}
-    link_truth = {link_names[k]: v for k, v in names.items() if 0 <= k < len(link_names)}
+    return {link_names[k]: v for k, v in names.items() if 0 <= k < len(link_names)}
+
+
+def true_joint_alignment(model, q0: dict, link_truth: dict, truth) -> dict:
+    """Evaluation only: which true joint each model joint is, and the sign between them.
+
+    A model joint is the true joint between the true bodies of its links (either way
+    round; reversed: the sign flips; a child matched with another parent, e.g. the static
+    background, also counts); the sign is that of the model's child motion per unit
+    coordinate along the true axis.
+
+    Args:
+        model: the :class:`~planning.target_mpc.TargetModel`.
+        q0: the configuration estimate where the axes are compared.
+        link_truth: model link name -> true body name (e.g. from
+            :func:`link_truth_from_pushes`).
+        truth: the object's ``ObjectGroundTruth`` at ``q0``.
+
+    Returns:
+        Model joint name -> ``(true joint name, sign)`` for the joints that were matched.
+    """
     out = {}
     for name, info in model.joints.items():
         tc = link_truth.get(info.child)
         tp = link_truth.get(info.parent, "world")
         if tc is None:
             continue
-        match, flip = None, 1.0
+        match, flip, exact = None, 1.0, False
         for j in truth.joints:
-            if j.type != info.type:
+            if j.type != info.type or exact:
                 continue
-            if j.child == tc and (j.parent == tp or match is None):
+            if j.child == tc and j.parent == tp:
+                match, flip, exact = j, 1.0, True
+            elif j.parent == tc and j.child == tp:
+                match, flip, exact = j, -1.0, True
+            elif j.child == tc and match is None:
                 match, flip = j, 1.0
-            elif j.parent == tc and j.child == tp and match is None:
-                match, flip = j, -1.0
         if match is None:
             continue
         motion = model.joint_motion_W(name, q0)
@@ -815,7 +879,8 @@ def _manipulate(args, obj, pose, text, model, target, out: Path, staging: Path) 
         on_push=progress,
     )
     link_names = list(model.bodies_with_candidates)
-    align = true_joint_alignment(model, q0, pushes, truth_start, link_names)
+    link_truth = link_truth_from_pushes(pushes, truth_start, link_names)
+    align = true_joint_alignment(model, q0, link_truth, truth_start)
     true_end = {j.name: float(j.q) for j in truth_now().joints if math.isfinite(j.q)}
 
     def true_model(joint, truth_values):

@@ -271,6 +271,7 @@ def test_revolute_change_from_tracks_with_noise_and_outliers(door, change_deg):
     p0 = _leaf_points(rng, 60, q0)
     p1 = _rotz(p0, np.array([0.5, 0.2, 0.0]), change) + rng.normal(0, 0.001, p0.shape)
     p1[:6] += rng.normal(0, 0.05, (6, 3))  # bad features
+    p1[6:20] = p0[6:20]  # static features in the leaf's box (e.g. the table at its edge)
     static = np.stack([rng.uniform(0.3, 0.9, 30), rng.uniform(-0.3, 0.0, 30), np.zeros(30)], 1)
     P0, P1 = np.concatenate([p0, static]), np.concatenate([p1, static])
     q1, details, labels = observe_change(
@@ -278,7 +279,8 @@ def test_revolute_change_from_tracks_with_noise_and_outliers(door, change_deg):
     )
     assert q1["joint_0_1"] - q0 == pytest.approx(change, abs=math.radians(0.3))
     d = details["joint_0_1"]
-    assert d["observed"] and d["features"] == 60 and 54 <= d["inliers"] <= 60
+    assert d["observed"] and d["features"] == 60
+    assert d["inliers"] >= 40 if change_deg else d["inliers"] >= 54
     assert d["rms_m"] < 0.003
     assert np.all(labels[60:] == -1)
 
