@@ -61,7 +61,10 @@ class PlanarEnvironmentConfig:
 
     Attributes:
         link_length, link_width: chain link plate size, m.
-        features_per_link: tracked points per link.
+        features_per_link: tracked points per link (25: 200-250 features on
+            the thesis's 8-10 link chains; the planar skill's spectral clustering
+            costs the cube of the feature count, and 50 per link made a push
+            3.5 times slower without changing what is discovered).
         initial_spread: the initial joint coordinates are uniform in
             +-spread * limit (a random configuration per trial).
         camera_height: least height of the overhead camera above the chain's base, m
@@ -74,7 +77,7 @@ class PlanarEnvironmentConfig:
 
     link_length: float = 0.06
     link_width: float = 0.025
-    features_per_link: int = 50
+    features_per_link: int = 25
     initial_spread: float = 0.3
     camera_height: float = 0.8
     world: PlanarWorldConfig = field(default_factory=PlanarWorldConfig)
@@ -230,13 +233,17 @@ class PlanarSceneEnvironment:
         """Where the overhead camera looks: the centroid of the scene's points."""
         return np.vstack([b.points_W for b in scene.bodies]).mean(axis=0)
 
+    def _reach(self, scene: SyntheticScene, base: np.ndarray) -> float:
+        """How far from ``base`` a point of the scene can get (as built), m."""
+        return float(max(np.linalg.norm(b.points_W - base, axis=1).max() for b in scene.bodies))
+
     def reset(self, rng: np.random.Generator) -> KinematicModel:
         cfg = self.config
         scene = self.make_scene(rng)
         # The overhead camera is placed over the object so that its whole reach
         # stays in view (camera set-up, not perception).
         base = self._camera_center(scene)
-        reach = max(np.linalg.norm(b.points_W - base, axis=1).max() for b in scene.bodies)
+        reach = self._reach(scene, base)
         num_p = sum(j.type == "prismatic" for j in scene.joints)
         reach += cfg.world.prismatic_limit * num_p + cfg.link_width
         half_fov = np.radians(45.0) / 2.0
@@ -369,6 +376,13 @@ class PlanarChainEnvironment(PlanarSceneEnvironment):
         """Over the fixed base link."""
         return scene.bodies[0].points_W.mean(axis=0)
 
+    def _reach(self, scene: SyntheticScene, base: np.ndarray) -> float:
+        """The chain stretched out: a point is at most the links' lengths from the
+        base, wherever the revolute joints turn (the scene's bend is only one
+        configuration)."""
+        built = super()._reach(scene, base)
+        return max(built, (len(self.spec) + 1) * self.config.link_length)
+
     def solved(self, model: KinematicModel) -> bool:
         return structure_matches(model, self.spec)
 
@@ -385,7 +399,7 @@ class LatchedDoorConfig:
     """The latched door: a fixed frame, a door hinged on it and a bolt sliding on it.
 
     The door swings only once the bolt has slid ``latch_threshold`` from where
-    it started; a push slides the stiff bolt by about 1.3 cm (with the default
+    it started; a push slides the stiff bolt by about 1.4 cm (with the default
     world), so the door needs two bolt pushes the same way first: the first one
     discovers the bolt (a reward), the second one earns nothing by itself and
     only opens the latch (the delayed reward).
@@ -401,8 +415,9 @@ class LatchedDoorConfig:
         bolt_features: tracked points on the bolt.
         yaw_range: the object's heading about the table normal is uniform in
             +-yaw_range, rad.
-        bolt_damping: the bolt's viscous damping, N*s/m (stiffer than the
-            world's prismatic joints, so one push slides it only part of the way).
+        bolt_damping: the bolt's viscous damping, N*s/m (a stiff bolt: at the
+            finger's speed it resists more than the finger's force limit, so the
+            force-guided push slides it only part of the finger's travel).
         latch_threshold: how far the bolt must slide from its start before the
             door is free, m.
     """
@@ -414,7 +429,7 @@ class LatchedDoorConfig:
     features: int = 50
     bolt_features: int = 35
     yaw_range: float = 0.4
-    bolt_damping: float = 2.0
+    bolt_damping: float = 10.0
     latch_threshold: float = 0.02
 
     def __post_init__(self):

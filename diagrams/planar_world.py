@@ -10,10 +10,21 @@ table plane; the resulting joint trajectories are seen by a pinhole camera
 through :func:`perception.synthetic.generate` (noise, lost features). No arm,
 no rendering, no contact: thousands of pushes run in minutes.
 
-Physics: gravity is off (the object lies on the table; table friction on the
-links is modelled as linear damping of each free link and the joints have
-viscous damping and limits), so a push moves the joints that the force has
-leverage on, as pushing a chain on a table does.
+Physics (thesis 11.4.1: an ODE world with gravity and friction, the object
+lying on the table): every moving link rubs on the table. Gravity is not
+simulated as a vertical force (the links cannot leave the table plane); it
+enters as the normal force of each link's Coulomb table friction,
+``mu * m * g``, which :class:`TableFriction` applies at the link's centroid
+against its planar velocity, with a friction moment against its spin (the
+plate pressing uniformly on the table: ``mu * m * g`` times the mean distance
+of its points from the centroid). The joints themselves are nearly
+frictionless (small viscous damping, optional Coulomb friction in
+:class:`JointFriction`) and have limits. So a push turns or slides the joint
+that is cheapest to move against the table, mostly the joint next to the
+pushed link, because moving a joint nearer the base drags every link beyond
+it over the table: a push reveals few joints and pushes along a revolute
+link or across a prismatic one reveal nothing, as pushing a chain lying on a
+table does.
 
 Latches: a joint may be *latched* by a key joint (a door held by a bolt): while
 the key joint is less than a threshold away from where it started, the locked
@@ -26,14 +37,17 @@ time step (a huge explicit Coulomb force from :class:`JointFriction` would not).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.math import SpatialForce, SpatialVelocity
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce, MultibodyPlant
 from pydrake.multibody.tree import (
+    BodyIndex,
     FixedOffsetFrame,
     PlanarJoint,
     PrismaticJoint,
@@ -52,7 +66,10 @@ from perception.synthetic import (
     generate,
 )
 
-__all__ = ["JointFriction", "PlanarWorld", "PlanarWorldConfig"]
+__all__ = ["FingerStroke", "JointFriction", "PlanarWorld", "PlanarWorldConfig", "TableFriction"]
+
+#: Standard gravity, m/s^2 (the normal force of the table friction).
+GRAVITY = 9.81
 
 
 class JointFriction(LeafSystem):
@@ -79,21 +96,161 @@ class JointFriction(LeafSystem):
 
 
 @dataclass(frozen=True, kw_only=True)
+class FingerStroke:
+    """A finger pushing a link: it moves at constant speed along a line in the table plane.
+
+    Attributes:
+        body_index: the plant body touched.
+        p_BQ: the contact point in that body's frame, m.
+        start_W: where the contact point was when the stroke began, world, m.
+        direction_W: unit push direction in the table plane.
+        t0: time the stroke began, s.
+        speed: finger speed, m/s.
+        distance: finger travel, m.
+        stiffness: finger stiffness along the direction, N/m.
+        damping: finger damping along the direction, N*s/m.
+        max_force: the finger's largest force, N (a force-guided push: it
+            pushes no harder, so a link that resists more stays put).
+    """
+
+    body_index: int
+    p_BQ: np.ndarray
+    start_W: np.ndarray
+    direction_W: np.ndarray
+    t0: float
+    speed: float
+    distance: float
+    stiffness: float
+    damping: float
+    max_force: float
+
+    def force(self, t: float, s_contact: float, v_contact: float) -> float:
+        """The finger force along the direction (>= 0) when the contact point is
+        ``s_contact`` (m) along the line from the start, moving at ``v_contact`` (m/s)."""
+        elapsed = t - self.t0
+        s_finger = self.speed * float(np.clip(elapsed, 0.0, self.distance / self.speed))
+        v_finger = self.speed if 0.0 <= elapsed < self.distance / self.speed else 0.0
+        f = self.stiffness * (s_finger - s_contact) + self.damping * (v_finger - v_contact)
+        return float(np.clip(f, 0.0, self.max_force))
+
+
+class TableFriction(LeafSystem):
+    """Coulomb friction of links lying on the table, plus the pushing finger.
+
+    Each body ``k`` gets, at its centroid ``c_k`` (body frame), the force
+    ``-N_k * tanh(|v| / v_s) * v / |v|`` against the centroid's planar velocity
+    ``v`` and the moment ``-N_k * r_k * tanh(w_z * r_k / v_s)`` about the table
+    normal against its spin ``w_z``, where ``N_k = mu * m_k * g`` and ``r_k``
+    is the mean distance of the body's points from its centroid (a plate
+    pressing uniformly on the table). ``tanh`` regularizes the sticking
+    (sliding speed ``v_s``). The finger (a :class:`FingerStroke`, or None)
+    pushes its contact point along its line with a spring-damper that follows
+    the finger, never pulling back and never harder than its force limit.
+
+    Inputs ``body_poses`` and ``body_spatial_velocities`` (the plant's
+    outputs) and ``push`` (abstract: a :class:`FingerStroke` or None); output
+    ``forces``: a list of ``ExternallyAppliedSpatialForce`` for the plant's
+    applied spatial force input.
+    """
+
+    def __init__(
+        self,
+        bodies: Mapping[int, tuple[np.ndarray, float, float]],
+        v_s: float,
+    ):
+        """Args:
+        bodies: plant body index -> (centroid in the body frame (3,), m;
+            normal force N, N; mean radius r, m).
+        v_s: regularization speed, m/s.
+        """
+        super().__init__()
+        self._bodies = [
+            (int(i), np.asarray(c, dtype=float), float(n), float(r))
+            for i, (c, n, r) in bodies.items()
+        ]
+        self._v_s = float(v_s)
+        self._friction = []
+        for index, c_B, _, _ in self._bodies:
+            force = ExternallyAppliedSpatialForce()
+            force.body_index = BodyIndex(index)
+            force.p_BoBq_B = c_B
+            self._friction.append(force)
+        model = AbstractValue.Make([ExternallyAppliedSpatialForce()])
+        self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self.DeclareAbstractInputPort(
+            "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()])
+        )
+        self.DeclareAbstractInputPort("push", AbstractValue.Make(None))
+        self.DeclareAbstractOutputPort("forces", lambda: model.Clone(), self._calc)
+
+    def _calc(self, context, output) -> None:
+        poses = self.get_input_port(0).Eval(context)
+        velocities = self.get_input_port(1).Eval(context)
+        stroke = (
+            self.get_input_port(2).Eval(context)
+            if self.get_input_port(2).HasValue(context)
+            else None
+        )
+        forces = []
+        if stroke is not None:
+            X = poses[stroke.body_index]
+            V = velocities[stroke.body_index]
+            r_W = X.rotation().matrix() @ stroke.p_BQ
+            d = stroke.direction_W
+            v_Q = V.translational() + np.cross(V.rotational(), r_W)
+            s_c = float(d @ (X.translation() + r_W - stroke.start_W))
+            f = stroke.force(context.get_time(), s_c, float(d @ v_Q))
+            force = ExternallyAppliedSpatialForce()
+            force.body_index = BodyIndex(stroke.body_index)
+            force.p_BoBq_B = stroke.p_BQ
+            force.F_Bq_W = SpatialForce(np.zeros(3), f * d)
+            forces.append(force)
+        v_s = self._v_s
+        for force, (index, c_B, normal, radius) in zip(self._friction, self._bodies, strict=True):
+            r = poses[index].rotation().multiply(c_B)
+            V = velocities[index]
+            w_z = V.rotational()[2]
+            v = V.translational()
+            vx, vy = v[0] - w_z * r[1], v[1] + w_z * r[0]
+            speed = math.hypot(vx, vy)
+            scale = -normal * math.tanh(speed / v_s) / speed if speed > 0.0 else 0.0
+            moment = -normal * radius * math.tanh(w_z * radius / v_s)
+            force.F_Bq_W = SpatialForce([0.0, 0.0, moment], [scale * vx, scale * vy, 0.0])
+            forces.append(force)
+        output.set_value(forces)
+
+
+@dataclass(frozen=True, kw_only=True)
 class PlanarWorldConfig:
     """Physical and observation parameters of the planar world.
 
     Attributes:
-        link_mass: mass of each moving link, kg.
-        revolute_friction: Coulomb friction of revolute joints, N*m.
-        prismatic_friction: Coulomb friction of prismatic joints, N.
+        link_mass: mass of each moving link, kg (a 6 x 2.5 cm plate of a
+            dense plastic or wood, about 1 cm thick).
+        table_friction: Coulomb friction coefficient of the links on the table
+            (thesis 11.4.1: ODE with gravity and friction; about 0.3 for wood
+            or plastic on wood). Each link's normal force is its weight.
+        revolute_friction: extra Coulomb friction in revolute joints, N*m (ODE's
+            joints have none; 0 by default).
+        prismatic_friction: extra Coulomb friction in prismatic joints, N (0 by default).
         friction_velocity: regularization velocity of the friction (rad/s or m/s).
-        revolute_damping: viscous damping of revolute joints, N*m*s/rad.
-        prismatic_damping: viscous damping of prismatic joints, N*s/m.
-        free_damping: damping of a free base's planar motion (table friction), N*s/m.
+        revolute_damping: viscous damping of revolute joints, N*m*s/rad (small:
+            a nearly free joint).
+        prismatic_damping: viscous damping of prismatic joints, N*s/m (small: the
+            revolute damping felt at a link's length, about 2e-4 / 0.06^2).
+        free_damping: extra damping of a free base's planar motion, N*s/m (the
+            table friction already holds it; 0 by default).
         revolute_limit: |q| limit of revolute joints, rad.
         prismatic_limit: |q| limit of prismatic joints, m.
-        push_force: magnitude of a push, N.
-        push_duration: how long the force acts, s.
+        push_force: the finger's largest force, N: a force-guided push (about
+            five links' table friction with the defaults), so a push that would
+            have to drag many links over the table moves nothing.
+        push_distance: how far the finger travels in a push, m (enough for the
+            planar skill to see the motion: about 7 px from 1.2 m above).
+        push_speed: finger speed, m/s (slow: the push is quasi-static, the
+            chain moves the way that resists least, not by its inertia).
+        finger_stiffness: finger stiffness along the push, N/m.
+        finger_damping: finger damping along the push, N*s/m.
         settle_duration: simulated time after the push before the next one, s.
         frames_per_push: camera frames recorded per push (evenly spaced).
         time_step: discrete plant step, s.
@@ -104,29 +261,40 @@ class PlanarWorldConfig:
     """
 
     link_mass: float = 0.02
-    revolute_friction: float = 0.006
-    prismatic_friction: float = 0.12
+    table_friction: float = 0.3
+    revolute_friction: float = 0.0
+    prismatic_friction: float = 0.0
     friction_velocity: float = 0.02
     revolute_damping: float = 2e-4
-    prismatic_damping: float = 0.4
-    free_damping: float = 2.0
+    prismatic_damping: float = 0.05
+    free_damping: float = 0.0
     revolute_limit: float = 0.8
     prismatic_limit: float = 0.04
     push_force: float = 0.3
-    push_duration: float = 0.15
+    push_distance: float = 0.03
+    push_speed: float = 0.05
+    finger_stiffness: float = 100.0
+    finger_damping: float = 1.0
     settle_duration: float = 0.1
     frames_per_push: int = 8
-    time_step: float = 1e-3
+    time_step: float = 2e-3
     noise_px: float = 0.5
     lost_fraction: float = 0.01
     latched_damping_factor: float = 1e5
+
+    @property
+    def push_duration(self) -> float:
+        """How long the finger moves, s."""
+        return self.push_distance / self.push_speed
 
     def __post_init__(self):
         for name in (
             "latched_damping_factor",
             "link_mass",
             "push_force",
-            "push_duration",
+            "push_distance",
+            "push_speed",
+            "finger_stiffness",
             "time_step",
             "revolute_limit",
             "prismatic_limit",
@@ -134,6 +302,25 @@ class PlanarWorldConfig:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name}: expected a finite positive value, got {value}")
+        for name in (
+            "table_friction",
+            "revolute_friction",
+            "prismatic_friction",
+            "revolute_damping",
+            "prismatic_damping",
+            "free_damping",
+        ):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name}: expected a finite value >= 0, got {value}")
+        if not np.isfinite(self.finger_damping) or self.finger_damping < 0:
+            raise ValueError(
+                f"finger_damping: expected a finite value >= 0, got {self.finger_damping}"
+            )
+        if not np.isfinite(self.friction_velocity) or self.friction_velocity <= 0:
+            raise ValueError(
+                f"friction_velocity: expected a finite positive value, got {self.friction_velocity}"
+            )
         if self.frames_per_push < 2:
             raise ValueError(f"frames_per_push: expected >= 2, got {self.frames_per_push}")
 
@@ -316,25 +503,39 @@ class PlanarWorld:
     def _add_friction(self):
         cfg = self.config
         plant = self._plant
+        builder = DiagramBuilder()
+        builder.AddSystem(plant)
         tau_max = np.zeros(plant.num_velocities())
         for joint in self._joints.values():
-            start, n = joint.velocity_start(), joint.num_velocities()
+            start = joint.velocity_start()
             if isinstance(joint, RevoluteJoint):
                 tau_max[start] = cfg.revolute_friction
             elif isinstance(joint, PrismaticJoint):
                 tau_max[start] = cfg.prismatic_friction
-            else:  # A free base slides on the table.
-                tau_max[start : start + n] = [cfg.prismatic_friction] * 2 + [cfg.revolute_friction]
-        builder = DiagramBuilder()
-        builder.AddSystem(plant)
-        friction = builder.AddSystem(
-            JointFriction(plant.num_positions(), tau_max, cfg.friction_velocity)
-        )
-        builder.Connect(plant.get_state_output_port(), friction.get_input_port(0))
+        if np.any(tau_max > 0):
+            friction = builder.AddSystem(
+                JointFriction(plant.num_positions(), tau_max, cfg.friction_velocity)
+            )
+            builder.Connect(plant.get_state_output_port(), friction.get_input_port(0))
+            builder.Connect(
+                friction.get_output_port(0), plant.get_applied_generalized_force_input_port()
+            )
+        normal = cfg.table_friction * cfg.link_mass * GRAVITY
+        table = {}
+        for i, body in self._bodies.items():
+            points = self.scene.bodies[i].points_W
+            c = points.mean(axis=0)  # Body frames coincide with the world at q = 0.
+            radius = float(np.mean(np.linalg.norm(points[:, :2] - c[:2], axis=1)))
+            table[int(body.index())] = (c, normal, radius)
+        table_friction = builder.AddSystem(TableFriction(table, cfg.friction_velocity))
+        builder.Connect(plant.get_body_poses_output_port(), table_friction.get_input_port(0))
         builder.Connect(
-            friction.get_output_port(0), plant.get_applied_generalized_force_input_port()
+            plant.get_body_spatial_velocities_output_port(), table_friction.get_input_port(1)
         )
-        builder.ExportInput(plant.get_applied_spatial_force_input_port(), "push")
+        builder.Connect(
+            table_friction.get_output_port(0), plant.get_applied_spatial_force_input_port()
+        )
+        builder.ExportInput(table_friction.get_input_port(2), "push")
         return builder.Build()
 
     # -- queries ------------------------------------------------------------------------------
@@ -423,24 +624,32 @@ class PlanarWorld:
         target = self.body_at(p)
         body = self._bodies[target]
         X_WB = self._plant.EvalBodyPoseInWorld(self._context, body)
-        force = ExternallyAppliedSpatialForce()
-        force.body_index = body.index()
-        force.p_BoBq_B = X_WB.inverse() @ p
-        force.F_Bq_W = SpatialForce(np.zeros(3), cfg.push_force * d)
+        t0 = self._context.get_time()
+        stroke = FingerStroke(
+            body_index=int(body.index()),
+            p_BQ=X_WB.inverse() @ p,
+            start_W=p,
+            direction_W=d,
+            t0=t0,
+            speed=cfg.push_speed,
+            distance=cfg.push_distance,
+            stiffness=cfg.finger_stiffness,
+            damping=cfg.finger_damping,
+            max_force=cfg.push_force,
+        )
         port = self._diagram.get_input_port(0)
         root = self._simulator.get_mutable_context()
         total = cfg.push_duration + cfg.settle_duration
         times = np.linspace(0.0, total, cfg.frames_per_push)
-        t0 = self._context.get_time()
         q = {name: [] for name in self._joints}
         poses = {name: [] for name, j in self._joints.items() if isinstance(j, PlanarJoint)}
         for k, t in enumerate(times):
             if k > 0:
-                # Integrate to t; the force acts until push_duration, exactly.
+                # Integrate to t; the finger moves until push_duration, exactly.
                 if times[k - 1] < cfg.push_duration:
-                    port.FixValue(root, [force])
+                    port.FixValue(root, AbstractValue.Make(stroke))
                     self._simulator.AdvanceTo(t0 + min(t, cfg.push_duration))
-                port.FixValue(root, [])
+                port.FixValue(root, AbstractValue.Make(None))
                 self._simulator.AdvanceTo(t0 + t)
             for name, joint in self._joints.items():
                 if isinstance(joint, PlanarJoint):
@@ -452,7 +661,7 @@ class PlanarWorld:
                     q[name].append(float(joint.get_translation(self._context)))
                 else:
                     q[name].append(float(joint.get_angle(self._context)))
-        port.FixValue(root, [])
+        port.FixValue(root, AbstractValue.Make(None))
         self._apply_latches()
         self.pushes += 1
         motion = SyntheticMotion(

@@ -35,7 +35,10 @@ def test_push_across_a_revolute_link_turns_its_joint():
     assert np.all(moved[base] < 1e-9)
     assert np.median(moved[seq.labels == 1]) > 1e-3
     # A push along the link (through the pivot) has no leverage on the joint.
-    world.push(tip, [-1.0, 0.0, 0.0])
+    pivot = scene.joints[0].point_W
+    c, s = np.cos(q), np.sin(q)
+    tip_now = pivot + np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ (tip - pivot)
+    world.push(tip_now, pivot - tip_now)
     assert world.joint_positions()["joint0"] == pytest.approx(q, abs=0.02)
 
 
