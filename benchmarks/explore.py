@@ -1,18 +1,22 @@
 """Benchmark of interactive perception: per-stage times and structure correctness.
 
-Two tables:
+Three tables:
 
 1. **Analysis time** of one interaction (the analysis diagram: segmentation, shape and
    motion, kinematic structure, SDF) on synthetic tracks of the thesis's 3-D scenes at
    the thesis's size (default 500 features x 300 frames, rgbd). Goal: <= 10 s.
-2. **Explore** runs (the full system: simulated pushes chosen by the baseline planner) on
+2. The same on the **recorded** scripted pushes of catalog scenes (the real rendered
+   640x480 tracks cached in ``out/recordings/``; ``--recordings``, skipped for a scene
+   whose recording is not cached: recording one takes minutes), with the structure
+   found against the ground truth.
+3. **Explore** runs (the full system: simulated pushes chosen by the baseline planner) on
    catalog objects: pushes used, stop reason, per-stage wall times, and, against the
    ground truth, whether each true joint was found with the right type and its axis error.
 
 Prints tables; never passes or fails on time. Times depend on the machine's load.
 
     .venv/bin/python benchmarks/explore.py --objects laptop,drawers --pushes 10
-    .venv/bin/python benchmarks/explore.py --skip-explore          # table 1 only
+    .venv/bin/python benchmarks/explore.py --skip-explore          # tables 1 and 2 only
 """
 
 from __future__ import annotations
@@ -88,6 +92,41 @@ def analysis_table(scenes, *, features: int, frames: int, seed: int) -> str:
     return _table(rows)
 
 
+def recordings_table(names, *, cache_dir: str, seed: int, mode: str) -> str:
+    """Analysis stage times and structure on cached recordings (see the module docstring)."""
+    from pathlib import Path
+
+    from diagrams.recording import Recording
+
+    rows = [["scene", "N", "T", "seg [s]", "shape [s]", "kin [s]", "total [s]", "joints found"]]
+    for name in names:
+        path = Path(cache_dir) / f"{name}_640x480.npz"
+        if not path.is_file():
+            print(f"  {name}: no cached recording at {path}, skipped", flush=True)
+            continue
+        rec = Recording.load(path)
+        analysis = build_analysis_diagram(config=ExploreConfig(seed=seed, mode=mode))
+        times = StageTimes()
+        _, motions = analysis.analyze(rec.tracks, times)
+        model, _, _ = analysis.accumulate(motions, times)
+        found = ",".join(j.type[0].upper() for j in model.joints if j.type != "rigid") or "-"
+        truth = ",".join(j.type[0].upper() for j in rec.truth.joints if j.type not in ("rigid",))
+        rows.append(
+            [
+                name,
+                str(rec.tracks.num_features),
+                str(rec.tracks.num_frames),
+                f"{times.segmentation:.2f}",
+                f"{times.shape_motion:.2f}",
+                f"{times.kinematics:.2f}",
+                f"{times.analysis:.2f}",
+                f"{found} (true {truth})",
+            ]
+        )
+        print(_table(rows), flush=True)
+    return _table(rows)
+
+
 def explore_row(name: str, args) -> list[str]:
     scenario = Scenario(
         objects=[ObjectPlacement(name=name)],
@@ -150,6 +189,10 @@ def main(argv=None) -> int:
     parser.add_argument("--scenes", default="door,drawer,laptop", help="synthetic scenes")
     parser.add_argument("--features", type=int, default=500)
     parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument(
+        "--recordings", default="laptop,drawers,scissors", help="cached recorded scenes"
+    )
+    parser.add_argument("--recordings-dir", default="out/recordings")
     parser.add_argument("--objects", default="laptop,drawers,scissors")
     parser.add_argument("--pushes", type=int, default=10)
     parser.add_argument("--mode", default="rgbd", choices=("rgbd", "monocular"))
@@ -159,6 +202,7 @@ def main(argv=None) -> int:
     parser.add_argument("--max-features", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip-analysis", action="store_true")
+    parser.add_argument("--skip-recordings", action="store_true")
     parser.add_argument("--skip-explore", action="store_true")
     args = parser.parse_args(argv)
     if not args.skip_analysis:
@@ -172,6 +216,18 @@ def main(argv=None) -> int:
             features=args.features,
             frames=args.frames,
             seed=args.seed,
+        )
+    if not args.skip_recordings:
+        print(
+            "\nAnalysis of one recorded scripted interaction (640x480, "
+            f"{args.mode}, out/recordings):",
+            flush=True,
+        )
+        recordings_table(
+            [s.strip() for s in args.recordings.split(",") if s.strip()],
+            cache_dir=args.recordings_dir,
+            seed=args.seed,
+            mode=args.mode,
         )
     if not args.skip_explore:
         print(

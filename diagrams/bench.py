@@ -183,7 +183,7 @@ def _explore_and_score(task: ExploreTask, row: dict) -> None:
             }
             for e in gt["joints"]
         ],
-        pushes_used=sum(1 for r in records if r.command is not None),
+        pushes_used=ip.pushes_made,
         interactions=len(records),
         stop_reason=ip.stop_reason,
         sim_time_s=float(sum(r.sim_time for r in records)),

@@ -395,7 +395,7 @@ def _explore(args, scenario, config, obj, out: Path, staging: Path) -> int:
         model=model,
         features=features,
         interactions=interactions,
-        pushes_used=sum(1 for r in ip.records if r.command is not None),
+        pushes_used=ip.pushes_made,
         stop_reason=ip.stop_reason,
         stage_times_s=totals,
         wall_time_s=time.perf_counter() - wall0,

@@ -102,7 +102,9 @@ class ExploreConfig:
     Fields:
         mode: "rgbd" (metric shape and motion from depth) or "monocular" (up to scale; the
             pushes are still aimed from depth).
-        max_pushes: the push budget.
+        max_pushes: the push budget: interactions whose push the controller carried out
+            (a command it refuses, e.g. out of reach, moves nothing and is not counted).
+        max_rejected: the loop stops after this many refused commands.
         stable_interactions: stop once this many consecutive interactions left the model's
             structure (bodies moving, joint types, parents) unchanged.
         push_timeout_s: the most simulated time one interaction may take, s.
@@ -126,6 +128,7 @@ class ExploreConfig:
 
     mode: str = "rgbd"
     max_pushes: int = 10
+    max_rejected: int = 10
     stable_interactions: int = 3
     push_timeout_s: float = 20.0
     settle_s: float = 0.3
@@ -150,6 +153,8 @@ class ExploreConfig:
             raise ValueError(f"mode: expected one of {MODES}, got {self.mode!r}")
         if int(self.max_pushes) < 1:
             raise ValueError(f"max_pushes: expected >= 1, got {self.max_pushes}")
+        if int(self.max_rejected) < 1:
+            raise ValueError(f"max_rejected: expected >= 1, got {self.max_rejected}")
         if int(self.stable_interactions) < 1:
             raise ValueError(f"stable_interactions: expected >= 1, got {self.stable_interactions}")
         for name in ("push_timeout_s", "step_s", "match_radius_m", "blob_radius_m"):
@@ -789,6 +794,16 @@ class InteractivePerception:
             self.link_points_W = {**kept_links, **on_object}
 
     @property
+    def pushes_made(self) -> int:
+        """Interactions whose push the controller carried out (not refused)."""
+        return sum(1 for r in self.records if r.command is not None and r.phase != "rejected")
+
+    @property
+    def rejected_count(self) -> int:
+        """Commands the controller refused."""
+        return sum(1 for r in self.records if r.command is not None and r.phase == "rejected")
+
+    @property
     def stable_count(self) -> int:
         """How many consecutive interactions ended with an unchanged model structure."""
         return self._stable
@@ -798,6 +813,9 @@ class InteractivePerception:
     ) -> list[InteractionRecord]:
         """Interactions until the model is stable, the budget is spent, or nothing to push.
 
+        The budget counts the pushes made (:attr:`pushes_made`); a refused command costs
+        an interaction but no push, and ``config.max_rejected`` refusals end the loop.
+
         Args:
             on_interaction: called after each interaction with its record (progress).
 
@@ -805,7 +823,10 @@ class InteractivePerception:
             The records of every interaction run (also in ``records``).
         """
         cfg = self.config
-        while len(self.records) < cfg.max_pushes:
+        while self.pushes_made < cfg.max_pushes:
+            if self.rejected_count >= cfg.max_rejected:
+                self.stop_reason = f"{cfg.max_rejected} commands refused by the controller"
+                break
             command = self.plan_next()
             if command is None:
                 self.stop_reason = f"nothing to push ({self.analysis.planner.last_message})"

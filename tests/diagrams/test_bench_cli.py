@@ -174,7 +174,7 @@ def _check_summary(out: Path, objects, seeds, *, scheduler=None):
     ]
     for r in summary["runs"]:
         assert r["error"] is None, r["error"]
-        assert r["pushes_used"] == 1 and r["interactions"] == 1
+        assert r["pushes_used"] == 1 and r["interactions"] >= 1  # refusals cost no push
         assert r["joints_total"] >= 1 and 0 <= r["joints_right"] <= r["joints_total"]
         assert r["stage_times_s"]["simulate"] > 0 and r["sim_time_s"] > 0
     assert [s["object"] for s in summary["objects"]] == list(objects)

@@ -124,8 +124,9 @@ def test_explore_a_user_model_file_end_to_end(tmp_path, capsys):
     report = json.loads((out / "report.json").read_text())
     validate_report(report)
     assert report["command"] == "explore" and report["frame"] == "world"
-    assert report["pushes_used"] == 1 and len(report["interactions"]) == 1
-    assert report["interactions"][0]["phase"] in ("done", "rejected")
+    # One push made; commands the controller refused (out of reach) cost no push.
+    assert report["pushes_used"] == 1 and len(report["interactions"]) >= 1
+    assert report["interactions"][-1]["phase"] in ("done", "rejected")
     assert report["ground_truth"] is not None
     assert (out / "interaction_01_before.png").is_file()
     assert not (out / "replay.html").exists()

@@ -8,6 +8,7 @@ import pytest
 
 from diagrams.interactive_perception import (
     ExploreConfig,
+    InteractivePerception,
     build_analysis_diagram,
     build_interactive_perception,
     match_bodies,
@@ -104,6 +105,43 @@ def test_config_validation():
         ExploreConfig(blob_radius_m=0.0)
     with pytest.raises(ValueError, match="min_blob_points"):
         ExploreConfig(min_blob_points=0)
+    with pytest.raises(ValueError, match="max_rejected"):
+        ExploreConfig(max_rejected=0)
+
+
+class _Rec:
+    def __init__(self, index, phase):
+        self.index, self.phase, self.command = index, phase, object()
+
+
+def _scripted_loop(phases, **config):
+    """An InteractivePerception whose interactions end in the given phases (no simulation)."""
+    ip = InteractivePerception.__new__(InteractivePerception)
+    ip.config = ExploreConfig(**config)
+    ip.records, ip.stop_reason, ip._stable = [], "", 0
+    ip.plan_next = lambda times=None: "push"
+    script = iter(phases)
+
+    def run_interaction(command):
+        rec = _Rec(len(ip.records), next(script))
+        ip.records.append(rec)
+        return rec
+
+    ip.run_interaction = run_interaction
+    return ip
+
+
+def test_refused_commands_use_no_push_and_too_many_end_the_loop():
+    ip = _scripted_loop(["rejected", "done", "rejected", "done", "done", "done"], max_pushes=3)
+    seen = []
+    ip.run(on_interaction=lambda r: seen.append(r.index))
+    assert [r.phase for r in ip.records] == ["rejected", "done", "rejected", "done", "done"]
+    assert ip.pushes_made == 3 and ip.rejected_count == 2 and seen == [0, 1, 2, 3, 4]
+    assert ip.stop_reason == "push budget of 3 spent"
+    ip = _scripted_loop(["rejected"] * 5 + ["done"], max_pushes=3, max_rejected=4)
+    ip.run()
+    assert len(ip.records) == 4 and ip.pushes_made == 0
+    assert ip.stop_reason == "4 commands refused by the controller"
 
 
 def _door(seed):
