@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from diagrams.planar_learning import LatchedDoorConfig, latched_door_scene
-from diagrams.planar_world import PlanarWorld, PlanarWorldConfig
+from diagrams.planar_world import FingerStroke, PlanarWorld, PlanarWorldConfig
 from perception.synthetic import door_scene, planar_chain_scene, top_down_camera
 
 
@@ -119,3 +119,62 @@ def test_latch_arguments_are_checked():
         PlanarWorld(scene, cam, rng, latches={"hinge": ("bolt", 0.0)})
     with pytest.raises(ValueError, match="joint_damping"):
         PlanarWorld(scene, cam, rng, joint_damping={"bolt": -1.0})
+
+
+def test_a_push_far_from_the_base_leaves_the_far_joints_still():
+    """Table friction: turning a joint near the base would drag every link beyond
+    it over the table, so a push on the last link moves the joints next to it."""
+    _, world = _world("RRRR")
+    tip_link = world.scene.bodies[4].points_W.mean(axis=0)
+    world.push(tip_link, [0.0, 1.0, 0.0])
+    q = world.joint_positions()
+    assert max(abs(q["joint2"]), abs(q["joint3"])) > 0.05
+    assert abs(q["joint0"]) < 0.02 and abs(q["joint1"]) < 0.05
+
+
+def test_sliding_a_link_leaves_the_links_beyond_it_on_the_table():
+    """Frictionless prismatic joints: the links beyond a pushed one stay where the
+    table holds them (the next joint slides back), and the finger travels
+    push_distance."""
+    _, world = _world("PPPP")
+    c = world.scene.bodies[1].points_W.mean(axis=0)
+    motion = world.push(c, [1.0, 0.0, 0.0])
+    q = world.joint_positions()
+    travel = world.config.push_distance
+    assert q["joint0"] == pytest.approx(travel, abs=0.3 * travel)
+    assert q["joint0"] + q["joint1"] == pytest.approx(0.0, abs=0.1 * travel)
+    assert abs(q["joint2"]) < 0.05 * travel and abs(q["joint3"]) < 0.05 * travel
+    # The table stops the links once the finger stops: the last frames agree.
+    assert abs(motion.q["joint0"][-1] - motion.q["joint0"][-2]) < 1e-3
+
+
+def test_finger_stroke_pushes_never_pulls_and_is_force_limited():
+    stroke = FingerStroke(
+        body_index=1,
+        p_BQ=np.zeros(3),
+        start_W=np.zeros(3),
+        direction_W=np.array([1.0, 0.0, 0.0]),
+        t0=1.0,
+        speed=0.05,
+        distance=0.03,
+        stiffness=100.0,
+        damping=1.0,
+        max_force=0.3,
+    )
+    # 0.2 s in the finger is 1 cm ahead, moving at 5 cm/s: k * 0.01 + c * 0.05.
+    assert stroke.force(1.2, 0.0, 0.0) == pytest.approx(0.3)  # 1 + 0.05 N, capped
+    assert stroke.force(1.2, 0.008, 0.05) == pytest.approx(100 * 0.002)
+    # A contact point ahead of the finger is not pulled back.
+    assert stroke.force(1.2, 0.02, 0.05) == 0.0
+    # After its travel the finger stands at 3 cm.
+    assert stroke.force(2.0, 0.029, 0.0) == pytest.approx(0.1)
+
+
+def test_table_friction_config_is_checked():
+    with pytest.raises(ValueError, match="table_friction"):
+        PlanarWorldConfig(table_friction=-0.1)
+    with pytest.raises(ValueError, match="push_distance"):
+        PlanarWorldConfig(push_distance=0.0)
+    with pytest.raises(ValueError, match="friction_velocity"):
+        PlanarWorldConfig(friction_velocity=0.0)
+    assert PlanarWorldConfig().push_duration == pytest.approx(0.6)
