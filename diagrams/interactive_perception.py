@@ -107,6 +107,11 @@ class ExploreConfig:
         max_rejected: the loop stops after this many refused commands.
         stable_interactions: stop once this many consecutive interactions left the model's
             structure (bodies moving, joint types, parents) unchanged.
+        track_from: "push": the tracker restarts (fresh features) when the controller
+            enters its push phase, so the approach, in which the arm sweeps through the
+            camera's view and the object does not move, is neither tracked nor analysed
+            (as the recordings of :mod:`diagrams.recording` do); "start": it restarts
+            when the interaction starts.
         push_timeout_s: the most simulated time one interaction may take, s.
         settle_s: simulated time after the controller reports done, before analysis, s.
         step_s: simulation chunk between checks of the controller, s.
@@ -130,6 +135,7 @@ class ExploreConfig:
     max_pushes: int = 10
     max_rejected: int = 10
     stable_interactions: int = 3
+    track_from: str = "push"
     push_timeout_s: float = 20.0
     settle_s: float = 0.3
     step_s: float = 0.1
@@ -153,6 +159,8 @@ class ExploreConfig:
             raise ValueError(f"mode: expected one of {MODES}, got {self.mode!r}")
         if int(self.max_pushes) < 1:
             raise ValueError(f"max_pushes: expected >= 1, got {self.max_pushes}")
+        if self.track_from not in ("push", "start"):
+            raise ValueError(f"track_from: expected 'push' or 'start', got {self.track_from!r}")
         if int(self.max_rejected) < 1:
             raise ValueError(f"max_rejected: expected >= 1, got {self.max_rejected}")
         if int(self.stable_interactions) < 1:
@@ -212,9 +220,9 @@ class InteractionRecord:
         model: the accumulated kinematic model after this interaction.
         signature: :func:`model_signature` of that model.
         times: the stage times.
-        first_label_image: (H, W) label image at the interaction's first frame (only for
+        first_label_image: (H, W) label image when tracking (re)started (only for
             evaluation against ground truth; perception never reads it).
-        first_rgb, last_rgb: (H, W, 3) uint8 images at the start and end.
+        first_rgb, last_rgb: (H, W, 3) uint8 images when tracking started and at the end.
     """
 
     index: int
@@ -667,7 +675,8 @@ class InteractivePerception:
         if command is None:
             command = self.plan_next(times)
         world_in = self.world.GetInputPort
-        world_in("interaction").FixValue(self.context, k + 1)
+        # Tracker restarts: 2k+1 at the start, 2k+2 when the push phase begins.
+        world_in("interaction").FixValue(self.context, 2 * k + 1)
         first_labels = self.label_image()
         first_rgb = self.rgb()
         t_start = self.context.get_time()
@@ -676,9 +685,17 @@ class InteractivePerception:
         if command is not None:
             world_in("command").FixValue(self.context, command)
             min_time = 2 * cfg.controller.update_period
+            waiting = cfg.track_from == "push"
+            frame = 1.0 / float(self.station.camera.fps)
             while self.context.get_time() - t_start < cfg.push_timeout_s:
-                self.simulator.AdvanceTo(self.context.get_time() + cfg.step_s)
+                step = min(cfg.step_s, frame) if waiting else cfg.step_s
+                self.simulator.AdvanceTo(self.context.get_time() + step)
                 phase = self._phase()
+                if waiting and phase in ("push", "retract", "done"):
+                    waiting = False
+                    world_in("interaction").FixValue(self.context, 2 * k + 2)
+                    first_labels = self.label_image()
+                    first_rgb = self.rgb()
                 if phase in ("done", "rejected") and self.context.get_time() - t_start > min_time:
                     break
             status = self._status()

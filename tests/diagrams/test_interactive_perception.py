@@ -107,6 +107,8 @@ def test_config_validation():
         ExploreConfig(min_blob_points=0)
     with pytest.raises(ValueError, match="max_rejected"):
         ExploreConfig(max_rejected=0)
+    with pytest.raises(ValueError, match="track_from"):
+        ExploreConfig(track_from="approach")
 
 
 class _Rec:
