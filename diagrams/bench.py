@@ -297,8 +297,8 @@ def summary_markdown(summary: dict) -> str:
         "## Runs",
         "",
         "| object | seed | structure | joints (true -> found) | pushes | stop | "
-        "worst analysis [s] | wall [s] |",
-        "|---|---|---|---|---|---|---|---|",
+        "worst analysis [s] | wall [s] | wall / simulated |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary["runs"]:
         joints = (
@@ -314,7 +314,9 @@ def summary_markdown(summary: dict) -> str:
         lines.append(
             f"| {r['object']} | {r['seed']} | {'yes' if r['structure_correct'] else 'no'} | "
             f"{joints} | {r['pushes_used']} | {stop.replace('|', '/')} | "
-            f"{r['worst_analysis_s']:.1f} | {r['wall_time_s']:.0f} |"
+            f"{r['worst_analysis_s']:.1f} | {r['wall_time_s']:.0f} | "
+            + (f"{r['wall_time_s'] / r['sim_time_s']:.1f}" if r.get("sim_time_s") else "-")
+            + " |"
         )
     return "\n".join(lines) + "\n"
 

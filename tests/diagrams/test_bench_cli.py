@@ -110,6 +110,7 @@ def _row(obj, seed, *, correct, right, total, axis, point, pushes, wall, error=N
             {"name": "j", "type": "revolute", "discovered_type": "revolute", "axis_error_deg": 1.0}
         ],
         "stop_reason": "push budget of 3 spent",
+        "sim_time_s": wall / 4,
         "worst_analysis_s": 2.0,
     }
 
@@ -163,6 +164,7 @@ def test_summary_aggregates_per_object_and_renders_markdown():
     assert "| lamp | 0/1 (1 failed) | 0/2 | 4.00 | - |" in text
     assert "| **all** | 1/3 | 1/4 |" in text
     assert "error: RuntimeError: boom" in text
+    assert "| push budget of 3 spent | 2.0 | 10 | 4.0 |" in text  # wall / simulated time
 
 
 def _check_summary(out: Path, objects, seeds, *, scheduler=None):
