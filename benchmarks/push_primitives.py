@@ -27,6 +27,7 @@ from diagrams.demo import (
     joint_moved,
     link_points_W,
     pushed_joint,
+    reset_push_diagram,
 )
 from diagrams.objects import object_names
 from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
@@ -38,8 +39,20 @@ from systems.push_controller import PushControllerConfig
 READY_Q_DEG = tuple(float(np.degrees(q)) for q in PushControllerConfig().q_nominal)
 
 
-HEADER = ["object", "link", "joint", "action", "end", "moved", "peak F", "cap", "ok", "wall s"]
-WIDTHS = [14, 22, 22, 10, 40, 20, 6, 4, 3, 6]
+HEADER = [
+    "object",
+    "link",
+    "joint",
+    "action",
+    "end",
+    "moved",
+    "peak F",
+    "at",
+    "cap",
+    "ok",
+    "wall s",
+]
+WIDTHS = [14, 22, 22, 10, 40, 20, 6, 8, 4, 3, 6]
 
 
 def _row(cells, widths):
@@ -55,14 +68,26 @@ def _cells(r):
         r["end"],
         r["moved"],
         f"{r['force']:.1f}",
+        r["peak_phase"] or "-",
         f"{r['cap']:.0f}",
         "yes" if r["success"] else "no",
         f"{r['wall']:.1f}",
     ]
 
 
-def benchmark_object(name: str, actions, *, max_force: float, distance: float, timeout: float):
-    """Runs every primitive on every movable link of one object; returns result rows."""
+def benchmark_object(
+    name: str,
+    actions,
+    *,
+    max_force: float,
+    distance: float,
+    timeout: float,
+    first_success: bool = False,
+):
+    """Runs every primitive on every movable link of one object; returns result rows.
+
+    With ``first_success`` the primitives of a link stop at the first that succeeds.
+    """
     scenario = Scenario(
         objects=[ObjectPlacement(name=name)],
         # The camera plays no part here: tiny and slow, so that rendering costs little.
@@ -79,8 +104,7 @@ def benchmark_object(name: str, actions, *, max_force: float, distance: float, t
     for body in truth.movable_bodies():
         joint = pushed_joint(truth, body.name)
         for action in actions:
-            pd.context.SetTimeStateAndParametersFrom(default)
-            pd.simulator.Initialize()
+            reset_push_diagram(pd, default)
             points = link_points_W(pd.station, pd.plant_context, body.name)
             command = push_primitive(points, action, config=config)
             wall = time.perf_counter()
@@ -103,6 +127,7 @@ def benchmark_object(name: str, actions, *, max_force: float, distance: float, t
                     end=outcome.phase if not outcome.status else outcome.status[:38],
                     moved=shown,
                     force=outcome.peak_force,
+                    peak_phase=outcome.peak_phase,
                     cap=command.max_force,
                     success=success,
                     wall=wall,
@@ -110,6 +135,8 @@ def benchmark_object(name: str, actions, *, max_force: float, distance: float, t
                 )
             )
             print(_row(_cells(rows[-1]), WIDTHS), flush=True)
+            if first_success and success:
+                break
     return rows
 
 
@@ -121,6 +148,11 @@ def main(argv=None) -> int:
     parser.add_argument("--max-force", type=float, default=15.0, help="force cap, N")
     parser.add_argument("--distance", type=float, default=0.05, help="push distance, m")
     parser.add_argument("--timeout", type=float, default=20.0, help="sim time limit per push, s")
+    parser.add_argument(
+        "--first-success",
+        action="store_true",
+        help="stop trying primitives on a link once one succeeded (a shorter sweep)",
+    )
     args = parser.parse_args(argv)
     names = [n for n in args.objects.split(",") if n] or object_names()
     actions = [a for a in args.actions.split(",") if a]
@@ -130,7 +162,12 @@ def main(argv=None) -> int:
     print(_row(["-" * w for w in WIDTHS], WIDTHS), flush=True)
     for name in names:
         rows = benchmark_object(
-            name, actions, max_force=args.max_force, distance=args.distance, timeout=args.timeout
+            name,
+            actions,
+            max_force=args.max_force,
+            distance=args.distance,
+            timeout=args.timeout,
+            first_success=args.first_success,
         )
         all_rows.extend(rows)
         links = sorted({r["link"] for r in rows})

@@ -41,6 +41,7 @@ __all__ = [
     "link_points_W",
     "main",
     "pushed_joint",
+    "reset_push_diagram",
     "run",
 ]
 
@@ -60,6 +61,7 @@ class PushDiagram:
         arm_bodies: body indices of the arm.
         object_bodies: body indices of every catalog object.
         peak_force: the largest fingertip-object contact force since the last reset, N.
+        peak_phase: the controller's phase name when that force was reached.
     """
 
     station: Station
@@ -70,6 +72,7 @@ class PushDiagram:
     arm_bodies: frozenset
     object_bodies: frozenset
     peak_force: float = 0.0
+    peak_phase: str = ""
 
     @property
     def plant_context(self):
@@ -85,6 +88,22 @@ class PushDiagram:
         """Evaluates an exported output port of the station (e.g. "camera0.rgb_image")."""
         ctx = self.station.diagram.GetMyContextFromRoot(self.context)
         return self.station.diagram.GetOutputPort(name).Eval(ctx)
+
+
+def reset_push_diagram(pd: PushDiagram, default_context) -> None:
+    """Puts ``pd`` back to ``default_context`` (time, state, parameters) with no command.
+
+    The command input is cleared *before* the simulator re-initializes: the controller's
+    initialization event would otherwise take the command still fixed on the input for a
+    new one and run it again.
+
+    Args:
+        pd: the push diagram.
+        default_context: a context of ``pd.diagram`` to copy (e.g. its default context).
+    """
+    pd.diagram.GetInputPort("command").FixValue(pd.context, None)
+    pd.context.SetTimeStateAndParametersFrom(default_context)
+    pd.simulator.Initialize()
 
 
 def contact_force_on(contact_results, bodies_a, bodies_b, geometry_body=None) -> float:
@@ -186,6 +205,8 @@ def build_push_diagram(
     }
     contact_port = station.diagram.GetOutputPort("plant.contact_results")
     station_context = station.diagram.GetMyContextFromRoot(context)
+    controller_context = controller.GetMyContextFromRoot(context)
+    phase_port = controller.GetOutputPort("phase_name")
 
     def monitor(root_context):
         force = contact_force_on(
@@ -196,6 +217,12 @@ def build_push_diagram(
         )
         if force > result.peak_force:
             result.peak_force = force
+            result.peak_phase = phase_port.Eval(controller_context)
+            if (
+                result.peak_phase == "approach"
+                and controller.get_state(controller_context).descending
+            ):
+                result.peak_phase = "descent"
         return EventStatus.DidNothing()
 
     simulator.set_monitor(monitor)
@@ -331,6 +358,8 @@ class PushOutcome:
         phase: the controller's final phase name ("done", "rejected", or the phase at timeout).
         status: the controller's status (why it was rejected or cut short; empty if fine).
         peak_force: the largest fingertip-object contact force during the push, N.
+        peak_phase: the controller phase at that force ("approach" (the joint-space move),
+            "descent", "push", "retract", ...).
         sim_time: simulated time the push took, s.
         displacements: see :func:`joint_displacements` (per object).
     """
@@ -340,6 +369,7 @@ class PushOutcome:
     status: str
     peak_force: float
     sim_time: float
+    peak_phase: str = ""
     displacements: dict = field(default_factory=dict)
 
 
@@ -373,6 +403,7 @@ def execute_push(
     """
     before = _ground_truths(pd)
     pd.peak_force = 0.0
+    pd.peak_phase = ""
     pd.diagram.GetInputPort("command").FixValue(pd.context, command)
     t0 = pd.context.get_time()
     phase = pd.output("phase_name")
@@ -391,6 +422,7 @@ def execute_push(
         phase=phase,
         status=pd.output("status"),
         peak_force=pd.peak_force,
+        peak_phase=pd.peak_phase,
         sim_time=pd.context.get_time() - t0,
         displacements={k: joint_displacements(before[k], after[k]) for k in before},
     )

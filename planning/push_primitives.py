@@ -18,8 +18,16 @@ Geometry (all world frame, metres):
   low quantile of the points in a band around that line), lifted to fingertip
   height above the table. It is the point on the link the fingertip touches; the
   fingertip *centre* sits one fingertip radius further back (the controller's job).
+* A *pull* first looks for a **hook**: a handle on the link that the fingertip can get
+  behind from above (:func:`find_hook`). A place is a hook when the fingertip sphere fits
+  there (no link point within its radius plus a clearance), the vertical column above it
+  is free (the fingertip descends into it), it is well above the table, and link points
+  lie both just ahead of it along the pull (the bar it pulls on) and behind it (the face
+  the handle stands on). Then the fingertip's pre-push point is the middle of that gap
+  and the pull drags the bar toward the arm: a drawer or a refrigerator door opens. A
+  pull on a link without a hook goes to the link's far side as above.
 
-Pure numpy: no pydrake here.
+Pure numpy and scipy: no pydrake here.
 """
 
 from __future__ import annotations
@@ -27,13 +35,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import maximum_filter
+from scipy.spatial import cKDTree
 
 from perception.evidence import PushCommand
 
 __all__ = [
     "ACTIONS",
+    "Hook",
     "LinkAxes",
     "PushPrimitiveConfig",
+    "find_hook",
     "link_axes_in_plane",
     "push_primitive",
     "push_primitives",
@@ -70,6 +82,21 @@ class PushPrimitiveConfig:
         boundary_quantile: the quantile of the band points' coordinates along the
             direction taken as the boundary (robust to a few outliers).
         min_band_points: fewer points than this in the band widen the band to all points.
+        hooks: pulls look for a hook (a handle to get behind) before the far side.
+        fingertip_radius: radius of the fingertip sphere, m (the push controller's).
+        hook_clearance: free space the sphere needs around it in a hook, m.
+        hook_grid: spacing of the candidate sphere centres searched for a hook, m.
+        hook_min_height: lowest height of the sphere's bottom above the table in a hook,
+            m (a flat link lying on the table has no handle to get behind).
+        hook_reach: the bar must lie within this distance ahead of the sphere's surface
+            along the pull, and the face within ``hook_depth`` behind it, m.
+        hook_depth: see ``hook_reach``, m.
+        hook_min_points: fewer bar or face points than this in front of or behind the
+            sphere is no hook.
+        pre_push_offset: the push controller's gap between the fingertip and the contact
+            at its pre-push pose, m: a hook's contact point is put this far (plus one
+            radius) ahead of the gap's middle, so that the controller's pre-push point is
+            the middle of the gap.
     """
 
     distance: float = 0.05
@@ -80,9 +107,25 @@ class PushPrimitiveConfig:
     band_half_width: float = 0.01
     boundary_quantile: float = 0.02
     min_band_points: int = 3
+    hooks: bool = True
+    fingertip_radius: float = 0.015
+    hook_clearance: float = 0.003
+    hook_grid: float = 0.004
+    hook_min_height: float = 0.03
+    hook_reach: float = 0.01
+    hook_depth: float = 0.06
+    hook_min_points: int = 3
+    pre_push_offset: float = 0.015
 
     def __post_init__(self):
         for name in (
+            "fingertip_radius",
+            "hook_clearance",
+            "hook_grid",
+            "hook_min_height",
+            "hook_reach",
+            "hook_depth",
+            "pre_push_offset",
             "distance",
             "max_force",
             "min_contact_height",
@@ -99,6 +142,8 @@ class PushPrimitiveConfig:
             )
         if int(self.min_band_points) < 1:
             raise ValueError(f"min_band_points: expected >= 1, got {self.min_band_points}")
+        if int(self.hook_min_points) < 1:
+            raise ValueError(f"hook_min_points: expected >= 1, got {self.hook_min_points}")
 
 
 @dataclass(frozen=True)
@@ -247,6 +292,154 @@ def link_axes_in_plane(
     )
 
 
+@dataclass(frozen=True)
+class Hook:
+    """A place behind a handle where the fingertip sphere fits to pull (see :func:`find_hook`).
+
+    Fields:
+        centre_W: (3,) the sphere centre in the middle of the gap, world frame, m.
+        gap: free length of the gap along the pull at that place (the centre can move this
+            much along the pull and still fit), m.
+        bar_points: link points just ahead of the sphere along the pull (the bar).
+    """
+
+    centre_W: np.ndarray
+    gap: float
+    bar_points: int
+
+
+def _box_counts(points: np.ndarray, centres: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """How many ``points`` lie in the axis-aligned box of half sizes ``half`` at each centre."""
+    scale = float(half.min()) / half
+    tree = cKDTree(points * scale)
+    return np.asarray(
+        tree.query_ball_point(centres * scale, float(half.min()), p=np.inf, return_length=True)
+    )
+
+
+def find_hook(
+    points_W,
+    direction_W,
+    *,
+    table_normal_W=(0.0, 0.0, 1.0),
+    table_point_W=(0.0, 0.0, 0.0),
+    config: PushPrimitiveConfig | None = None,
+) -> Hook | None:
+    """Looks for a handle on a link that the fingertip can hook from above to pull it.
+
+    Candidate sphere centres on a grid (``config.hook_grid``) over the link's bounding box
+    are kept when (a) no link point is within the fingertip radius plus the clearance,
+    (b) no link point within that distance horizontally is higher than the centre (the
+    fingertip descends into the place from above), (c) the sphere's bottom is at least
+    ``hook_min_height`` above the table, and (d) at least ``hook_min_points`` link points
+    lie just ahead of the sphere along the pull (within ``hook_reach`` of its surface) and
+    behind it (within ``hook_depth``), in a band of 0.7 radii across and up and down. Of
+    the places kept with at least half the most bar points ahead, the one nearest their
+    middle (across the pull and in height) is chosen, moved to the middle of its gap
+    along the pull.
+
+    Args:
+        points_W: (N, 3) points of the link, world frame, m (dense surface samples work
+            best: a gap in sparse points can look like a place for the sphere).
+        direction_W: the pull direction (projected onto the table plane here).
+        table_normal_W: the table's normal.
+        table_point_W: a point on the table plane, m.
+        config: the primitive parameters (fingertip radius, hook tolerances).
+
+    Returns:
+        The :class:`Hook`, or None when the link has none for this direction.
+
+    Raises:
+        ValueError: bad points, or a direction that is not finite or is along the normal.
+    """
+    config = config or PushPrimitiveConfig()
+    p = _check_points(points_W)
+    n = _check_vector("table_normal_W", table_normal_W, unit=True)
+    o = _check_vector("table_point_W", table_point_W, unit=False)
+    d = _check_vector("direction_W", direction_W, unit=False)
+    d = d - n * float(d @ n)
+    if np.linalg.norm(d) < 1e-9:
+        raise ValueError(
+            f"direction_W: expected a direction along the table plane, got {direction_W!r}"
+        )
+    d = d / np.linalg.norm(d)
+    side = np.cross(n, d)
+    rel = p - o
+    local = np.stack([rel @ d, rel @ side, rel @ n], axis=1)
+    r = config.fingertip_radius
+    free = r + config.hook_clearance
+    z_lo = config.hook_min_height + r
+    lo = local.min(axis=0)
+    hi = local.max(axis=0)
+    if hi[2] < z_lo:
+        return None
+    g = config.hook_grid
+    # At most about 100,000 candidates: coarsen the grid for a very large link.
+    extent = np.maximum(hi - np.array([lo[0], lo[1], z_lo]), g)
+    g = max(g, float(np.cbrt(np.prod(extent) / 1e5)))
+    ns = int(np.floor((hi[0] - lo[0]) / g)) + 1
+    nt = int(np.floor((hi[1] - lo[1]) / g)) + 1
+    zs = np.arange(z_lo, hi[2] + g / 2, g)
+    # (b) the highest link point within `free` horizontally of each column: the highest
+    # point per grid cell, then the largest over a disc of cells (one cell of slack).
+    cells = np.floor((local[:, :2] - lo[:2]) / g + 0.5).astype(int)
+    cells = np.clip(cells, 0, [ns - 1, nt - 1])
+    top = np.full((ns, nt), -np.inf)
+    np.maximum.at(top, (cells[:, 0], cells[:, 1]), local[:, 2])
+    k = int(np.ceil(free / g)) + 1
+    ii, jj = np.mgrid[-k : k + 1, -k : k + 1]
+    disc = (ii**2 + jj**2) * g * g <= (free + g) ** 2
+    top = maximum_filter(top, footprint=disc, mode="constant", cval=-np.inf)
+    fits = zs[None, None, :] > top[:, :, None]
+    i_s, i_t, i_z = np.nonzero(fits)
+    if len(i_s) == 0:
+        return None
+    cand = np.stack([lo[0] + i_s * g, lo[1] + i_t * g, zs[i_z]], axis=1)
+    # (a) the sphere fits, and some link point is near enough to be a bar ahead of it.
+    band = 0.7 * r
+    ahead_len = free + config.hook_reach
+    behind_len = free + config.hook_depth
+    reach = float(np.sqrt(ahead_len**2 + 2 * band**2))
+    dist, _ = cKDTree(local).query(cand, k=1, distance_upper_bound=reach)
+    cand = cand[(dist > free) & np.isfinite(dist)]
+    if len(cand) == 0:
+        return None
+    # (d) a bar ahead and a face behind.
+    ahead = _box_counts(
+        local, cand + [ahead_len / 2, 0.0, 0.0], np.array([ahead_len / 2, band, band])
+    )
+    keep = ahead >= config.hook_min_points
+    cand, ahead = cand[keep], ahead[keep]
+    if len(cand) == 0:
+        return None
+    behind = _box_counts(
+        local, cand - [behind_len / 2, 0.0, 0.0], np.array([behind_len / 2, band, band])
+    )
+    keep = behind >= config.hook_min_points
+    cand, ahead = cand[keep], ahead[keep]
+    if len(cand) == 0:
+        return None
+    # The places with a good grip on the bar; of them the one nearest their middle.
+    strong = np.flatnonzero(ahead >= 0.5 * ahead.max())
+    middle = cand[strong, 1:].mean(axis=0)
+    best = int(strong[np.argmin(np.linalg.norm(cand[strong, 1:] - middle, axis=1))])
+    c = cand[best]
+    same = (np.abs(cand[:, 1] - c[1]) < 1e-9) & (np.abs(cand[:, 2] - c[2]) < 1e-9)
+    s_run = cand[same, 0]
+    # The free run of grid steps along the pull that contains the chosen centre.
+    order = np.sort(s_run)
+    k = int(np.searchsorted(order, c[0]))
+    i0 = k
+    while i0 > 0 and order[i0] - order[i0 - 1] < 1.5 * g:
+        i0 -= 1
+    i1 = k
+    while i1 < len(order) - 1 and order[i1 + 1] - order[i1] < 1.5 * g:
+        i1 += 1
+    s_mid = 0.5 * (order[i0] + order[i1])
+    centre = o + s_mid * d + c[1] * side + c[2] * n
+    return Hook(centre_W=centre, gap=float(order[i1] - order[i0]), bar_points=int(ahead[best]))
+
+
 def _direction_for(action: str, axes: LinkAxes) -> np.ndarray:
     kind, along = action.split("_", 1)
     if along == "major":
@@ -311,6 +504,21 @@ def _command(
     config: PushPrimitiveConfig,
 ) -> PushCommand:
     d = _direction_for(action, axes)
+    if config.hooks and action.startswith("pull"):
+        hook = find_hook(
+            p, d, table_normal_W=axes.normal_W, table_point_W=table_point_W, config=config
+        )
+        if hook is not None:
+            # The controller's pre-push point (the fingertip centre) is then the gap's middle.
+            contact = hook.centre_W + (config.fingertip_radius + config.pre_push_offset) * d
+            return PushCommand(
+                contact_point_W=contact,
+                direction_W=d,
+                distance=config.distance,
+                max_force=config.max_force,
+                link=link,
+                action=action,
+            )
     side = np.cross(axes.normal_W, d)
     rel = p[axes.inliers] - axes.centre_W
     s = rel @ d

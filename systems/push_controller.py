@@ -18,7 +18,8 @@ A thin shell around :mod:`planning.arm_motion` (IK, ruckig) and :mod:`planning.i
    pre-push configuration (static projector: no fingertip force from it at rest); it ends
    when the fingertip has covered the distance or at a timeout. If the descent landed
    on something above the pre-push point, the push runs at the landing height;
-4. **retract**: the impedance set point moves up and back; then **done** (holds).
+4. **retract**: the impedance set point moves up, then back (capped at the command's
+   force too); then **done** (holds).
 
 The phase machine lives in abstract state changed only in a periodic unrestricted
 update event; the torque is computed from that state, the time and the arm state in a
@@ -136,9 +137,15 @@ class PushControllerConfig:
         push_timeout_margin: extra time allowed beyond distance / speed, s.
         approach_tolerance: fingertip distance to the pre-push point that starts the push, m.
         approach_timeout_margin: extra time allowed beyond the trajectory duration, s.
-        retract_height, retract_back: how far the retract lifts and backs off, m.
+        retract_height, retract_back: how far the retract lifts (first half of it) and
+            then backs off against the push direction (second half), m.
         retract_duration: time of the retract motion, s.
-        retract_max_force: force cap during the retract, N.
+        retract_max_force: force cap during the retract, N (never above the command's).
+        force_fraction: the fingertip force the impedance commands is capped at this
+            fraction of the command's ``max_force`` (descent, push and retract): the arm's
+            inertia adds to the commanded force at first touch and when a pushed object
+            sticks again after slipping, and the margin keeps the contact force within
+            the cap (measured in benchmarks/push_primitives.py).
         ik: the IK parameters.
         trajectory: the ruckig limits.
     """
@@ -166,7 +173,7 @@ class PushControllerConfig:
     contact_speed: float = 0.02
     contact_zone: float = 0.015
     descent_contact_zone: float = 0.04
-    descend_speed: float = 0.1
+    descend_speed: float = 0.05
     descend_settle_time: float = 0.3
     push_tolerance: float = 0.005
     push_timeout_margin: float = 1.0
@@ -176,6 +183,7 @@ class PushControllerConfig:
     retract_back: float = 0.03
     retract_duration: float = 1.0
     retract_max_force: float = 30.0
+    force_fraction: float = 0.8
     ik: FingertipIkConfig = field(default_factory=FingertipIkConfig)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
 
@@ -195,6 +203,10 @@ class PushControllerConfig:
             gains = np.asarray(getattr(self, name), dtype=float)
             if gains.shape != (3,) or not np.all(np.isfinite(gains)) or np.any(gains < 0):
                 raise ValueError(f"{name}: expected 3 finite gains >= 0, got {getattr(self, name)}")
+        if not self.force_fraction <= 1.0:
+            raise ValueError(
+                f"force_fraction: expected a value in (0, 1], got {self.force_fraction}"
+            )
         if self.min_reach >= self.max_reach:
             raise ValueError(
                 f"min_reach: expected less than max_reach ({self.max_reach}), got {self.min_reach}"
@@ -229,6 +241,12 @@ class _State:
     descending: bool = False
     t_stage: float = 0.0
     status: str = ""
+
+
+def _smoothstep(x: float) -> float:
+    """0 below 0, 1 above 1, a smooth cubic in between."""
+    w = float(np.clip(x, 0.0, 1.0))
+    return w * w * (3 - 2 * w)
 
 
 def _same_command(a, b) -> bool:
@@ -605,19 +623,22 @@ class PushController(LeafSystem):
                 travel, speed = piecewise_setpoint(self._descent_segments(s.plan), tau_s)
                 p_d = s.plan.p_hover + travel * unit
                 v_d = speed * unit
-                max_force = s.plan.command.max_force
+                max_force = c.force_fraction * s.plan.command.max_force
             elif s.phase == Phase.PUSH:
                 travel, speed = piecewise_setpoint(self._push_segments(s.plan), t)
                 p_d = s.p_from + travel * d
                 v_d = speed * d
-                max_force = s.plan.command.max_force
+                max_force = c.force_fraction * s.plan.command.max_force
             else:
-                w = float(np.clip(t / c.retract_duration, 0.0, 1.0))
-                w = w * w * (3 - 2 * w)
-                offset = np.array([0.0, 0.0, c.retract_height]) - c.retract_back * d
-                p_d = s.p_from + w * offset
+                # Up first, then back off (a fingertip hooked behind a handle rises out of
+                # the gap before it moves toward the face); never pressing harder than the
+                # command allows.
+                w_up = _smoothstep(t / (0.5 * c.retract_duration))
+                w_back = _smoothstep(t / (0.5 * c.retract_duration) - 1.0)
+                p_d = s.p_from + w_up * np.array([0.0, 0.0, c.retract_height])
+                p_d = p_d - w_back * c.retract_back * d
                 v_d = np.zeros(3)
-                max_force = c.retract_max_force
+                max_force = min(c.retract_max_force, c.force_fraction * s.plan.command.max_force)
             F = cartesian_impedance_force(
                 p,
                 v_tip,

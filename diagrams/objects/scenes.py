@@ -308,12 +308,14 @@ def refrigerator(
     door_mass: float = 0.3,
     distractors: bool = True,
     x: float = 0.6,
-    y: float = 0.12,
+    y: float = 0.2,
 ) -> CatalogObject:
     """A refrigerator welded to the table; its door hinges on the right edge.
 
     q > 0 swings the door toward the camera (-y), as the arm pulls it by the
-    vertical bar handle near the left edge (thesis experiment III). Two static
+    bar handle near the left edge (thesis experiment III). The bar is horizontal, so
+    that the fingertip can get behind it from above; the cabinet stands at y = 0.2 m,
+    where -y (the opening) is also toward the arm, so a *pull* opens it. Two static
     jars stand on either side.
 
     Args:
@@ -326,7 +328,7 @@ def refrigerator(
     _check_sizes(width=width, depth=depth, height=height, door_thickness=door_thickness)
     _check_sizes(door_mass=door_mass)
     params = dict(locals())
-    fridge_handle = (-width + 0.03, -door_thickness / 2, height * 0.55)
+    fridge_handle = (-width + 0.06, -door_thickness / 2, height * 0.55)
 
     def build(model_name: str, X_WO: RigidTransform) -> list[ModelText]:
         cabinet = LinkSpec(
@@ -345,7 +347,7 @@ def refrigerator(
                 (-width / 2, 0, height / 2),
                 "cyan",
             ),
-            *_bar_handle(handle, 0.12, vertical=True),
+            *_bar_handle(handle, 0.09, vertical=False),
         )
         door = LinkSpec(
             name="fridge_door", X_OL=RigidTransform(hinge), mass=door_mass, parts=door_parts
@@ -978,13 +980,14 @@ def drawers(
     frame_mass: float = 1.5,
     drawer_mass: float = 0.3,
     x: float = 0.6,
-    y: float = 0.1,
+    y: float = 0.2,
 ) -> CatalogObject:
     """A set of two drawers in a cabinet that is itself free on the table.
 
     Each drawer slides toward the camera (-y, q > 0 opens) and has a bar
     handle to hook from behind (thesis experiment X: open the bottom drawer,
-    the top one, then slide the whole set).
+    the top one, then slide the whole set). The cabinet stands at y = 0.2 m, where
+    -y is also toward the arm: a *pull* opens a drawer.
 
     Args:
         width, depth, height: the cabinet, metres.

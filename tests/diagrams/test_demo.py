@@ -90,6 +90,28 @@ def test_joint_displacements_and_success_rule():
     assert demo.joint_moved(d, "free")
 
 
+def test_reset_does_not_rerun_the_last_command():
+    from perception.evidence import PushCommand
+    from systems.push_controller import Phase
+
+    pd = demo.build_push_diagram(Scenario(camera=CameraConfig(width=32, height=24, fps=1.0)))
+    default = pd.diagram.CreateDefaultContext()
+    command = PushCommand(contact_point_W=[0.6, 0.0, 0.03], direction_W=[1, 0, 0], distance=0.05)
+    pd.diagram.GetInputPort("command").FixValue(pd.context, command)
+    pd.simulator.AdvanceTo(0.05)
+    controller_context = pd.controller.GetMyContextFromRoot(pd.context)
+    assert pd.controller.get_state(controller_context).phase == Phase.APPROACH
+    # Copying the default context alone and re-initializing would start it again ...
+    pd.context.SetTimeStateAndParametersFrom(default)
+    pd.simulator.Initialize()
+    assert pd.controller.get_state(controller_context).phase == Phase.APPROACH
+    # ... the reset clears the command first: the controller is idle, nothing planned.
+    demo.reset_push_diagram(pd, default)
+    state = pd.controller.get_state(controller_context)
+    assert state.phase == Phase.IDLE and state.plan is None
+    assert pd.context.get_time() == 0.0
+
+
 def test_short_demo_run_writes_frames_and_replay(tmp_path, capsys):
     rc = demo.run(_args(tmp_path, "--pushes", "1", "--actions", "push_minor"))
     out = capsys.readouterr().out

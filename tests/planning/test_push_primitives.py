@@ -7,6 +7,7 @@ from perception.evidence import PushCommand
 from planning.push_primitives import (
     ACTIONS,
     PushPrimitiveConfig,
+    find_hook,
     link_axes_in_plane,
     push_primitive,
     push_primitives,
@@ -160,3 +161,70 @@ def test_bad_arguments_raise():
         push_primitives(pts, table_normal_W=(0, 0, 0))
     with pytest.raises(ValueError, match="distance"):
         PushPrimitiveConfig(distance=-1)
+
+
+def _box_surface(centre, size, spacing=0.004):
+    """Points on the surface of an axis-aligned box, about ``spacing`` apart."""
+    axes = [np.linspace(-s / 2, s / 2, max(2, int(np.ceil(s / spacing)) + 1)) for s in size]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    on_surface = np.any(np.isclose(np.abs(grid), np.asarray(size) / 2), axis=1)
+    return grid[on_surface] + np.asarray(centre, dtype=float)
+
+
+def _drawer_front(bar_z=0.08, standoff=0.045, vertical=False):
+    """A drawer front (its face at y = 0.1, facing -y) with a bar handle on standoffs.
+
+    Returns the points and the middle of the gap between the bar and the face.
+    """
+    face = _box_surface((0.6, 0.1075, 0.08), (0.27, 0.015, 0.1))
+    bar_y = 0.1 - standoff - 0.006
+    if vertical:
+        parts = [_box_surface((0.6, bar_y, bar_z), (0.012, 0.012, 0.09))]
+        ends = [(0.6, 0.1 - standoff / 2, bar_z + s * 0.039) for s in (-1, 1)]
+    else:
+        parts = [_box_surface((0.6, bar_y, bar_z), (0.09, 0.012, 0.012))]
+        ends = [(0.6 + s * 0.039, 0.1 - standoff / 2, bar_z) for s in (-1, 1)]
+    parts += [_box_surface(e, (0.012, standoff, 0.012)) for e in ends]
+    return np.vstack([face, *parts]), np.array([0.6, 0.1 - standoff / 2, bar_z])
+
+
+def test_pull_hooks_a_bar_handle_from_behind():
+    pts, gap_middle = _drawer_front()
+    config = PushPrimitiveConfig()
+    hook = find_hook(pts, (0.0, -1.0, 0.0), config=config)
+    assert hook is not None
+    # In the gap between the bar and the face, at the bar's height, near its middle.
+    np.testing.assert_allclose(hook.centre_W[:2], gap_middle[:2], atol=0.004)
+    assert abs(hook.centre_W[2] - gap_middle[2]) < config.fingertip_radius * 0.7
+    assert hook.gap >= 0.0 and hook.bar_points >= config.hook_min_points
+    # The pull toward -y (toward the arm from a link at y > 0) uses it: the controller's
+    # pre-push point (contact - (radius + offset) * d) is the middle of the gap.
+    cmd = push_primitive(pts, "pull_minor", config=config)
+    d = cmd.direction_W
+    np.testing.assert_allclose(d, [0, -1, 0], atol=0.02)
+    pre = cmd.contact_point_W - (config.fingertip_radius + config.pre_push_offset) * d
+    np.testing.assert_allclose(pre, hook.centre_W, atol=1e-9)
+    # Without hooks the pull goes to the far side of the link (behind the face).
+    far = push_primitive(pts, "pull_minor", config=PushPrimitiveConfig(hooks=False))
+    assert far.contact_point_W[1] > 0.11
+    # A push never hooks.
+    push = push_primitive(pts, "push_minor", config=config)
+    assert push.contact_point_W[1] < gap_middle[1] - 0.02
+
+
+def test_no_hook_without_a_gap_open_from_above():
+    # A vertical bar: its upper standoff closes the gap from above.
+    pts, _ = _drawer_front(vertical=True)
+    assert find_hook(pts, (0.0, -1.0, 0.0)) is None
+    # A standoff too short for the fingertip sphere.
+    pts, _ = _drawer_front(standoff=0.02)
+    assert find_hook(pts, (0.0, -1.0, 0.0)) is None
+    # A bar so far in front of the face that the face is out of reach behind the sphere.
+    pts, _ = _drawer_front(standoff=0.15)
+    assert find_hook(pts, (0.0, -1.0, 0.0)) is None
+    # A closed box (its top covers any space inside) and a flat link on the table.
+    assert find_hook(_box_surface((0.6, 0.1, 0.06), (0.2, 0.1, 0.12)), (0, -1, 0)) is None
+    flat = _box_surface((0.6, 0.0, 0.005), (0.2, 0.05, 0.01))
+    assert find_hook(flat, (-1.0, 0.0, 0.0)) is None
+    with pytest.raises(ValueError, match="direction_W"):
+        find_hook(flat, (0.0, 0.0, 1.0))

@@ -215,7 +215,7 @@ def test_phase_transitions_with_fixed_states(arm_plant):
     )
     for tau in (tau_push, tau_descent):
         F = np.linalg.lstsq(J.T, tau - _gravity(plant, arm, plan.q_pre), rcond=None)[0]
-        assert np.linalg.norm(F) <= GOOD.max_force + 1e-6
+        assert np.linalg.norm(F) <= config.force_fraction * GOOD.max_force + 1e-6
 
 
 def test_sampled_torque_is_held_between_control_ticks(arm_plant):
