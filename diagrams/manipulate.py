@@ -372,7 +372,9 @@ def load_target_model(path, *, X_WM=None):
     The observed ranges are the SDF joint limits less the object model's margins
     (:class:`perception.object_model.ObjectModelConfig`) for joints named as the
     object-model writer names them (``joint_<parent>_<child>``); other joints use their
-    limits as they are.
+    limits as they are. A link welded to the world as the writer welds the static
+    background (``joint_-1_<id>``) is left out of the fingertip-clearance check (its box
+    holds every static feature, the table top included).
 
     Args:
         path: the ``.sdf`` (or ``.urdf``) file.
@@ -410,6 +412,11 @@ def load_target_model(path, *, X_WM=None):
         raise ValueError(f"--model: cannot parse {path}: {text[:300]}") from e
     margins = ObjectModelConfig()
     ranges = {}
+    static = []  # the discovered static background (welded as joint_-1_<id>)
+    for index in plant.GetJointIndices():
+        joint = plant.get_joint(index)
+        if joint.type_name() == "weld" and re.fullmatch(r"joint_-1_\d+", joint.name()):
+            static.append(joint.child_body().name())
     for index in plant.GetJointIndices():
         joint = plant.get_joint(index)
         kind = joint.type_name()
@@ -423,7 +430,13 @@ def load_target_model(path, *, X_WM=None):
                 lo, hi = lo + m, hi - m
         ranges[joint.name()] = (lo, hi)
     try:
-        model = TargetModel(plant, scene_graph=scene_graph, joint_ranges=ranges, X_WP=X_WM)
+        model = TargetModel(
+            plant,
+            scene_graph=scene_graph,
+            joint_ranges=ranges,
+            X_WP=X_WM,
+            clearance_exclude=static,
+        )
     except ValueError as e:
         raise ValueError(f"--model: {path}: {e}") from e
     model._owner = builder.Build()  # keeps the plant's owner alive

@@ -77,7 +77,7 @@ from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
 
 from perception.evidence import KinematicModel, PushCommand
-from perception.object_model import ObjectModelConfig, joint_name, object_model_sdf
+from perception.object_model import ObjectModelConfig, joint_name, link_name, object_model_sdf
 from planning.targets import format_target, parse_target
 
 __all__ = [
@@ -393,6 +393,9 @@ class TargetModel:
         sample_spacing: spacing of the candidates on the box faces, m.
         edge_margin: candidates keep this distance from the edges of their face where the
             face is wide enough (a fingertip of this radius slips off an edge), m.
+        clearance_exclude: bodies whose boxes the fingertip-clearance check ignores (e.g.
+            a discovered model's static background: the bounding box of every static
+            feature, the table top included, would hold every pre-push point).
 
     Raises:
         ValueError: a plant that is not finalized, no revolute or prismatic joint, two
@@ -409,6 +412,7 @@ class TargetModel:
         X_WP=None,
         sample_spacing: float = 0.01,
         edge_margin: float = 0.015,
+        clearance_exclude=(),
     ):
         if not isinstance(plant, MultibodyPlant) or not plant.is_finalized():
             raise ValueError("plant: expected a finalized MultibodyPlant")
@@ -429,6 +433,11 @@ class TargetModel:
             except Exception as e:  # noqa: BLE001 - pydrake raises RuntimeError
                 raise ValueError(f"X_WP: not a rigid transform: {e}") from e
         self._X_WP = X_WP
+        if isinstance(clearance_exclude, str):
+            raise ValueError(
+                f"clearance_exclude: expected a collection of body names, got {clearance_exclude!r}"
+            )
+        self._clearance_exclude = frozenset(str(b) for b in clearance_exclude)
         joint_ranges = dict(joint_ranges or {})
         self._joints: dict[str, JointInfo] = {}
         self._joint_objects = {}
@@ -657,9 +666,12 @@ class TargetModel:
         return col @ self._X_WP.rotation().matrix().T
 
     def boxes_W(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Every link's oriented boxes in the real world: (R_WO, p_WO, half widths)."""
+        """The oriented boxes the fingertip must keep out of, in the real world: (R_WO, p_WO,
+        half widths) of every link but those in ``clearance_exclude``."""
         out = []
         for name, boxes in self._boxes.items():
+            if name in self._clearance_exclude:
+                continue
             X = self.body_pose_W(name)
             R, p = X.rotation().matrix(), X.translation()
             for R_BO, p_BO, half in boxes:
@@ -768,12 +780,16 @@ def target_model_from_kinematic_model(
             q = j.q[np.isfinite(j.q)]
             lo, hi = min(lo, float(q.min())), max(hi, float(q.max()))
         ranges[joint_name(j.parent, j.child)] = (lo, hi)
+    # The static background's box holds every static feature (the table top included):
+    # the clearance check would refuse every pre-push point, so it is left out there.
+    static = [link_name(b.id) for b in model.bodies if b.static]
     target_model = TargetModel(
         plant,
         scene_graph=scene_graph,
         joint_ranges=ranges,
         sample_spacing=sample_spacing,
         edge_margin=edge_margin,
+        clearance_exclude=static,
     )
     target_model._owner = builder.Build()  # keeps the plant's owner alive
     return target_model

@@ -344,17 +344,18 @@ def test_tracks_without_depth_are_refused(door):
 
 @pytest.mark.slow
 def test_closed_loop_in_the_station_on_scissors(tmp_path, capsys):
-    """Scissors lying free on the table, pushed to +12 degrees of their pivot with small
-    images (a few minutes under load): the model is the catalog's own SDF (known geometry,
-    joint at 0 at the start), every joint change is re-perceived from the camera."""
+    """Scissors lying free on the table, pushed to -12 degrees of their pivot (a few
+    minutes under load): the model is the catalog's own SDF (known geometry, joint at 0 at
+    the start), every joint change is re-perceived from the camera. (At 320x240 the LK
+    features on the 8 mm blades lag the motion and see about half the true change, so
+    the test runs at 640x480.)"""
     from diagrams.objects import get_object
 
     (name, text), *_ = get_object("scissors").model_texts()
     model = _write(tmp_path, text, "scissors.sdf")
     out = tmp_path / "out"
     argv = ["manipulate", "--object", "scissors", "--model", str(model)]
-    argv += ["--target", "scissors_pivot=12deg", "--pushes", "4", "--width", "320"]
-    argv += ["--height", "240", "--fps", "15", "--out", str(out)]
+    argv += ["--target=scissors_pivot=-12deg", "--pushes", "3", "--out", str(out)]
     status = cli.main(argv)
     captured = capsys.readouterr()
     report = json.loads((out / "report.json").read_text())

@@ -637,3 +637,22 @@ def test_body_boxes_and_joint_motion_follow_the_configuration(door):
         door.body_boxes_W("nope")
     with pytest.raises(ValueError, match="no joint 'nope'"):
         door.joint_motion_W("nope", {})
+
+
+def test_clearance_exclude_leaves_a_background_box_out_of_the_clearance_check():
+    # A static background box around the whole door: every pre-push point is inside it.
+    sdf = DOOR_SDF.format(cx=0.51 + LEAF_LENGTH / 2, length=LEAF_LENGTH, upper=DOOR_UPPER)
+    sdf = sdf.replace(
+        '<collision name="post">',
+        '<collision name="background"><pose>0.6 0.2 0.1 0 0 0</pose>'
+        "<geometry><box><size>1.0 1.0 0.4</size></box></geometry></collision>"
+        '<collision name="post">',
+    )
+    blocked = _build(sdf)
+    choice, why = select_contact(blocked, {"hinge": 0.5}, "hinge", 1)
+    assert choice is None and "inside the object" in why
+    free = _build(sdf, clearance_exclude=["body_0"])
+    choice, why = select_contact(free, {"hinge": 0.5}, "hinge", 1)
+    assert choice is not None, why
+    with pytest.raises(ValueError, match="clearance_exclude"):
+        _build(sdf, clearance_exclude="body_0")

@@ -1,0 +1,364 @@
+"""Benchmark of manipulation tasks: the target MPC vs the reactive baseline, closed loop with
+perception, in the simulated station.
+
+One trial (task, seed, planner), everything in the real station at a reduced image size:
+
+1. The object is placed at its catalog pose and the task's joint set to a random initial
+   value (seeded; scripted setup through the plant, evaluation only).
+2. **Discovery**: one scripted push aimed with the ground truth (as the recordings are,
+   :func:`diagrams.recording.aim_push`) is observed by the full perception chain
+   (tracking, segmentation, rgbd shape and motion, kinematics;
+   :meth:`InteractivePerception.run_interaction`); the model is the perceived
+   ``KinematicModel`` turned into a planning model
+   (:func:`planning.target_mpc.target_model_from_kinematic_model`). Exploring with the
+   baseline planner instead (``ipm explore``) costs 5-10 pushes per trial and finds the
+   right structure too rarely today; the scripted push isolates manipulation from the
+   exploration policy. No model joint for the task's joint: the trial fails ("no model").
+3. The task's true target is put into the model's coordinates once, at the start
+   (``q0 + s (target - q_true_now)``, ``s`` the sign between the discovered and the true
+   axis): the only use of the truth before the loop, like a user saying "30 degrees more".
+   A target outside the model's observed range is refused ("outside range": the model has
+   not seen the joint go there).
+4. **Closed loop** (:func:`diagrams.manipulate.run_closed_loop`): plan with the discovered
+   model (MPC or reactive), push with the PushController, re-perceive the joint change from
+   the features tracked during the push (:func:`diagrams.manipulate.observe_change`),
+   update, re-plan, until the target is reached (in the estimate), the budget is spent or
+   the planner says infeasible.
+
+Scored against the truth: success (final TRUE error <= 2 degrees or 5 mm), the final true
+error, pushes used, wall time, and the largest overshoot of the true joint value beyond the
+observed range plus the MPC's margin (degrees or mm; should be 0).
+
+    .venv/bin/python benchmarks/tasks.py --tasks office_door --seeds 10 --width 320 --height 240
+
+Prints one line per trial and the table; never passes or fails on time. Timings depend on
+the machine's load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+if __package__ in (None, ""):  # run as a script: make the repository importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks.common import format_table  # noqa: E402
+
+#: Task name -> (object, true joint, true target (rad or m), initial range (rad or m), turn
+#: of the discovery push (degrees)). The crossing tools' joint is the angle between the
+#: links less the catalog opening (scissors 45 deg, shears and pliers 40 deg), the stapler's
+#: less its 15 deg opening. The initial ranges are such that the discovery push (toward the
+#: farther joint limit) can show the joint at the target: a discovered model only knows the
+#: range it has seen.
+TASKS: dict[str, tuple[str, str, float, tuple[float, float], float]] = {
+    "scissors": ("scissors", "scissors_pivot", math.radians(45.0), (0.26, 0.52), 30.0),
+    "shears": ("shears", "shears_pivot", math.radians(50.0), (0.35, 0.61), 30.0),
+    "pliers": ("pliers", "pliers_pivot", math.radians(50.0), (0.35, 0.61), 30.0),
+    "stapler": ("stapler", "stapler_hinge", math.radians(75.0), (0.79, 1.05), 30.0),
+    "drawers": ("drawers", "drawer_top_slide", 0.10, (0.0, 0.03), 30.0),
+    "office_door": ("office_door", "door_hinge", math.radians(45.0), (0.26, 0.61), 30.0),
+    "laptop": ("laptop", "laptop_hinge", math.radians(100.0), (1.83, 2.0), 20.0),
+    "cupboard": ("cupboard", "cupboard_slide", 0.15, (0.0, 0.05), 30.0),
+}
+
+PLANNERS = ("mpc", "reactive")
+
+
+def _kind(task: str) -> str:
+    """The joint type of a task (prismatic tasks have targets in metres)."""
+    return "prismatic" if task in ("drawers", "cupboard") else "revolute"
+
+
+@dataclass
+class Trial:
+    """One trial's outcome (angles in degrees, lengths in mm in the printed table)."""
+
+    task: str
+    seed: int
+    planner: str
+    outcome: str  # reached / budget spent / infeasible / no model / outside range / error
+    success: bool
+    error: float | None  # final true error, rad or m
+    pushes: int
+    wall_s: float
+    overshoot: float  # beyond observed range + margin, rad or m (>= 0)
+    joint_type: str
+    message: str = ""
+
+
+def _set_joint(ip, obj_key: str, joint: str, value: float) -> None:
+    plant = ip.station.plant
+    _, instances = ip.station.objects[obj_key]
+    ctx = plant.GetMyContextFromRoot(ip.context)
+    for m in instances:
+        if plant.HasJointNamed(joint, m):
+            j = plant.GetJointByName(joint, m)
+            if j.type_name() == "revolute":
+                j.set_angle(ctx, value)
+            else:
+                j.set_translation(ctx, value)
+            return
+    raise ValueError(f"joint: {joint!r} not in the scene")
+
+
+def run_trial(
+    task: str,
+    seed: int,
+    planner: str,
+    *,
+    width: int,
+    height: int,
+    fps: float,
+    budget: int,
+    max_features: int,
+) -> Trial:
+    """Runs one trial (see the module docstring)."""
+    from diagrams.interactive_perception import ExploreConfig, build_interactive_perception
+    from diagrams.manipulate import (
+        initial_estimate,
+        run_closed_loop,
+        true_joint_alignment,
+    )
+    from diagrams.recording import aim_push
+    from diagrams.report import ground_truth_body_names
+    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
+    from perception.tracking import TrackerConfig
+    from planning.target_mpc import TargetMpcConfig, target_model_from_kinematic_model
+
+    obj_name, true_joint, target_true, init_range, turn = TASKS[task]
+    wall0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    q_init = float(rng.uniform(*init_range))
+    ip = build_interactive_perception(
+        Scenario(
+            objects=[ObjectPlacement(name=obj_name)],
+            camera=CameraConfig(width=width, height=height, fps=fps),
+            random_seed=seed,
+        ),
+        config=ExploreConfig(seed=seed, tracker=TrackerConfig(max_features=max_features)),
+    )
+    key = next(iter(ip.station.objects))
+    obj, instances = ip.station.objects[key]
+    plant = ip.station.plant
+    _set_joint(ip, key, true_joint, q_init)
+    ip.simulator.AdvanceTo(ip.context.get_time() + 0.3)
+
+    def truth():
+        return obj.ground_truth(plant, plant.GetMyContextFromRoot(ip.context), instances)
+
+    kind = truth().joint(true_joint).type
+    mpc = TargetMpcConfig()
+    margin = mpc.margin(kind)
+
+    def done(outcome, message="", **kw):
+        t = truth().joint(true_joint)
+        err = target_true - float(t.q)
+        tol = mpc.tolerance(kind)
+        return Trial(
+            task=task,
+            seed=seed,
+            planner=planner,
+            outcome=outcome,
+            success=abs(err) <= tol,
+            error=err,
+            wall_s=time.perf_counter() - wall0,
+            joint_type=kind,
+            message=message,
+            **{"pushes": 0, "overshoot": 0.0, **kw},
+        )
+
+    adapter = SimpleNamespace(
+        station=ip.station, plant_context=plant.GetMyContextFromRoot(ip.context)
+    )
+    command, _, _ = aim_push(adapter, key, true_joint, max_turn_deg=turn)
+    ip.run_interaction(command)
+    if not ip.model.ok:
+        return done("no model", ip.model.message)
+    try:
+        model = target_model_from_kinematic_model(ip.model)
+    except ValueError as e:
+        return done("no model", str(e))
+    q0 = initial_estimate(ip.model, model, ip.records[-1].tracks)
+    ids = ground_truth_body_names(ip.records, truth())
+    link_truth = {f"body_{i}": name for i, name in ids.items()}
+    t_start = truth()
+    align = true_joint_alignment(model, q0, link_truth, t_start)
+    mine = [n for n, (tn, _) in align.items() if tn == true_joint]
+    if not mine:
+        found = {
+            n: (j.type, link_truth.get(j.parent), link_truth.get(j.child))
+            for n, j in model.joints.items()
+        }
+        return done("no model", f"no model joint is {true_joint!r}: {found}")
+    joint = mine[0]
+    sign = align[joint][1]
+    q_true0 = float(t_start.joint(true_joint).q)
+    target = q0[joint] + sign * (target_true - q_true0)
+    info = model.joints[joint]
+    if not info.lower <= target <= info.upper:
+        return done(
+            "outside range",
+            f"target {target:.3f} outside the observed [{info.lower:.3f}, {info.upper:.3f}]",
+        )
+
+    def true_in_model():
+        return q0[joint] + sign * (float(truth().joint(true_joint).q) - q_true0)
+
+    trace = []
+
+    def on_push(log):
+        trace.append(true_in_model())
+
+    try:
+        result, pushes = run_closed_loop(
+            ip,
+            model,
+            q0,
+            {joint: target},
+            planner=planner,
+            budget=budget,
+            mpc_config=mpc,
+            on_push=on_push,
+        )
+    except ValueError as e:
+        return done("error", str(e), pushes=len(trace))
+    over = 0.0
+    for v in trace:
+        over = max(over, v - (info.upper + margin), (info.lower - margin) - v)
+    return done(result.reason, result.message, pushes=len(pushes), overshoot=max(over, 0.0))
+
+
+def _fmt(value, kind):
+    if value is None:
+        return "-"
+    return f"{math.degrees(value):.2f} deg" if kind == "revolute" else f"{value * 1000:.1f} mm"
+
+
+def summary(trials: list[Trial]) -> str:
+    """The table: one row per task and planner."""
+    rows = []
+    keys = []
+    for t in trials:
+        if (t.task, t.planner) not in keys:
+            keys.append((t.task, t.planner))
+    for task, planner in keys:
+        ts = [t for t in trials if t.task == task and t.planner == planner]
+        kind = ts[0].joint_type
+        errs = [abs(t.error) for t in ts if t.error is not None]
+        outcomes = {}
+        for t in ts:
+            outcomes[t.outcome] = outcomes.get(t.outcome, 0) + 1
+        rows.append(
+            [
+                task,
+                planner,
+                len(ts),
+                f"{sum(t.success for t in ts)}/{len(ts)}",
+                _fmt(float(np.median(errs)), kind) if errs else "-",
+                _fmt(float(np.max(errs)), kind) if errs else "-",
+                f"{np.mean([t.pushes for t in ts]):.1f}",
+                f"{np.mean([t.wall_s for t in ts]):.0f}",
+                _fmt(max(t.overshoot for t in ts), kind),
+                ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())),
+            ]
+        )
+    return format_table(
+        [
+            "task",
+            "planner",
+            "trials",
+            "success",
+            "median |err|",
+            "max |err|",
+            "pushes",
+            "wall s",
+            "max overshoot",
+            "stop reasons",
+        ],
+        rows,
+        title="Manipulation tasks (final error from the simulator's truth)",
+    )
+
+
+def main(argv=None) -> int:
+    """Runs the benchmark (see the module docstring); returns 0."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", default=",".join(TASKS), help="comma-separated task names")
+    parser.add_argument("--planners", default=",".join(PLANNERS))
+    parser.add_argument("--seeds", type=int, default=10, help="seeds per task (0..N-1)")
+    parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=480)
+    parser.add_argument("--fps", type=float, default=15.0)
+    parser.add_argument("--budget", type=int, default=8, help="manipulation pushes per trial")
+    parser.add_argument("--max-features", type=int, default=500)
+    parser.add_argument(
+        "--max-minutes",
+        type=float,
+        default=float("inf"),
+        help="start no new trial after this many minutes",
+    )
+    args = parser.parse_args(argv)
+    tasks = [t for t in args.tasks.split(",") if t]
+    unknown = [t for t in tasks if t not in TASKS]
+    if unknown:
+        parser.error(f"--tasks: unknown {unknown}; known: {list(TASKS)}")
+    planners = [p for p in args.planners.split(",") if p]
+    start = time.perf_counter()
+    trials = []
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
+        for task in tasks:
+            for planner in planners:
+                if (time.perf_counter() - start) / 60 > args.max_minutes:
+                    break
+                try:
+                    t = run_trial(
+                        task,
+                        seed,
+                        planner,
+                        width=args.width,
+                        height=args.height,
+                        fps=args.fps,
+                        budget=args.budget,
+                        max_features=args.max_features,
+                    )
+                except Exception as e:  # noqa: BLE001 - a crashed trial is counted
+                    t = Trial(
+                        task=task,
+                        seed=seed,
+                        planner=planner,
+                        outcome="error",
+                        success=False,
+                        error=None,
+                        pushes=0,
+                        wall_s=0.0,
+                        overshoot=0.0,
+                        joint_type=_kind(task),
+                        message=repr(e)[:200],
+                    )
+                trials.append(t)
+                print(
+                    f"{task} seed {seed} {planner}: {t.outcome}, error "
+                    f"{_fmt(t.error, t.joint_type)}, {t.pushes} pushes, {t.wall_s:.0f} s"
+                    + (f" ({t.message[:400]})" if t.message and not t.success else ""),
+                    flush=True,
+                )
+    print()
+    print(summary(trials))
+    print(
+        f"\n{len(trials)} trials, {args.width}x{args.height} at {args.fps:g} Hz, "
+        f"{(time.perf_counter() - start) / 60:.1f} min"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
