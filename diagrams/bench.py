@@ -3,7 +3,8 @@
 ``ipm bench explore`` runs ``ipm explore`` (the full interactive-perception loop:
 simulated pushes chosen by the baseline planner, perception, model updates) on catalog
 objects, ``--seeds`` runs per object (seeds 0 .. K-1), on a local process pool by default
-(``--workers``, 1 = in this process) or on an existing Dask cluster when ``--scheduler``
+(``--workers``: one process per CPU unless given; 1 = in this process) or on an existing
+Dask cluster when ``--scheduler``
 gives its address (``pip install -e '.[cluster]'``), through :func:`diagrams.parallel.map_tasks`.
 Each run is compared with the simulated object's ground truth (evaluation only: the loop
 itself never reads it).
@@ -338,7 +339,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--seeds", type=int, default=1, help="runs per object, seeds 0..K-1")
     p.add_argument(
-        "--workers", type=int, default=1, help="local processes (default 1: in this process)"
+        "--workers",
+        type=int,
+        default=None,
+        help="local processes (default: one per CPU; 1 runs in this process)",
     )
     p.add_argument(
         "--scheduler", default=None, help="address of a running Dask scheduler (tcp://HOST:PORT)"
@@ -378,6 +382,8 @@ def _object_list(values: list[str] | None) -> list[str]:
 
 
 def _check_args(args) -> None:
+    if args.workers is None:
+        args.workers = os.cpu_count() or 1
     for name in ("seeds", "workers", "pushes", "stable", "width", "height", "max_features"):
         v = getattr(args, name)
         if int(v) < 1:

@@ -230,3 +230,18 @@ def test_bench_on_a_local_process_pool(tmp_path, capsys):
     assert summary["options"]["workers"] == 2
     # Seeds change the runs (planner's and segmenter's random choices): both are recorded.
     assert {r["seed"] for r in summary["runs"]} == {0, 1}
+
+
+def test_default_is_a_process_pool_of_one_worker_per_cpu():
+    import argparse
+    import os
+
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    args = parser.parse_args(["explore", "--objects", "laptop"])
+    assert args.workers is None and args.scheduler is None
+    bench._check_args(args)
+    assert args.workers == (os.cpu_count() or 1)
+    assert bench._object_list(None) == bench._object_list(
+        [",".join(bench._object_list(None))]
+    )  # default: the whole catalog
