@@ -183,6 +183,7 @@ def solve_fingertip_ik(
     q_seed,
     q_nominal=None,
     config: FingertipIkConfig | None = None,
+    lean_W=None,
 ) -> IkResult:
     """Finds arm joint positions that put the fingertip at ``p_WT``.
 
@@ -198,6 +199,11 @@ def solve_fingertip_ik(
         q_seed: (n,) initial guess for the arm, rad (tried first).
         q_nominal: (n,) posture the cost pulls toward (default: ``q_seed``); also tried as a seed.
         config: the IK parameters.
+        lean_W: optional horizontal direction (3,) the tool may lean toward: the axis
+            from the flange to the fingertip then stays between straight down and
+            ``max_tilt`` toward ``lean_W`` (the flange and the rod stay behind the
+            fingertip, e.g. away from the face a push presses on), instead of anywhere
+            within ``max_tilt`` of straight down.
 
     Returns:
         An :class:`IkResult`; on failure ``success`` is False and ``reason`` says why.
@@ -227,13 +233,25 @@ def solve_fingertip_ik(
     prog = ik.get_mutable_prog()
     tol = config.position_tolerance
     ik.AddPositionConstraint(tip, np.zeros(3), world, p_WT - tol, p_WT + tol)
+    axis_W = np.array([0.0, 0.0, -1.0])
+    half_angle = config.max_tilt
+    if lean_W is not None:
+        lean = np.asarray(lean_W, dtype=float)
+        if lean.shape != (3,) or not np.all(np.isfinite(lean)):
+            raise ValueError(f"lean_W: expected a finite 3-vector, got {lean_W}")
+        lean = lean - lean[2] * np.array([0.0, 0.0, 1.0])
+        if np.linalg.norm(lean) > 1e-9:
+            # A cone of half the tilt around an axis tilted by half the tilt toward lean.
+            half_angle = 0.5 * config.max_tilt
+            axis_W = axis_W + np.tan(half_angle) * lean / np.linalg.norm(lean)
+            axis_W = axis_W / np.linalg.norm(axis_W)
     ik.AddAngleBetweenVectorsConstraint(
         plant.GetFrameByName(config.tip_axis_frame, arm),
         np.array([0.0, 0.0, 1.0]),
         world,
-        np.array([0.0, 0.0, -1.0]),
+        axis_W,
         0.0,
-        config.max_tilt,
+        half_angle,
     )
     z_min = config.table_height + config.clearance
     for name in config.clearance_frames:

@@ -447,15 +447,21 @@ class PushController(LeafSystem):
         seeds = q
         solutions = []
         for name, p in (("hover", p_hover), ("pre-push", p_pre), ("push end", p_end)):
-            result = solve_fingertip_ik(
-                self._plant,
-                self._ik_context,
-                self._arm,
-                p,
-                q_seed=seeds,
-                q_nominal=self._q_nominal if not solutions else solutions[-1],
-                config=ik,
-            )
+            # The tool leans (if at all) toward the push, so that the rod above the
+            # fingertip stays off the face being pushed; else anywhere within the tilt.
+            for lean in (d, None):
+                result = solve_fingertip_ik(
+                    self._plant,
+                    self._ik_context,
+                    self._arm,
+                    p,
+                    q_seed=seeds,
+                    q_nominal=self._q_nominal if not solutions else solutions[-1],
+                    config=ik,
+                    lean_W=lean,
+                )
+                if result.success:
+                    break
             if not result.success:
                 return None, f"{name} pose: {result.reason}"
             solutions.append(result.q)

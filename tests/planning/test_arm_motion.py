@@ -81,6 +81,27 @@ def test_ik_reaches_target_with_constraints(arm_plant, target):
     )
 
 
+@pytest.mark.parametrize("lean", [(1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (-0.6, 0.8, 0.0)])
+def test_ik_leans_the_tool_only_toward_the_given_direction(arm_plant, lean):
+    plant, arm = arm_plant
+    ctx = plant.CreateDefaultContext()
+    config = FingertipIkConfig()
+    target = np.array([0.6, 0.05, 0.1])
+    lean = np.asarray(lean)
+    result = solve_fingertip_ik(
+        plant, ctx, arm, target, q_seed=Q_NOMINAL, config=config, lean_W=lean
+    )
+    assert result.success, result.reason
+    plant.SetPositions(ctx, arm, result.q)
+    axis = _tip(plant, ctx, arm).rotation().matrix()[:, 2]  # flange -> fingertip
+    assert np.arccos(-axis[2]) <= config.max_tilt + 1e-3
+    # Horizontally the fingertip is ahead of the flange along lean (or straight below it):
+    # the rod leans away from what a push along lean presses on.
+    assert axis @ lean >= -1e-3
+    with pytest.raises(ValueError, match="lean_W"):
+        solve_fingertip_ik(plant, ctx, arm, target, q_seed=Q_NOMINAL, lean_W=[np.nan, 0, 0])
+
+
 @pytest.mark.parametrize("target", [(1.6, 0.0, 0.02), (0.6, 0.0, -0.2)])
 def test_ik_reports_unreachable(arm_plant, target):
     plant, arm = arm_plant
