@@ -3,7 +3,7 @@
 The latched door (``diagrams.planar_learning.latched_door_environment``): a fixed
 frame, a door hinged on it and a bolt sliding along it. The door swings only
 once the bolt has slid 2 cm from where it started, and a push slides the bolt
-about 1.3 cm: the push that discovers the bolt is rewarded, the second bolt
+about 1.4 cm: the push that discovers the bolt is rewarded, the second bolt
 push that opens the latch earns nothing by itself, and only the door push
 after it is rewarded again.
 

@@ -57,6 +57,16 @@ def _positive(text: str) -> int:
     return value
 
 
+def _planners(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    bad = [n for n in names if n not in PLANNERS]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(
+            f"expected a comma-separated list of {', '.join(PLANNERS)}, got {text!r}"
+        )
+    return list(dict.fromkeys(names))
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = __doc__.split("\n\n")[0]
     parser.add_argument("--structure", type=_spec, required=True, help="chain spec, e.g. PRPRPRP")
@@ -72,6 +82,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=_positive, default=10, help="independent runs (10)")
     parser.add_argument(
         "--transfer-trials", type=_positive, default=None, help="trials per source (= --trials)"
+    )
+    parser.add_argument(
+        "--planners",
+        type=_planners,
+        default=None,
+        metavar="P[,P...]",
+        help="planners to run, of learned, random, transfer "
+        "(default: learned and random, and transfer with --transfer-from)",
     )
     parser.add_argument("--max-pushes", type=_positive, default=40, help="step cap per trial")
     parser.add_argument("--seed", type=int, default=0, help="base random seed")
@@ -201,7 +219,11 @@ def run(args: argparse.Namespace) -> int:
     if not os.access(out, os.W_OK):
         raise OSError(f"--out: {out} is not writable")
     transfer_trials = args.transfer_trials or args.trials
-    planners = ["learned", "random"] + (["transfer"] if args.transfer_from else [])
+    planners = getattr(args, "planners", None) or (
+        ["learned", "random"] + (["transfer"] if args.transfer_from else [])
+    )
+    if "transfer" in planners and not args.transfer_from:
+        raise ValueError("--planners: 'transfer' needs --transfer-from")
     tasks = [
         (
             args.structure,
@@ -230,6 +252,8 @@ def run(args: argparse.Namespace) -> int:
     summary["_meta"] = {
         "structure": args.structure,
         "transfer_from": list(args.transfer_from),
+        "planners": list(planners),
+        "transfer_trials": transfer_trials if "transfer" in planners else 0,
         "trials": args.trials,
         "runs": args.runs,
         "max_pushes": args.max_pushes,

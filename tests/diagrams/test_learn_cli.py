@@ -75,3 +75,24 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
     )
     assert r.returncode == 2 and "--out" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_planners_option(tmp_path):
+    out = tmp_path / "learn"
+    args = ["learn", "--structure", "r", "--trials", "1", "--runs", "1", "--max-pushes", "4"]
+    assert main([*args, "--planners", "random", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["R"]) == {"random"}
+    assert summary["_meta"]["planners"] == ["random"]
+
+    def ipm(*extra):
+        return subprocess.run(
+            [sys.executable, "-m", "diagrams.cli", *args, *extra, "--out", str(tmp_path / "x")],
+            capture_output=True,
+            text=True,
+        )
+
+    r = ipm("--planners", "learned,greedy")
+    assert r.returncode == 2 and "comma-separated" in r.stderr and "Traceback" not in r.stderr
+    r = ipm("--planners", "transfer")
+    assert r.returncode == 2 and "needs --transfer-from" in r.stderr
