@@ -74,6 +74,7 @@ class ExploreTask:
         fps: camera rate, frames per s.
         max_features: features tracked per push.
         distance: push distance past contact, m.
+        progress: print a line per interaction (for runs in this process).
     """
 
     object: str
@@ -86,6 +87,7 @@ class ExploreTask:
     fps: float = 30.0
     max_features: int = 500
     distance: float = 0.05
+    progress: bool = False
 
 
 def _finite_or_none(x) -> float | None:
@@ -108,6 +110,7 @@ def explore_task(task: ExploreTask) -> dict[str, Any]:
         ``sim_time_s``, ``stage_times_s``, ``worst_analysis_s`` and ``wall_time_s``.
     """
     row: dict[str, Any] = dataclasses.asdict(task)
+    row.pop("progress")
     row.update(
         host=socket.gethostname(),
         error=None,
@@ -157,7 +160,19 @@ def _explore_and_score(task: ExploreTask, row: dict) -> None:
     catalog_obj, instances = ip.station.objects[key]
     plant_context = ip.station.plant.GetMyContextFromRoot(ip.context)
     truth = catalog_obj.ground_truth(ip.station.plant, plant_context, instances)
-    records = ip.run()
+
+    def progress(rec) -> None:
+        c = rec.command
+        what = f"{c.action} on link {c.link}" if c is not None else "no push"
+        print(
+            f"    {task.object} seed {task.seed} #{rec.index + 1}: {what}: {rec.phase}; "
+            f"{rec.tracks.num_features} features x {rec.tracks.num_frames} frames; joints "
+            f"{[(j.parent, j.child, j.type) for j in rec.model.joints]}; analysis "
+            f"{rec.times.analysis:.1f} s, simulation {rec.times.simulate:.1f} s",
+            flush=True,
+        )
+
+    records = ip.run(on_interaction=progress if task.progress else None)
     gt = ground_truth_errors(ip.model, ground_truth_body_names(records, truth), truth)
     totals: dict[str, float] = {}
     for rec in records:
@@ -432,6 +447,7 @@ def run(args: argparse.Namespace) -> int:
                 fps=float(args.fps),
                 max_features=int(args.max_features),
                 distance=float(args.distance),
+                progress=args.scheduler is None and int(args.workers) == 1,
             ),
         )
         for name in objects
