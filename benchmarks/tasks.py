@@ -119,6 +119,7 @@ def run_trial(
     fps: float,
     budget: int,
     max_features: int,
+    verbose: bool = False,
 ) -> Trial:
     """Runs one trial (see the module docstring)."""
     from diagrams.interactive_perception import ExploreConfig, build_interactive_perception
@@ -209,13 +210,31 @@ def run_trial(
             f"target {target:.3f} outside the observed [{info.lower:.3f}, {info.upper:.3f}]",
         )
 
+    if verbose:
+        print(
+            f"    discovery: {joint} estimate {_fmt(q0[joint], kind)}, true in model "
+            f"coordinates {_fmt(q0[joint], kind)} (sign {sign:+.0f}), observed range "
+            f"[{_fmt(info.lower, kind)}, {_fmt(info.upper, kind)}], target {_fmt(target, kind)}",
+            flush=True,
+        )
+
     def true_in_model():
         return q0[joint] + sign * (float(truth().joint(true_joint).q) - q_true0)
 
     trace = []
 
     def on_push(log):
+        before = trace[-1] if trace else q0[joint]
         trace.append(true_in_model())
+        if verbose:
+            d = log.details.get(joint, {})
+            print(
+                f"    push {len(trace)}: {log.record.phase} {log.record.status}; observed "
+                f"{_fmt(log.q_after[joint] - log.q_before[joint], kind)}, true "
+                f"{_fmt(trace[-1] - before, kind)}; features {d.get('features')}, inliers "
+                f"{d.get('inliers')}; {log.wall_s:.0f} s",
+                flush=True,
+            )
 
     try:
         result, pushes = run_closed_loop(
@@ -306,6 +325,7 @@ def main(argv=None) -> int:
         default=float("inf"),
         help="start no new trial after this many minutes",
     )
+    parser.add_argument("--verbose", action="store_true", help="a line per push")
     args = parser.parse_args(argv)
     tasks = [t for t in args.tasks.split(",") if t]
     unknown = [t for t in tasks if t not in TASKS]
@@ -329,6 +349,7 @@ def main(argv=None) -> int:
                         fps=args.fps,
                         budget=args.budget,
                         max_features=args.max_features,
+                        verbose=args.verbose,
                     )
                 except Exception as e:  # noqa: BLE001 - a crashed trial is counted
                     t = Trial(

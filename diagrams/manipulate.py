@@ -52,6 +52,7 @@ line and exit 2, and with ``--model`` it is found before any simulation.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import time
@@ -588,6 +589,18 @@ def run_closed_loop(
     result = loops[planner](
         model, loop.estimate, loop.execute, target, budget=budget, config=mpc_config
     )
+    blind = [
+        k + 1
+        for k, (log, rec) in enumerate(zip(loop.pushes, result.history, strict=True))
+        if not log.details.get(rec.plan.joint, {}).get("observed", False)
+    ]
+    if blind and not result.reached:
+        # A push whose joint was not re-perceived counts as no motion (a stall): say so.
+        note = (
+            f"; the pushed joint was not re-perceived after push(es) {blind} (fewer than "
+            f"{loop.config.min_features} features on its link tracked through the push)"
+        )
+        result = dataclasses.replace(result, message=result.message + note)
     return result, loop.pushes
 
 
