@@ -143,9 +143,10 @@ class PushControllerConfig:
         retract_max_force: force cap during the retract, N (never above the command's).
         force_fraction: the fingertip force the impedance commands is capped at this
             fraction of the command's ``max_force`` (descent, push and retract): the arm's
-            inertia adds to the commanded force at first touch and when a pushed object
-            sticks again after slipping, and the margin keeps the contact force within
-            the cap (measured in benchmarks/push_primitives.py).
+            inertia adds to the commanded force at first touch, and when a pushed object
+            rocks or sticks again after slipping (measured: a 2 kg cabinet pushed at
+            mid-height rocks and adds about 6 N); the margin keeps the contact force
+            within the cap (benchmarks/push_primitives.py).
         ik: the IK parameters.
         trajectory: the ruckig limits.
     """
@@ -166,10 +167,10 @@ class PushControllerConfig:
     joint_kp: float = 150.0
     joint_kd: float = 25.0
     cartesian_stiffness: tuple[float, float, float] = (600.0, 600.0, 2000.0)
-    cartesian_damping: tuple[float, float, float] = (40.0, 40.0, 80.0)
+    cartesian_damping: tuple[float, float, float] = (60.0, 60.0, 80.0)
     posture_kp: float = 25.0
     posture_kd: float = 10.0
-    push_speed: float = 0.04
+    push_speed: float = 0.03
     contact_speed: float = 0.02
     contact_zone: float = 0.015
     descent_contact_zone: float = 0.04
@@ -183,7 +184,7 @@ class PushControllerConfig:
     retract_back: float = 0.03
     retract_duration: float = 1.0
     retract_max_force: float = 30.0
-    force_fraction: float = 0.8
+    force_fraction: float = 0.7
     ik: FingertipIkConfig = field(default_factory=FingertipIkConfig)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
 
