@@ -577,3 +577,29 @@ def _check_push(name, joint_name):
         # On a static parent the push must work the joint itself.
         dq = abs(gt1.joint(joint_name).q - joint.q)
         assert dq > (0.02 if joint.type == "revolute" else 0.005), f"{joint_name} moved {dq}"
+
+
+@pytest.mark.parametrize("name", ["refrigerator", "drawers"])
+def test_the_pull_primitive_hooks_the_handle_toward_the_arm(name):
+    from diagrams.demo import link_points_W
+    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
+    from diagrams.station import MakeStation
+    from planning.push_primitives import PushPrimitiveConfig, push_primitive
+
+    station = MakeStation(
+        Scenario(objects=[ObjectPlacement(name=name)], camera=CameraConfig(width=16, height=12))
+    )
+    obj, instances = station.objects[name]
+    context = station.plant.CreateDefaultContext()
+    gt = obj.ground_truth(station.plant, context, instances)
+    config = PushPrimitiveConfig()
+    for handle, (body_name, p_BH) in obj.hook_points.items():
+        p_WH = RigidTransform(gt.body(body_name).X_WB) @ np.asarray(p_BH)
+        points = link_points_W(station, context, body_name)
+        command = push_primitive(points, "pull_minor", config=config)
+        d = command.direction_W
+        # The pull opens the door or drawer (toward -y, the way it opens, and the arm) ...
+        assert d[1] < -0.9, f"{handle}: pull direction {d}"
+        # ... from behind the handle: the fingertip's pre-push point is in the hook gap.
+        pre = command.contact_point_W - (config.fingertip_radius + config.pre_push_offset) * d
+        assert np.linalg.norm(pre - p_WH) < 0.015, f"{handle}: {pre} vs {p_WH}"
