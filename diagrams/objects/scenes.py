@@ -874,8 +874,9 @@ def elevator(
     *,
     door_width: float = 0.12,
     door_height: float = 0.28,
-    door_thickness: float = 0.012,
+    door_thickness: float = 0.03,
     door_mass: float = 0.2,
+    door_open: float = 0.03,
     x: float = 0.6,
     y: float = 0.12,
 ) -> CatalogObject:
@@ -883,15 +884,23 @@ def elevator(
 
     The left door slides toward -x, the right one toward +x (q > 0 opens
     both); a call button sits on the wall (thesis experiment IX: the doors move
-    when the button is pressed; here a scripted push or force moves them).
+    when the button is pressed; here a scripted push or force moves them). The doors
+    start ajar by ``door_open`` each and stand thick enough in front of the wall that
+    the 30 mm fingertip can reach into the gap between them and push a door open by
+    its edge (closed, with thin doors, no fingertip push could open them).
 
     Args:
         door_width, door_height, door_thickness: each door, metres.
         door_mass: kg.
+        door_open: how far each door starts open, metres.
         x, y: the doorway centre on the table, metres.
     """
     _check_sizes(door_width=door_width, door_height=door_height, door_thickness=door_thickness)
     _check_sizes(door_mass=door_mass)
+    if not (math.isfinite(door_open) and 0.0 <= door_open < door_width - 0.01):
+        raise ValueError(
+            f"door_open: expected a value in [0, {door_width - 0.01:.3f}) m, got {door_open!r}"
+        )
     params = dict(locals())
     side = door_width + 0.02
     wall_w = 2 * door_width + 2 * side
@@ -927,7 +936,7 @@ def elevator(
             ),
             welded_to_world=True,
         )
-        y_door = -wall_d / 2 - door_thickness / 2 - 0.002
+        y_door = -wall_d / 2 - door_thickness / 2 - 0.004
         links = [wall]
         joints = []
         for name, sign, texture in (("left", -1, "blue"), ("right", 1, "orange")):
@@ -968,6 +977,10 @@ def elevator(
         params=params,
         description="elevator wall with two doors sliding apart (thesis exp. IX)",
         builder=build,
+        default_positions={
+            "elevator_left_slide": door_open,
+            "elevator_right_slide": door_open,
+        },
     )
 
 
