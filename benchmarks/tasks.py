@@ -1,7 +1,10 @@
 """Benchmark of manipulation tasks: the target MPC vs the reactive baseline, closed loop with
 perception, in the simulated station.
 
-One trial (task, seed, planner), everything in the real station at a reduced image size:
+One trial (task, seed, planner), everything in the real station (default camera 640x480 at
+a reduced 15 Hz: at 320x240 the LK features on thin links such as the 8 mm scissor blades
+lag the motion and see about half of a push's joint change; 15 Hz halves the rendering and
+tracked as well as 30 Hz on the scissors):
 
 1. The object is placed at its catalog pose and the task's joint set to a random initial
    value (seeded; scripted setup through the plant, evaluation only).
@@ -29,7 +32,7 @@ Scored against the truth: success (final TRUE error <= 2 degrees or 5 mm), the f
 error, pushes used, wall time, and the largest overshoot of the true joint value beyond the
 observed range plus the MPC's margin (degrees or mm; should be 0).
 
-    .venv/bin/python benchmarks/tasks.py --tasks office_door --seeds 10 --width 320 --height 240
+    .venv/bin/python benchmarks/tasks.py --tasks office_door,laptop --seeds 10 --verbose
 
 Prints one line per trial and the table; never passes or fails on time. Timings depend on
 the machine's load.
@@ -212,8 +215,8 @@ def run_trial(
 
     if verbose:
         print(
-            f"    discovery: {joint} estimate {_fmt(q0[joint], kind)}, true in model "
-            f"coordinates {_fmt(q0[joint], kind)} (sign {sign:+.0f}), observed range "
+            f"    discovery: {joint} estimate {_fmt(q0[joint], kind)} is {true_joint} "
+            f"{_fmt(q_true0, kind)} (sign {sign:+.0f}), observed range "
             f"[{_fmt(info.lower, kind)}, {_fmt(info.upper, kind)}], target {_fmt(target, kind)}",
             flush=True,
         )
