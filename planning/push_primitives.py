@@ -73,8 +73,12 @@ class PushPrimitiveConfig:
             (a 15 mm fingertip sphere centred here clears the table by 0.5 mm:
             the planar objects are only 8-12 mm thick).
         contact_height_fraction: where the contact is between the link's bottom (0) and
-            top (1) above the table (used when that is above ``min_contact_height``); a
-            raised link (a flap, a screen) is touched on itself, not below it.
+            top (1) above the table near the contact (used when that is above
+            ``min_contact_height``); a raised link (a flap, a screen) is touched on
+            itself, not below it.
+        contact_depth: the link's bottom and top at the contact are those of its points
+            within this distance of the boundary along the direction (a tilted screen's
+            or a stapler arm's far end is higher than its near end), m.
         outlier_factor: points farther from the in-plane median than this many
             times the median distance are outliers (dropped before the PCA).
         band_half_width: half width of the band around the line through the link
@@ -103,6 +107,7 @@ class PushPrimitiveConfig:
     max_force: float = 15.0
     min_contact_height: float = 0.0155
     contact_height_fraction: float = 0.5
+    contact_depth: float = 0.03
     outlier_factor: float = 3.0
     band_half_width: float = 0.01
     boundary_quantile: float = 0.02
@@ -130,6 +135,7 @@ class PushPrimitiveConfig:
             "max_force",
             "min_contact_height",
             "contact_height_fraction",
+            "contact_depth",
             "outlier_factor",
             "band_half_width",
         ):
@@ -527,9 +533,20 @@ def _command(
     if np.count_nonzero(band) < config.min_band_points:
         band = np.ones(len(s), dtype=bool)
     s_contact = float(np.quantile(s[band], config.boundary_quantile))
+    # The link's bottom and top where the fingertip touches it: the band points within
+    # `contact_depth` of the boundary (a tilted screen or a stapler's raised arm is
+    # higher at its far end than on average); all of the link if too few are there.
+    heights = (rel @ axes.normal_W)[band] + float(
+        (axes.centre_W - np.asarray(table_point_W)) @ axes.normal_W
+    )
+    near = s[band] <= s_contact + config.contact_depth
+    bottom, top = axes.bottom, axes.height
+    if np.count_nonzero(near) >= config.min_band_points:
+        bottom = float(np.quantile(heights[near], 0.02))
+        top = float(np.quantile(heights[near], 0.98))
     height = max(
         config.min_contact_height,
-        axes.bottom + config.contact_height_fraction * (axes.height - axes.bottom),
+        bottom + config.contact_height_fraction * (top - bottom),
     )
     o = np.asarray(table_point_W, dtype=float)
     # The centre lies on the table plane; move along d to the boundary, then up.
