@@ -228,3 +228,21 @@ def test_no_hook_without_a_gap_open_from_above():
     assert find_hook(flat, (-1.0, 0.0, 0.0)) is None
     with pytest.raises(ValueError, match="direction_W"):
         find_hook(flat, (0.0, 0.0, 1.0))
+
+
+def test_contact_height_is_the_links_height_where_it_is_touched():
+    # A plate tilted back like an open laptop screen: from z = 0.02 at y = 0.10 up to
+    # z = 0.20 at y = 0.18, 20 cm wide along x.
+    u, x = np.meshgrid(np.linspace(0, 1, 60), np.linspace(0.5, 0.7, 40))
+    pts = np.stack([x.ravel(), 0.10 + 0.08 * u.ravel(), 0.02 + 0.18 * u.ravel()], axis=1)
+    config = PushPrimitiveConfig()
+    pull = push_primitive(pts, "pull_minor", config=config)
+    push = push_primitive(pts, "push_minor", config=config)
+    np.testing.assert_allclose(pull.direction_W, [0, -1, 0], atol=0.01)
+    # Pulled from its far, high edge at the middle of the top few centimetres of it...
+    assert pull.contact_point_W[1] > 0.17
+    # (the points within contact_depth of the far edge span z from `low` to 0.20 m).
+    low = 0.02 + 0.18 * (1.0 - config.contact_depth / 0.08)
+    assert pull.contact_point_W[2] == pytest.approx(0.5 * (low + 0.20), abs=0.01)
+    # ... and pushed from its near, low edge near the bottom (not at the mean 0.11 m).
+    assert push.contact_point_W[2] < 0.06
