@@ -21,6 +21,8 @@ Conventions of every predictor here:
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import scipy.spatial
 import skimage.segmentation
@@ -32,6 +34,8 @@ from perception.jlinkage import JLinkageConfig, jlinkage
 __all__ = [
     "color_segmentation",
     "common_frames",
+    "distance_3d",
+    "rigid_motion_3d",
     "fundamental_matrix",
     "long_distance",
     "relative_motion",
@@ -441,3 +445,271 @@ def fundamental_matrix(
         seen[ix] = True
     P = np.where(same & seen, 1.0, 0.5)
     return _finish(P)
+
+
+def distance_3d(
+    tracks: FeatureTracks,
+    *,
+    threshold_m: float = 0.01,
+    far_m: float = 0.03,
+    quantile: float = 0.05,
+    max_frames: int = 64,
+    rng=None,
+) -> np.ndarray:
+    """Metric 3-D distance-constancy predictor (rgbd; an addition to the thesis's six).
+
+    The 3-D distance between two points of one rigid body is constant, whatever
+    the perspective: this is the relative-motion predictor (thesis 7.3.1) on
+    the depth camera's metric points (``tracks.xyz``) instead of image
+    distances. With s the robust spread of the pair's 3-D distance over the
+    frames where both points are known (its ``1 - quantile`` minus its
+    ``quantile`` quantile, so that a few frames of bad depth at an occlusion
+    edge do not count), ``P = 1`` if ``s <= threshold_m``, ``P = 0`` if
+    ``s >= far_m`` (no rigid body stretches by that much) and linear in between.
+
+    The spread is read on at most ``max_frames`` frames spread evenly over the
+    interaction (the motion is smooth at the camera rate), which keeps the
+    (N, N, frames) work bounded.
+
+    Args:
+        tracks: the feature tracks; ``tracks.xyz`` (N, T, 3) metres in the
+            camera frame (a static camera), NaN where the depth is unknown.
+        threshold_m: spread up to which a pair is believed rigid, metres.
+        far_m: spread from which a pair is believed not rigid, metres.
+        quantile: the robust spread's lower quantile, in [0, 0.5).
+        max_frames: at most this many frames are read (>= 2).
+        rng: unused (the common predictor signature).
+
+    Returns:
+        (N, N) beliefs in [0, 1]; 1/2 for every pair when ``tracks.xyz`` is
+        None, and for pairs with fewer than 2 frames where both points are
+        known.
+
+    Raises:
+        ValueError: if ``far_m <= threshold_m``, ``threshold_m < 0``,
+            ``quantile`` is outside [0, 0.5) or ``max_frames < 2``.
+    """
+    tracks = _check_tracks(tracks)
+    if not (np.isfinite(threshold_m) and threshold_m >= 0):
+        raise ValueError(f"threshold_m: expected a finite value >= 0, got {threshold_m}")
+    if not far_m > threshold_m:
+        raise ValueError(f"far_m: expected > threshold_m = {threshold_m}, got {far_m}")
+    if not 0.0 <= quantile < 0.5:
+        raise ValueError(f"quantile: expected a value in [0, 0.5), got {quantile}")
+    if int(max_frames) < 2:
+        raise ValueError(f"max_frames: expected >= 2, got {max_frames}")
+    n = tracks.num_features
+    if tracks.xyz is None:
+        return _finish(np.full((n, n), 0.5))
+    known = tracks.valid & np.all(np.isfinite(tracks.xyz), axis=2)
+    frames = np.flatnonzero(known.any(axis=0))
+    if frames.size > int(max_frames):
+        frames = frames[np.round(np.linspace(0, frames.size - 1, int(max_frames))).astype(int)]
+    xyz = np.where(known[:, frames, None], tracks.xyz[:, frames], np.nan).astype(np.float32)
+    spread = np.full((n, n), np.nan, dtype=np.float32)
+    rows = max(1, _BLOCK_ELEMENTS // max(1, 3 * n * frames.size))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pairs -> NaN
+        for start in range(0, n, rows):
+            stop = min(n, start + rows)
+            d = np.linalg.norm(xyz[start:stop, None] - xyz[None, :], axis=-1)
+            lo, hi = np.nanquantile(d, [quantile, 1.0 - quantile], axis=2)
+            count = np.count_nonzero(np.isfinite(d), axis=2)
+            spread[start:stop] = np.where(count >= 2, hi - lo, np.nan)
+    P = 1.0 - (spread - threshold_m) / (far_m - threshold_m)
+    P = np.clip(P, 0.0, 1.0)
+    return _finish(np.where(np.isnan(spread), 0.5, P))
+
+
+def _kabsch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched least-squares rigid transforms ``Q ~ R P + t`` of (..., m, 3) point sets."""
+    p0 = P.mean(axis=-2, keepdims=True)
+    q0 = Q.mean(axis=-2, keepdims=True)
+    H = np.swapaxes(P - p0, -1, -2) @ (Q - q0)
+    U, _, Vt = np.linalg.svd(H)
+    V = np.swapaxes(Vt, -1, -2)
+    d = np.sign(np.linalg.det(V @ np.swapaxes(U, -1, -2)))
+    D = np.zeros(H.shape, dtype=H.dtype)
+    D[..., 0, 0] = 1.0
+    D[..., 1, 1] = 1.0
+    D[..., 2, 2] = np.where(d == 0, 1.0, d)
+    R = V @ D @ np.swapaxes(U, -1, -2)
+    t = q0[..., 0, :] - (R @ p0[..., 0, :, None])[..., 0]
+    return R, t
+
+
+def _rigid_inliers(R, t, frame_ok, x0, xk, kn, threshold_m) -> np.ndarray:
+    """(h, n0) features that every hypothesis's transforms carry within the threshold.
+
+    ``R`` (h, K, 3, 3), ``t`` (h, K, 3): per-frame transforms; ``frame_ok``
+    (h, K): frames where the hypothesis is defined; ``x0`` (n0, 3) reference
+    points; ``xk`` (K, n0, 3) points in the compared frames; ``kn`` (K, n0)
+    where they are known. A feature is an inlier when it is known in at least
+    one defined frame and within ``threshold_m`` in all of them.
+    """
+    h, n0 = R.shape[0], x0.shape[0]
+    num_k = xk.shape[0]
+    inlier = np.zeros((h, n0), dtype=bool)
+    chunk = max(1, _BLOCK_ELEMENTS // max(1, 3 * n0 * num_k))
+    for s in range(0, h, chunk):
+        e = min(h, s + chunk)
+        pred = np.einsum("hkij,nj->hkni", R[s:e], x0) + t[s:e, :, None, :]  # (c, K, n0, 3)
+        res2 = ((pred - xk[None]) ** 2).sum(axis=-1)  # (c, K, n0)
+        used = frame_ok[s:e, :, None] & kn[None]
+        bad = used & (res2 > threshold_m**2)
+        inlier[s:e] = used.any(axis=1) & ~bad.any(axis=1)
+    return inlier
+
+
+def _weighted_kabsch(x0, xk, w, min_points):
+    """Least-squares transforms of each hypothesis's inliers, per compared frame.
+
+    ``x0`` (n0, 3), ``xk`` (K, n0, 3), ``w`` (h, K, n0) bool: the points used.
+    Returns ``R`` (h, K, 3, 3), ``t`` (h, K, 3) and ``ok`` (h, K): frames with at
+    least ``min_points`` points.
+    """
+    wf = w.astype(np.float64)
+    cnt = wf.sum(axis=2)  # (h, K)
+    ok = cnt >= min_points
+    safe = np.maximum(cnt, 1.0)[..., None]
+    c0 = np.einsum("hkn,ni->hki", wf, x0) / safe  # (h, K, 3)
+    ck = np.einsum("hkn,kni->hki", wf, xk) / safe
+    # Cross-covariance sum_n w (x0 - c0)(xk - ck)^T = sum_n w x0 xk^T - cnt c0 ck^T.
+    S = np.einsum("hkn,ni,knj->hkij", wf, x0, xk) - cnt[..., None, None] * (
+        c0[..., :, None] * ck[..., None, :]
+    )
+    U, _, Vt = np.linalg.svd(S)
+    V = np.swapaxes(Vt, -1, -2)
+    d = np.sign(np.linalg.det(V @ np.swapaxes(U, -1, -2)))
+    D = np.zeros(S.shape)
+    D[..., 0, 0] = 1.0
+    D[..., 1, 1] = 1.0
+    D[..., 2, 2] = np.where(d == 0, 1.0, d)
+    R = V @ D @ np.swapaxes(U, -1, -2)
+    t = ck - (R @ c0[..., None])[..., 0]
+    return R, t, ok
+
+
+def rigid_motion_3d(
+    tracks: FeatureTracks,
+    *,
+    threshold_m: float = 0.01,
+    hypotheses: int = 2000,
+    sample_size: int = 4,
+    neighbours: int = 12,
+    num_frames: int = 10,
+    refits: int = 1,
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
+    """Metric 3-D rigid-motion predictor (rgbd; an addition to the thesis's six).
+
+    The fundamental-matrix predictor (thesis 7.3.6) on metric points: with
+    depth, the motion of a rigid body between two frames is a rigid transform
+    that three points already fix, so hypotheses are exact and no point fits
+    the motion of a body it is not on (static points included, unlike a
+    fundamental matrix). ``hypotheses`` minimal samples of ``sample_size``
+    features are drawn with the thesis's neighbour bias (a random feature and
+    ``sample_size - 1`` of its ``neighbours`` nearest in 3-D); each sample's
+    least-squares (Kabsch) transform from the reference frame (the first frame
+    with depth) to each of ``num_frames`` frames spread evenly over the
+    interaction is fitted, and a feature is an *inlier* of the hypothesis when
+    the transform carries its reference point within ``threshold_m`` of its
+    point in every one of those frames where it is known. As in J-Linkage, a
+    feature's preference set is the set of hypotheses it is an inlier of, and
+    the belief is the Jaccard similarity of the two preference sets: 1 when
+    two features follow exactly the same motions, 0 when they never move
+    together, in between for features near a joint axis (which fit both
+    bodies' motions). Unlike the distance constancy of two points, which
+    only sees motion along the line joining them, a whole-body motion model
+    separates a door's points from its frame's as soon as the door turns by
+    more than the threshold at those points.
+
+    Args:
+        tracks: the feature tracks; ``tracks.xyz`` (N, T, 3) metres in the
+            camera frame (a static camera), NaN where the depth is unknown.
+        threshold_m: inlier distance, metres.
+        hypotheses: number of minimal samples.
+        sample_size: features per sample (>= 3).
+        neighbours: the other sample features are drawn among this many
+            nearest neighbours (3-D, reference frame) of the first.
+        num_frames: frames compared with the reference frame (>= 1).
+        refits: times each hypothesis is refitted on all its inliers and its
+            inliers recounted (locally optimized RANSAC, Chum et al. 2003);
+            0: minimal samples only.
+        rng: random generator for the sampling (``default_rng(0)`` if None).
+
+    Returns:
+        (N, N) beliefs in [0, 1]; 1/2 for every pair when ``tracks.xyz`` is
+        None or fewer than ``sample_size`` features have depth in the
+        reference frame, and for pairs with a feature without depth there.
+
+    Raises:
+        ValueError: if a parameter is out of range.
+    """
+    tracks = _check_tracks(tracks)
+    if not (np.isfinite(threshold_m) and threshold_m > 0):
+        raise ValueError(f"threshold_m: expected a finite value > 0, got {threshold_m}")
+    if int(hypotheses) < 1:
+        raise ValueError(f"hypotheses: expected >= 1, got {hypotheses}")
+    if int(sample_size) < 3:
+        raise ValueError(f"sample_size: expected >= 3, got {sample_size}")
+    if int(neighbours) < int(sample_size) - 1:
+        raise ValueError(f"neighbours: expected >= sample_size - 1, got {neighbours}")
+    if int(num_frames) < 1:
+        raise ValueError(f"num_frames: expected >= 1, got {num_frames}")
+    if int(refits) < 0:
+        raise ValueError(f"refits: expected >= 0, got {refits}")
+    rng = np.random.default_rng(0) if rng is None else rng
+    n = tracks.num_features
+    neutral = _finish(np.full((n, n), 0.5))
+    if tracks.xyz is None:
+        return neutral
+    known = tracks.valid & np.all(np.isfinite(tracks.xyz), axis=2)
+    frames = np.flatnonzero(known.any(axis=0))
+    if frames.size < 2:
+        return neutral
+    ref = int(frames[0])
+    rows = np.flatnonzero(known[:, ref])
+    m = int(sample_size)
+    if rows.size < m:
+        return neutral
+    later = frames[1:]
+    pick = np.round(np.linspace(0, later.size - 1, min(int(num_frames), later.size)))
+    later = np.unique(later[pick.astype(np.int64)])
+    x0 = tracks.xyz[rows, ref].astype(np.float64)  # (n0, 3)
+    xk = np.where(known[rows][:, later, None], tracks.xyz[rows][:, later], np.nan)  # (n0, K, 3)
+    kn = known[rows][:, later]  # (n0, K)
+    # Neighbour-biased minimal samples (rows of x0).
+    k_nn = min(int(neighbours), rows.size - 1)
+    _, nn = scipy.spatial.cKDTree(x0).query(x0, k=k_nn + 1)
+    nn = nn[:, 1:]
+    h = int(hypotheses)
+    first = rng.integers(0, rows.size, size=h)
+    others = np.argsort(rng.random((h, k_nn)), axis=1)[:, : m - 1]
+    sample = np.concatenate([first[:, None], nn[first[:, None], others]], axis=1)  # (h, m)
+    P = x0[sample]  # (h, m, 3)
+    sample_known = kn[sample].all(axis=1)  # (h, K)
+    Q = np.nan_to_num(np.swapaxes(xk[sample], 1, 2))  # (h, K, m, 3)
+    R, t = _kabsch(np.broadcast_to(P[:, None], Q.shape), Q)  # (h, K, 3, 3), (h, K, 3)
+    xk0 = np.nan_to_num(xk).transpose(1, 0, 2)  # (K, n0, 3)
+    frame_ok = sample_known
+    for step in range(int(refits) + 1):
+        inlier = _rigid_inliers(R, t, frame_ok, x0, xk0, kn.T, threshold_m)
+        if step == int(refits):
+            break
+        # Locally optimized: refit each hypothesis on all its inliers (a few
+        # close sample points extrapolate their motion poorly to the far side
+        # of a large body), then recount.
+        # Frames where the inliers no longer define a motion keep the sample's.
+        w = inlier[:, None, :] & kn.T[None]  # (h, K, n0)
+        R1, t1, ok1 = _weighted_kabsch(x0, xk0, w, m)
+        R = np.where(ok1[..., None, None], R1, R)
+        t = np.where(ok1[..., None], t1, t)
+    inl = inlier.astype(np.float32)
+    inter = inl.T @ inl
+    count = inl.sum(axis=0)
+    union = count[:, None] + count[None, :] - inter
+    J = np.where(union > 0, inter / np.maximum(union, 1.0), 0.0)
+    out = np.full((n, n), 0.5)
+    out[np.ix_(rows, rows)] = J
+    return _finish(out)

@@ -29,10 +29,12 @@ import numpy as np
 from perception.clustering import ClusteringConfig, cluster_affinity
 from perception.evidence import FeatureTracks, Segmentation
 from perception.predictors import (
+    _weighted_kabsch,
     color_segmentation,
     fundamental_matrix,
     long_distance,
     relative_motion,
+    rigid_motion_3d,
     short_distance,
     triangulation,
 )
@@ -40,10 +42,12 @@ from perception.predictors import (
 __all__ = [
     "DEFAULT_BASELINE",
     "DEFAULT_PREDICTORS",
+    "RGBD_PREDICTORS",
     "adjusted_rand_index",
     "Predictor",
     "SegmentationConfig",
     "edge_weights",
+    "merge_rigid_clusters",
     "segment_rigid_bodies",
 ]
 
@@ -59,6 +63,10 @@ DEFAULT_PREDICTORS: tuple[Predictor, ...] = (
     triangulation,
     fundamental_matrix,
 )
+
+
+#: With depth (an RGB-D camera): the six and the metric 3-D rigid-motion predictor.
+RGBD_PREDICTORS: tuple[Predictor, ...] = (*DEFAULT_PREDICTORS, rigid_motion_3d)
 
 
 #: The spatial priors among the default predictors (see ``segment_rigid_bodies``).
@@ -84,6 +92,12 @@ class SegmentationConfig:
         drop_sparse_clusters: discard clusters whose internal density is at
             most ``stop_fraction`` of the densest cluster's (groups of bad
             features; see the module docstring). False: E's first version.
+        rigid_merge: when the tracks carry depth (``xyz``), merge two clusters
+            whose union still moves as one rigid body (see
+            :func:`merge_rigid_clusters`); without depth nothing is merged.
+        rigid_merge_threshold_m: the merge's inlier distance, metres.
+        rigid_merge_share: the merge's share test (see
+            :func:`merge_rigid_clusters`), in (0, 1].
     """
 
     min_cluster_size: int = 8
@@ -92,6 +106,9 @@ class SegmentationConfig:
     motion_threshold_px: float = 5.0
     polish_passes: int = 10
     drop_sparse_clusters: bool = True
+    rigid_merge: bool = True
+    rigid_merge_threshold_m: float = 0.01
+    rigid_merge_share: float = 0.9
 
     def __post_init__(self):
         if int(self.min_cluster_size) < 1:
@@ -105,6 +122,13 @@ class SegmentationConfig:
             raise ValueError(f"motion_threshold_px: expected a finite value >= 0, got {value}")
         if int(self.polish_passes) < 0:
             raise ValueError(f"polish_passes: expected >= 0, got {self.polish_passes}")
+        value = float(self.rigid_merge_threshold_m)
+        if not np.isfinite(value) or value <= 0:
+            raise ValueError(f"rigid_merge_threshold_m: expected a finite value > 0, got {value}")
+        if not 0.0 < float(self.rigid_merge_share) <= 1.0:
+            raise ValueError(
+                f"rigid_merge_share: expected a value in (0, 1], got {self.rigid_merge_share}"
+            )
 
 
 def _predictor_name(p: Predictor) -> str:
@@ -267,6 +291,13 @@ def segment_rigid_bodies(
             drop_sparse_clusters=bool(config.drop_sparse_clusters),
         ),
     )
+    if config.rigid_merge and sub.xyz is not None:
+        sub_labels = merge_rigid_clusters(
+            sub,
+            sub_labels,
+            threshold_m=float(config.rigid_merge_threshold_m),
+            share=float(config.rigid_merge_share),
+        )
     labels[usable] = sub_labels
     num_bodies = int(sub_labels.max()) + 1 if sub_labels.size else 0
     kept = int(np.count_nonzero(labels >= 0))
@@ -281,6 +312,134 @@ def segment_rigid_bodies(
             else f"no cluster of at least {min_size} features among {usable.size}"
         ),
     )
+
+
+def _rigid_fit_inliers(
+    x0: np.ndarray, xk: np.ndarray, kn: np.ndarray, rows: np.ndarray, threshold_m: float
+) -> np.ndarray:
+    """(len(rows),) True where one rigid motion of ``rows`` carries the point within the threshold.
+
+    ``x0`` (n, 3) reference points, ``xk`` (K, n, 3) points in the compared
+    frames, ``kn`` (K, n) where they are known. Per compared frame, the
+    least-squares (Kabsch) transform of the rows is fitted, refitted once on
+    its inliers (so that another body's points do not drag it), and a point is
+    an inlier when it is within ``threshold_m`` in every frame where it is known.
+    """
+    w = kn[:, rows][None]  # (1, K, r)
+    xr0, xrk = x0[rows], xk[:, rows]
+    R, t, frame_ok = _weighted_kabsch(xr0, xrk, w, 3)
+    used = frame_ok[0][:, None] & kn[:, rows]  # frames where the rows define a motion
+    for step in range(2):
+        pred = np.einsum("hkij,nj->hkni", R, xr0) + t[:, :, None, :]
+        res2 = ((pred - xrk[None]) ** 2).sum(axis=-1)[0]  # (K, r)
+        ok = ~np.any(used & (res2 > threshold_m**2), axis=0)
+        if step == 0:  # refit on the inliers where they still define a motion
+            R1, t1, ok1 = _weighted_kabsch(xr0, xrk, w & ok[None, None], 3)
+            R = np.where(ok1[..., None, None], R1, R)
+            t = np.where(ok1[..., None], t1, t)
+    return ok
+
+
+def merge_rigid_clusters(
+    tracks: FeatureTracks,
+    labels: np.ndarray,
+    *,
+    threshold_m: float = 0.01,
+    share: float = 0.9,
+    num_frames: int = 10,
+    min_rigid_share: float = 0.5,
+) -> np.ndarray:
+    """Merges clusters whose union still moves as one rigid body (rgbd tracks).
+
+    Pairwise beliefs that fade with distance (a motion hypothesis of a few
+    neighbouring points extrapolates poorly to the far side of a large body,
+    and the long-distance prior does not connect far features) can make the
+    min-cut recursion cut one body in two. With depth the test is direct:
+    fit one rigid motion to the union of two clusters (per compared frame,
+    least squares from the reference frame, the first frame with depth, to up
+    to ``num_frames`` frames spread over the interaction, refitted once on its
+    inliers) and count each cluster's points that it carries within
+    ``threshold_m`` in every frame. The pair merges when, for *both* clusters,
+    that share is at least ``share`` times the share that the cluster's own
+    rigid fit reaches: two pieces of one body fit one motion; two bodies that
+    moved relative to each other by more than the threshold do not (the fit
+    follows one of them and the other's points fall out). Greedily, the best
+    passing pair merges first, until none passes.
+
+    Args:
+        tracks: the tracks the labels belong to; without ``xyz`` the labels
+            come back unchanged.
+        labels: (N,) int cluster labels, -1 for discarded features.
+        threshold_m: inlier distance, metres.
+        share: the share test, in (0, 1].
+        num_frames: frames compared with the reference frame.
+        min_rigid_share: first, a cluster whose own rigid fit carries less
+            than this share of its points is discarded (labels -1): no rigid
+            body moves that way (e.g. tracks that slid off their bodies).
+            0 disables.
+
+    Returns:
+        (N,) labels with merged clusters, renumbered 0.. largest first (ties by
+        smallest index); -1 entries stay -1.
+
+    Raises:
+        ValueError: if ``labels`` does not have one entry per feature.
+    """
+    labels = np.asarray(labels, dtype=np.int64)
+    if labels.shape != (tracks.num_features,):
+        raise ValueError(f"labels: expected shape ({tracks.num_features},), got {labels.shape}")
+    if tracks.xyz is None or labels.max(initial=-1) < 1:
+        return labels
+    known = tracks.valid & np.all(np.isfinite(tracks.xyz), axis=2)
+    frames = np.flatnonzero(known.any(axis=0))
+    if frames.size < 2:
+        return labels
+    ref = int(frames[0])
+    later = frames[1:]
+    pick = np.round(np.linspace(0, later.size - 1, min(int(num_frames), later.size)))
+    later = np.unique(later[pick.astype(np.int64)])
+    at_ref = known[:, ref]
+    x0 = np.nan_to_num(tracks.xyz[:, ref].astype(np.float64))
+    kn = known[:, later].T & at_ref[None]  # (K, N)
+    xk = np.nan_to_num(tracks.xyz[:, later].astype(np.float64)).transpose(1, 0, 2)
+    labels = labels.copy()
+    first = True
+    while True:
+        ids = [c for c in np.unique(labels) if c >= 0]
+        members = {c: np.flatnonzero((labels == c) & at_ref) for c in ids}
+        own = {
+            c: float(np.mean(_rigid_fit_inliers(x0, xk, kn, m, threshold_m)))
+            if m.size >= 3
+            else 0.0
+            for c, m in members.items()
+        }
+        if first and min_rigid_share > 0:
+            # A cluster most of whose points no rigid motion carries is not a body.
+            for c in ids:
+                if own[c] < min_rigid_share and members[c].size > 0:
+                    labels[labels == c] = -1
+            ids = [c for c in ids if not (own[c] < min_rigid_share and members[c].size > 0)]
+            first = False
+        best, best_score = None, -1.0
+        for i, a in enumerate(ids):
+            for b in ids[i + 1 :]:
+                ma, mb = members[a], members[b]
+                if ma.size < 3 or mb.size < 3 or own[a] <= 0 or own[b] <= 0:
+                    continue
+                union = np.concatenate([ma, mb])
+                ok = _rigid_fit_inliers(x0, xk, kn, union, threshold_m)
+                score = min(ok[: ma.size].mean() / own[a], ok[ma.size :].mean() / own[b])
+                if score >= share and score > best_score:
+                    best, best_score = (a, b), score
+        if best is None:
+            break
+        labels[labels == best[1]] = best[0]
+    kept = [np.flatnonzero(labels == c) for c in np.unique(labels) if c >= 0]
+    kept.sort(key=lambda c: (-c.size, int(c.min())))
+    out = np.full(labels.size, -1, dtype=np.int64)
+    for i, c in enumerate(kept):
+        out[c] = i
+    return out
 
 
 def adjusted_rand_index(labels_true: np.ndarray, labels_pred: np.ndarray) -> float:

@@ -8,9 +8,11 @@ from perception.evidence import FeatureTracks
 from perception.predictors import (
     color_segmentation,
     common_frames,
+    distance_3d,
     fundamental_matrix,
     long_distance,
     relative_motion,
+    rigid_motion_3d,
     short_distance,
     triangulation,
 )
@@ -259,3 +261,104 @@ def test_predictors_tell_bodies_apart_on_a_synthetic_scene():
         P = predictor(seq.tracks)
         _check_matrix(P, seq.tracks.num_features)
         assert P[same].mean() >= P[~same].mean(), predictor.__name__
+
+
+def _tracks_xyz(xyz, valid=None):
+    xyz = np.asarray(xyz, dtype=float)
+    n, t = xyz.shape[:2]
+    valid = np.ones((n, t), dtype=bool) if valid is None else np.asarray(valid)
+    uv = 320.0 + 580.0 * xyz[..., :2] / xyz[..., 2:3]
+    tracks = _tracks(uv, valid)
+    import dataclasses
+
+    return dataclasses.replace(tracks, xyz=np.where(valid[..., None], xyz, np.nan))
+
+
+def test_distance_3d_rule():
+    # Feature 0 at rest; 1 keeps its 3-D distance to 0 (it circles around 0);
+    # 2 moves away by 2 cm (half way between 1 and 3 cm: 1/2); 3 by 5 cm (0).
+    t = np.linspace(0.0, 1.0, 12)
+    xyz = np.zeros((4, t.size, 3))
+    xyz[:, :, 2] = 1.0
+    xyz[1, :, 0] = 0.2 * np.cos(t)
+    xyz[1, :, 1] = 0.2 * np.sin(t)
+    xyz[2, :, 0] = -0.2 - 0.02 * t
+    xyz[3, :, 1] = 0.3 + 0.05 * t
+    P = distance_3d(_tracks_xyz(xyz), quantile=0.0)
+    _check_matrix(P, 4)
+    assert P[0, 1] == pytest.approx(1.0)
+    assert P[0, 2] == pytest.approx(0.5, abs=1e-6)
+    assert P[0, 3] == 0.0
+    # No depth: no decision.
+    P = distance_3d(_tracks(xyz[..., :2] * 100 + 300))
+    assert np.all(P[~np.eye(4, dtype=bool)] == 0.5)
+    with pytest.raises(ValueError, match="far_m"):
+        distance_3d(_tracks_xyz(xyz), threshold_m=0.05, far_m=0.02)
+    with pytest.raises(ValueError, match="quantile"):
+        distance_3d(_tracks_xyz(xyz), quantile=0.5)
+
+
+def test_distance_3d_ignores_a_few_frames_of_bad_depth():
+    xyz = np.zeros((2, 40, 3))
+    xyz[:, :, 2] = 1.0
+    xyz[1, :, 0] = 0.1
+    xyz[1, 7, 2] = 1.5  # one frame of depth from the background behind an edge
+    assert distance_3d(_tracks_xyz(xyz))[0, 1] == 1.0
+    assert distance_3d(_tracks_xyz(xyz), quantile=0.0)[0, 1] == 0.0
+
+
+def test_rigid_motion_3d_separates_rigid_motions():
+    rng = np.random.default_rng(3)
+    scene = _two_free_bodies(rng)
+    motion = synthetic.random_motion(scene, rng, num_frames=30)
+    seq = synthetic.generate(
+        scene, motion, synthetic.default_camera(), rng, noise_px=0.5, depth_noise_m=0.001
+    )
+    P = rigid_motion_3d(seq.tracks, hypotheses=500, rng=np.random.default_rng(0))
+    _check_matrix(P, seq.tracks.num_features)
+    same = seq.labels[:, None] == seq.labels[None, :]
+    off = ~np.eye(len(seq.labels), dtype=bool)
+    assert P[same & off].mean() > 0.8
+    assert P[~same].mean() < 0.05
+    # The same seed gives the same beliefs.
+    again = rigid_motion_3d(seq.tracks, hypotheses=500, rng=np.random.default_rng(0))
+    assert np.array_equal(P, again)
+
+
+def test_rigid_motion_3d_refit_extends_hypotheses_to_the_whole_body():
+    # One long rigid plate turning: the motion of 4 close points extrapolates
+    # poorly (with noise) to the far end; the refit on all inliers does not.
+    rng = np.random.default_rng(1)
+    n, t = 200, 12
+    p = np.c_[rng.uniform(-0.4, 0.4, n), rng.uniform(-0.1, 0.1, n), np.zeros(n)]
+    xyz = np.zeros((n, t, 3))
+    for k, a in enumerate(np.linspace(0.0, 0.4, t)):
+        c, s_ = np.cos(a), np.sin(a)
+        R = np.array([[c, 0.0, s_], [0.0, 1.0, 0.0], [-s_, 0.0, c]])
+        xyz[:, k] = p @ R.T + [0.0, 0.0, 1.0]
+    xyz += rng.normal(0.0, 0.001, xyz.shape)
+    tracks = _tracks_xyz(xyz)
+    plain = rigid_motion_3d(tracks, refits=0, hypotheses=300, rng=np.random.default_rng(0))
+    refit = rigid_motion_3d(tracks, refits=1, hypotheses=300, rng=np.random.default_rng(0))
+    assert plain.mean() < 0.5
+    assert refit.mean() > 0.85
+
+
+def test_rigid_motion_3d_without_depth_or_motion():
+    xyz = np.zeros((10, 5, 3))
+    xyz[..., 2] = 1.0
+    xyz[:, :, 0] = np.linspace(-0.2, 0.2, 10)[:, None]
+    xyz[:, :, 1] = np.linspace(0.1, -0.1, 10)[:, None] ** 2
+    # Nothing moves: every point fits every (identity) hypothesis.
+    assert np.all(rigid_motion_3d(_tracks_xyz(xyz)) == 1.0)
+    P = rigid_motion_3d(_tracks(xyz[..., :2] * 100 + 300))
+    assert np.all(P[~np.eye(10, dtype=bool)] == 0.5)
+    for kwargs, name in (
+        ({"threshold_m": 0.0}, "threshold_m"),
+        ({"sample_size": 2}, "sample_size"),
+        ({"neighbours": 1}, "neighbours"),
+        ({"hypotheses": 0}, "hypotheses"),
+        ({"refits": -1}, "refits"),
+    ):
+        with pytest.raises(ValueError, match=name):
+            rigid_motion_3d(_tracks_xyz(xyz), **kwargs)

@@ -10,9 +10,11 @@ from perception.evidence import FeatureTracks
 from perception.predictors import fundamental_matrix, relative_motion
 from perception.segmentation import (
     DEFAULT_PREDICTORS,
+    RGBD_PREDICTORS,
     SegmentationConfig,
     adjusted_rand_index,
     edge_weights,
+    merge_rigid_clusters,
     segment_rigid_bodies,
 )
 
@@ -46,7 +48,7 @@ def _scene(rng, per_body):
     return synthetic.SyntheticScene(bodies=bodies, joints=joints)
 
 
-def _sequence(seed, *, per_body=70, frames=50, bad=0.1, lost=0.1):
+def _sequence(seed, *, per_body=70, frames=50, bad=0.1, lost=0.1, with_xyz=False):
     rng = np.random.default_rng(seed)
     scene = _scene(rng, per_body)
     # Pushes that clearly move each box (at least ~4 cm or ~0.2 rad); with
@@ -62,7 +64,8 @@ def _sequence(seed, *, per_body=70, frames=50, bad=0.1, lost=0.1):
         noise_px=0.5,
         bad_fraction=bad,
         lost_fraction=lost,
-        with_xyz=False,
+        with_xyz=with_xyz,
+        depth_noise_m=0.001 if with_xyz else 0.0,
     )
 
 
@@ -319,3 +322,44 @@ def test_no_body_of_bad_features_over_seeds():
             assert ari_after >= ari_before - 0.03
     assert extra_before >= 3
     assert extra_after == 0
+
+
+def test_rigid_merge_joins_pieces_of_one_body_only():
+    seq = _sequence(5, bad=0.0, lost=0.0, with_xyz=True)
+    truth = seq.labels.copy()
+    # Body 1 cut in two halves (by image column): one rigid motion fits both.
+    rows = np.flatnonzero(truth == 1)
+    u = seq.tracks.uv[rows, 0, 0]
+    split = truth.copy()
+    split[rows[u > np.median(u)]] = 3
+    merged = merge_rigid_clusters(seq.tracks, split)
+    assert adjusted_rand_index(truth, merged) == 1.0
+    # The true bodies moved relative to each other: nothing merges.
+    assert adjusted_rand_index(truth, merge_rigid_clusters(seq.tracks, truth)) == 1.0
+    # Without depth the labels come back unchanged.
+    no_depth = dataclasses.replace(seq.tracks, xyz=None)
+    assert np.array_equal(merge_rigid_clusters(no_depth, split), split)
+    with pytest.raises(ValueError, match="labels"):
+        merge_rigid_clusters(seq.tracks, split[:-1])
+
+
+def test_rigid_merge_drops_a_cluster_that_moves_no_rigid_way():
+    seq = _sequence(6, bad=0.0, lost=0.0, with_xyz=True)
+    rng = np.random.default_rng(0)
+    xyz = np.array(seq.tracks.xyz)
+    labels = seq.labels.copy()
+    rows = np.flatnonzero(labels == 2)[:20]
+    # 20 features of body 2 drift independently (a random walk of 1 cm a frame).
+    xyz[rows] += np.cumsum(rng.normal(0.0, 0.01, (rows.size, xyz.shape[1], 3)), axis=1)
+    labels[rows] = 3
+    tracks = dataclasses.replace(seq.tracks, xyz=xyz)
+    out = merge_rigid_clusters(tracks, labels)
+    assert np.all(out[rows] == -1)
+    keep = labels != 3
+    assert adjusted_rand_index(labels[keep], out[keep]) == 1.0
+
+
+def test_rgbd_predictors_recover_three_bodies_with_bad_and_lost_features():
+    seq = _sequence(7, with_xyz=True)
+    seg = segment_rigid_bodies(seq.tracks, predictors=RGBD_PREDICTORS)
+    _check_recovered(seq, seg, min_ari=0.9)
