@@ -41,6 +41,7 @@ the machine's load.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
@@ -337,11 +338,20 @@ def main(argv=None) -> int:
     planners = [p for p in args.planners.split(",") if p]
     start = time.perf_counter()
     trials = []
+    failed = {}
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         for task in tasks:
             for planner in planners:
                 if (time.perf_counter() - start) / 60 > args.max_minutes:
                     break
+                known = failed.get((task, seed))
+                if known is not None:
+                    # The discovery push is deterministic: the other planner would fail the
+                    # same way before its first push; not simulated again.
+                    t = dataclasses.replace(known, planner=planner)
+                    trials.append(t)
+                    print(f"{task} seed {seed} {planner}: {t.outcome} (same discovery)")
+                    continue
                 try:
                     t = run_trial(
                         task,
@@ -369,6 +379,8 @@ def main(argv=None) -> int:
                         message=repr(e)[:200],
                     )
                 trials.append(t)
+                if t.outcome in ("no model", "outside range"):
+                    failed[(task, seed)] = t
                 print(
                     f"{task} seed {seed} {planner}: {t.outcome}, error "
                     f"{_fmt(t.error, t.joint_type)}, {t.pushes} pushes, {t.wall_s:.0f} s"
