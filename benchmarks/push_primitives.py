@@ -3,9 +3,11 @@
 For each catalog object, each movable link (a body not welded to the world) and each of
 the six primitives (aimed with the ground-truth collision geometry of the link), the
 station with the push controller runs one interaction from the same initial state and
-reports: the displacement of the link's own joint (the joint whose child it is), the peak
-fingertip-object contact force against the command's cap, and success (the joint moved
->= 5 degrees or >= 2 cm; a free body: its translation or rotation). Prints one table
+reports: the displacement of the link's own joint (the joint whose child it is: its
+largest excursion during the interaction, sign kept, since a laptop screen or a sprung
+stapler arm swings back after the push), the peak fingertip-object contact force (and
+the controller phase it came in) against the command's cap, and success (the joint
+moved >= 5 degrees or >= 2 cm; a free body: its translation or rotation). Prints one table
 row per primitive and a summary per object: whether every movable link had at least one
 successful primitive, and the worst force ratio (goal: never more than 1.1 x the cap).
 
@@ -24,6 +26,7 @@ import numpy as np
 from diagrams.demo import (
     build_push_diagram,
     execute_push,
+    joint_displacements,
     joint_moved,
     link_points_W,
     pushed_joint,
@@ -108,9 +111,20 @@ def benchmark_object(
             points = link_points_W(pd.station, pd.plant_context, body.name)
             command = push_primitive(points, action, config=config)
             wall = time.perf_counter()
-            outcome = execute_push(pd, command, timeout=timeout)
+            start = obj.ground_truth(pd.station.plant, pd.plant_context, instances)
+            largest: dict = {}
+
+            def track(pd, start=start, largest=largest):
+                # The largest excursion of every joint during the interaction: a laptop
+                # screen or a sprung stapler arm swings back after the push.
+                now = obj.ground_truth(pd.station.plant, pd.plant_context, instances)
+                for j, (unit, value) in joint_displacements(start, now).items():
+                    if j not in largest or abs(value) > abs(largest[j][1]):
+                        largest[j] = (unit, value)
+
+            outcome = execute_push(pd, command, timeout=timeout, on_step=track)
             wall = time.perf_counter() - wall
-            moved = outcome.displacements[key]
+            moved = largest or outcome.displacements[key]
             if joint is not None and joint.name in moved:
                 unit, value = moved[joint.name]
                 extra = moved.get(joint.name + ":rot")
