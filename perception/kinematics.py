@@ -52,8 +52,9 @@ body): the old joint is kept with its old parent, moved into the new configurati
 that parent is static (identity) or from shared feature ids when it moved, else kept with
 its earlier geometry and a note; it is only replaced by new evidence of motion (a revolute
 or prismatic joint of the child found now), and never kept where it would close a cycle.
-Bodies not seen in the new interaction are kept as they were. Re-running on concatenated evidence instead would need the same features
-tracked across interactions, which the tracks do not guarantee.
+Bodies not seen in the new interaction are kept as they were. Re-running on concatenated
+evidence instead would need the same features tracked across interactions, which the
+tracks do not guarantee.
 """
 
 from __future__ import annotations

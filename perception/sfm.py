@@ -43,6 +43,7 @@ The pipeline (:func:`estimate_monocular_motion`), as in thesis section 8.2:
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -56,6 +57,9 @@ from perception.evidence import BodyMotion
 __all__ = [
     "BundleAdjustmentResult",
     "MonocularConfig",
+    "OneDofFit",
+    "fit_one_dof_motion",
+    "refine_one_dof",
     "rotation_only_residual",
     "bundle_adjust",
     "estimate_monocular_motion",
@@ -117,6 +121,22 @@ class MonocularConfig:
         max_depth_spread: a reconstruction whose depth standard deviation exceeds
             this share of its mean depth is rejected as degenerate (one rigid
             part of a table-top object spans well under half its distance).
+        one_dof: when the scene has a static body, refit every moving body's motion
+            relative to the (static) camera with one degree of freedom
+            (:func:`refine_one_dof`; not in the thesis, see there).
+        one_dof_nfev: evaluation budget of each one-dof fit.
+        one_dof_starts: the initial joint coordinates are the 6-DOF estimate's times
+            each of these factors (the depth-relief / angle valley is flat; the
+            lowest cost wins).
+        one_dof_revolute_margin: the revolute model is chosen over the prismatic one
+            only if its robust RMS is below this share of the prismatic one's (a
+            revolute joint with a far axis mimics a prismatic one: the simpler wins).
+        one_dof_max_rms_ratio: the one-dof motion is kept if its robust RMS is at
+            most this times the free 6-DOF motion's ...
+        one_dof_max_rms_px: ... or at most this, pixels (about 5 times the tracking
+            noise of rendered images, 0.2-0.3 px); else the free motion stays.
+        one_dof_init_parallax_px: ``min_parallax_px`` of the 6-DOF estimate used only
+            to initialise a one-dof fit when the normal estimate refused the body.
     """
 
     min_features: int = 25
@@ -142,6 +162,13 @@ class MonocularConfig:
     min_depth: float = 0.05
     max_behind_share: float = 0.1
     max_depth_spread: float = 0.5
+    one_dof: bool = True
+    one_dof_nfev: int = 150
+    one_dof_starts: tuple = (0.7, 1.0)
+    one_dof_revolute_margin: float = 0.8
+    one_dof_max_rms_ratio: float = 1.5
+    one_dof_max_rms_px: float = 1.5
+    one_dof_init_parallax_px: float = 0.3
 
     def __post_init__(self):
         for name in (
@@ -698,6 +725,529 @@ def run_ekf(
         passed[idx] += weights > 0
     share = np.where(seen > 0, passed / np.maximum(seen, 1), 0.0)
     return poses, share
+
+
+# --------------------------------------------------------------------------- one-dof motion
+
+
+@dataclass(frozen=True, kw_only=True)
+class OneDofFit:
+    """A body's motion relative to the static camera fitted with one degree of freedom.
+
+    Fields:
+        kind: ``"revolute"`` (rotation about a fixed line) or ``"prismatic"``
+            (translation along a fixed direction).
+        points: (M, 3) first-frame points on their viewing rays, gauge mean depth 1.
+        axis: (3,) unit direction of the rotation axis or of the translation.
+        point: (3,) a point on the rotation axis (NaN for prismatic).
+        q: (T,) joint coordinate per frame (radians, or gauge units), ``q[0] = 0``; NaN
+            in frames with fewer than ``min_points_per_frame`` observations.
+        rms_px: root-mean-square reprojection error over the observations, pixels.
+        robust_rms_px: the same from the robust (Huber) cost, pixels.
+        median_feature_rms_px: the median over the features of each feature's RMS
+            error, pixels (insensitive to a minority of bad tracks, e.g. features on
+            an occlusion boundary that follow neither body).
+        num_observations: observations used.
+    """
+
+    kind: str
+    points: np.ndarray
+    axis: np.ndarray
+    point: np.ndarray
+    q: np.ndarray
+    rms_px: float
+    robust_rms_px: float
+    median_feature_rms_px: float
+    num_observations: int
+
+    def poses(self) -> np.ndarray:
+        """(T, 4, 4) motions ``p_t = X_t p_0`` (NaN where ``q`` is NaN)."""
+        num_t = len(self.q)
+        X = np.tile(np.eye(4), (num_t, 1, 1))
+        q = np.nan_to_num(self.q)
+        if self.kind == "revolute":
+            R = Rotation.from_rotvec(q[:, None] * self.axis[None]).as_matrix()
+            X[:, :3, :3] = R
+            X[:, :3, 3] = self.point[None] - R @ self.point
+        else:
+            X[:, :3, 3] = q[:, None] * self.axis[None]
+        X[~np.isfinite(self.q)] = np.nan
+        return X
+
+
+def _orthonormal_pair(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    e1 = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(a, e1)
+
+
+def fit_one_dof_motion(
+    K,
+    uv,
+    valid,
+    *,
+    kind: str,
+    depths,
+    axis,
+    point=None,
+    q=None,
+    f_scale_px: float = 1.0,
+    max_nfev: int = 100,
+    max_frames: int = 30,
+    max_features: int = 60,
+    gauss_newton_iterations: int = 5,
+    min_points_per_frame: int = 6,
+) -> OneDofFit:
+    """Fits a one-degree-of-freedom motion of a body directly to its image tracks.
+
+    The camera is static; the body either turns about a fixed line (``revolute``) or
+    slides along a fixed direction (``prismatic``). Unknowns: the depth of every
+    feature along its first-frame viewing ray (so the first frame is reproduced
+    exactly), the axis (two angles; for a revolute joint also the line's position,
+    two coordinates across it) and one joint coordinate per frame. Robust (Huber)
+    least squares (scipy ``least_squares``, sparse finite-difference Jacobian). The
+    scale gauge is fixed by holding the depth of the most observed feature; the result
+    is scaled to a mean depth of 1 like :func:`estimate_monocular_motion`.
+
+    Compared with six free pose parameters per frame, one parameter per frame and a
+    fixed axis remove the depth-relief / rotation-angle ambiguity of a nearly affine
+    view, which makes a free 6-DOF fit drift when a body moves only a few pixels.
+
+    Args:
+        K: (3, 3) intrinsics.
+        uv: (M, T, 2) pixels (NaN where invalid); ``uv[:, 0]`` must be valid.
+        valid: (M, T) bool.
+        kind: ``"revolute"`` or ``"prismatic"``.
+        depths: (M,) initial positive depths (any common scale).
+        axis: (3,) initial axis direction.
+        point: (3,) initial point on the revolute axis (same scale as ``depths``).
+        q: (T,) initial joint coordinates (default zeros).
+        f_scale_px: Huber scale, pixels.
+        max_nfev: evaluation budget.
+        max_frames: frames (evenly spread) in the joint fit of structure and axis.
+        max_features: features (evenly spread) in that fit; the others' depths are
+            then fitted one by one with the motion held.
+        gauss_newton_iterations: iterations of the per-frame coordinate refinement
+            that then covers every frame.
+        min_points_per_frame: fewer observations in a frame give a NaN coordinate.
+
+    Returns:
+        A :class:`OneDofFit`.
+
+    Raises:
+        ValueError: on malformed input.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    uv = np.asarray(uv, dtype=np.float64)
+    valid = np.asarray(valid, dtype=bool)
+    if kind not in ("revolute", "prismatic"):
+        raise ValueError(f"kind: expected 'revolute' or 'prismatic', got {kind!r}")
+    if uv.ndim != 3 or uv.shape[2] != 2 or valid.shape != uv.shape[:2]:
+        raise ValueError(f"uv, valid: expected (M, T, 2) and (M, T), got {uv.shape}, {valid.shape}")
+    m, num_t, _ = uv.shape
+    valid = valid & np.all(np.isfinite(uv), axis=2)
+    if not np.all(valid[:, 0]):
+        raise ValueError("valid: every feature must be observed in frame 0")
+    depths = np.asarray(depths, dtype=np.float64)
+    if depths.shape != (m,) or not np.all(np.isfinite(depths)) or np.any(depths <= 0):
+        raise ValueError(f"depths: expected ({m},) positive values, got shape {depths.shape}")
+    a0 = np.asarray(axis, dtype=np.float64)
+    if a0.shape != (3,) or not np.all(np.isfinite(a0)) or np.linalg.norm(a0) == 0:
+        raise ValueError(f"axis: expected a finite non-zero (3,) vector, got {a0}")
+    a0 = a0 / np.linalg.norm(a0)
+    c0 = np.zeros(3) if point is None else np.asarray(point, dtype=np.float64)
+    if kind == "revolute" and (c0.shape != (3,) or not np.all(np.isfinite(c0))):
+        raise ValueError(f"point: expected a finite (3,) point for a revolute fit, got {point}")
+    q0 = np.zeros(num_t) if q is None else np.nan_to_num(np.asarray(q, dtype=np.float64))
+    if q0.shape != (num_t,):
+        raise ValueError(f"q: expected shape ({num_t},), got {q0.shape}")
+    x0 = _normalize(K, uv[:, 0])
+    rays = np.c_[x0, np.ones(m)]
+    e1, e2 = _orthonormal_pair(a0)
+    fixed = int(np.argmax(valid.sum(axis=1)))
+    # At most ``max_features`` evenly spread features (and the gauge feature) in the
+    # joint fit; the others' depths follow with the motion held (one scalar each).
+    sub = np.unique(np.r_[np.round(np.linspace(0, m - 1, max_features)).astype(int), fixed])
+    free = np.setdiff1d(sub, [fixed])
+    rest = np.setdiff1d(np.arange(m), sub)
+    counts = valid.sum(axis=0)
+    observed = np.flatnonzero(counts >= min_points_per_frame)
+    observed = observed[observed > 0]
+    if len(observed) == 0:
+        raise ValueError("valid: no frame after frame 0 has enough observations")
+    # The fit uses at most ``max_frames`` evenly spread frames; the others get their
+    # coordinate afterwards with the structure and axis held (one scalar per frame).
+    pick = np.unique(np.round(np.linspace(0, len(observed) - 1, max_frames)).astype(int))
+    frames = observed[pick]
+    fi = np.full(num_t, -1, dtype=np.int64)
+    fi[frames] = np.arange(len(frames))
+    obs = np.zeros_like(valid)
+    obs[np.ix_(sub, frames)] = valid[np.ix_(sub, frames)]
+    oi, ot = np.nonzero(obs)
+    ok_ = fi[ot]
+    target = uv[oi, ot]
+    n_axis = 4 if kind == "revolute" else 2
+    n_free = len(free)
+
+    def unpack(x):
+        d = depths.copy()
+        d[free] = depths[free] * np.exp(x[:n_free])
+        v = x[n_free : n_free + n_axis]
+        a = a0 + v[0] * e1 + v[1] * e2
+        a = a / np.linalg.norm(a)
+        c = c0 + v[2] * e1 + v[3] * e2 if kind == "revolute" else c0
+        return d, a, c, x[n_free + n_axis :]
+
+    def residuals(d, a, c, idx, th, tgt):
+        p = d[idx, None] * rays[idx]
+        if kind == "prismatic":
+            p = p + th[:, None] * a[None]
+        else:
+            r = p - c
+            cos, sin = np.cos(th)[:, None], np.sin(th)[:, None]
+            p = r * cos + np.cross(a[None], r) * sin + a[None] * (r @ a)[:, None] * (1 - cos) + c
+        z = np.maximum(p[:, 2], 1e-6)
+        u = K[0, 0] * p[:, 0] / z + K[0, 1] * p[:, 1] / z + K[0, 2]
+        w = K[1, 1] * p[:, 1] / z + K[1, 2]
+        return np.stack([u - tgt[:, 0], w - tgt[:, 1]], axis=1)
+
+    def fun(x):
+        d, a, c, qq = unpack(x)
+        return residuals(d, a, c, oi, qq[ok_], target).T.ravel()
+
+    n_obs = len(oi)
+    rows = np.arange(2 * n_obs)
+    col_d = np.full(m, -1, dtype=np.int64)
+    col_d[free] = np.arange(n_free)
+    dcol = col_d[oi]
+    has_d = dcol >= 0
+    r_list, c_list = [], []
+    for half in (0, 1):
+        rr = rows[half * n_obs : (half + 1) * n_obs]
+        r_list += [rr[has_d], np.repeat(rr, n_axis), rr]
+        c_list += [
+            dcol[has_d],
+            np.tile(np.arange(n_free, n_free + n_axis), n_obs),
+            n_free + n_axis + ok_,
+        ]
+    rr = np.concatenate(r_list)
+    cc = np.concatenate(c_list)
+    n_x = n_free + n_axis + len(frames)
+    sparsity = coo_matrix((np.ones(len(rr)), (rr, cc)), shape=(2 * n_obs, n_x)).tocsr()
+    x_init = np.zeros(n_x)
+    x_init[n_free + n_axis :] = q0[frames]
+    res = least_squares(
+        fun,
+        x_init,
+        jac_sparsity=sparsity,
+        loss="huber",
+        f_scale=f_scale_px,
+        max_nfev=max_nfev,
+        xtol=1e-10,
+    )
+    d, a, c, qq = unpack(res.x)
+    q_all = np.full(num_t, np.nan)
+    q_all[0] = 0.0
+    q_all[observed] = np.interp(observed, frames, qq)
+    step = 1e-6
+    if len(rest):
+        # The remaining features' depths: Gauss-Newton on log-depth, one per feature.
+        mask = np.zeros_like(valid)
+        mask[np.ix_(rest, frames)] = valid[np.ix_(rest, frames)]
+        ri, rt = np.nonzero(mask)
+        tgt_r = uv[ri, rt]
+        med = float(np.median(d[sub]))
+        d[rest] = np.where(np.isfinite(d[rest]) & (d[rest] > 0), d[rest], med)
+        for _ in range(gauss_newton_iterations):
+            r0 = residuals(d, a, c, ri, q_all[rt], tgt_r)
+            d_step = d.copy()
+            d_step[rest] *= np.exp(step)
+            J = (residuals(d_step, a, c, ri, q_all[rt], tgt_r) - r0) / step
+            norm = np.linalg.norm(r0, axis=1)
+            w = np.where(norm <= f_scale_px, 1.0, f_scale_px / np.maximum(norm, 1e-12))
+            num = np.bincount(ri, weights=w * np.sum(J * r0, axis=1), minlength=m)
+            den = np.bincount(ri, weights=w * np.sum(J * J, axis=1), minlength=m)
+            upd = np.where(den > 0, num / np.maximum(den, 1e-12), 0.0)
+            d[rest] *= np.exp(-np.clip(upd[rest], -0.5, 0.5))
+    # Every observed frame's coordinate: Gauss-Newton on one scalar per frame, with
+    # Huber weights, vectorized over the frames.
+    vi, vt = np.nonzero(valid[:, observed])
+    vt_frame = observed[vt]
+    tgt = uv[vi, vt_frame]
+    for _ in range(gauss_newton_iterations):
+        th = q_all[vt_frame]
+        r0 = residuals(d, a, c, vi, th, tgt)
+        J = (residuals(d, a, c, vi, th + step, tgt) - r0) / step
+        norm = np.linalg.norm(r0, axis=1)
+        w = np.where(norm <= f_scale_px, 1.0, f_scale_px / np.maximum(norm, 1e-12))
+        num = np.bincount(vt, weights=w * np.sum(J * r0, axis=1), minlength=len(observed))
+        den = np.bincount(vt, weights=w * np.sum(J * J, axis=1), minlength=len(observed))
+        q_all[observed] -= np.where(den > 0, num / np.maximum(den, 1e-12), 0.0)
+    r_fin = residuals(d, a, c, vi, q_all[vt_frame], tgt)
+    sq = np.sum(r_fin**2, axis=1)
+    n_all = len(vi)
+    huber = np.where(np.sqrt(sq) <= f_scale_px, sq, 2 * f_scale_px * np.sqrt(sq) - f_scale_px**2)
+    scale = 1.0 / float(np.mean(d))
+    if kind == "prismatic":
+        q_all = q_all * scale
+        c = np.full(3, np.nan)
+    else:
+        c = c * scale
+    return OneDofFit(
+        kind=kind,
+        points=(d * scale)[:, None] * rays,
+        axis=a,
+        point=c,
+        q=q_all,
+        rms_px=float(np.sqrt(np.mean(sq))),
+        robust_rms_px=float(np.sqrt(np.mean(huber))),
+        median_feature_rms_px=float(
+            np.median(
+                np.sqrt(
+                    np.bincount(vi, weights=sq, minlength=m)
+                    / np.maximum(np.bincount(vi, minlength=m), 1)
+                )[np.bincount(vi, minlength=m) > 0]
+            )
+        ),
+        num_observations=int(n_all),
+    )
+
+
+def _robust_rms(r: np.ndarray, f_scale: float) -> float:
+    """Root of the mean Huber cost of (n, 2) residuals, pixels."""
+    n = np.linalg.norm(r, axis=1)
+    h = np.where(n <= f_scale, n**2, 2 * f_scale * n - f_scale**2)
+    return float(np.sqrt(np.mean(h))) if len(h) else float("inf")
+
+
+def _motion_reprojection(K, motion: BodyMotion, uv, valid, rows, f_scale) -> float:
+    """Median per-feature RMS reprojection error of a ``BodyMotion`` on its tracks, px."""
+    pos = {int(r): k for k, r in enumerate(rows)}
+    idx = np.array([pos[int(r)] for r in motion.feature_rows], dtype=np.int64)
+    traj = motion.trajectory()
+    ok = valid[idx] & np.all(np.isfinite(traj), axis=2) & (traj[..., 2] > 1e-6)
+    if not ok.any():
+        return float("inf")
+    fi, _ = np.nonzero(ok)
+    sq = np.sum((_project(K, traj[ok]) - uv[idx][ok]) ** 2, axis=1)
+    n = np.bincount(fi, minlength=len(idx))
+    per = np.sqrt(np.bincount(fi, weights=sq, minlength=len(idx))[n > 0] / n[n > 0])
+    return float(np.median(per))
+
+
+def _slide_init(K, uv, valid):
+    """A prismatic start from the image alone: the focus of expansion and depth 1.
+
+    Under a pure translation every track lies on a line through the focus of
+    expansion (the image of the direction); it is the least-squares intersection of
+    the first-to-last track lines, weighted by their length. The per-frame
+    coordinate follows from the first-order image motion of points at depth 1, and
+    then each feature's relative depth from its own motion.
+    """
+    num_t = uv.shape[1]
+    last = np.where(valid, np.arange(num_t)[None], -1).max(axis=1)
+    ok = last > 0
+    if ok.sum() < 2:
+        return None
+    p0 = np.c_[uv[ok, 0], np.ones(ok.sum())]
+    p1 = np.c_[uv[ok, last[ok]], np.ones(ok.sum())]
+    lines = np.cross(p0, p1)
+    length = np.linalg.norm(p1[:, :2] - p0[:, :2], axis=1)
+    if length.max() <= 0:
+        return None
+    n = np.linalg.norm(lines[:, :2], axis=1)
+    use = n > 0
+    lines = lines[use] / n[use, None] * length[use, None]
+    e = np.linalg.svd(lines)[2][-1]
+    a = np.linalg.solve(K, e)
+    a = a / np.linalg.norm(a)
+    x0 = _normalize(K, uv[:, 0])
+    g = a[None, :2] - x0 * a[2]
+    dx = _normalize(K, np.nan_to_num(uv)) - x0[:, None]
+    gg = np.sum(g**2, axis=1)
+    q = np.zeros(num_t)
+    for t in range(1, num_t):
+        v = valid[:, t] & (gg > 1e-12)
+        if v.any():
+            q[t] = float(np.median(np.sum(dx[v, t] * g[v], axis=1) / gg[v]))
+    # Relative depths from the same first-order motion, d_i = q_t |g_i|^2 / (g_i . dx_i),
+    # over the frames of largest motion; normalised to a mean of 1.
+    proj = np.sum(dx * g[:, None], axis=2)
+    big = valid & (np.abs(q)[None] >= 0.5 * np.abs(q).max()) & (np.abs(proj) > 1e-9)
+    ratio = np.where(big, q[None] * gg[:, None] / np.where(big, proj, 1.0), np.nan)
+    ratio = np.where(ratio > 0, ratio, np.nan)
+    has = np.any(np.isfinite(ratio), axis=1)
+    depths = np.ones(len(ratio))
+    if has.any():
+        depths[has] = np.nanmedian(ratio[has], axis=1)
+        depths[~has] = np.median(depths[has])
+    depths = np.clip(depths / np.mean(depths), 0.3, 3.0)
+    return a, q, depths
+
+
+def _one_dof_inits(motion: BodyMotion, depth_of: dict, rows0, K, uv0, valid0):
+    """Starts ``(kind, axis, point, q, depths)`` from a 6-DOF estimate and from the image."""
+    num_t = uv0.shape[1]
+    depths = np.ones(len(rows0))
+    inits = []
+    slide = _slide_init(K, uv0, valid0)
+    if slide is not None:
+        inits.append(("prismatic", slide[0], None, slide[1], slide[2]))
+    if not motion.ok:
+        return inits
+    med = float(np.median(motion.points[:, 2]))
+    depths = np.array([depth_of.get(int(r), med) for r in rows0])
+    depths = np.where(depths > 0, depths, med)
+    X = motion.poses
+    good = np.all(np.isfinite(X), axis=(1, 2))
+    rv = np.zeros((num_t, 3))
+    rv[good] = Rotation.from_matrix(X[good, :3, :3]).as_rotvec()
+    ang = np.linalg.norm(rv, axis=1)
+    if ang.max() > np.deg2rad(1.0):
+        big = good & (ang > 0.3 * ang.max())
+        a = np.linalg.svd(rv[big])[2][0]
+        a = a if a @ rv[int(np.argmax(ang))] > 0 else -a
+        A = np.concatenate([np.eye(3) - x[:3, :3] for x in X[big]])
+        b = np.concatenate([x[:3, 3] for x in X[big]])
+        c = np.linalg.lstsq(A, b, rcond=None)[0]
+        inits.append(("revolute", a, c, rv @ a, depths))
+    tr = np.where(good[:, None], X[:, :3, 3], 0.0)
+    n = np.linalg.norm(tr, axis=1)
+    if n.max() > 0:
+        d = tr[int(np.argmax(n))] / n.max()
+        inits.append(("prismatic", d, None, tr @ d, depths))
+    return inits
+
+
+def refine_one_dof(
+    uv,
+    valid,
+    t,
+    K,
+    motion: BodyMotion,
+    *,
+    body: int,
+    feature_rows,
+    config: MonocularConfig = MonocularConfig(),
+) -> tuple[BodyMotion, dict]:
+    """A body's motion relative to a static camera refitted with one degree of freedom.
+
+    Not in the thesis; used when the scene has a static body (identity motion), so the
+    camera is fixed to it and a body jointed to it turns about a fixed line or slides
+    along a fixed direction in the camera frame. A body that moves a few pixels only,
+    seen nearly affinely, leaves the free 6-DOF reconstruction (bundle adjustment and
+    EKF) in the depth-relief / rotation-angle valley: the motion drifts and no joint
+    model fits its trajectories. Here both one-dof models are fitted to the image
+    tracks (:func:`fit_one_dof_motion`, initialised from the 6-DOF estimate, which is
+    recomputed with ``one_dof_init_parallax_px`` when the normal one was refused), the
+    revolute one wins if clearly better (``one_dof_revolute_margin``), and it replaces
+    the free motion only if it explains the tracks about as well
+    (``one_dof_max_rms_ratio``) or within ``one_dof_max_rms_px``. A free body (a box
+    tumbling on the table) is explained by neither and keeps its 6-DOF motion.
+
+    Args:
+        uv: (M, T, 2) the body's feature pixels (NaN where invalid).
+        valid: (M, T) bool.
+        t: (T,) timestamps, seconds.
+        K: (3, 3) intrinsics.
+        motion: the body's 6-DOF estimate (:func:`estimate_monocular_motion`).
+        body: the body index.
+        feature_rows: (M,) rows of the features in the full tracks.
+        config: the parameters.
+
+    Returns:
+        ``(motion, info)``: the refined ``BodyMotion`` (or ``motion`` unchanged) and a
+        dict with ``one_dof`` (the chosen kind or None) and the RMS of each model.
+
+    Raises:
+        ValueError: on malformed input.
+    """
+    uv = np.asarray(uv, dtype=np.float64)
+    valid = np.asarray(valid, dtype=bool) & np.all(np.isfinite(uv), axis=2)
+    K = np.asarray(K, dtype=np.float64)
+    rows = np.asarray(feature_rows, dtype=np.int64)
+    if not isinstance(motion, BodyMotion):
+        raise ValueError(f"motion: expected a BodyMotion, got {type(motion).__name__}")
+    if uv.ndim != 3 or uv.shape[:2] != valid.shape or rows.shape != (uv.shape[0],):
+        raise ValueError(
+            f"uv, valid, feature_rows: expected (M, T, 2), (M, T), (M,), got {uv.shape}, "
+            f"{valid.shape}, {rows.shape}"
+        )
+    info: dict = {"one_dof": None}
+    num_t = uv.shape[1]
+    keep0 = valid[:, 0]
+    if keep0.sum() < config.min_features or num_t < 3:
+        return motion, info
+    base = motion
+    if not motion.ok:
+        relaxed = dataclasses.replace(
+            config, min_parallax_px=config.one_dof_init_parallax_px, one_dof=False
+        )
+        base, _ = estimate_monocular_motion(
+            uv, valid, t, K, body=body, feature_rows=rows, config=relaxed
+        )
+    f_scale = 1.0
+    rms6 = _motion_reprojection(K, motion, uv, valid, rows, f_scale) if motion.ok else np.inf
+    info["rms_free_px"] = rms6
+    depth_of = (
+        {int(r): float(p[2]) for r, p in zip(base.feature_rows, base.points, strict=True)}
+        if base.ok
+        else {}
+    )
+    inits = _one_dof_inits(base, depth_of, rows[keep0], K, uv[keep0], valid[keep0])
+    fits = {}
+    for kind, a, c, q, depths_k in inits:
+        starts = config.one_dof_starts if kind == "revolute" else (1.0,)
+        for s in starts:
+            try:
+                f = fit_one_dof_motion(
+                    K,
+                    uv[keep0],
+                    valid[keep0],
+                    kind=kind,
+                    depths=depths_k,
+                    axis=a,
+                    point=c,
+                    q=s * q,
+                    max_nfev=config.one_dof_nfev,
+                    min_points_per_frame=config.min_points_per_frame,
+                )
+            except ValueError:
+                continue
+            if kind not in fits or f.median_feature_rms_px < fits[kind].median_feature_rms_px:
+                fits[kind] = f
+    for kind, f in fits.items():
+        info[f"rms_{kind}_px"] = f.median_feature_rms_px
+    if not fits:
+        return motion, info
+    rev, pri = fits.get("revolute"), fits.get("prismatic")
+    if rev is not None and (
+        pri is None
+        or rev.median_feature_rms_px < config.one_dof_revolute_margin * pri.median_feature_rms_px
+    ):
+        best = rev
+    else:
+        best = pri
+    limit = max(config.one_dof_max_rms_px, config.one_dof_max_rms_ratio * rms6)
+    if not np.isfinite(limit):
+        limit = config.one_dof_max_rms_px
+    if best.median_feature_rms_px > limit:
+        return motion, info
+    info["one_dof"] = best.kind
+    others = ", ".join(f"{k} {v.median_feature_rms_px:.2f} px" for k, v in sorted(fits.items()))
+    return BodyMotion(
+        body=body,
+        feature_rows=rows[keep0],
+        points=best.points,
+        poses=best.poses(),
+        scale_known=False,
+        ok=True,
+        message=(
+            f"one-dof ({best.kind}) motion relative to the static camera, "
+            f"{int(keep0.sum())} features; median per-feature reprojection RMS: {others}, "
+            "free 6-DOF " + (f"{rms6:.2f} px" if np.isfinite(rms6) else f"none ({motion.message})")
+        ),
+    ), info
 
 
 # --------------------------------------------------------------------------- the pipeline

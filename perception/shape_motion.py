@@ -8,7 +8,11 @@ in one of two modes:
   per frame is a robust registration (:mod:`perception.rgbd`), scale known.
 * ``"monocular"``: the thesis's method from image positions alone: key frames,
   bundle adjustment and an extended Kalman filter (:mod:`perception.sfm`), up to
-  an unknown scale per body (each body's structure has mean depth 1).
+  an unknown scale per body (each body's structure has mean depth 1). When a body is
+  static (identity motion: the camera is fixed to it), every other body's motion is
+  refitted relative to the camera with one degree of freedom where that explains the
+  image tracks (:func:`perception.sfm.refine_one_dof`; beyond the thesis: it removes
+  the depth-relief ambiguity of bodies that move only a few pixels).
 
 A body with too little evidence (too few features, no motion, no parallax) gets
 ``ok=False`` and a message; that is never an exception. Malformed input (ids
@@ -24,7 +28,7 @@ import numpy as np
 
 from perception.evidence import BodyMotion, BodyMotions, FeatureTracks, Segmentation
 from perception.rgbd import RgbdConfig, estimate_rgbd_motion
-from perception.sfm import MonocularConfig, estimate_monocular_motion
+from perception.sfm import MonocularConfig, estimate_monocular_motion, refine_one_dof
 
 __all__ = ["MODES", "ShapeMotionConfig", "estimate_shape_and_motion"]
 
@@ -146,4 +150,23 @@ def estimate_shape_and_motion(
                 config=config.monocular,
             )
         bodies.append(motion)
+    if mode == "monocular" and config.monocular.one_dof:
+        static = [
+            bm.ok and bool(np.allclose(bm.poses, np.eye(4)[None], atol=1e-12)) for bm in bodies
+        ]
+        if any(static):
+            for b, bm in enumerate(bodies):
+                if static[b] or not segmentation.ok:
+                    continue
+                rows = rows_all[segmentation.labels == b]
+                bodies[b], _ = refine_one_dof(
+                    tracks.uv[rows],
+                    tracks.valid[rows],
+                    tracks.t,
+                    tracks.K,
+                    bm,
+                    body=b,
+                    feature_rows=rows,
+                    config=config.monocular,
+                )
     return BodyMotions(bodies=tuple(bodies), t=tracks.t, mode=mode, X_WC=tracks.X_WC)

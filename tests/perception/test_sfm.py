@@ -5,11 +5,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from perception import synthetic
+from perception.evidence import BodyMotion
 from perception.registration import kabsch_similarity
 from perception.sfm import (
     MonocularConfig,
     bundle_adjust,
     estimate_monocular_motion,
+    fit_one_dof_motion,
+    refine_one_dof,
     rotation_only_residual,
     run_ekf,
     select_keyframes,
@@ -220,3 +223,108 @@ def test_monocular_validation():
         )
     with pytest.raises(ValueError, match="min_features"):
         MonocularConfig(min_features=0)
+
+
+def _one_dof_tracks(rng, kind, *, num_frames=40, noise_px=0.2):
+    """A thin panel ~1 m away moving a few pixels: turned 15 degrees about a hinge seen
+    nearly edge-on, or slid 6 cm sideways and away; its image tracks with noise."""
+    P = np.c_[
+        rng.uniform(-0.1, 0.1, 60), rng.uniform(-0.15, 0.05, 60), rng.uniform(-0.02, 0.02, 60)
+    ]
+    P = P + [0.05, 0.0, 1.0]
+    s = 0.5 - 0.5 * np.cos(np.linspace(0.0, np.pi, num_frames))
+    if kind == "revolute":
+        axis = np.array([0.0, 1.0, 0.3]) / np.linalg.norm([0.0, 1.0, 0.3])
+        hinge = np.array([-0.05, 0.0, 1.0])
+        q = np.deg2rad(15.0) * s
+    else:
+        axis = np.array([1.0, 0.0, 0.6]) / np.linalg.norm([1.0, 0.0, 0.6])
+        hinge = None
+        q = 0.06 * s
+    poses = np.tile(np.eye(4), (num_frames, 1, 1))
+    for t in range(num_frames):
+        if kind == "revolute":
+            R = Rotation.from_rotvec(q[t] * axis).as_matrix()
+            poses[t, :3, :3] = R
+            poses[t, :3, 3] = hinge - R @ hinge
+        else:
+            poses[t, :3, 3] = q[t] * axis
+    uv = np.stack([_project(X, P) for X in poses], axis=1)
+    uv = uv + rng.normal(0.0, noise_px, uv.shape)
+    uv[:, 0] = np.stack([_project(np.eye(4), P)], axis=1)[:, 0]
+    return P, poses, uv, np.ones(uv.shape[:2], bool), axis, q
+
+
+@pytest.mark.parametrize("kind", ["revolute", "prismatic"])
+def test_one_dof_fit_recovers_axis_and_coordinate(kind):
+    rng = np.random.default_rng(3)
+    P, poses, uv, valid, axis, q = _one_dof_tracks(rng, kind)
+    # Started 10 degrees off, flat depths, the coordinate scaled by 0.7.
+    a0 = Rotation.from_rotvec([0.0, 0.0, np.deg2rad(10.0)]).apply(axis)
+    point = np.array([-0.05, 0.0, 1.0]) + [0.02, 0.0, 0.0] if kind == "revolute" else None
+    fit = fit_one_dof_motion(
+        K,
+        uv,
+        valid,
+        kind=kind,
+        depths=np.ones(len(P)),
+        axis=a0,
+        point=point,
+        q=0.7 * q,
+        max_nfev=200,
+    )
+    assert fit.kind == kind
+    assert fit.median_feature_rms_px < 0.4  # about the noise (0.2 px per axis)
+    assert np.degrees(np.arccos(min(1.0, abs(fit.axis @ axis)))) < 3.0
+    assert np.mean(fit.points[:, 2]) == pytest.approx(1.0)  # the gauge
+    scale = np.mean(P[:, 2])
+    sign = np.sign(fit.axis @ axis)
+    expected = q if kind == "revolute" else q / scale
+    np.testing.assert_allclose(sign * fit.q, expected, atol=0.02 if kind == "revolute" else 0.004)
+    with pytest.raises(ValueError, match="kind"):
+        fit_one_dof_motion(K, uv, valid, kind="screw", depths=np.ones(len(P)), axis=axis)
+    with pytest.raises(ValueError, match="depths"):
+        fit_one_dof_motion(K, uv, valid, kind=kind, depths=-np.ones(len(P)), axis=axis)
+
+
+@pytest.mark.parametrize("kind", ["revolute", "prismatic"])
+def test_refine_one_dof_chooses_the_true_model(kind):
+    rng = np.random.default_rng(5)
+    P, poses, uv, valid, axis, q = _one_dof_tracks(rng, kind)
+    rows = np.arange(len(P))
+    t = np.arange(uv.shape[1]) / 30.0
+    free, _ = estimate_monocular_motion(uv, valid, t, K, body=1, feature_rows=rows)
+    config = MonocularConfig(one_dof_nfev=60)
+    refined, info = refine_one_dof(uv, valid, t, K, free, body=1, feature_rows=rows, config=config)
+    assert info["one_dof"] == kind, (info, refined.message)
+    assert isinstance(refined, BodyMotion) and refined.ok and not refined.scale_known
+    assert refined.message.startswith(f"one-dof ({kind})")
+    # The refined poses move the points like the truth (up to the gauge scale).
+    s = np.mean(P[:, 2]) / np.mean(refined.points[:, 2])
+    traj = refined.trajectory() * s
+    true = np.einsum("tij,mj->mti", poses[:, :3, :3], P) + poses[:, :3, 3][None]
+    assert np.median(np.linalg.norm(traj - true, axis=2)) < 0.01
+
+
+@pytest.mark.slow
+def test_refine_one_dof_keeps_a_tumbling_body_free():
+    # A body that turns about a changing axis while it slides fits neither model.
+    rng = np.random.default_rng(8)
+    P = rng.uniform(-0.1, 0.1, (60, 3)) + [0.0, 0.0, 0.9]
+    c = P.mean(axis=0)
+    num_t = 40
+    poses = np.tile(np.eye(4), (num_t, 1, 1))
+    for k in range(num_t):
+        s = k / (num_t - 1)
+        R = Rotation.from_rotvec([0.4 * s, 0.5 * np.sin(3 * s), 0.3 * s**2]).as_matrix()
+        poses[k, :3, :3] = R
+        poses[k, :3, 3] = c - R @ c + [0.08 * s, 0.03 * s**2, 0.05 * s]
+    uv = np.stack([_project(X, P) for X in poses], axis=1) + rng.normal(0, 0.2, (60, num_t, 2))
+    uv[:, 0] = _project(np.eye(4), P)
+    valid = np.ones((60, num_t), bool)
+    t = np.arange(num_t) / 30.0
+    rows = np.arange(60)
+    free, _ = estimate_monocular_motion(uv, valid, t, K, body=2, feature_rows=rows)
+    assert free.ok, free.message
+    refined, info = refine_one_dof(uv, valid, t, K, free, body=2, feature_rows=rows)
+    assert info["one_dof"] is None and refined is free

@@ -9,6 +9,7 @@ from scipy.spatial.transform import Rotation
 from perception import synthetic
 from perception.evidence import BodyMotions, Segmentation
 from perception.kinematics import analyze_kinematic_structure
+from perception.sfm import MonocularConfig
 from perception.shape_motion import ShapeMotionConfig, estimate_shape_and_motion
 
 
@@ -48,8 +49,18 @@ def test_rgbd_mode_gives_every_body(door):
     assert np.median(np.linalg.norm(traj - truth, axis=2)) < 0.002
 
 
-def test_monocular_mode(door):
-    out = estimate_shape_and_motion(door.tracks, _segmentation(door), mode="monocular")
+@pytest.fixture(scope="module")
+def door_monocular(door):
+    # A smaller budget for the one-dof refinement keeps the test fast (the synthetic
+    # door's motion is large and clean: it converges well within it).
+    config = ShapeMotionConfig(monocular=MonocularConfig(one_dof_nfev=40))
+    return estimate_shape_and_motion(
+        door.tracks, _segmentation(door), mode="monocular", config=config
+    )
+
+
+def test_monocular_mode(door, door_monocular):
+    out = door_monocular
     assert out.mode == "monocular"
     frame, moving = out.bodies
     # The static frame: identity motion, points on their rays (depth not observable).
@@ -59,10 +70,13 @@ def test_monocular_mode(door):
     assert _rotation_errors_deg(moving, door.body_poses_C[1]).max() < 1.5
 
 
-def test_monocular_door_hinge_to_the_static_frame(door):
+def test_monocular_door_hinge_to_the_static_frame(door_monocular):
     # The static frame's identity motion is what the hinge needs: a revolute joint to it,
     # fitted with k = 1 (the relative scale to a body of unobservable depth is not searched).
-    out = estimate_shape_and_motion(door.tracks, _segmentation(door), mode="monocular")
+    out = door_monocular
+    # The door's motion relative to the static camera was refitted with one degree of
+    # freedom (the revolute model explains the tracks).
+    assert out.bodies[1].message.startswith("one-dof (revolute)"), out.bodies[1].message
     est = analyze_kinematic_structure(out)
     model = est.model
     assert model.ok, model.message
