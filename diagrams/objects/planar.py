@@ -236,7 +236,7 @@ def stapler(
     opening: float = math.radians(15),
     base_mass: float = 0.3,
     arm_mass: float = 0.15,
-    spring_stiffness: float = 1.0,
+    spring_stiffness: float = 0.3,
     x: float = 0.6,
     y: float = 0.0,
     yaw: float = 0.0,
@@ -252,7 +252,9 @@ def stapler(
         opening: the arm's initial angle above the base, radians (q = 0 there).
         base_mass, arm_mass: kg.
         spring_stiffness: the hinge's torsion spring, N m/rad; its rest angle is
-            chosen so that it holds the arm against gravity at q = 0.
+            chosen so that it holds the arm against gravity at q = 0. 0.3 N m/rad (a
+            weak spring, as a desk stapler's): with 1 N m/rad the fingertip's pushes
+            (at most 15 N) turned the arm by under 5 degrees.
         x, y, yaw: the default pose on the table (m, m, rad).
     """
     _positive(length=length, width=width, base_height=base_height, arm_height=arm_height)
