@@ -92,6 +92,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(default: learned and random, and transfer with --transfer-from)",
     )
     parser.add_argument("--max-pushes", type=_positive, default=40, help="step cap per trial")
+    parser.add_argument(
+        "--push-background",
+        action="store_true",
+        help="planners may also push the background link (where the links not yet "
+        "separated from the fixed base are perceived)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="base random seed")
     parser.add_argument("--workers", type=_positive, default=1, help="local processes")
     parser.add_argument("--scheduler", default=None, help="Dask scheduler address")
@@ -107,11 +113,13 @@ def learning_run(
     max_pushes: int,
     transfer_from: tuple[str, ...] = (),
     transfer_trials: int = 0,
+    push_background: bool = False,
 ) -> list[dict]:
     """One run: ``trials`` trials of ``planner`` on chain ``spec``; a row per trial.
 
     ``planner`` is "learned", "random" or "transfer" (learned, after
     ``transfer_trials`` trials on each structure of ``transfer_from``).
+    ``push_background``: the planners may push the background link too.
     """
     from diagrams.planar_learning import PlanarChainEnvironment
     from learning.experiments import RandomPolicy, RelationalPolicy, run_experiment
@@ -119,7 +127,10 @@ def learning_run(
     if planner not in PLANNERS:
         raise ValueError(f"planner: expected one of {PLANNERS}, got {planner!r}")
     rng = np.random.default_rng([seed, run_index, PLANNERS.index(planner)])
-    policy = RandomPolicy() if planner == "random" else RelationalPolicy()
+    if planner == "random":
+        policy = RandomPolicy(include_background=push_background)
+    else:
+        policy = RelationalPolicy(include_background=push_background)
     if planner == "transfer":
         for source in transfer_from:
             run_experiment(
@@ -234,6 +245,7 @@ def run(args: argparse.Namespace) -> int:
             args.max_pushes,
             tuple(args.transfer_from),
             transfer_trials,
+            bool(getattr(args, "push_background", False)),
         )
         for planner in planners
         for k in range(args.runs)
@@ -253,6 +265,7 @@ def run(args: argparse.Namespace) -> int:
         "structure": args.structure,
         "transfer_from": list(args.transfer_from),
         "planners": list(planners),
+        "push_background": bool(getattr(args, "push_background", False)),
         "transfer_trials": transfer_trials if "transfer" in planners else 0,
         "trials": args.trials,
         "runs": args.runs,

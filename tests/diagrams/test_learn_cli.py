@@ -80,10 +80,11 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
 def test_planners_option(tmp_path):
     out = tmp_path / "learn"
     args = ["learn", "--structure", "r", "--trials", "1", "--runs", "1", "--max-pushes", "4"]
-    assert main([*args, "--planners", "random", "--out", str(out)]) == 0
+    assert main([*args, "--planners", "random", "--push-background", "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["R"]) == {"random"}
     assert summary["_meta"]["planners"] == ["random"]
+    assert summary["_meta"]["push_background"] is True
 
     def ipm(*extra):
         return subprocess.run(
