@@ -2,7 +2,8 @@
 
 For each scene (feature tracks from :mod:`perception.synthetic`: 3-D rigid
 motions through a pinhole camera, Gaussian noise, bad and lost features) and for
-each predictor alone and all six together, prints: clusters found vs true
+each predictor alone, all six together and the rgbd set (the six and the metric
+rigid-motion predictor, on the same scene with depth), prints: clusters found vs true
 bodies, the adjusted Rand index over the good features, and the share of good
 features kept. Then times each predictor and the clustering on a 500-feature x
 300-frame scene, with the fundamental-matrix predictor at its default number of
@@ -32,12 +33,14 @@ from perception.predictors import (
     fundamental_matrix,
     long_distance,
     relative_motion,
+    rigid_motion_3d,
     short_distance,
     triangulation,
 )
 from perception.segmentation import (
     DEFAULT_BASELINE,
     DEFAULT_PREDICTORS,
+    RGBD_PREDICTORS,
     SegmentationConfig,
     adjusted_rand_index,
     segment_rigid_bodies,
@@ -175,7 +178,7 @@ def paint_first_image(tracks, labels_source, scene):
     return image
 
 
-def make_sequence(name, seed, *, num_frames=120, per_body=None, bad=0.1, lost=0.1):
+def make_sequence(name, seed, *, num_frames=120, per_body=None, bad=0.1, lost=0.1, with_xyz=False):
     rng = np.random.default_rng(seed)
     kwargs = {} if per_body is None else {"per_body": per_body}
     scene = SCENES[name](rng, **kwargs)
@@ -188,7 +191,8 @@ def make_sequence(name, seed, *, num_frames=120, per_body=None, bad=0.1, lost=0.
         noise_px=0.5,
         bad_fraction=bad,
         lost_fraction=lost,
-        with_xyz=False,
+        with_xyz=with_xyz,
+        depth_noise_m=0.001 if with_xyz else 0.0,
     )
     image = paint_first_image(seq.tracks, seq.source_body, scene)
     return seq, image
@@ -212,12 +216,15 @@ def accuracy_table(seeds, num_frames):
     variants["all six, before (E)"] = (DEFAULT_PREDICTORS, DEFAULT_BASELINE, before)
     variants["all six"] = (DEFAULT_PREDICTORS, DEFAULT_BASELINE, None)
     variants["all six, no baseline"] = (DEFAULT_PREDICTORS, (), None)
+    # The rgbd pipeline: the same scenes and motions with depth (1 mm noise).
+    variants["six + rigid 3-D (rgbd)"] = (RGBD_PREDICTORS, DEFAULT_BASELINE, None)
     print(
         f"\nAccuracy: {len(seeds)} seeds per scene, {num_frames} frames, noise 0.5 px, "
         "10% bad, 10% lost features. A predictor alone is clustered with per-pair densities "
         "(no baseline); 'all six' uses the distance predictors as the baseline (capacity). "
         "'before (E)': without the sparse-cluster drop, 3 polish passes. "
-        "'bad bodies': clusters made mostly of bad features, summed over seeds."
+        "'bad bodies': clusters made mostly of bad features, summed over seeds. "
+        "'(rgbd)': the same scene and motion with depth (1 mm noise)."
     )
     print(
         f"{'scene':<10} {'predictors':<21} {'bodies found/true':>18} {'ARI':>6} {'kept':>6} "
@@ -225,10 +232,11 @@ def accuracy_table(seeds, num_frames):
     )
     for scene in SCENES:
         runs = [make_sequence(scene, s, num_frames=num_frames) for s in seeds]
+        rgbd_runs = [make_sequence(scene, s, num_frames=num_frames, with_xyz=True) for s in seeds]
         for vname, (preds, baseline, config) in variants.items():
             rows = []
             bad_bodies = 0
-            for seq, image in runs:
+            for seq, image in rgbd_runs if vname.endswith("(rgbd)") else runs:
                 seg = segment_rigid_bodies(
                     seq.tracks,
                     predictors=preds,
@@ -301,6 +309,19 @@ def timing_table(num_features=500, num_frames=300, thesis_hypotheses=True):
     t0 = time.perf_counter()
     seg = segment_rigid_bodies(tracks, rng=np.random.default_rng(0))
     print(f"{'whole segment_rigid_bodies (defaults)':<40} {time.perf_counter() - t0:8.2f}")
+    print(f"  -> {seg.message}")
+    # The rgbd pipeline: the same scene with depth.
+    seq3, image3 = make_sequence(
+        "two_boxes", rng_seed, num_frames=num_frames, per_body=num_features // 3 + 10, with_xyz=True
+    )
+    tracks3 = seq3.tracks.subset(np.arange(min(num_features, seq3.tracks.num_features)))
+    tracks3 = dataclasses.replace(tracks3, first_image=image3)
+    t0 = time.perf_counter()
+    rigid_motion_3d(tracks3, rng=np.random.default_rng(0))
+    print(f"{'rigid motion 3-D (rgbd)':<40} {time.perf_counter() - t0:8.2f}")
+    t0 = time.perf_counter()
+    seg = segment_rigid_bodies(tracks3, predictors=RGBD_PREDICTORS, rng=np.random.default_rng(0))
+    print(f"{'whole segment_rigid_bodies (rgbd)':<40} {time.perf_counter() - t0:8.2f}")
     print(f"  -> {seg.message}")
 
 

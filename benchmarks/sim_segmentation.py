@@ -4,7 +4,12 @@ Each catalog scene is recorded once (:mod:`diagrams.recording`: the arm pushes e
 joint, aimed with ground truth; LK features are tracked in the rendered images) and
 cached in ``out/recordings/``. The segmentation (:func:`perception.segmentation.
 segment_rigid_bodies`) then runs with each predictor alone and with all six together
-(like thesis Figures 7.10 and 7.11), and the table prints per scene and predictor set:
+(like thesis Figures 7.10 and 7.11), with the metric rigid-motion predictor of the rgbd
+pipeline alone (``rigid 3-D``, :func:`perception.predictors.rigid_motion_3d`) and with
+the six and it together (``six + rigid 3-D``, what the rgbd pipeline runs); the rows
+with the 3-D predictor also run the rigid-motion merge/drop
+(:func:`perception.segmentation.merge_rigid_clusters`), the image-only rows do not.
+The table prints per scene and predictor set:
 
 * ``found/true``: clusters found vs true bodies. The true bodies are the *moving
   groups* of the recording (:meth:`~diagrams.recording.Recording.moving_groups`): bodies
@@ -24,8 +29,8 @@ Timings are on a 2-core machine shared with other jobs: read them as rough.
 
 Usage::
 
-    .venv/bin/python benchmarks/sim_segmentation.py [--objects laptop,drawers] \
-        [--width 320 --height 240] [--refresh]
+    .venv/bin/python benchmarks/sim_segmentation.py [--objects all|thesis|laptop,drawers] \
+        [--width 640 --height 480] [--refresh] [--cached-only]
 """
 
 from __future__ import annotations
@@ -49,15 +54,16 @@ from benchmarks.common import (  # noqa: E402
 )
 from diagrams.objects import object_names  # noqa: E402
 from diagrams.recording import DEFAULT_CACHE_DIR  # noqa: E402
-from perception.predictors import (
+from perception.predictors import (  # noqa: E402
     color_segmentation,
     fundamental_matrix,
     long_distance,
     relative_motion,
+    rigid_motion_3d,
     short_distance,
     triangulation,
 )
-from perception.segmentation import segment_rigid_bodies
+from perception.segmentation import SegmentationConfig, segment_rigid_bodies  # noqa: E402
 
 PREDICTORS = (
     ("relative motion", relative_motion),
@@ -67,6 +73,12 @@ PREDICTORS = (
     ("triangulation", triangulation),
     ("fundamental", fundamental_matrix),
 )
+
+#: The metric predictor of the rgbd pipeline (reads the depth points).
+RIGID_3D = ("rigid 3-D", rigid_motion_3d)
+
+#: Rows whose predictors read depth: the rigid-motion merge/drop runs after the clustering.
+RGBD_ROWS = ("rigid 3-D", "six + rigid 3-D")
 
 
 def _cached(name, matrix):
@@ -99,24 +111,28 @@ def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0, min_si
     good &= np.isin(truth, list(present))
     num_true = len(present)
     matrices, timing = {}, {}
-    for name, p in PREDICTORS:
+    for name, p in (*PREDICTORS, RIGID_3D):
         t0 = time.perf_counter()
         matrices[name] = p(sub, rng=np.random.default_rng(seed))
         timing[name] = time.perf_counter() - t0
     wrapped = {name: _cached(name, m) for name, m in matrices.items()}
     variants = [(name, (wrapped[name],), ()) for name, _ in PREDICTORS]
-    variants.append(
-        (
-            "all six",
-            tuple(wrapped[name] for name, _ in PREDICTORS),
-            (wrapped["short distance"], wrapped["long distance"]),
-        )
-    )
+    six = tuple(wrapped[name] for name, _ in PREDICTORS)
+    distance = (wrapped["short distance"], wrapped["long distance"])
+    variants.append(("all six", six, distance))
+    variants.append(("rigid 3-D", (wrapped["rigid 3-D"],), ()))
+    variants.append(("six + rigid 3-D", (*six, wrapped["rigid 3-D"]), distance))
     rows = []
     for label, preds, baseline in variants:
+        # The image-only rows never see depth; the rgbd rows run the rigid merge.
+        config = SegmentationConfig(rigid_merge=label in RGBD_ROWS)
         t0 = time.perf_counter()
         seg = segment_rigid_bodies(
-            sub, predictors=preds, baseline=baseline, rng=np.random.default_rng(seed)
+            sub,
+            predictors=preds,
+            baseline=baseline,
+            config=config,
+            rng=np.random.default_rng(seed),
         )
         seconds = time.perf_counter() - t0
         kept = seg.labels >= 0
@@ -139,6 +155,13 @@ def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0, min_si
     return rows, timing, sub
 
 
+def _success(row) -> bool:
+    """The issue's goal for one table row: ARI >= 0.95, found == true, no body missed."""
+    found, true = row[2].split("/")
+    ari = float(row[3])
+    return ari >= 0.95 and found == true and row[5] == "0"
+
+
 def main(argv=None) -> int:
     """Records or loads the scenes, prints the accuracy and timing tables."""
     parser = argparse.ArgumentParser(description=__doc__)
@@ -148,8 +171,8 @@ def main(argv=None) -> int:
         help="comma-separated catalog objects, 'thesis' (the ten 3-D scenes) or 'all' (every "
         "catalog object but the parametric planar_chain, which the four thesis chains cover)",
     )
-    parser.add_argument("--width", type=int, default=320, help="camera width, px")
-    parser.add_argument("--height", type=int, default=240, help="camera height, px")
+    parser.add_argument("--width", type=int, default=640, help="camera width, px")
+    parser.add_argument("--height", type=int, default=480, help="camera height, px")
     parser.add_argument("--refresh", action="store_true", help="record again")
     parser.add_argument(
         "--cached-only", action="store_true", help="skip scenes without a cached recording"
@@ -181,7 +204,7 @@ def main(argv=None) -> int:
         print(format_table(header, rows), flush=True)
         timing_rows.append(
             [name, str(sub.num_features), str(sub.num_frames)]
-            + [f"{timing[n]:.2f}" for n, _ in PREDICTORS]
+            + [f"{timing[n]:.2f}" for n, _ in (*PREDICTORS, RIGID_3D)]
         )
     print(
         format_table(
@@ -194,16 +217,18 @@ def main(argv=None) -> int:
             ),
         )
     )
-    all_six = [r for r in all_rows if r[1] == "all six"]
-    good = [r for r in all_six if float(r[3]) >= 0.95 and r[2].split("/")[0] == r[2].split("/")[1]]
-    print(f"\nall six: ARI >= 0.95 and the right number of bodies on {len(good)}/{len(all_six)}")
+    print()
+    for label in ("all six", "six + rigid 3-D", "rigid 3-D"):
+        rows = [r for r in all_rows if r[1] == label]
+        ok = [r for r in rows if _success(r)]
+        print(f"{label}: ARI >= 0.95, right number of bodies, none missed: {len(ok)}/{len(rows)}")
     for label, _ in PREDICTORS:
         alone = [r for r in all_rows if r[1] == label]
-        ok = [r for r in alone if float(r[3]) >= 0.95 and r[2].split("/")[0] == r[2].split("/")[1]]
+        ok = [r for r in alone if _success(r)]
         print(f"{label} alone: {len(ok)}/{len(alone)}")
     print(
         format_table(
-            ["scene", "features", "frames"] + [n for n, _ in PREDICTORS],
+            ["scene", "features", "frames"] + [n for n, _ in (*PREDICTORS, RIGID_3D)],
             timing_rows,
             title="\nPredictor time, s (shared, loaded 2-core machine: rough)",
         )

@@ -16,6 +16,15 @@ of them otherwise came out as an extra body. The vertex polish runs to
 convergence (up to 10 passes, was 3). ``benchmarks/segmentation.py`` prints
 the thesis-literal row (``drop_sparse_clusters=False, polish_passes=3``) next
 to the default.
+
+With depth (engineer A, session 2): :data:`RGBD_PREDICTORS` adds the metric
+:func:`perception.predictors.rigid_motion_3d` predictor to the six, and after
+the clustering :func:`merge_rigid_clusters` merges clusters whose union still
+fits one rigid motion of the depth points (graded beliefs can cut a large
+body in two) and drops clusters that fit none (tracks that slid). On rendered
+scenes the image-only predictors confirm too few same-body pairs for the
+product to separate bodies (``benchmarks/sim_segmentation.py``); the 3-D
+motion model does not suffer from perspective.
 """
 
 from __future__ import annotations
@@ -31,6 +40,7 @@ from perception.evidence import FeatureTracks, Segmentation
 from perception.predictors import (
     _weighted_kabsch,
     color_segmentation,
+    distance_3d,
     fundamental_matrix,
     long_distance,
     relative_motion,
@@ -42,6 +52,7 @@ from perception.predictors import (
 __all__ = [
     "DEFAULT_BASELINE",
     "DEFAULT_PREDICTORS",
+    "DEPTH_PREDICTORS",
     "RGBD_PREDICTORS",
     "adjusted_rand_index",
     "Predictor",
@@ -69,6 +80,10 @@ DEFAULT_PREDICTORS: tuple[Predictor, ...] = (
 RGBD_PREDICTORS: tuple[Predictor, ...] = (*DEFAULT_PREDICTORS, rigid_motion_3d)
 
 
+#: The predictors here that read the depth points (``tracks.xyz``).
+DEPTH_PREDICTORS: tuple[Predictor, ...] = (rigid_motion_3d, distance_3d)
+
+
 #: The spatial priors among the default predictors (see ``segment_rigid_bodies``).
 DEFAULT_BASELINE: tuple[Predictor, ...] = (short_distance, long_distance)
 
@@ -92,9 +107,13 @@ class SegmentationConfig:
         drop_sparse_clusters: discard clusters whose internal density is at
             most ``stop_fraction`` of the densest cluster's (groups of bad
             features; see the module docstring). False: E's first version.
-        rigid_merge: when the tracks carry depth (``xyz``), merge two clusters
-            whose union still moves as one rigid body (see
-            :func:`merge_rigid_clusters`); without depth nothing is merged.
+        rigid_merge: merge two clusters whose union still moves as one rigid
+            body and drop clusters that move no rigid way, measured on the
+            depth points (see :func:`merge_rigid_clusters`). None (default):
+            when the tracks carry ``xyz`` and a depth predictor of this
+            project (:data:`DEPTH_PREDICTORS`) is among the predictors, so
+            that an image-only predictor set stays image-only; True: whenever
+            the tracks carry ``xyz``; False: never.
         rigid_merge_threshold_m: the merge's inlier distance, metres.
         rigid_merge_share: the merge's share test (see
             :func:`merge_rigid_clusters`), in (0, 1].
@@ -106,7 +125,7 @@ class SegmentationConfig:
     motion_threshold_px: float = 5.0
     polish_passes: int = 10
     drop_sparse_clusters: bool = True
-    rigid_merge: bool = True
+    rigid_merge: bool | None = None
     rigid_merge_threshold_m: float = 0.01
     rigid_merge_share: float = 0.9
 
@@ -291,7 +310,9 @@ def segment_rigid_bodies(
             drop_sparse_clusters=bool(config.drop_sparse_clusters),
         ),
     )
-    if config.rigid_merge and sub.xyz is not None:
+    use_depth = any(p in DEPTH_PREDICTORS for p in predictors)
+    merge = use_depth if config.rigid_merge is None else bool(config.rigid_merge)
+    if merge and sub.xyz is not None:
         sub_labels = merge_rigid_clusters(
             sub,
             sub_labels,
