@@ -66,7 +66,7 @@ from diagrams.scenario import Scenario
 from diagrams.station import MakeStation, Station
 from perception.evidence import BodyMotions, FeatureTracks, KinematicModel, PushCommand
 from perception.kinematics import KinematicsConfig
-from perception.segmentation import SegmentationConfig
+from perception.segmentation import DEFAULT_PREDICTORS, RGBD_PREDICTORS, SegmentationConfig
 from perception.shape_motion import MODES, ShapeMotionConfig
 from perception.tracking import TrackerConfig
 from planning.push_primitives import PushPrimitiveConfig
@@ -477,7 +477,11 @@ def build_analysis_diagram(
     if not isinstance(planner, PlannerSystem):
         raise ValueError(f"planner: expected a PlannerSystem, got {type(planner).__name__}")
     builder = DiagramBuilder()
-    seg = builder.AddSystem(RigidBodySegmenter(config=config.segmentation, seed=config.seed))
+    # rgbd: the six image predictors and the metric 3-D rigid-motion predictor.
+    predictors = RGBD_PREDICTORS if config.mode == "rgbd" else DEFAULT_PREDICTORS
+    seg = builder.AddSystem(
+        RigidBodySegmenter(predictors=predictors, config=config.segmentation, seed=config.seed)
+    )
     seg.set_name("rigid_body_segmenter")
     sme = builder.AddSystem(ShapeMotionEstimator(mode=config.mode, config=config.shape_motion))
     sme.set_name("shape_motion_estimator")
