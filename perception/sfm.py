@@ -129,8 +129,13 @@ class MonocularConfig:
             each of these factors (the depth-relief / angle valley is flat; the
             lowest cost wins).
         one_dof_revolute_margin: the revolute model is chosen over the prismatic one
-            only if its robust RMS is below this share of the prismatic one's (a
-            revolute joint with a far axis mimics a prismatic one: the simpler wins).
+            if its median per-feature RMS is below this share of the prismatic one's
+            (a revolute joint with a far axis mimics a prismatic one: the simpler
+            wins), or if it is merely lower while it turns at least
+            ``one_dof_min_angle`` about an axis no farther from the body's median
+            point than the body's extent.
+        one_dof_min_angle: see above, radians (as ``min_revolute_angle`` of the joint
+            fit).
         one_dof_max_rms_ratio: the one-dof motion is kept if its robust RMS is at
             most this times the free 6-DOF motion's ...
         one_dof_max_rms_px: ... or at most this, pixels (about 5 times the tracking
@@ -166,6 +171,7 @@ class MonocularConfig:
     one_dof_nfev: int = 150
     one_dof_starts: tuple = (0.7, 1.0)
     one_dof_revolute_margin: float = 0.8
+    one_dof_min_angle: float = float(np.deg2rad(5.0))
     one_dof_max_rms_ratio: float = 1.5
     one_dof_max_rms_px: float = 1.5
     one_dof_init_parallax_px: float = 0.3
@@ -1183,9 +1189,18 @@ def refine_one_dof(
         relaxed = dataclasses.replace(
             config, min_parallax_px=config.one_dof_init_parallax_px, one_dof=False
         )
+        # Over the frames where at least half of the first-frame features are seen (a
+        # flap that turns over loses them all, and then no key frame set reconstructs).
+        seen = np.sum(valid & valid[:, :1], axis=0)
+        cut = int(np.max(np.flatnonzero(seen >= max(config.min_features, 0.5 * seen[0])))) + 1
+        cut = max(cut, min(num_t, 3))
         base, _ = estimate_monocular_motion(
-            uv, valid, t, K, body=body, feature_rows=rows, config=relaxed
+            uv[:, :cut], valid[:, :cut], t[:cut], K, body=body, feature_rows=rows, config=relaxed
         )
+        if base.ok and cut < num_t:
+            poses = np.full((num_t, 4, 4), np.nan)
+            poses[:cut] = base.poses
+            base = dataclasses.replace(base, poses=poses)
     f_scale = 1.0
     rms6 = _motion_reprojection(K, motion, uv, valid, rows, f_scale) if motion.ok else np.inf
     info["rms_free_px"] = rms6
@@ -1218,16 +1233,32 @@ def refine_one_dof(
                 fits[kind] = f
     for kind, f in fits.items():
         info[f"rms_{kind}_px"] = f.median_feature_rms_px
+    if "revolute" in fits:
+        f = fits["revolute"]
+        centre = np.median(f.points, axis=0)
+        r = centre - f.point
+        info["revolute_radius"] = float(np.linalg.norm(r - (r @ f.axis) * f.axis))
+        info["extent"] = float(2 * np.quantile(np.linalg.norm(f.points - centre, axis=1), 0.9))
+        info["revolute_angle_deg"] = float(np.degrees(np.nanmax(np.abs(f.q))))
     if not fits:
         return motion, info
     rev, pri = fits.get("revolute"), fits.get("prismatic")
-    if rev is not None and (
-        pri is None
-        or rev.median_feature_rms_px < config.one_dof_revolute_margin * pri.median_feature_rms_px
-    ):
-        best = rev
-    else:
-        best = pri
+    best = pri
+    if rev is not None:
+        clearly = pri is None or (
+            rev.median_feature_rms_px < config.one_dof_revolute_margin * pri.median_feature_rms_px
+        )
+        # On a near tie the revolute model must turn visibly (>= one_dof_min_angle)
+        # about an axis near the body (no farther than the body's own extent): a circle
+        # of a larger radius through a few degrees is a slide.
+        near_tie = (
+            pri is not None
+            and rev.median_feature_rms_px < pri.median_feature_rms_px
+            and info["revolute_angle_deg"] >= np.degrees(config.one_dof_min_angle)
+            and info["revolute_radius"] <= info["extent"]
+        )
+        if clearly or near_tie:
+            best = rev
     limit = max(config.one_dof_max_rms_px, config.one_dof_max_rms_ratio * rms6)
     if not np.isfinite(limit):
         limit = config.one_dof_max_rms_px
