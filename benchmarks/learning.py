@@ -24,6 +24,7 @@ Never passes or fails on time. Usage::
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import shutil
 from pathlib import Path
@@ -47,7 +48,23 @@ def _load(root: Path) -> dict[str, dict]:
     for path in sorted(root.glob("*/summary.json")):
         with path.open() as f:
             out[path.parent.name] = json.load(f)
+        trials = path.parent / "trials.csv"
+        if trials.exists():
+            with trials.open() as f:
+                out[path.parent.name]["_rows"] = list(csv.DictReader(f))
     return out
+
+
+def _last10(summary: dict, spec: str, planner: str) -> tuple[float, int, int]:
+    """Median pushes over each run's last 10 trials, and unsolved / all of them."""
+    rows = [r for r in summary.get("_rows", []) if r["planner"] == planner]
+    if not rows:
+        return float("nan"), 0, 0
+    trials = summary[spec][planner]["trials"]
+    late = [r for r in rows if int(r["trial"]) >= trials - min(10, trials)]
+    pushes = [int(r["pushes"]) for r in late]
+    unsolved = sum(r["solved"] != "True" for r in late)
+    return float(np.median(pushes)), unsolved, len(late)
 
 
 def curve_rows(summaries: dict[str, dict]) -> list[dict]:
@@ -60,6 +77,8 @@ def curve_rows(summaries: dict[str, dict]) -> list[dict]:
         spec = meta["structure"]
         learned, rand = summary[spec]["learned"], summary[spec]["random"]
         thesis = THESIS_CURVES.get(spec)
+        med_l, unsolved_l, n_l = _last10(summary, spec, "learned")
+        med_r, unsolved_r, n_r = _last10(summary, spec, "random")
         rows.append(
             {
                 "structure": spec,
@@ -73,6 +92,10 @@ def curve_rows(summaries: dict[str, dict]) -> list[dict]:
                 "learned_last10": learned["last10_mean_pushes"],
                 "learned_last10_std": learned["last10_std_pushes"],
                 "ratio_last10": learned["last10_mean_pushes"] / rand["last10_mean_pushes"],
+                "learned_last10_median": med_l,
+                "random_last10_median": med_r,
+                "learned_last10_unsolved": f"{unsolved_l}/{n_l}",
+                "random_last10_unsolved": f"{unsolved_r}/{n_r}",
                 "solved_learned": learned["solved_share"],
                 "solved_random": rand["solved_share"],
                 "thesis_learned": None if thesis is None else thesis[0],
@@ -123,7 +146,8 @@ def print_tables(curves: list[dict], transfers: list[dict]) -> None:
     print("Learning curves (mean pushes to the correct structure)")
     print(
         f"{'structure':>10} {'runs x trials':>13} {'random 1st':>10} {'random L10':>10}"
-        f" {'learned 1st':>11} {'learned L10':>11} {'L/R L10':>8} {'thesis L/R':>10} {'s/trial':>8}"
+        f" {'learned 1st':>11} {'learned L10':>11} {'L/R L10':>8} {'median L10 L/R':>14}"
+        f" {'capped L10 L/R':>14} {'thesis L/R':>10} {'s/trial':>8}"
     )
     for r in curves:
         thesis = (
@@ -134,7 +158,10 @@ def print_tables(curves: list[dict], transfers: list[dict]) -> None:
             f"{r['structure']:>10} {r['runs']:>6} x {r['trials']:<4}"
             f" {r['random_first']:10.1f} {r['random_last10']:10.1f}"
             f" {r['learned_first']:11.1f} {r['learned_last10']:11.1f}"
-            f" {r['ratio_last10']:8.2f} {thesis:>10} {s:8.2f}"
+            f" {r['ratio_last10']:8.2f}"
+            f" {r['learned_last10_median']:>6.1f} / {r['random_last10_median']:<5.1f}"
+            f" {r['learned_last10_unsolved']:>6} / {r['random_last10_unsolved']:<5}"
+            f" {thesis:>10} {s:8.2f}"
         )
     print()
     print("Transfer (learned planner, mean pushes; gain = 1 - with / without)")
@@ -165,6 +192,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.results is not None:
         args.results.mkdir(parents=True, exist_ok=True)
         protocol = {name: s["_meta"] for name, s in summaries.items()}
+        for s in summaries.values():
+            s.pop("_rows", None)
         out = {"protocol": protocol, "curves": curves, "transfer": transfers}
         (args.results / "learning_summary.json").write_text(json.dumps(out, indent=1))
         for name in summaries:
