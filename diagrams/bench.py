@@ -107,7 +107,9 @@ def explore_task(task: ExploreTask) -> dict[str, Any]:
         type), ``axis_error_deg`` and ``point_error_mm`` (lists over the joints found with
         the right type; the position only for revolute joints), ``joints`` (the report's
         ground-truth entries), ``pushes_used``, ``interactions``, ``stop_reason``,
-        ``sim_time_s``, ``stage_times_s``, ``worst_analysis_s`` and ``wall_time_s``.
+        ``sim_time_s``, ``stage_times_s``, ``worst_analysis_s``, ``wall_time_s`` and
+        ``log`` (per interaction: action, link, phase, status, features, frames, bodies,
+        the model's joints as [parent, child, type], analysis seconds).
     """
     row: dict[str, Any] = dataclasses.asdict(task)
     row.pop("progress")
@@ -128,6 +130,7 @@ def explore_task(task: ExploreTask) -> dict[str, Any]:
         stage_times_s={},
         worst_analysis_s=0.0,
         wall_time_s=0.0,
+        log=[],
     )
     wall0 = time.perf_counter()
     try:
@@ -205,6 +208,20 @@ def _explore_and_score(task: ExploreTask, row: dict) -> None:
         sim_time_s=float(sum(r.sim_time for r in records)),
         stage_times_s=totals,
         worst_analysis_s=max((r.times.analysis for r in records), default=0.0),
+        log=[
+            {
+                "action": r.command.action if r.command is not None else None,
+                "link": int(r.command.link) if r.command is not None else None,
+                "phase": r.phase,
+                "status": r.status,
+                "features": int(r.tracks.num_features),
+                "frames": int(r.tracks.num_frames),
+                "bodies": len(set(r.labels[r.labels >= 0].tolist())),
+                "joints": [[int(j.parent), int(j.child), j.type] for j in r.model.joints],
+                "analysis_s": float(r.times.analysis),
+            }
+            for r in records
+        ],
     )
 
 

@@ -179,6 +179,8 @@ def _check_summary(out: Path, objects, seeds, *, scheduler=None):
         assert r["pushes_used"] == 1 and r["interactions"] >= 1  # refusals cost no push
         assert r["joints_total"] >= 1 and 0 <= r["joints_right"] <= r["joints_total"]
         assert r["stage_times_s"]["simulate"] > 0 and r["sim_time_s"] > 0
+        assert len(r["log"]) == r["interactions"] and r["log"][-1]["phase"] == "done"
+        assert r["log"][-1]["frames"] >= 2
     assert [s["object"] for s in summary["objects"]] == list(objects)
     md = (out / "summary.md").read_text()
     assert md.startswith("# ipm bench explore") and summary["date"] in md
