@@ -21,7 +21,8 @@ that did not move relative to it in the recording). Then a summary per mode:
   the least-squares factor that maps the joint's child body's first-frame points onto the
   depth-measured ones (evaluation only; per child, since the children of a static body
   are each up to their own scale);
-* joint range error: the observed range vs the true range of the recording (deg / mm);
+* joint range error: the observed range vs the true range of the recording over the
+  frames where the joint coordinate was estimated (deg / mm);
 * round-trip RMS: the SDF model parsed into a MultibodyPlant, set to the estimated joint
   coordinates (free bodies to their estimated poses) frame by frame, its points projected
   into the image vs the tracked features, pixels;
@@ -303,6 +304,10 @@ def evaluate(recording, seg, mode: str, out_dir: Path):
             sign = 1.0 if float(j.axis @ jt.axis_W) >= 0 else -1.0
             k = recording.joint_names.index(jt.name)
             q_true = recording.joint_q[k] - recording.joint_q[k, 0]
+            # Over the frames where the joint was observed (a box flap that turns over
+            # past 60 degrees loses all its features: the rest cannot be observed).
+            if j.q is not None and np.any(np.isfinite(j.q)):
+                q_true = np.where(np.isfinite(np.asarray(j.q, dtype=float)), q_true, np.nan)
             true_range = np.array([np.nanmin(q_true), np.nanmax(q_true)])
             # Monocular: each jointed child is up to its own scale (a joint to a static
             # body does not fix it): the child's least-squares factor to the depth.
