@@ -28,7 +28,9 @@ that did not move relative to it in the recording). Then a summary per mode:
   into the image vs the tracked features, pixels;
 * the time of each stage.
 
-Segmentation: ``--segmentation perceived`` runs the segmenter (all six predictors);
+Segmentation: ``--segmentation perceived`` runs the segmenter (the six image predictors
+in monocular mode; with depth, in rgbd mode, also its metric 3-D predictor,
+``perception.segmentation.RGBD_PREDICTORS``);
 ``--segmentation truth`` labels the features with the recording's ground truth (the true
 moving group of the body under each feature; features whose label changes and groups with
 fewer than 8 features discarded) - evaluation only, clearly labelled in every table, so
@@ -71,7 +73,11 @@ from benchmarks.common import (  # noqa: E402
 from perception.evidence import JOINT_TYPES, Segmentation
 from perception.kinematics import analyze_kinematic_structure
 from perception.object_model import joint_name, link_name, write_object_model
-from perception.segmentation import segment_rigid_bodies
+from perception.segmentation import (
+    DEFAULT_PREDICTORS,
+    RGBD_PREDICTORS,
+    segment_rigid_bodies,
+)
 from perception.shape_motion import estimate_shape_and_motion
 
 MODES = ("rgbd", "monocular")
@@ -390,20 +396,31 @@ def main(argv=None) -> int:
             continue
         rec = recordings[name]
         for kind in kinds:
-            t0 = time.perf_counter()
-            if kind == "truth":
-                seg = truth_segmentation(rec)
-            else:
-                seg = segment_rigid_bodies(rec.tracks, rng=np.random.default_rng(0))
-            seg_time[(kind, name)] = time.perf_counter() - t0
+            segs = {}
+            for mode in modes:
+                # Perceived: with depth (rgbd) the segmenter also gets its metric 3-D
+                # predictor (RGBD_PREDICTORS); monocular perception has the image only.
+                key = "truth" if kind == "truth" else mode
+                if key not in segs:
+                    t0 = time.perf_counter()
+                    if kind == "truth":
+                        seg = truth_segmentation(rec)
+                    else:
+                        predictors = RGBD_PREDICTORS if mode == "rgbd" else DEFAULT_PREDICTORS
+                        seg = segment_rigid_bodies(
+                            rec.tracks, predictors=predictors, rng=np.random.default_rng(0)
+                        )
+                    segs[key] = (seg, time.perf_counter() - t0)
             print(
                 f"\n=== {name} [{kind} segmentation]: {rec.tracks.num_features} features x "
                 f"{rec.tracks.num_frames} frames; pushes "
                 f"{[p.get('used') + ' ' + p.get('moved', '') for p in rec.pushes]}; "
-                f"segmentation: {seg.message}",
+                + "; ".join(f"segmentation ({k}): {v[0].message}" for k, v in segs.items()),
                 flush=True,
             )
             for mode in modes:
+                seg, seg_s = segs["truth" if kind == "truth" else mode]
+                seg_time[(kind, mode, name)] = seg_s
                 r = evaluate(rec, seg, mode, out_dir / kind)
                 results[(kind, mode)][name] = r
                 header = [
@@ -449,7 +466,7 @@ def main(argv=None) -> int:
                     or "-",
                     f"{r.get('min_conf', float('nan')):.3f}",
                     f"{r.get('rms_px', float('nan')):.2f}",
-                    f"{seg_time[(kind, name)]:.1f}",
+                    f"{seg_time[(kind, mode, name)]:.1f}",
                     f"{r['timing']['shape/motion']:.1f}",
                     f"{r['timing']['kinematics']:.1f}",
                     f"{r['timing'].get('sdf round trip', float('nan')):.1f}",
