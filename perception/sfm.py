@@ -39,6 +39,22 @@ The pipeline (:func:`estimate_monocular_motion`), as in thesis section 8.2:
    each update O(M) (a 12-dim state) instead of O(M^3) for a 3M+12 state. Each
    update is an iterated EKF (two Gauss-Newton steps) with Huber weights on the
    pixel residuals, so tracking outliers are down-weighted.
+
+Two additions beyond the thesis, for a static camera:
+
+* a **static body** (median image motion below ``static_motion_px``) is ok with the
+  identity motion; its depth is not observable (one viewpoint), so its points are put on
+  their viewing rays at depth 1 (the gauge), which is all a joint to it needs;
+* **one-dof refinement** (:func:`refine_one_dof`, called by
+  :func:`perception.shape_motion.estimate_shape_and_motion` when a static body exists): a
+  body jointed to the static background turns about a fixed line or slides along a fixed
+  direction in the camera frame. Bodies that move only a few pixels, seen nearly
+  affinely, leave the free 6-DOF reconstruction in the depth-relief / rotation-angle
+  valley (the axis drifts from frame to frame and no joint model fits), or are refused
+  for too little parallax. :func:`fit_one_dof_motion` fits each one-dof model directly
+  to the image tracks (depth per feature on its first-frame ray, the axis, one
+  coordinate per frame); the model that explains the tracks (median per-feature
+  reprojection RMS) replaces the free motion, a body that neither explains keeps it.
 """
 
 from __future__ import annotations
