@@ -18,9 +18,9 @@ that did not move relative to it in the recording). Then a summary per mode:
 * joints right: true revolute/prismatic joints found as a tree joint of that type;
 * axis orientation error (degrees) and revolute axis position error (mm: distance
   between the estimated and the true axis lines); monocular models are first scaled by
-  the least-squares factor that maps the joint's child body's first-frame points onto the
-  depth-measured ones (evaluation only; per child, since the children of a static body
-  are each up to their own scale);
+  the median ratio of the depth-measured to the model distances from the camera of the
+  joint's child body's first-frame points (evaluation only; per child, since the
+  children of a static body are each up to their own scale);
 * joint range error: the observed range vs the true range of the recording over the
   frames where the joint coordinate was estimated (deg / mm);
 * round-trip RMS: the SDF model parsed into a MultibodyPlant, set to the estimated joint
@@ -129,15 +129,17 @@ def _rows_of_ids(tracks, ids) -> np.ndarray:
 
 
 def _monocular_scale(model, tracks, body_ids=None) -> float:
-    """Least-squares factor from the model's camera-frame points to the depth ones.
+    """Robust factor from the model's camera-frame points to the depth-measured ones.
 
-    Over the bodies ``body_ids`` (default: the bodies that moved; a static body's depth
-    is not observable from a static camera and says nothing about the scale).
+    The median over the points of the ratio of their distances from the camera (a few
+    features of unobservable depth must not set the scale, as they would in a
+    least-squares fit). Over the bodies ``body_ids`` (default: the bodies that moved; a
+    static body's depth is not observable from a static camera and says nothing).
     """
     X_CW = np.linalg.inv(tracks.X_WC) if model.frame == "world" else np.eye(4)
     if body_ids is None:
         body_ids = {b.id for b in model.bodies if not b.static} or {b.id for b in model.bodies}
-    num, den = 0.0, 0.0
+    ratios = []
     for b in model.bodies:
         if b.id not in body_ids:
             continue
@@ -149,10 +151,10 @@ def _monocular_scale(model, tracks, body_ids=None) -> float:
         p_model = pts @ X_CW[:3, :3].T + X_CW[:3, 3]
         first = np.argmax(tracks.valid[rows], axis=1)
         p_true = tracks.xyz[rows, first]
-        ok = np.all(np.isfinite(p_true), axis=1)
-        num += float(np.sum(p_model[ok] * p_true[ok]))
-        den += float(np.sum(p_model[ok] ** 2))
-    return num / den if den > 0 else 1.0
+        ok = np.all(np.isfinite(p_true), axis=1) & (np.linalg.norm(p_model, axis=1) > 0)
+        ratios.append(np.linalg.norm(p_true[ok], axis=1) / np.linalg.norm(p_model[ok], axis=1))
+    ratios = np.concatenate(ratios) if ratios else np.zeros(0)
+    return float(np.median(ratios)) if ratios.size else 1.0
 
 
 def _scaled_point(point, scale, model, tracks):
