@@ -111,6 +111,10 @@ class PushControllerConfig:
         travel_height: lowest fingertip height of the hover pose above the table, m.
         hover_clearance: the hover pose is at least this far above twice the contact
             height (the top of a link pushed at half its height), m.
+        approach_lift: the approach's joint trajectory passes through a pose this far
+            above the hover pose (or as high as the fingertip starts, if higher) and then
+            comes down to the hover pose, m (coming from the side, the arm swept through
+            tall objects next to the hover point).
         min_tip_height: lowest allowed fingertip-centre height above the table, m.
         table_height: z of the table top, m.
         min_reach, max_reach: allowed horizontal distance of the fingertip path from the
@@ -159,6 +163,7 @@ class PushControllerConfig:
     hover_height: float = 0.08
     travel_height: float = 0.12
     hover_clearance: float = 0.05
+    approach_lift: float = 0.1
     min_tip_height: float = 0.015
     table_height: float = 0.0
     min_reach: float = 0.25
@@ -444,10 +449,16 @@ class PushController(LeafSystem):
             c.table_height + c.travel_height,
             c.table_height + 2.0 * (p_c[2] - c.table_height) + c.hover_clearance,
         )
+        # The approach first rises to a pose above the hover point (at least as high as
+        # the fingertip starts), then comes down to it: it reaches the hover from above,
+        # not through the side of a tall object next to it.
+        p_above = p_hover.copy()
+        p_above[2] = max(p_hover[2] + c.approach_lift, float(self._tip_position(q)[2]))
         ik = c.ik
         seeds = q
         solutions = []
-        for name, p in (("hover", p_hover), ("pre-push", p_pre), ("push end", p_end)):
+        targets = (("above hover", p_above), ("hover", p_hover), ("pre-push", p_pre))
+        for name, p in (*targets, ("push end", p_end)):
             # The tool leans (if at all) toward the push, so that the rod above the
             # fingertip stays off the face being pushed; else anywhere within the tilt.
             for lean in (d, None):
@@ -467,12 +478,12 @@ class PushController(LeafSystem):
                 return None, f"{name} pose: {result.reason}"
             solutions.append(result.q)
             seeds = result.q
-        q_hover, q_pre, _ = solutions
+        q_above, q_hover, q_pre, _ = solutions
         try:
             trajectory = plan_joint_trajectory(
                 q,
                 v,
-                [q_hover],
+                [q_above, q_hover],
                 velocity_limits=self._limits.velocity,
                 config=c.trajectory,
             )

@@ -289,7 +289,7 @@ def test_closed_loop_push_on_the_arm():
     tip = plant.GetFrameByName("pusher_tip")
     seen = []
     xs = []
-    while root.get_time() < 8.0:
+    while root.get_time() < 12.0:
         sim.AdvanceTo(root.get_time() + 0.05)
         phase = ctrl.GetOutputPort("phase_name").Eval(ctrl_ctx)
         if not seen or seen[-1] != phase:
