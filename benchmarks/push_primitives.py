@@ -78,6 +78,21 @@ def _cells(r):
     ]
 
 
+def _moving_joint(truth, body_name: str):
+    """The joint a push on ``body_name`` moves: its own, or, for a body welded (a rigid
+    joint) to another, the first non-rigid joint up the chain (a shelf's top board moves
+    with the free shelf)."""
+    joint = pushed_joint(truth, body_name)
+    seen = set()
+    while joint is not None and joint.type == "rigid" and joint.parent not in seen:
+        seen.add(joint.parent)
+        parent = pushed_joint(truth, joint.parent)
+        if parent is None:
+            break
+        joint = parent
+    return joint
+
+
 def benchmark_object(
     name: str,
     actions,
@@ -105,7 +120,7 @@ def benchmark_object(
     config = PushPrimitiveConfig(max_force=max_force, distance=distance)
     rows = []
     for body in truth.movable_bodies():
-        joint = pushed_joint(truth, body.name)
+        joint = _moving_joint(truth, body.name)
         for action in actions:
             reset_push_diagram(pd, default)
             points = link_points_W(pd.station, pd.plant_context, body.name)
