@@ -107,7 +107,8 @@ def explore_task(task: ExploreTask) -> dict[str, Any]:
         type), ``axis_error_deg`` and ``point_error_mm`` (lists over the joints found with
         the right type; the position only for revolute joints), ``joints`` (the report's
         ground-truth entries), ``pushes_used``, ``interactions``, ``stop_reason``,
-        ``sim_time_s``, ``stage_times_s``, ``worst_analysis_s``, ``wall_time_s`` and
+        ``sim_time_s``, ``stage_times_s``, ``worst_analysis_s`` (wall) and
+        ``worst_analysis_cpu_s`` (CPU time) of one interaction, ``wall_time_s`` and
         ``log`` (per interaction: action, link, phase, status, features, frames, bodies,
         the model's joints as [parent, child, type], analysis seconds).
     """
@@ -129,6 +130,7 @@ def explore_task(task: ExploreTask) -> dict[str, Any]:
         sim_time_s=0.0,
         stage_times_s={},
         worst_analysis_s=0.0,
+        worst_analysis_cpu_s=0.0,
         wall_time_s=0.0,
         log=[],
     )
@@ -208,6 +210,7 @@ def _explore_and_score(task: ExploreTask, row: dict) -> None:
         sim_time_s=float(sum(r.sim_time for r in records)),
         stage_times_s=totals,
         worst_analysis_s=max((r.times.analysis for r in records), default=0.0),
+        worst_analysis_cpu_s=max((r.times.analysis_cpu for r in records), default=0.0),
         log=[
             {
                 "action": r.command.action if r.command is not None else None,
@@ -219,6 +222,7 @@ def _explore_and_score(task: ExploreTask, row: dict) -> None:
                 "bodies": len(set(r.labels[r.labels >= 0].tolist())),
                 "joints": [[int(j.parent), int(j.child), j.type] for j in r.model.joints],
                 "analysis_s": float(r.times.analysis),
+                "analysis_cpu_s": float(r.times.analysis_cpu),
             }
             for r in records
         ],
@@ -330,7 +334,7 @@ def summary_markdown(summary: dict) -> str:
         "## Runs",
         "",
         "| object | seed | structure | joints (true -> found) | pushes | stop | "
-        "worst analysis [s] | wall [s] | wall / simulated |",
+        "worst analysis wall (cpu) [s] | wall [s] | wall / simulated |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary["runs"]:
@@ -347,7 +351,8 @@ def summary_markdown(summary: dict) -> str:
         lines.append(
             f"| {r['object']} | {r['seed']} | {'yes' if r['structure_correct'] else 'no'} | "
             f"{joints} | {r['pushes_used']} | {stop.replace('|', '/')} | "
-            f"{r['worst_analysis_s']:.1f} | {r['wall_time_s']:.0f} | "
+            f"{r['worst_analysis_s']:.1f} ({r.get('worst_analysis_cpu_s', 0.0):.1f}) | "
+            f"{r['wall_time_s']:.0f} | "
             + (f"{r['wall_time_s'] / r['sim_time_s']:.1f}" if r.get("sim_time_s") else "-")
             + " |"
         )

@@ -183,7 +183,12 @@ class ExploreConfig:
 
 @dataclass
 class StageTimes:
-    """Wall-clock seconds of each stage of one interaction."""
+    """Wall-clock seconds of each stage of one interaction.
+
+    ``analysis_cpu`` is the CPU time (``time.process_time``, all of this process's
+    threads) of the perception stages: on a machine shared with other jobs it measures
+    the work, where the wall time also counts the waiting for a core.
+    """
 
     simulate: float = 0.0
     segmentation: float = 0.0
@@ -191,6 +196,7 @@ class StageTimes:
     kinematics: float = 0.0
     model: float = 0.0
     planning: float = 0.0
+    analysis_cpu: float = 0.0
 
     @property
     def analysis(self) -> float:
@@ -417,6 +423,7 @@ class AnalysisDiagram:
         """
         times = times if times is not None else StageTimes()
         self.fix("tracks", tracks)
+        c0 = time.process_time()
         t0 = time.perf_counter()
         seg = self.out("segmentation")
         t1 = time.perf_counter()
@@ -424,6 +431,7 @@ class AnalysisDiagram:
         t2 = time.perf_counter()
         times.segmentation += t1 - t0
         times.shape_motion += t2 - t1
+        times.analysis_cpu += time.process_time() - c0
         return seg, motions
 
     def accumulate(self, motions: BodyMotions, times: StageTimes | None = None):
@@ -434,6 +442,7 @@ class AnalysisDiagram:
         """
         times = times if times is not None else StageTimes()
         self.fix("body_motions", motions)
+        c0 = time.process_time()
         t0 = time.perf_counter()
         self.simulator.AdvanceTo(self.context.get_time() + _KSE_PERIOD)
         model = self.out("kinematic_model")
@@ -443,6 +452,7 @@ class AnalysisDiagram:
         t2 = time.perf_counter()
         times.kinematics += t1 - t0
         times.model += t2 - t1
+        times.analysis_cpu += time.process_time() - c0
         return model, sdf, message
 
     def plan(self, links: dict[int, np.ndarray], interaction: int, times=None):

@@ -164,7 +164,7 @@ def test_summary_aggregates_per_object_and_renders_markdown():
     assert "| lamp | 0/1 (1 failed) | 0/2 | 4.00 | - |" in text
     assert "| **all** | 1/3 | 1/4 |" in text
     assert "error: RuntimeError: boom" in text
-    assert "| push budget of 3 spent | 2.0 | 10 | 4.0 |" in text  # wall / simulated time
+    assert "| push budget of 3 spent | 2.0 (0.0) | 10 | 4.0 |" in text  # wall / simulated
 
 
 def _check_summary(out: Path, objects, seeds, *, scheduler=None):

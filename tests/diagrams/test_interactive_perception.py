@@ -9,6 +9,7 @@ import pytest
 from diagrams.interactive_perception import (
     ExploreConfig,
     InteractivePerception,
+    StageTimes,
     build_analysis_diagram,
     build_interactive_perception,
     match_bodies,
@@ -160,9 +161,12 @@ def test_analysis_diagram_finds_the_door_accumulates_and_plans_on_it():
     seq, cam = _door(0)
     tracks = dataclasses.replace(seq.tracks, X_WC=cam.X_WC)
     analysis = build_analysis_diagram(config=ExploreConfig(seed=3))
-    seg, motions = analysis.analyze(tracks)
+    times = StageTimes()
+    seg, motions = analysis.analyze(tracks, times)
     assert seg.ok and seg.num_bodies >= 2
-    model, sdf, message = analysis.accumulate(motions)
+    model, sdf, message = analysis.accumulate(motions, times)
+    assert times.segmentation > 0 and times.shape_motion > 0 and times.kinematics > 0
+    assert 0 < times.analysis_cpu and times.as_dict()["analysis"] == times.analysis
     assert model.ok and model.frame == "world", model.message
     revolute = [j for j in model.joints if j.type == "revolute"]
     assert len(revolute) == 1
