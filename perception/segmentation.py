@@ -361,6 +361,37 @@ def _rigid_fit_inliers(
     return ok
 
 
+def _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m):
+    """Moves kept features to the cluster whose rigid motion fits them best.
+
+    Returns the new labels and whether any changed.
+    """
+    ids = [int(c) for c in np.unique(labels) if c >= 0]
+    rows = np.flatnonzero((labels >= 0) & at_ref)
+    if len(ids) < 2 or rows.size == 0:
+        return labels, False
+    cost = np.full((len(ids), rows.size), np.inf)
+    for k, c in enumerate(ids):
+        members = np.flatnonzero((labels == c) & at_ref)
+        if members.size < 3:
+            continue
+        fit = _rigid_fit_inliers(x0, xk, kn, members, threshold_m)
+        w = kn[:, members[fit]][None]  # fit the motion on the cluster's inliers
+        R, t, frame_ok = _weighted_kabsch(x0[members[fit]], xk[:, members[fit]], w, 3)
+        pred = np.einsum("hkij,nj->hkni", R, x0[rows]) + t[:, :, None, :]
+        res2 = ((pred - xk[:, rows][None]) ** 2).sum(axis=-1)[0]  # (K, r)
+        used = frame_ok[0][:, None] & kn[:, rows]
+        count = used.sum(axis=0)
+        worst = np.where(used, res2, 0.0).max(axis=0)
+        mean = np.where(used, res2, 0.0).sum(axis=0) / np.maximum(count, 1)
+        cost[k] = np.where((count > 0) & (worst <= threshold_m**2), mean, np.inf)
+    best = np.argmin(cost, axis=0)
+    fits = np.isfinite(cost[best, np.arange(rows.size)])
+    new = labels.copy()
+    new[rows[fits]] = np.asarray(ids)[best[fits]]
+    return new, bool(np.any(new != labels))
+
+
 def merge_rigid_clusters(
     tracks: FeatureTracks,
     labels: np.ndarray,
@@ -369,6 +400,7 @@ def merge_rigid_clusters(
     share: float = 0.9,
     num_frames: int = 10,
     min_rigid_share: float = 0.5,
+    reassign_passes: int = 2,
 ) -> np.ndarray:
     """Merges clusters whose union still moves as one rigid body (rgbd tracks).
 
@@ -398,6 +430,13 @@ def merge_rigid_clusters(
             than this share of its points is discarded (labels -1): no rigid
             body moves that way (e.g. tracks that slid off their bodies).
             0 disables.
+        reassign_passes: last, passes that move each kept feature (with depth
+            in the reference frame) to the cluster whose rigid motion carries
+            it best (smallest mean squared residual over the compared frames),
+            when that motion carries it within ``threshold_m`` in every frame.
+            A feature near a joint axis fits both bodies' motions within the
+            threshold (the pairwise beliefs cannot tell), but usually one
+            clearly better. 0 disables.
 
     Returns:
         (N,) labels with merged clusters, renumbered 0.. largest first (ties by
@@ -455,6 +494,10 @@ def merge_rigid_clusters(
         if best is None:
             break
         labels[labels == best[1]] = best[0]
+    for _ in range(int(reassign_passes)):
+        labels, changed = _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m)
+        if not changed:
+            break
     kept = [np.flatnonzero(labels == c) for c in np.unique(labels) if c >= 0]
     kept.sort(key=lambda c: (-c.size, int(c.min())))
     out = np.full(labels.size, -1, dtype=np.int64)
