@@ -363,3 +363,59 @@ def test_rgbd_predictors_recover_three_bodies_with_bad_and_lost_features():
     seq = _sequence(7, with_xyz=True)
     seg = segment_rigid_bodies(seq.tracks, predictors=RGBD_PREDICTORS)
     _check_recovered(seq, seg, min_ari=0.9)
+
+
+def _door_sequence(seed):
+    """The synthetic cabinet door turning 0.5 rad about its hinge, rgbd tracks (1 mm noise)."""
+    rng = np.random.default_rng(seed)
+    scene = synthetic.door_scene(rng, features_per_body=150)
+    frames = 30
+    motion = synthetic.SyntheticMotion(
+        t=np.arange(frames) / 30.0, q={"hinge": np.linspace(0.0, 0.5, frames)}
+    )
+    return synthetic.generate(
+        scene,
+        motion,
+        synthetic.default_camera(),
+        rng,
+        noise_px=0.5,
+        depth_noise_m=0.001,
+        with_xyz=True,
+    )
+
+
+def test_rigid_merge_moves_features_near_a_hinge_to_the_body_that_carries_them():
+    seq = _door_sequence(11)
+    truth = seq.labels.copy()
+    # The door features within 4 cm of the hinge axis (x = 0.45 m) are given to the frame:
+    # they move little, and pairwise beliefs near an axis cannot tell the two bodies apart.
+    x_W = (seq.tracks.X_WC[:3, :3] @ seq.points_C[:, 0].T).T + seq.tracks.X_WC[:3, 3]
+    near = np.flatnonzero((truth == 1) & (np.abs(x_W[:, 0] - 0.45) < 0.04))
+    assert near.size >= 10
+    wrong = truth.copy()
+    wrong[near] = 0
+    fixed = merge_rigid_clusters(seq.tracks, wrong)
+    assert adjusted_rand_index(truth, fixed) == 1.0
+    # Without the reassignment they stay with the frame.
+    kept = merge_rigid_clusters(seq.tracks, wrong, reassign_passes=0)
+    assert np.all(kept[near] == kept[0])  # body 0 = the frame
+    assert adjusted_rand_index(truth, kept) < 0.99
+
+
+def test_rigid_merge_reassignment_moves_nothing_when_the_labels_are_right():
+    seq = _door_sequence(12)
+    truth = seq.labels.copy()
+    out = merge_rigid_clusters(seq.tracks, truth)
+    assert adjusted_rand_index(truth, out) == 1.0
+    # A discarded feature stays discarded, and a kept feature that no cluster's motion
+    # carries within the threshold (it slid by 5 cm) stays where it was.
+    xyz = np.array(seq.tracks.xyz)
+    labels = truth.copy()
+    labels[:5] = -1
+    slid = int(np.flatnonzero(truth == 1)[0])
+    xyz[slid, 10:] += np.array([0.05, 0.0, 0.0])
+    tracks = dataclasses.replace(seq.tracks, xyz=xyz)
+    out = merge_rigid_clusters(tracks, labels)
+    assert np.all(out[:5] == -1)
+    assert out[slid] == out[np.flatnonzero(truth == 1)[1]]
+    assert adjusted_rand_index(labels[labels >= 0], out[labels >= 0]) == 1.0
