@@ -128,10 +128,11 @@ class FingerStroke:
         """The finger force along the direction (>= 0) when the contact point is
         ``s_contact`` (m) along the line from the start, moving at ``v_contact`` (m/s)."""
         elapsed = t - self.t0
-        s_finger = self.speed * float(np.clip(elapsed, 0.0, self.distance / self.speed))
-        v_finger = self.speed if 0.0 <= elapsed < self.distance / self.speed else 0.0
+        duration = self.distance / self.speed
+        s_finger = self.speed * min(max(elapsed, 0.0), duration)
+        v_finger = self.speed if 0.0 <= elapsed < duration else 0.0
         f = self.stiffness * (s_finger - s_contact) + self.damping * (v_finger - v_contact)
-        return float(np.clip(f, 0.0, self.max_force))
+        return float(min(max(f, 0.0), self.max_force))
 
 
 class TableFriction(LeafSystem):
@@ -169,6 +170,8 @@ class TableFriction(LeafSystem):
             for i, (c, n, r) in bodies.items()
         ]
         self._v_s = float(v_s)
+        # The same as plain floats, for the per-step arithmetic.
+        self._terms = [(i, tuple(c.tolist()), n, r) for i, c, n, r in self._bodies]
         self._friction = []
         for index, c_B, _, _ in self._bodies:
             force = ExternallyAppliedSpatialForce()
@@ -184,6 +187,9 @@ class TableFriction(LeafSystem):
         self.DeclareAbstractOutputPort("forces", lambda: model.Clone(), self._calc)
 
     def _calc(self, context, output) -> None:
+        # Called at every plant step: plain floats and one numpy call per pose and
+        # velocity keep the Python cost down (the arithmetic is the same as
+        # RotationMatrix.multiply and numpy.cross, operation for operation).
         poses = self.get_input_port(0).Eval(context)
         velocities = self.get_input_port(1).Eval(context)
         stroke = (
@@ -194,10 +200,16 @@ class TableFriction(LeafSystem):
         forces = []
         if stroke is not None:
             X = poses[stroke.body_index]
-            V = velocities[stroke.body_index]
+            w, v = np.split(velocities[stroke.body_index].get_coeffs(), 2)
             r_W = X.rotation().matrix() @ stroke.p_BQ
             d = stroke.direction_W
-            v_Q = V.translational() + np.cross(V.rotational(), r_W)
+            v_Q = v + np.array(
+                [
+                    w[1] * r_W[2] - w[2] * r_W[1],
+                    w[2] * r_W[0] - w[0] * r_W[2],
+                    w[0] * r_W[1] - w[1] * r_W[0],
+                ]
+            )
             s_c = float(d @ (X.translation() + r_W - stroke.start_W))
             f = stroke.force(context.get_time(), s_c, float(d @ v_Q))
             force = ExternallyAppliedSpatialForce()
@@ -206,16 +218,17 @@ class TableFriction(LeafSystem):
             force.F_Bq_W = SpatialForce(np.zeros(3), f * d)
             forces.append(force)
         v_s = self._v_s
-        for force, (index, c_B, normal, radius) in zip(self._friction, self._bodies, strict=True):
-            r = poses[index].rotation().multiply(c_B)
-            V = velocities[index]
-            w_z = V.rotational()[2]
-            v = V.translational()
-            vx, vy = v[0] - w_z * r[1], v[1] + w_z * r[0]
+        for force, (index, c_B, normal, radius) in zip(self._friction, self._terms, strict=True):
+            R0, R1 = poses[index].GetAsMatrix34()[:2].tolist()
+            cx, cy, cz = c_B
+            rx = R0[0] * cx + R0[1] * cy + R0[2] * cz
+            ry = R1[0] * cx + R1[1] * cy + R1[2] * cz
+            _, _, w_z, v0, v1, _ = velocities[index].get_coeffs().tolist()
+            vx, vy = v0 - w_z * ry, v1 + w_z * rx
             speed = math.hypot(vx, vy)
             scale = -normal * math.tanh(speed / v_s) / speed if speed > 0.0 else 0.0
             moment = -normal * radius * math.tanh(w_z * radius / v_s)
-            force.F_Bq_W = SpatialForce([0.0, 0.0, moment], [scale * vx, scale * vy, 0.0])
+            force.F_Bq_W = SpatialForce(np.array([0.0, 0.0, moment, scale * vx, scale * vy, 0.0]))
             forces.append(force)
         output.set_value(forces)
 

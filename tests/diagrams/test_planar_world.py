@@ -1,5 +1,7 @@
 """The Drake planar world of the fast learning mode: pushes move the joints they should."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -178,3 +180,72 @@ def test_table_friction_config_is_checked():
     with pytest.raises(ValueError, match="friction_velocity"):
         PlanarWorldConfig(friction_velocity=0.0)
     assert PlanarWorldConfig().push_duration == pytest.approx(0.6)
+
+
+def _reference_table_forces(friction, poses, velocities, stroke, t):
+    """TableFriction's forces written plainly with Drake's and numpy's own operations."""
+    out = []
+    if stroke is not None:
+        X, V = poses[stroke.body_index], velocities[stroke.body_index]
+        r_W = X.rotation().matrix() @ stroke.p_BQ
+        d = stroke.direction_W
+        v_Q = V.translational() + np.cross(V.rotational(), r_W)
+        f = stroke.force(t, float(d @ (X.translation() + r_W - stroke.start_W)), float(d @ v_Q))
+        out.append((stroke.body_index, np.r_[np.zeros(3), f * d]))
+    for index, c_B, normal, radius in friction._bodies:
+        r = poses[index].rotation().multiply(c_B)
+        V = velocities[index]
+        w_z, v = V.rotational()[2], V.translational()
+        vx, vy = v[0] - w_z * r[1], v[1] + w_z * r[0]
+        speed = math.hypot(vx, vy)
+        scale = -normal * math.tanh(speed / friction._v_s) / speed if speed > 0.0 else 0.0
+        moment = -normal * radius * math.tanh(w_z * radius / friction._v_s)
+        out.append((index, np.array([0.0, 0.0, moment, scale * vx, scale * vy, 0.0])))
+    return out
+
+
+def test_table_friction_forces_are_exactly_the_plain_computation():
+    """The per-step force computation (written for speed) gives bit for bit the
+    forces of the plain formulas, in random states, with and without a finger."""
+    from pydrake.common.value import AbstractValue
+
+    from diagrams.planar_world import TableFriction
+
+    _, world = _world("PRPRPRP")
+    rng = np.random.default_rng(3)
+    diagram, root = world._diagram, world._simulator.get_mutable_context()
+    friction = next(s for s in diagram.GetSystems() if isinstance(s, TableFriction))
+    plant_context = world._context
+    context = friction.GetMyContextFromRoot(root)
+    for trial in range(6):
+        world._plant.SetPositions(
+            plant_context, rng.uniform(-0.5, 0.5, world._plant.num_positions())
+        )
+        world._plant.SetVelocities(plant_context, rng.normal(0, 0.1, world._plant.num_velocities()))
+        stroke = None
+        if trial % 2:
+            stroke = FingerStroke(
+                body_index=int(world._bodies[1 + trial].index()),
+                p_BQ=rng.normal(0, 0.02, 3),
+                start_W=rng.normal(0, 0.2, 3),
+                direction_W=np.array([np.cos(trial), np.sin(trial), 0.0]),
+                t0=-0.1,
+                speed=0.05,
+                distance=0.03,
+                stiffness=100.0,
+                damping=1.0,
+                max_force=0.3,
+            )
+        diagram.get_input_port(0).FixValue(root, AbstractValue.Make(stroke))
+        got = friction.get_output_port(0).Eval(context)
+        want = _reference_table_forces(
+            friction,
+            friction.get_input_port(0).Eval(context),
+            friction.get_input_port(1).Eval(context),
+            stroke,
+            context.get_time(),
+        )
+        assert len(got) == len(want)
+        for g, (index, F) in zip(got, want, strict=True):
+            assert int(g.body_index) == index
+            np.testing.assert_array_equal(g.F_Bq_W.get_coeffs(), F)
