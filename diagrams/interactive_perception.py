@@ -86,6 +86,7 @@ __all__ = [
     "StageTimes",
     "build_analysis_diagram",
     "build_interactive_perception",
+    "dense_links",
     "match_bodies",
     "model_signature",
     "object_blobs",
@@ -125,6 +126,10 @@ class ExploreConfig:
         blob_radius_m: depth points closer than this belong to the same object piece
             before anything was segmented, m.
         min_blob_points: object pieces with fewer depth points are ignored (specks).
+        dense_link_radius_m: after an analysis, each link is aimed at through the depth
+            points above the table whose nearest feature (within this distance, m) is
+            one of the link's (:func:`dense_links`): the dense surface shows handles and
+            boundaries that a few hundred features miss.
         seed: seed of the planner's and the segmenter's random choices.
         tracker, segmentation, shape_motion, kinematics: the components' parameters.
         primitives: the push primitives (distance, force cap).
@@ -146,6 +151,7 @@ class ExploreConfig:
     workspace_max_W: tuple[float, float, float] = (1.2, 0.6, 1.0)
     blob_radius_m: float = 0.01
     min_blob_points: int = 30
+    dense_link_radius_m: float = 0.04
     seed: int = 0
     tracker: TrackerConfig = TrackerConfig()
     segmentation: SegmentationConfig = SegmentationConfig()
@@ -165,7 +171,13 @@ class ExploreConfig:
             raise ValueError(f"max_rejected: expected >= 1, got {self.max_rejected}")
         if int(self.stable_interactions) < 1:
             raise ValueError(f"stable_interactions: expected >= 1, got {self.stable_interactions}")
-        for name in ("push_timeout_s", "step_s", "match_radius_m", "blob_radius_m"):
+        for name in (
+            "push_timeout_s",
+            "step_s",
+            "match_radius_m",
+            "blob_radius_m",
+            "dense_link_radius_m",
+        ):
             v = float(getattr(self, name))
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: expected a positive number, got {v}")
@@ -358,6 +370,68 @@ def object_blobs(points_W, *, radius: float = 0.01, min_points: int = 30) -> lis
     sizes = np.bincount(labels)
     order = [c for c in np.argsort(-sizes, kind="stable") if sizes[c] >= int(min_points)]
     return [p[labels == c] for c in order]
+
+
+def dense_links(
+    depth_points_W,
+    feature_points_W,
+    feature_labels,
+    *,
+    radius: float = 0.04,
+    min_points: int = 30,
+) -> dict[int, np.ndarray]:
+    """Gives each body the dense depth points nearest its features (a Voronoi split).
+
+    The tracked features are a few hundred points per scene; the push primitives aim
+    better on the dense surface (a handle's bar, a link's boundary): every depth point
+    takes the body of its nearest feature, when that feature is within ``radius``.
+
+    Args:
+        depth_points_W: (M, 3) the dense points (e.g. depth pixels above the table), m.
+        feature_points_W: (N, 3) the features' positions now, m (non-finite rows are
+            ignored).
+        feature_labels: (N,) each feature's body id, -1 for none (ignored).
+        radius: a depth point farther than this from every feature is left out, m.
+        min_points: bodies with fewer dense points are left out.
+
+    Returns:
+        body id -> (K, 3) its dense points (only bodies with at least ``min_points``).
+
+    Raises:
+        ValueError: for arrays of the wrong shape, a non-positive radius or
+            ``min_points`` < 1.
+    """
+    dense = np.asarray(depth_points_W, dtype=float)
+    p = np.asarray(feature_points_W, dtype=float)
+    labels = np.asarray(feature_labels)
+    if dense.ndim != 2 or dense.shape[1] != 3:
+        raise ValueError(f"depth_points_W: expected an (M, 3) array, got shape {dense.shape}")
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"feature_points_W: expected an (N, 3) array, got shape {p.shape}")
+    if labels.shape != (p.shape[0],):
+        raise ValueError(
+            f"feature_labels: expected shape ({p.shape[0]},) like feature_points_W, "
+            f"got {labels.shape}"
+        )
+    if not np.isfinite(radius) or radius <= 0:
+        raise ValueError(f"radius: expected a positive distance in m, got {radius}")
+    if int(min_points) < 1:
+        raise ValueError(f"min_points: expected >= 1, got {min_points}")
+    keep = np.isfinite(p).all(axis=1) & (labels >= 0)
+    p, labels = p[keep], labels[keep].astype(np.int64)
+    dense = dense[np.isfinite(dense).all(axis=1)]
+    if not len(p) or not len(dense):
+        return {}
+    d, i = cKDTree(p).query(dense, k=1, distance_upper_bound=float(radius))
+    near = np.isfinite(d)
+    owner = np.full(len(dense), -1, dtype=np.int64)
+    owner[near] = labels[i[near]]
+    out = {}
+    for body in np.unique(labels):
+        mine = dense[owner == body]
+        if len(mine) >= int(min_points):
+            out[int(body)] = mine
+    return out
 
 
 def relabel_motions(motions: BodyMotions, mapping: dict[int, int]) -> BodyMotions:
@@ -792,9 +866,11 @@ class InteractivePerception:
 
         Two sets: every feature of each body (``_match_points_W``, to recognise the
         bodies in the next interaction, whose static body holds table features too) and
-        only those above the table in the workspace (``link_points_W``, to aim pushes
-        at). While the model has no moving body, the links stay the objects seen in
-        depth (:meth:`object_links`), refreshed now.
+        the points to aim pushes at (``link_points_W``): the depth points above the table
+        in the workspace nearest each body's features (:func:`dense_links`), or, for a
+        body with too few of those, its features there. While the model has no moving
+        body, the links stay the objects seen in depth (:meth:`object_links`), refreshed
+        now.
         """
         if not (self.model.ok and any(not b.static for b in self.model.bodies)):
             self._use_object_links()
@@ -812,6 +888,20 @@ class InteractivePerception:
             q = end[mine & inside]
             if len(q):
                 on_object[int(body)] = q
+        # Aim at the dense surface: the depth points above the table, each given the body
+        # of its nearest feature seen in the last frame (features lost earlier may be
+        # stale: the link moved on without them).
+        now = tracks.valid[:, -1] & np.isfinite(end).all(axis=1) & (labels >= 0)
+        if np.count_nonzero(now) < 3:
+            now = np.isfinite(end).all(axis=1) & (labels >= 0)
+        dense = dense_links(
+            self.depth_points_W(),
+            end[now],
+            labels[now],
+            radius=self.config.dense_link_radius_m,
+            min_points=self.config.min_blob_points,
+        )
+        on_object.update({b: q for b, q in dense.items() if b in on_object})
         if every:
             # Bodies not seen in this interaction keep their last known points; the
             # pre-segmentation objects (seen in depth) are replaced.

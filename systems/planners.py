@@ -18,7 +18,8 @@ passing it to ``super().__init__``):
 A policy returns None when it has nothing to push (no link with enough points).
 
 The baseline :class:`RandomPlanner` picks uniformly among the six primitives of
-:mod:`planning.push_primitives` on the links found so far. It draws from a generator seeded
+:mod:`planning.push_primitives` on the links found so far (the static body's part on the
+object included: what no push has moved yet is in it). It draws from a generator seeded
 with ``(seed, interaction)``, so the same inputs always give the same command and a run is
 reproducible.
 """
@@ -126,14 +127,17 @@ class RandomPlannerConfig:
     Fields:
         seed: seed of the choices (combined with the interaction index).
         min_link_points: links with fewer world points are not pushed.
-        movable_only: once the model has a movable body, push only movable bodies (the
-            static background is not worth pushing); before that, every link.
+        movable_only: once the model has a movable body, push only movable bodies.
+            Off by default: the static body's part on the object (above the table) is a
+            link found so far too, and it holds what no push has moved yet (the second
+            drawer of a cabinet, the other elevator door): pushing only the bodies seen
+            moving would never find those joints.
         primitives: the push-primitive parameters (distance, force cap, ...).
     """
 
     seed: int = 0
     min_link_points: int = 6
-    movable_only: bool = True
+    movable_only: bool = False
     primitives: PushPrimitiveConfig = PushPrimitiveConfig()
 
     def __post_init__(self):

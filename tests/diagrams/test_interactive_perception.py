@@ -12,6 +12,7 @@ from diagrams.interactive_perception import (
     StageTimes,
     build_analysis_diagram,
     build_interactive_perception,
+    dense_links,
     match_bodies,
     model_signature,
     object_blobs,
@@ -74,6 +75,37 @@ def test_object_blobs_splits_separate_objects_largest_first():
         object_blobs(big, radius=-1.0)
     with pytest.raises(ValueError, match="min_points"):
         object_blobs(big, min_points=0)
+
+
+def test_dense_links_give_each_depth_point_the_body_of_its_nearest_feature():
+    grid = np.stack(np.meshgrid(np.arange(0, 0.2, 0.004), np.arange(0, 0.1, 0.004)), -1)
+    dense = np.c_[grid.reshape(-1, 2) + [0.5, 0.0], np.full(grid.size // 2, 0.02)]
+    far = np.array([[0.5, 0.6, 0.02]] * 40)  # no feature near: left out
+    rng = np.random.default_rng(1)
+    feats = dense[rng.choice(len(dense), 40, replace=False)] + [0.0, 0.0, 0.003]
+    labels = np.where(feats[:, 0] < 0.6, 3, 7)  # body 3 left of x = 0.6, body 7 right
+    labels[:2] = -1  # discarded features are ignored
+    feats[2] = np.nan  # so are features without a position
+    links = dense_links(np.vstack([dense, far]), feats, labels, radius=0.1, min_points=5)
+    assert sorted(links) == [3, 7]
+    assert sum(len(p) for p in links.values()) == len(dense)
+    # The split follows the features: a few mm of slack around x = 0.6 at most.
+    assert links[3][:, 0].max() < 0.62 and links[7][:, 0].min() > 0.58
+    assert np.mean(links[3][:, 0] < 0.6) > 0.9 and np.mean(links[7][:, 0] >= 0.6) > 0.9
+    # A body with too few dense points is left out.
+    few = dense_links(dense, feats, labels, radius=0.05, min_points=len(dense))
+    assert few == {}
+    assert dense_links(np.zeros((0, 3)), feats, labels) == {}
+    with pytest.raises(ValueError, match="depth_points_W"):
+        dense_links(np.zeros((4, 2)), feats, labels)
+    with pytest.raises(ValueError, match="feature_points_W"):
+        dense_links(dense, feats[:, :2], labels)
+    with pytest.raises(ValueError, match="feature_labels"):
+        dense_links(dense, feats, labels[:3])
+    with pytest.raises(ValueError, match="radius"):
+        dense_links(dense, feats, labels, radius=0.0)
+    with pytest.raises(ValueError, match="min_points"):
+        dense_links(dense, feats, labels, min_points=0)
 
 
 def test_relabel_motions_and_signature():

@@ -66,10 +66,12 @@ def test_same_seed_and_interaction_give_the_same_push():
     assert np.allclose(a.contact_point_W, b.contact_point_W)
 
 
-def test_choices_are_uniform_over_movable_links_and_the_six_primitives():
+def test_choices_are_uniform_over_links_and_the_six_primitives():
     model, links = _model(), _links()
     picks = [random_push(model, links, k, config=RandomPlannerConfig(seed=1)) for k in range(300)]
-    assert {p.link for p in picks} == {1, 2}  # never the static body
+    # The static body's part on the object is a link too (an unopened drawer is in it).
+    link_counts = {i: sum(p.link == i for p in picks) for i in links}
+    assert min(link_counts.values()) > 300 / 3 * 0.7
     counts = {a: sum(p.action == a for p in picks) for a in ACTIONS}
     assert set(counts) == set(ACTIONS)
     assert min(counts.values()) > 300 / 6 * 0.5  # every primitive drawn about equally
@@ -97,6 +99,13 @@ def test_no_model_pushes_any_link_and_no_links_gives_none():
     planner = RandomPlanner()
     assert _eval(planner, empty, {}, 0) is None
     assert planner.last_message == "no link to push"
+
+
+def test_movable_only_leaves_out_the_static_body():
+    model, links = _model(), _links()
+    config = RandomPlannerConfig(seed=1, movable_only=True)
+    picks = [random_push(model, links, k, config=config) for k in range(60)]
+    assert {p.link for p in picks} == {1, 2}
 
 
 def test_only_static_links_are_still_pushed():
