@@ -33,7 +33,7 @@ from diagrams.interactive_perception import (
     build_analysis_diagram,
     build_interactive_perception,
 )
-from diagrams.report import ground_truth_body_names, ground_truth_errors
+from diagrams.report import ground_truth_body_names, ground_truth_errors, unmoved_free_bodies
 from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
 from perception import synthetic
 from perception.tracking import TrackerConfig
@@ -146,7 +146,14 @@ def explore_row(name: str, args) -> list[str]:
         ip.station.plant, ip.station.plant.GetMyContextFromRoot(ip.context), instances
     )
 
+    truths = [truth]  # after each interaction too: which free bases a push moved
+
     def progress(rec) -> None:
+        truths.append(
+            obj.ground_truth(
+                ip.station.plant, ip.station.plant.GetMyContextFromRoot(ip.context), instances
+            )
+        )
         c = rec.command
         print(
             f"  {name} #{rec.index + 1}: {c.action if c else '-'} on link "
@@ -159,7 +166,12 @@ def explore_row(name: str, args) -> list[str]:
 
     ip.run(on_interaction=progress)
     wall = time.perf_counter() - wall0
-    gt = ground_truth_errors(ip.model, ground_truth_body_names(ip.records, truth), truth)
+    gt = ground_truth_errors(
+        ip.model,
+        ground_truth_body_names(ip.records, truth),
+        truth,
+        unmoved=unmoved_free_bodies(truths),
+    )
     totals = StageTimes()
     for r in ip.records:
         for f in dataclasses.fields(StageTimes):

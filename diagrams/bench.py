@@ -106,11 +106,14 @@ def explore_task(task: ExploreTask) -> dict[str, Any]:
         ``joints_right``/``joints_total`` (non-rigid true joints found with the right
         type), ``axis_error_deg`` and ``point_error_mm`` (lists over the joints found with
         the right type; the position only for revolute joints), ``joints`` (the report's
-        ground-truth entries), ``pushes_used``, ``interactions``, ``stop_reason``,
+        ground-truth entries), ``unmoved_free_bodies`` (free bases no push moved,
+        judged as fixed to the world: :func:`diagrams.report.unmoved_free_bodies`),
+        ``pushes_used``, ``interactions``, ``stop_reason``,
         ``sim_time_s``, ``stage_times_s``, ``worst_analysis_s`` (wall) and
         ``worst_analysis_cpu_s`` (CPU time) of one interaction, ``wall_time_s`` and
         ``log`` (per interaction: action, link, phase, status, features, frames, bodies,
-        the model's joints as [parent, child, type], analysis seconds).
+        the model's joints as [parent, child, type], simulated seconds, simulation and
+        analysis wall and CPU seconds).
     """
     row: dict[str, Any] = dataclasses.asdict(task)
     row.pop("progress")
@@ -124,6 +127,7 @@ def explore_task(task: ExploreTask) -> dict[str, Any]:
         axis_error_deg=[],
         point_error_mm=[],
         joints=[],
+        unmoved_free_bodies=[],
         pushes_used=0,
         interactions=0,
         stop_reason="",
@@ -146,7 +150,11 @@ def explore_task(task: ExploreTask) -> dict[str, Any]:
 def _explore_and_score(task: ExploreTask, row: dict) -> None:
     from diagrams.explore import explore_setup
     from diagrams.interactive_perception import build_interactive_perception
-    from diagrams.report import ground_truth_body_names, ground_truth_errors
+    from diagrams.report import (
+        ground_truth_body_names,
+        ground_truth_errors,
+        unmoved_free_bodies,
+    )
 
     _, scenario, config = explore_setup(
         task.object,
@@ -165,8 +173,12 @@ def _explore_and_score(task: ExploreTask, row: dict) -> None:
     catalog_obj, instances = ip.station.objects[key]
     plant_context = ip.station.plant.GetMyContextFromRoot(ip.context)
     truth = catalog_obj.ground_truth(ip.station.plant, plant_context, instances)
+    truths = [truth]  # after each interaction too: which free bases a push moved
 
     def progress(rec) -> None:
+        truths.append(catalog_obj.ground_truth(ip.station.plant, plant_context, instances))
+        if not task.progress:
+            return
         c = rec.command
         what = f"{c.action} on link {c.link}" if c is not None else "no push"
         print(
@@ -177,8 +189,11 @@ def _explore_and_score(task: ExploreTask, row: dict) -> None:
             flush=True,
         )
 
-    records = ip.run(on_interaction=progress if task.progress else None)
-    gt = ground_truth_errors(ip.model, ground_truth_body_names(records, truth), truth)
+    records = ip.run(on_interaction=progress)
+    unmoved = unmoved_free_bodies(truths)
+    gt = ground_truth_errors(
+        ip.model, ground_truth_body_names(records, truth), truth, unmoved=unmoved
+    )
     totals: dict[str, float] = {}
     for rec in records:
         for k, v in rec.times.as_dict().items():
@@ -204,6 +219,7 @@ def _explore_and_score(task: ExploreTask, row: dict) -> None:
             }
             for e in gt["joints"]
         ],
+        unmoved_free_bodies=sorted(unmoved),
         pushes_used=ip.pushes_made,
         interactions=len(records),
         stop_reason=ip.stop_reason,
@@ -221,6 +237,9 @@ def _explore_and_score(task: ExploreTask, row: dict) -> None:
                 "frames": int(r.tracks.num_frames),
                 "bodies": len(set(r.labels[r.labels >= 0].tolist())),
                 "joints": [[int(j.parent), int(j.child), j.type] for j in r.model.joints],
+                "sim_time_s": float(r.sim_time),
+                "simulate_s": float(r.times.simulate),
+                "simulate_cpu_s": float(r.times.simulate_cpu),
                 "analysis_s": float(r.times.analysis),
                 "analysis_cpu_s": float(r.times.analysis_cpu),
             }
@@ -329,13 +348,15 @@ def summary_markdown(summary: dict) -> str:
         f"{_fmt(t['wall_time_s'], '.0f')} |",
         "",
         "Axis and position errors: medians over the runs' joints found with the right type "
-        "(position: revolute joints only); pushes and wall time: means per run.",
+        "(position: revolute joints only); pushes and wall time: means per run. A free "
+        "base that no push moved (by 1 cm or 5 deg) counts as fixed to the world: its "
+        "joint to the table is not asked for, its joints to the other bodies are.",
         "",
         "## Runs",
         "",
         "| object | seed | structure | joints (true -> found) | pushes | stop | "
-        "worst analysis wall (cpu) [s] | wall [s] | wall / simulated |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "worst analysis wall (cpu) [s] | wall [s] | wall / simulated | cpu / simulated |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary["runs"]:
         joints = (
@@ -347,13 +368,19 @@ def summary_markdown(summary: dict) -> str:
             )
             or "-"
         )
+        if r.get("unmoved_free_bodies"):
+            joints += f" (unmoved free base: {', '.join(r['unmoved_free_bodies'])})"
         stop = f"error: {r['error']}" if r["error"] else r["stop_reason"]
+        st = r.get("stage_times_s") or {}
+        cpu = float(st.get("simulate_cpu", 0.0)) + float(st.get("analysis_cpu", 0.0))
         lines.append(
             f"| {r['object']} | {r['seed']} | {'yes' if r['structure_correct'] else 'no'} | "
             f"{joints} | {r['pushes_used']} | {stop.replace('|', '/')} | "
             f"{r['worst_analysis_s']:.1f} ({r.get('worst_analysis_cpu_s', 0.0):.1f}) | "
             f"{r['wall_time_s']:.0f} | "
             + (f"{r['wall_time_s'] / r['sim_time_s']:.1f}" if r.get("sim_time_s") else "-")
+            + " | "
+            + (f"{cpu / r['sim_time_s']:.1f}" if r.get("sim_time_s") and cpu else "-")
             + " |"
         )
     return "\n".join(lines) + "\n"

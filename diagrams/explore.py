@@ -294,6 +294,7 @@ def _explore(args, scenario, config, obj, out: Path, staging: Path) -> int:
         features_to_json,
         ground_truth_body_names,
         ground_truth_errors,
+        unmoved_free_bodies,
         write_report,
     )
     from perception.object_model import write_object_model
@@ -320,7 +321,10 @@ def _explore(args, scenario, config, obj, out: Path, staging: Path) -> int:
         flush=True,
     )
 
+    truths = [truth]  # after each interaction too: which free bases a push moved
+
     def progress(rec) -> None:
+        truths.append(catalog_obj.ground_truth(ip.station.plant, plant_context, instances))
         c = rec.command
         what = f"{c.action} on link {c.link}" if c is not None else "no push"
         bodies = len(set(rec.labels[rec.labels >= 0].tolist()))
@@ -386,7 +390,12 @@ def _explore(args, scenario, config, obj, out: Path, staging: Path) -> int:
                 "times_s": t,
             }
         )
-    gt = ground_truth_errors(model, ground_truth_body_names(ip.records, truth), truth)
+    gt = ground_truth_errors(
+        model,
+        ground_truth_body_names(ip.records, truth),
+        truth,
+        unmoved=unmoved_free_bodies(truths),
+    )
     report = build_report(
         command="explore",
         mode=args.mode,

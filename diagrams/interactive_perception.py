@@ -197,12 +197,14 @@ class ExploreConfig:
 class StageTimes:
     """Wall-clock seconds of each stage of one interaction.
 
-    ``analysis_cpu`` is the CPU time (``time.process_time``, all of this process's
-    threads) of the perception stages: on a machine shared with other jobs it measures
-    the work, where the wall time also counts the waiting for a core.
+    ``analysis_cpu`` and ``simulate_cpu`` are the CPU times (``time.process_time``, all
+    of this process's threads) of the perception stages and of the simulation (physics,
+    rendering, tracking, control): on a machine shared with other jobs they measure the
+    work, where the wall time also counts the waiting for a core.
     """
 
     simulate: float = 0.0
+    simulate_cpu: float = 0.0
     segmentation: float = 0.0
     shape_motion: float = 0.0
     kinematics: float = 0.0
@@ -769,6 +771,7 @@ class InteractivePerception:
         first_rgb = self.rgb()
         t_start = self.context.get_time()
         wall0 = time.perf_counter()
+        cpu0 = time.process_time()
         phase, status = "idle", "no command"
         if command is not None:
             world_in("command").FixValue(self.context, command)
@@ -791,6 +794,7 @@ class InteractivePerception:
         else:
             self.simulator.AdvanceTo(self.context.get_time() + max(cfg.settle_s, 0.2))
         times.simulate = time.perf_counter() - wall0
+        times.simulate_cpu = time.process_time() - cpu0
         tracker_ctx = self.tracker.GetMyContextFromRoot(self.context)
         tracks = self.tracker.GetOutputPort("tracks").Eval(tracker_ctx)
         labels = np.full(tracks.num_features, -1, dtype=np.int64)

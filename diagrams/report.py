@@ -23,7 +23,9 @@ metres, angles radians unless a key ends in ``_deg``; times are seconds. Top-lev
 * ``stage_times_s``: the summed wall time of each stage; ``wall_time_s``: the whole run.
 * ``ground_truth``: null, or (explore on a simulated object) ``{"bodies": {id: name},
   "joints": [{"name", "type", "parent", "child", "found", "discovered_type",
-  "type_correct", "axis_error_deg", "point_error_m"}], "structure_correct"}``.
+  "type_correct", "axis_error_deg", "point_error_m"}], "structure_correct",
+  "unmoved_free_bodies": [names]}`` (free bases no push moved: judged as fixed to the
+  world, see :func:`unmoved_free_bodies`).
 * ``files``: names of the other files written next to the report.
 
 :func:`write_report` validates and writes atomically (a temporary file in the same folder,
@@ -54,6 +56,7 @@ __all__ = [
     "ground_truth_body_names",
     "ground_truth_errors",
     "joints_to_json",
+    "unmoved_free_bodies",
     "validate_report",
     "write_report",
 ]
@@ -192,22 +195,75 @@ def _line_distance(p, q, axis) -> float:
     return float(np.linalg.norm(d - (d @ axis) * axis))
 
 
-def ground_truth_errors(model: KinematicModel, body_names: dict[int, str], truth) -> dict:
+def unmoved_free_bodies(truths, *, translation_m: float = 0.01, rotation_deg: float = 5.0):
+    """The free bases of an object that no interaction moved (evaluation only).
+
+    A *free base* is a body whose joint to the world is "disconnected" (an object lying
+    loose on the table: the laptop's keyboard, the set of drawers' cabinet). One that
+    never moved relative to the table in any interaction cannot be told from the table by
+    any interactive perception; :func:`ground_truth_errors` then judges it as fixed to
+    the world.
+
+    Args:
+        truths: the object's ``ObjectGroundTruth`` before the first interaction and after
+            each one (at least one).
+        translation_m: a base moved when its origin moved more than this between two
+            consecutive truths, m.
+        rotation_deg: ... or it turned by more than this, degrees.
+
+    Returns:
+        The names of the free bases that never moved.
+
+    Raises:
+        ValueError: no truths, or truths of different bodies.
+    """
+    truths = list(truths)
+    if not truths:
+        raise ValueError("truths: expected at least one ObjectGroundTruth, got none")
+    first = truths[0]
+    free = {j.child for j in first.joints if j.type == "disconnected" and j.parent == "world"}
+    names = {b.name for b in first.bodies}
+    moved = set()
+    for a, b in zip(truths[:-1], truths[1:], strict=True):
+        if {x.name for x in b.bodies} != names:
+            raise ValueError("truths: expected the same object's bodies in every truth")
+        for name in free - moved:
+            X0 = np.asarray(a.body(name).X_WB, float)
+            X1 = np.asarray(b.body(name).X_WB, float)
+            shift = float(np.linalg.norm(X1[:3, 3] - X0[:3, 3]))
+            R = X1[:3, :3] @ X0[:3, :3].T
+            turn = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+            if shift > translation_m or turn > rotation_deg:
+                moved.add(name)
+    return free - moved
+
+
+def ground_truth_errors(
+    model: KinematicModel, body_names: dict[int, str], truth, *, unmoved=()
+) -> dict:
     """The discovered model's errors against the true object (evaluation only).
 
     A true joint is *found* when a discovered joint joins the discovered bodies that are
     its two bodies (a static discovered body, the world root and bodies seen on no object
-    pixel stand for "world" and for bodies fixed to it).
+    pixel stand for "world" and for bodies fixed to it). The structure is correct when
+    every true revolute, prismatic and disconnected joint is found with its type and no
+    discovered revolute or prismatic joint joins bodies that no true joint joins.
 
     Args:
         model: the discovered model (world frame).
         body_names: discovered body id -> true body name (:func:`ground_truth_body_names`).
         truth: the ``ObjectGroundTruth`` at the start of the run.
+        unmoved: names of free bases that no push moved (:func:`unmoved_free_bodies`):
+            they count as fixed to the world, and their joint to the world is not asked
+            for (the table and a base that never left it look the same). Their joints to
+            the other bodies still are.
 
     Returns:
-        The ``ground_truth`` entry of the report.
+        The ``ground_truth`` entry of the report (``unmoved_free_bodies``: the sorted
+        ``unmoved`` names).
     """
-    fixed = {b.name for b in truth.bodies if b.fixed_to_world}
+    unmoved = set(unmoved)
+    fixed = {b.name for b in truth.bodies if b.fixed_to_world} | unmoved
 
     def true_name(body_id: int) -> str:
         if body_id == -1:
@@ -228,6 +284,8 @@ def ground_truth_errors(model: KinematicModel, body_names: dict[int, str], truth
             continue
         parent = "world" if g.parent in fixed else g.parent
         child = "world" if g.child in fixed else g.child
+        if parent == child == "world":
+            continue  # an unmoved free base's joint to the table
         found = pairs.get(frozenset((parent, child)), [])
         j = found[0] if found else None
         entry = {
@@ -265,6 +323,7 @@ def ground_truth_errors(model: KinematicModel, body_names: dict[int, str], truth
         "bodies": {str(k): v for k, v in sorted(body_names.items())},
         "joints": entries,
         "structure_correct": bool(correct),
+        "unmoved_free_bodies": sorted(unmoved),
     }
 
 

@@ -15,6 +15,7 @@ from diagrams.report import (
     features_to_json,
     ground_truth_body_names,
     ground_truth_errors,
+    unmoved_free_bodies,
     validate_report,
     write_report,
 )
@@ -189,6 +190,87 @@ def test_ground_truth_errors_measure_axis_and_point():
     report = _report()
     report["ground_truth"] = gt
     validate_report(report)
+
+
+def _free_truth(base_pose=None):
+    """A laptop-like object loose on the table: base free, lid hinged to it."""
+    eye = np.eye(4)
+    return ObjectGroundTruth(
+        name="laptop",
+        bodies=(
+            BodyGroundTruth(
+                name="base",
+                model="laptop",
+                body_index=5,
+                X_WB=eye if base_pose is None else base_pose,
+                fixed_to_world=False,
+            ),
+            BodyGroundTruth(
+                name="lid", model="laptop", body_index=6, X_WB=eye, fixed_to_world=False
+            ),
+        ),
+        joints=(
+            JointGroundTruth(
+                name="base",
+                type="disconnected",
+                drake_type="quaternion_floating",
+                parent="world",
+                child="base",
+                axis_W=[np.nan] * 3,
+                point_W=[np.nan] * 3,
+                lower=-np.inf,
+                upper=np.inf,
+                q=np.nan,
+            ),
+            JointGroundTruth(
+                name="hinge",
+                type="revolute",
+                drake_type="revolute",
+                parent="base",
+                child="lid",
+                axis_W=[0, 0, 1],
+                point_W=[0.45, 0.0, 0.0],
+                lower=0.0,
+                upper=1.5,
+                q=0.0,
+            ),
+        ),
+    )
+
+
+def test_a_free_base_no_push_moved_counts_as_fixed_to_the_world():
+    still = [_free_truth(), _free_truth()]
+    assert unmoved_free_bodies(still) == {"base"}
+    slid = np.eye(4)
+    slid[0, 3] = 0.03
+    assert unmoved_free_bodies([_free_truth(), _free_truth(slid), _free_truth(slid)]) == set()
+    turned = np.eye(4)
+    turned[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+    assert unmoved_free_bodies([_free_truth(), _free_truth(turned)]) == set()
+    nudged = np.eye(4)
+    nudged[0, 3] = 0.004  # under the 1 cm threshold
+    assert unmoved_free_bodies([_free_truth(), _free_truth(nudged)]) == {"base"}
+    with pytest.raises(ValueError, match="truths"):
+        unmoved_free_bodies([])
+    # The lid hinged to a static body that is the (never moved) base: right.
+    model = _model()
+    names = {0: "base", 3: "lid"}
+    gt = ground_truth_errors(model, names, _free_truth(), unmoved={"base"})
+    assert gt["structure_correct"] and gt["unmoved_free_bodies"] == ["base"]
+    assert [j["name"] for j in gt["joints"]] == ["hinge"]
+    # Once the base moved, its freedom from the table must be found too.
+    moved = ground_truth_errors(model, names, _free_truth())
+    assert not moved["structure_correct"]
+    assert {j["name"]: j["found"] for j in moved["joints"]} == {"base": False, "hinge": False}
+    # An unmoved base excuses nothing else: the hinge is still asked for, with its type.
+    other = ground_truth_errors(
+        _model(joint_type="prismatic"), names, _free_truth(), unmoved={"base"}
+    )
+    assert not other["structure_correct"]
+    empty = KinematicModel(bodies=model.bodies, joints=(), root=0, frame="world")
+    assert not ground_truth_errors(empty, names, _free_truth(), unmoved={"base"})[
+        "structure_correct"
+    ]
 
 
 def test_ground_truth_body_names_vote_by_label_image():
