@@ -726,14 +726,21 @@ class InteractivePerception:
         distance from the camera when that is larger (small images).
         """
         points = self.depth_points_W()
+        blobs = object_blobs(
+            points, radius=self._blob_radius(points), min_points=self.config.min_blob_points
+        )
+        return {i: b for i, b in enumerate(blobs)}
+
+    def _blob_radius(self, points_W: np.ndarray) -> float:
+        """``config.blob_radius_m``, or three pixels' footprint at the points' median
+        distance from the camera when that is larger."""
         cam = self.station.camera
         radius = self.config.blob_radius_m
-        if len(points):
+        if len(points_W):
             X_WC = np.asarray(cam.X_WC)
-            distance = float(np.median(np.linalg.norm(points - X_WC[:3, 3], axis=1)))
+            distance = float(np.median(np.linalg.norm(points_W - X_WC[:3, 3], axis=1)))
             radius = max(radius, 3.0 * distance / float(cam.K[0, 0]))
-        blobs = object_blobs(points, radius=radius, min_points=self.config.min_blob_points)
-        return {i: b for i, b in enumerate(blobs)}
+        return radius
 
     def _phase(self) -> str:
         ctx = self.controller.GetMyContextFromRoot(self.context)
@@ -870,9 +877,10 @@ class InteractivePerception:
 
         Two sets: every feature of each body (``_match_points_W``, to recognise the
         bodies in the next interaction, whose static body holds table features too) and
-        the points to aim pushes at (``link_points_W``): the depth points above the table
-        in the workspace nearest each body's features (:func:`dense_links`), or, for a
-        body with too few of those, its features there. While the model has no moving
+        the points to aim pushes at (``link_points_W``): the largest connected piece
+        (:func:`object_blobs`) of the depth points above the table in the workspace
+        nearest each body's features (:func:`dense_links`), or, for a body with too few
+        of those, its features there. While the model has no moving
         body, the links stay the objects seen in depth (:meth:`object_links`), refreshed
         now.
         """
@@ -905,7 +913,14 @@ class InteractivePerception:
             radius=self.config.dense_link_radius_m,
             min_points=self.config.min_blob_points,
         )
-        on_object.update({b: q for b, q in dense.items() if b in on_object})
+        for b, q in dense.items():
+            # A body's largest connected piece: the static body's part on the object,
+            # not the distractors standing apart (a push aimed between them hits air).
+            pieces = object_blobs(
+                q, radius=self._blob_radius(q), min_points=self.config.min_blob_points
+            )
+            if b in on_object and pieces:
+                on_object[b] = pieces[0]
         if every:
             # Bodies not seen in this interaction keep their last known points; the
             # pre-segmentation objects (seen in depth) are replaced.

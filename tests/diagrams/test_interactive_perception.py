@@ -108,6 +108,62 @@ def test_dense_links_give_each_depth_point_the_body_of_its_nearest_feature():
         dense_links(dense, feats, labels, min_points=0)
 
 
+def test_links_after_an_analysis_are_the_dense_pieces_nearest_each_bodys_features():
+    from types import SimpleNamespace
+
+    from perception.evidence import DiscoveredBody, DiscoveredJoint, FeatureTracks, KinematicModel
+
+    def slab(x0, y0, nx, ny, z=0.03, step=0.004):
+        g = np.stack(np.meshgrid(np.arange(nx) * step, np.arange(ny) * step), -1).reshape(-1, 2)
+        return np.c_[g + [x0, y0], np.full(len(g), z)]
+
+    base = slab(0.5, 0.0, 40, 25)  # the static body's part on the object
+    jar = slab(0.5, 0.3, 10, 10)  # a static distractor 20 cm away
+    lid = slab(0.75, 0.0, 20, 25, z=0.05)  # the moving body
+    rng = np.random.default_rng(0)
+    feats = [p[rng.choice(len(p), 25, replace=False)] for p in (base, jar, lid)]
+    table = np.c_[rng.random((20, 2)) * 0.4 + [0.4, -0.2], np.zeros(20)]  # static, z = 0
+    xyz = np.vstack([*feats, table])
+    labels = np.array([0] * 50 + [1] * 25 + [0] * 20)
+    tracks = FeatureTracks(
+        ids=np.arange(len(xyz)),
+        uv=np.zeros((len(xyz), 2, 2)),
+        valid=np.ones((len(xyz), 2), bool),
+        colors=np.zeros((len(xyz), 3), np.uint8),
+        t=np.array([0.0, 0.1]),
+        K=np.array([[500.0, 0, 160], [0, 500.0, 120], [0, 0, 1]]),
+        image_size=(320, 240),
+        xyz=np.repeat(xyz[:, None, :], 2, axis=1),
+        X_WC=np.eye(4),
+    )
+    body = [
+        DiscoveredBody(id=i, points=p, feature_ids=np.arange(len(p)))
+        for i, p in ((0, base), (1, lid))
+    ]
+    body[0] = dataclasses.replace(body[0], static=True)
+    joint = DiscoveredJoint(
+        parent=0,
+        child=1,
+        type="revolute",
+        confidences=[0, 0, 1, 0],
+        axis=[0, 1, 0],
+        point=[0.75, 0, 0.05],
+    )
+    ip = InteractivePerception.__new__(InteractivePerception)
+    ip.config = ExploreConfig()
+    ip.model = KinematicModel(bodies=tuple(body), joints=(joint,), root=0, frame="world")
+    ip.station = SimpleNamespace(camera=SimpleNamespace(X_WC=np.eye(4), K=tracks.K))
+    ip.link_points_W, ip._match_points_W, ip._analysed = {}, {}, False
+    ip.depth_points_W = lambda: np.vstack([base, jar, lid])
+    ip._update_links(tracks, labels)
+    assert sorted(ip.link_points_W) == [0, 1]
+    # Dense, on the object: the base's piece without the jar, the lid's own surface.
+    np.testing.assert_allclose(np.sort(ip.link_points_W[0], axis=0), np.sort(base, axis=0))
+    np.testing.assert_allclose(np.sort(ip.link_points_W[1], axis=0), np.sort(lid, axis=0))
+    # Matching keeps every feature of each body, the table's too.
+    assert len(ip._match_points_W[0]) == 70 and len(ip._match_points_W[1]) == 25
+
+
 def test_relabel_motions_and_signature():
     poses = np.tile(np.eye(4), (3, 1, 1))
     motions = BodyMotions(
