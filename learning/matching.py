@@ -67,25 +67,39 @@ def _edge_match(a: dict, b: dict) -> bool:
 MAX_MAPPINGS = 200
 
 
-def _agreement(current: nx.Graph, stored: nx.Graph, mapping: dict[int, int]) -> tuple[int, int]:
+def _agreement(
+    current: nx.Graph,
+    stored: nx.Graph,
+    mapping: dict[int, int],
+    ranks: tuple[dict, dict] | None = None,
+) -> tuple[int, int]:
     """(link properties equal, edges with the same discovery rank) under ``mapping``.
 
     Breaks ties between the symmetric mappings of one structure: a serial chain
     maps onto itself both ways, and the binding that keeps the most properties
     and the order of discovery is the one the thesis's worked example makes.
+    ``ranks``: the edges' discovery ranks of (stored, current), from
+    :func:`_edge_ranks` (computed here when not given).
     """
     props = sum(
         len(set(stored.nodes[s]["props"]) & set(current.nodes[c]["props"]))
         for s, c in mapping.items()
     )
-    stored_rank = {e: r for r, e in enumerate(_edges_by_order(stored))}
-    current_rank = {e: r for r, e in enumerate(_edges_by_order(current))}
+    stored_rank, current_rank = ranks if ranks is not None else _edge_ranks(stored, current)
     orders = 0
     for (a, b), r in stored_rank.items():
         if a in mapping and b in mapping:
             e = tuple(sorted((mapping[a], mapping[b])))
             orders += current_rank.get(e) == r
     return props, orders
+
+
+def _edge_ranks(stored: nx.Graph, current: nx.Graph) -> tuple[dict, dict]:
+    """Edge (sorted ends) -> discovery rank, of ``stored`` and of ``current``."""
+    return (
+        {e: r for r, e in enumerate(_edges_by_order(stored))},
+        {e: r for r, e in enumerate(_edges_by_order(current))},
+    )
 
 
 def _edges_by_order(g: nx.Graph) -> list[tuple[int, int]]:
@@ -95,10 +109,13 @@ def _edges_by_order(g: nx.Graph) -> list[tuple[int, int]]:
 
 def _best_of(mappings, current, stored) -> tuple[dict[int, int], tuple[int, int]] | None:
     best = None
+    ranks = None
     for k, m in enumerate(mappings):
         if k >= MAX_MAPPINGS:
             break
-        score = _agreement(current, stored, m)
+        if ranks is None:
+            ranks = _edge_ranks(stored, current)
+        score = _agreement(current, stored, m, ranks)
         if best is None or score > best[1]:
             best = (m, score)
     return best
@@ -161,6 +178,21 @@ def match_graphs(
     return None
 
 
+def _rank_bound(current: nx.Graph, stored: nx.Graph, props: int) -> tuple:
+    """A lower bound on ``match_graphs(current, stored).rank()`` from the sizes alone.
+
+    An isomorphism needs as many links and joints on both sides; a partial
+    match preserves at most the smaller graph's edges and maps at most its
+    links; the agreement counts at most ``props`` properties per mapped link
+    and the preserved edges.
+    """
+    n_c, n_s = current.number_of_nodes(), stored.number_of_nodes()
+    e_c, e_s = current.number_of_edges(), stored.number_of_edges()
+    nodes, edges = min(n_c, n_s), min(e_c, e_s)
+    exact_possible = n_c == n_s and e_c == e_s
+    return (not exact_possible, 0, -edges, -nodes, -nodes * props, -edges)
+
+
 def best_match(
     current: nx.Graph,
     stored_graphs: list[nx.Graph],
@@ -168,12 +200,29 @@ def best_match(
     *,
     allow_partial: bool = True,
 ) -> tuple[int, Match] | None:
-    """Index and match of the most closely related stored graph, or None."""
+    """Index and match of the most closely related stored graph, or None.
+
+    The first stored graph (by index) that unifies exactly with every property
+    kept wins outright; otherwise the closest match (:meth:`Match.rank`), the
+    lowest index among equals. Stored graphs are tried in the order of a lower
+    bound on their rank (:func:`_rank_bound`), and the search stops once no
+    graph left can beat the best match found: the answer is the one of trying
+    them all in index order, found faster.
+    """
+    # One property bound for all: the isomorphism candidates then share a bound
+    # and keep their index order.
+    props = max((len(d["props"]) for g in stored_graphs for _, d in g.nodes(data=True)), default=0)
+    bounds = sorted((_rank_bound(current, g, props), i) for i, g in enumerate(stored_graphs))
     best: tuple[int, Match] | None = None
-    for i, g in enumerate(stored_graphs):
-        m = match_graphs(current, g, property_names, allow_partial=allow_partial)
-        if m is not None and (best is None or m.rank() < best[1].rank()):
+    for bound, i in bounds:
+        if best is not None and (bound, i) > (best[1].rank(), best[0]):
+            break  # Sorted: no graph left can do better.
+        m = match_graphs(current, stored_graphs[i], property_names, allow_partial=allow_partial)
+        if m is None:
+            continue
+        if m.exact and m.dropped == 0 and not bound[0]:
+            # The isomorphism candidates come first, in index order: the first exact match.
+            return i, m
+        if best is None or (m.rank(), i) < (best[1].rank(), best[0]):
             best = (i, m)
-            if m.exact and m.dropped == 0:
-                break
     return best

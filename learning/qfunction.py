@@ -104,13 +104,34 @@ class InstanceQFunction:
         self.config = config
         self.property_names = tuple(property_names)
         self.experiences: list[Experience] = []
+        # The last lookups: (state fingerprint, stored states then) -> result. A
+        # trial looks a state up to choose and again to learn; updates change
+        # only values, and a new stored state invalidates the entry.
+        self._lookups: dict[tuple, tuple[int, Match] | None] = {}
 
     # -- retrieval ---------------------------------------------------------------------------
+    @staticmethod
+    def _fingerprint(graph: nx.Graph) -> tuple:
+        return (
+            tuple(sorted((n, d["props"]) for n, d in graph.nodes(data=True))),
+            tuple(
+                sorted(
+                    (min(a, b), max(a, b), tuple(sorted(d.items())))
+                    for a, b, d in graph.edges(data=True)
+                )
+            ),
+        )
+
     def _lookup(self, state: RelationalState) -> tuple[int, Match] | None:
         if not self.experiences:
             return None
-        graphs = [e.graph for e in self.experiences]
-        return best_match(state.graph, graphs, self.property_names)
+        key = (self._fingerprint(state.graph), tuple(map(id, self.experiences)))
+        if key not in self._lookups:
+            graphs = [e.graph for e in self.experiences]
+            if len(self._lookups) >= 4:
+                self._lookups.pop(next(iter(self._lookups)))
+            self._lookups[key] = best_match(state.graph, graphs, self.property_names)
+        return self._lookups[key]
 
     def values(self, state: RelationalState) -> dict[tuple[int, str], ActionValue]:
         """Instantiated action values for ``state`` from the closest stored state."""
