@@ -276,11 +276,13 @@ def test_analysis_diagram_finds_the_door_accumulates_and_plans_on_it():
         == 2
     )
     assert model_signature(model2) == model_signature(model)
-    # The planner pushes the moving door, not the static frame.
+    # The planner pushes the links found: the moving door and the static frame (what
+    # no push has moved yet is in it).
     door = revolute[0].child
     links = {b.id: b.points for b in model.bodies}
-    commands = [analysis.plan(links, k) for k in range(5)]
-    assert all(isinstance(c, PushCommand) and c.link == door for c in commands)
+    commands = [analysis.plan(links, k) for k in range(8)]
+    assert all(isinstance(c, PushCommand) and c.link in links for c in commands)
+    assert door in {c.link for c in commands}
     assert analysis.plan(links, 2).action == commands[2].action  # seeded
 
 
