@@ -586,9 +586,17 @@ def run_closed_loop(
         truth_fn=truth_fn,
         on_push=on_push,
     )
-    result = loops[planner](
-        model, loop.estimate, loop.execute, target, budget=budget, config=mpc_config
-    )
+    # The re-perception measures the joint change of the whole interaction, so the tracks
+    # must start with it: an approach that brushes the object (the arm reaching behind a
+    # cabinet) moves the joint before the push phase, unseen by push-phase tracks.
+    saved = ip.config
+    ip.config = dataclasses.replace(saved, track_from="start")
+    try:
+        result = loops[planner](
+            model, loop.estimate, loop.execute, target, budget=budget, config=mpc_config
+        )
+    finally:
+        ip.config = saved
     blind = [
         k + 1
         for k, (log, rec) in enumerate(zip(loop.pushes, result.history, strict=True))

@@ -5,16 +5,19 @@ model-based re-perception on synthetic tracks, and a short closed loop in the st
 import json
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from diagrams import cli
+from diagrams.interactive_perception import ExploreConfig
 from diagrams.manipulate import (
     ReperceptionConfig,
     label_features,
     load_target_model,
     observe_change,
+    run_closed_loop,
 )
 from perception.evidence import FeatureTracks
 
@@ -283,6 +286,34 @@ def test_revolute_change_from_tracks_with_noise_and_outliers(door, change_deg):
     assert d["inliers"] >= 40 if change_deg else d["inliers"] >= 54
     assert d["rms_m"] < 0.003
     assert np.all(labels[60:] == -1)
+
+
+def test_closed_loop_tracks_whole_interactions_and_restores_the_config(door):
+    """Each push's joint change is measured over the whole interaction (an approach that
+    brushes the object moves it before the push phase), and the loop leaves the explorer's
+    own tracking mode as it was."""
+    rng = np.random.default_rng(4)
+    leaf0 = _leaf_points(rng, 40, 0.3)
+    seen = []
+
+    class FakeInteractivePerception:
+        config = ExploreConfig(track_from="push")
+
+        def run_interaction(self, command):
+            seen.append(self.config.track_from)
+            # The leaf turns by 4 degrees in each push (the whole interaction is tracked).
+            a = math.radians(4.0) * len(seen)
+            p0 = _rotz(leaf0, np.array([0.5, 0.2, 0.0]), a - math.radians(4.0))
+            p1 = _rotz(leaf0, np.array([0.5, 0.2, 0.0]), a)
+            return SimpleNamespace(tracks=_tracks(p0, p1, _camera()))
+
+    ip = FakeInteractivePerception()
+    result, pushes = run_closed_loop(ip, door, {"joint_0_1": 0.3}, {"joint_0_1": 0.45}, budget=6)
+    assert seen and set(seen) == {"start"}
+    assert ip.config.track_from == "push"
+    assert len(pushes) == len(seen)
+    observed = [p.q_after["joint_0_1"] - p.q_before["joint_0_1"] for p in pushes]
+    assert observed == pytest.approx([math.radians(4.0)] * len(seen), abs=math.radians(0.3))
 
 
 def test_prismatic_change_and_too_few_features(tmp_path):
