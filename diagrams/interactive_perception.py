@@ -73,7 +73,7 @@ from planning.push_primitives import PushPrimitiveConfig
 from systems.feature_tracker import FeatureTracker
 from systems.kinematic_structure_estimator import KinematicStructureEstimator
 from systems.object_model_builder import ObjectModelBuilder
-from systems.planners import PlannerSystem, RandomPlanner, RandomPlannerConfig
+from systems.planners import PlannerSystem, RandomPlanner, RandomPlannerConfig, candidate_links
 from systems.push_controller import PushController, PushControllerConfig
 from systems.rigid_body_segmenter import RigidBodySegmenter
 from systems.shape_motion_estimator import ShapeMotionEstimator
@@ -108,6 +108,9 @@ class ExploreConfig:
         max_rejected: the loop stops after this many refused commands.
         stable_interactions: stop once this many consecutive interactions left the model's
             structure (bodies moving, joint types, parents) unchanged.
+        try_every_link: ... and, when True, once a push was aimed at every link found
+            (the static body's part on the object included) since the structure last
+            changed: three pushes on one drawer say nothing about the other one.
         track_from: "push": the tracker restarts (fresh features) when the controller
             enters its push phase, so the approach, in which the arm sweeps through the
             camera's view and the object does not move, is neither tracked nor analysed
@@ -140,6 +143,7 @@ class ExploreConfig:
     max_pushes: int = 10
     max_rejected: int = 10
     stable_interactions: int = 3
+    try_every_link: bool = True
     track_from: str = "push"
     push_timeout_s: float = 20.0
     settle_s: float = 0.3
@@ -665,6 +669,7 @@ class InteractivePerception:
         self.stop_reason = ""
         self._next_id = 0
         self._stable = 0
+        self._tried: set[int] = set()
         self._analysed = False
         self._arm_labels = np.array(
             sorted(int(b) for b in station.plant.GetBodyIndices(station.arm)), dtype=np.int64
@@ -821,6 +826,10 @@ class InteractivePerception:
         previous = self.records[-1].signature if self.records else None
         if analysed:  # a rejected push or an empty interaction says nothing either way
             self._stable = self._stable + 1 if (signature and signature == previous) else 0
+        if signature != previous:
+            self._tried = set()  # new links, or new evidence about them: try them all again
+        elif command is not None:
+            self._tried.add(int(command.link))
         record = InteractionRecord(
             index=k,
             command=command,
@@ -948,10 +957,28 @@ class InteractivePerception:
         """How many consecutive interactions ended with an unchanged model structure."""
         return self._stable
 
+    @property
+    def untried_links(self) -> list[int]:
+        """The links (with enough points to push) no command was aimed at since the
+        model's structure last changed, sorted."""
+        links = candidate_links(self.model, self.link_points_W, movable_only=False)
+        return [i for i in links if i not in self._tried]
+
+    def _explored(self) -> bool:
+        """The stop test: the structure unchanged for ``stable_interactions``, and (with
+        ``try_every_link``) every link tried since it last changed."""
+        cfg = self.config
+        if self._stable < cfg.stable_interactions:
+            return False
+        return not (cfg.try_every_link and self.untried_links)
+
     def run(
         self, *, on_interaction: Callable[[InteractionRecord], None] | None = None
     ) -> list[InteractionRecord]:
         """Interactions until the model is stable, the budget is spent, or nothing to push.
+
+        Stable: the structure unchanged for ``config.stable_interactions`` interactions
+        and (``config.try_every_link``) a command aimed at every link since it changed.
 
         The budget counts the pushes made (:attr:`pushes_made`); a refused command costs
         an interaction but no push, and ``config.max_rejected`` refusals end the loop.
@@ -974,8 +1001,10 @@ class InteractivePerception:
             record = self.run_interaction(command)
             if on_interaction is not None:
                 on_interaction(record)
-            if self._stable >= cfg.stable_interactions:
+            if self._explored():
                 self.stop_reason = f"model unchanged for {cfg.stable_interactions} interactions"
+                if cfg.try_every_link:
+                    self.stop_reason += ", every link tried"
                 break
         if not self.stop_reason:
             self.stop_reason = f"push budget of {cfg.max_pushes} spent"

@@ -164,6 +164,30 @@ def test_links_after_an_analysis_are_the_dense_pieces_nearest_each_bodys_feature
     assert len(ip._match_points_W[0]) == 70 and len(ip._match_points_W[1]) == 25
 
 
+def test_stop_waits_until_every_link_was_tried_since_the_last_change():
+    from perception.evidence import DiscoveredBody, KinematicModel
+
+    box = _cloud((0.6, 0.0, 0.03), n=40)
+    bodies = (
+        DiscoveredBody(id=0, points=box, feature_ids=np.arange(40), static=True),
+        DiscoveredBody(id=1, points=box + 0.1, feature_ids=np.arange(40, 80)),
+    )
+    ip = InteractivePerception.__new__(InteractivePerception)
+    ip.config = ExploreConfig(stable_interactions=3)
+    ip.model = KinematicModel(bodies=bodies, joints=(), root=0, frame="world")
+    ip.link_points_W = {0: box, 1: box + 0.1, 2: box[:3]}  # link 2: too few points to push
+    ip._stable, ip._tried = 3, {1}
+    assert ip.untried_links == [0]  # the static body's part on the object too
+    assert not ip._explored()
+    ip._tried = {0, 1}
+    assert ip.untried_links == [] and ip._explored()
+    ip._stable = 2
+    assert not ip._explored()
+    ip.config = ExploreConfig(stable_interactions=3, try_every_link=False)
+    ip._stable, ip._tried = 3, set()
+    assert ip._explored()
+
+
 def test_relabel_motions_and_signature():
     poses = np.tile(np.eye(4), (3, 1, 1))
     motions = BodyMotions(
