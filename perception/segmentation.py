@@ -117,6 +117,9 @@ class SegmentationConfig:
         rigid_merge_threshold_m: the merge's inlier distance, metres.
         rigid_merge_share: the merge's share test (see
             :func:`merge_rigid_clusters`), in (0, 1].
+        rigid_merge_reassign_passes: the merge's last step, passes moving each
+            kept feature to the cluster whose rigid motion carries it best (see
+            :func:`merge_rigid_clusters`); 0 disables.
     """
 
     min_cluster_size: int = 8
@@ -128,6 +131,7 @@ class SegmentationConfig:
     rigid_merge: bool | None = None
     rigid_merge_threshold_m: float = 0.01
     rigid_merge_share: float = 0.9
+    rigid_merge_reassign_passes: int = 2
 
     def __post_init__(self):
         if int(self.min_cluster_size) < 1:
@@ -144,6 +148,11 @@ class SegmentationConfig:
         value = float(self.rigid_merge_threshold_m)
         if not np.isfinite(value) or value <= 0:
             raise ValueError(f"rigid_merge_threshold_m: expected a finite value > 0, got {value}")
+        if int(self.rigid_merge_reassign_passes) < 0:
+            raise ValueError(
+                "rigid_merge_reassign_passes: expected >= 0, got "
+                f"{self.rigid_merge_reassign_passes}"
+            )
         if not 0.0 < float(self.rigid_merge_share) <= 1.0:
             raise ValueError(
                 f"rigid_merge_share: expected a value in (0, 1], got {self.rigid_merge_share}"
@@ -318,6 +327,7 @@ def segment_rigid_bodies(
             sub_labels,
             threshold_m=float(config.rigid_merge_threshold_m),
             share=float(config.rigid_merge_share),
+            reassign_passes=int(config.rigid_merge_reassign_passes),
         )
     labels[usable] = sub_labels
     num_bodies = int(sub_labels.max()) + 1 if sub_labels.size else 0

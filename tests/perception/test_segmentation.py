@@ -207,6 +207,8 @@ def test_bad_input_is_refused():
         )
     with pytest.raises(ValueError, match="stop_fraction"):
         SegmentationConfig(stop_fraction=0.0)
+    with pytest.raises(ValueError, match="rigid_merge_reassign_passes"):
+        SegmentationConfig(rigid_merge_reassign_passes=-1)
 
 
 def _small_tracks_from(uv):
@@ -400,6 +402,19 @@ def test_rigid_merge_moves_features_near_a_hinge_to_the_body_that_carries_them()
     kept = merge_rigid_clusters(seq.tracks, wrong, reassign_passes=0)
     assert np.all(kept[near] == kept[0])  # body 0 = the frame
     assert adjusted_rand_index(truth, kept) < 0.99
+
+    # segment_rigid_bodies passes SegmentationConfig.rigid_merge_reassign_passes on.
+    def labels_given(tracks, *, rng=None):
+        return (wrong[:, None] == wrong[None, :]).astype(float)
+
+    for passes, expected in ((2, 1.0), (0, adjusted_rand_index(truth, kept))):
+        seg = segment_rigid_bodies(
+            seq.tracks,
+            predictors=(labels_given,),
+            baseline=(),
+            config=SegmentationConfig(rigid_merge=True, rigid_merge_reassign_passes=passes),
+        )
+        assert adjusted_rand_index(truth, seg.labels) == pytest.approx(expected)
 
 
 def test_rigid_merge_reassignment_moves_nothing_when_the_labels_are_right():
