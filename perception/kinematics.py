@@ -52,6 +52,9 @@ body): the old joint is kept with its old parent, moved into the new configurati
 that parent is static (identity) or from shared feature ids when it moved, else kept with
 its earlier geometry and a note; it is only replaced by new evidence of motion (a revolute
 or prismatic joint of the child found now), and never kept where it would close a cycle.
+A "disconnected" joint (a free body: it slid on its own) is kept the same way, also when a
+later push leaves that body still and the new tree makes it the root (a cabinet standing on
+the table is then free in the world, not the world).
 Bodies not seen in the new interaction are kept as they were. Re-running on concatenated
 evidence instead would need the same features tracked across interactions, which the
 tracks do not guarantee.
@@ -529,6 +532,8 @@ def merge_kinematic_models(previous: KinematicModel, new: KinematicModel) -> Kin
     joints = []
     notes = []
     moving = ("revolute", "prismatic")
+    # A free body (it slid on its own once) stays free when a later push leaves it still.
+    kept_types = (*moving, "disconnected")
 
     def is_static(body_id: int) -> bool:
         if body_id == -1:
@@ -578,7 +583,7 @@ def merge_kinematic_models(previous: KinematicModel, new: KinematicModel) -> Kin
         # parent, moved into the new configuration where the parent's motion is known.
         if (
             old is not None
-            and old.type in moving
+            and old.type in kept_types
             and (old.parent == -1 or old.parent in body_ids)
             and not creates_cycle(old.parent, j.child)
         ):
@@ -604,6 +609,19 @@ def merge_kinematic_models(previous: KinematicModel, new: KinematicModel) -> Kin
             continue
         joints.append(j)
     have = {j.child for j in joints}
+    old_root_joint = prev_by_child.get(new.root)
+    if (
+        new.root != -1
+        and new.root not in have
+        and old_root_joint is not None
+        and old_root_joint.type == "disconnected"
+    ):
+        # The body this push saw as the still background slid freely before (a cabinet
+        # on the table): it is a free body in the world, not the world.
+        joints.append(dataclasses.replace(old_root_joint, parent=-1))
+        have.add(new.root)
+        new_parent[new.root] = -1
+        notes.append(f"kept the earlier freedom of body {new.root} (free in the world)")
     for j in previous.joints:
         if (
             j.child not in have
@@ -613,8 +631,9 @@ def merge_kinematic_models(previous: KinematicModel, new: KinematicModel) -> Kin
         ):
             new_parent[j.child] = j.parent
             joints.append(j)
-    # A body whose kept joint can move is not static, even if it did not move this time.
-    movable = {j.child for j in joints if j.type in moving}
+    # A body whose kept joint can move (or that is free) is not static, even if it did not
+    # move this time.
+    movable = {j.child for j in joints if j.type in kept_types}
     bodies = [dataclasses.replace(b, static=False) if b.id in movable else b for b in bodies]
     message = "; ".join([m for m in (new.message, *notes) if m])
     return KinematicModel(

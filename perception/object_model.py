@@ -295,7 +295,9 @@ def object_model_sdf(
         out.append(f"    <pose>{_pose_text(X)}</pose>")
     for body in model.bodies:
         out += _link_text(body, config, mesh_uris.get(body.id))
-    if model.root != -1:
+    # The root is the still background, welded to the world, unless the model says it is
+    # free (a "disconnected" joint: it slid on the table in an earlier push).
+    if model.root != -1 and not any(j.child == model.root for j in model.joints):
         out += [
             f'    <joint name="{joint_name(-1, model.root)}" type="fixed">',
             "      <parent>world</parent>",

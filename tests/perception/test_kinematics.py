@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from perception.evidence import BodyMotion, BodyMotions, KinematicModel
+from perception.evidence import (
+    BodyMotion,
+    BodyMotions,
+    DiscoveredBody,
+    DiscoveredJoint,
+    KinematicModel,
+)
 from perception.joint_fitting import body_poses
 from perception.kinematics import (
     KinematicsConfig,
@@ -369,3 +376,79 @@ def test_joint_kept_when_its_parent_changes_between_interactions():
     np.testing.assert_allclose(door.axis, now.axis)
     np.testing.assert_allclose(door.q, now.q)
     assert joint_of(model, 3).type == "prismatic"
+
+
+def _hand_body(i, *, static=False, offset=0.0):
+    pts = np.random.default_rng(i).uniform(-0.05, 0.05, (12, 3)) + offset
+    return DiscoveredBody(id=i, points=pts, feature_ids=np.arange(12) + 100 * i, static=static)
+
+
+def _hand_joint(parent, child, kind):
+    conf = {"rigid": [0, 0, 0, 0], "disconnected": [0, 0, 0, 1], "revolute": [0, 0, 1, 0]}
+    extra = {}
+    if kind == "revolute":
+        extra = {"axis": np.array([0.0, 0.0, 1.0]), "point": np.array([0.1, 0.0, 0.0])}
+    return DiscoveredJoint(
+        parent=parent, child=child, type=kind, confidences=np.array(conf[kind], float), **extra
+    )
+
+
+def test_a_free_body_stays_free_when_a_later_push_leaves_it_still():
+    """Push 1 slid body 1 (a cabinet) over the table (static root 0): disconnected. Push 2
+    moved nothing, so body 1 is just static, fixed to the root: it stays free."""
+    first = KinematicModel(
+        bodies=(_hand_body(0, static=True), _hand_body(1, offset=0.3)),
+        joints=(_hand_joint(0, 1, "disconnected"),),
+        root=0,
+        frame="world",
+    )
+    second = KinematicModel(
+        bodies=(_hand_body(0, static=True), _hand_body(1, static=True, offset=0.3)),
+        joints=(_hand_joint(0, 1, "rigid"),),
+        root=0,
+        frame="world",
+    )
+    model = merge_kinematic_models(first, second)
+    assert joint_of(model, 1).type == "disconnected" and joint_of(model, 1).parent == 0
+    assert not model.body(1).static and model.body(0).static
+    # Evidence of a joint replaces the freedom.
+    third = dataclasses.replace(second, joints=(_hand_joint(0, 1, "revolute"),))
+    assert joint_of(merge_kinematic_models(model, third), 1).type == "revolute"
+
+
+def test_a_free_base_that_becomes_the_still_root_is_free_in_the_world():
+    """Push 1 slid the whole object (no body still: the world is the root); push 2 turned
+    the lid (body 2) on the still base (body 1, now the root). The base is free in the
+    world, the hinge hangs from it, and the written model does not weld the base."""
+    first = KinematicModel(
+        bodies=(_hand_body(1), _hand_body(2, offset=0.1)),
+        joints=(_hand_joint(-1, 1, "disconnected"), _hand_joint(1, 2, "rigid")),
+        root=-1,
+        frame="world",
+    )
+    second = KinematicModel(
+        bodies=(_hand_body(1, static=True), _hand_body(2, offset=0.1)),
+        joints=(_hand_joint(1, 2, "revolute"),),
+        root=1,
+        frame="world",
+    )
+    model = merge_kinematic_models(first, second)
+    base = joint_of(model, 1)
+    assert base.type == "disconnected" and base.parent == -1
+    assert joint_of(model, 2).type == "revolute" and joint_of(model, 2).parent == 1
+    assert not model.body(1).static
+    assert "free in the world" in model.message
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from perception.object_model import link_name, object_model_sdf
+
+    plant = MultibodyPlant(0.0)
+    (instance,) = Parser(plant).AddModelsFromString(object_model_sdf(model), "sdf")
+    plant.Finalize()
+    assert plant.GetBodyByName(link_name(1), instance).is_floating_base_body()
+    # Without the earlier evidence the still root is welded to the world.
+    plant = MultibodyPlant(0.0)
+    (instance,) = Parser(plant).AddModelsFromString(object_model_sdf(second), "sdf")
+    plant.Finalize()
+    assert not plant.GetBodyByName(link_name(1), instance).is_floating_base_body()
