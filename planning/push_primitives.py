@@ -329,6 +329,7 @@ def find_hook(
     *,
     table_normal_W=(0.0, 0.0, 1.0),
     table_point_W=(0.0, 0.0, 0.0),
+    obstacles_W=None,
     config: PushPrimitiveConfig | None = None,
 ) -> Hook | None:
     """Looks for a handle on a link that the fingertip can hook from above to pull it.
@@ -350,6 +351,10 @@ def find_hook(
         direction_W: the pull direction (projected onto the table plane here).
         table_normal_W: the table's normal.
         table_point_W: a point on the table plane, m.
+        obstacles_W: optional (M, 3) points of everything else seen (the other links):
+            tests (a) and (b) count them too, so the sphere neither sits in them nor
+            descends through them (an open drawer above the handle of the one below);
+            the bar and the face (d) are the link's own points.
         config: the primitive parameters (fingertip radius, hook tolerances).
 
     Returns:
@@ -370,8 +375,12 @@ def find_hook(
         )
     d = d / np.linalg.norm(d)
     side = np.cross(n, d)
-    rel = p - o
-    local = np.stack([rel @ d, rel @ side, rel @ n], axis=1)
+
+    def to_local(q: np.ndarray) -> np.ndarray:
+        rel = q - o
+        return np.stack([rel @ d, rel @ side, rel @ n], axis=1)
+
+    local = to_local(p)
     r = config.fingertip_radius
     free = r + config.hook_clearance
     z_lo = config.hook_min_height + r
@@ -379,6 +388,15 @@ def find_hook(
     hi = local.max(axis=0)
     if hi[2] < z_lo:
         return None
+    # Everything that blocks the sphere: the link and the obstacles near its box.
+    solid = local
+    if obstacles_W is not None:
+        q = np.asarray(obstacles_W, dtype=float)
+        if q.ndim != 2 or q.shape[1] != 3:
+            raise ValueError(f"obstacles_W: expected an (M, 3) array, got shape {q.shape}")
+        q = to_local(q[np.isfinite(q).all(axis=1)])
+        near = np.all((q[:, :2] >= lo[:2] - free) & (q[:, :2] <= hi[:2] + free), axis=1)
+        solid = np.vstack([local, q[near]])
     g = config.hook_grid
     # At most about 100,000 candidates: coarsen the grid for a very large link.
     extent = np.maximum(hi - np.array([lo[0], lo[1], z_lo]), g)
@@ -388,10 +406,10 @@ def find_hook(
     zs = np.arange(z_lo, hi[2] + g / 2, g)
     # (b) the highest link point within `free` horizontally of each column: the highest
     # point per grid cell, then the largest over a disc of cells (one cell of slack).
-    cells = np.floor((local[:, :2] - lo[:2]) / g + 0.5).astype(int)
+    cells = np.floor((solid[:, :2] - lo[:2]) / g + 0.5).astype(int)
     cells = np.clip(cells, 0, [ns - 1, nt - 1])
     top = np.full((ns, nt), -np.inf)
-    np.maximum.at(top, (cells[:, 0], cells[:, 1]), local[:, 2])
+    np.maximum.at(top, (cells[:, 0], cells[:, 1]), solid[:, 2])
     k = int(np.ceil(free / g)) + 1
     ii, jj = np.mgrid[-k : k + 1, -k : k + 1]
     disc = (ii**2 + jj**2) * g * g <= (free + g) ** 2
@@ -407,7 +425,11 @@ def find_hook(
     behind_len = free + config.hook_depth
     reach = float(np.sqrt(ahead_len**2 + 2 * band**2))
     dist, _ = cKDTree(local).query(cand, k=1, distance_upper_bound=reach)
-    cand = cand[(dist > free) & np.isfinite(dist)]
+    keep = (dist > free) & np.isfinite(dist)
+    if solid is not local:
+        blocked, _ = cKDTree(solid).query(cand, k=1, distance_upper_bound=free)
+        keep &= ~np.isfinite(blocked)
+    cand = cand[keep]
     if len(cand) == 0:
         return None
     # (d) a bar ahead and a face behind.
@@ -468,6 +490,7 @@ def push_primitive(
     table_normal_W=(0.0, 0.0, 1.0),
     table_point_W=(0.0, 0.0, 0.0),
     arm_position_W=(0.0, 0.0, 0.0),
+    obstacles_W=None,
     config: PushPrimitiveConfig | None = None,
 ) -> PushCommand:
     """One of the six primitives on a link.
@@ -479,6 +502,8 @@ def push_primitive(
         table_normal_W: the table's normal.
         table_point_W: a point on the table plane, m.
         arm_position_W: the arm base position, m (pushes go away from it, pulls toward it).
+        obstacles_W: optional (M, 3) points of everything else seen (the other links): a
+            pull's hook must be free of them too (:func:`find_hook`).
         config: the primitive parameters.
 
     Returns:
@@ -498,7 +523,9 @@ def push_primitive(
         arm_position_W=arm_position_W,
         config=config,
     )
-    return _command(np.asarray(points_W, dtype=float), action, axes, link, table_point_W, config)
+    return _command(
+        np.asarray(points_W, dtype=float), action, axes, link, table_point_W, config, obstacles_W
+    )
 
 
 def _command(
@@ -508,11 +535,17 @@ def _command(
     link: int,
     table_point_W,
     config: PushPrimitiveConfig,
+    obstacles_W=None,
 ) -> PushCommand:
     d = _direction_for(action, axes)
     if config.hooks and action.startswith("pull"):
         hook = find_hook(
-            p, d, table_normal_W=axes.normal_W, table_point_W=table_point_W, config=config
+            p,
+            d,
+            table_normal_W=axes.normal_W,
+            table_point_W=table_point_W,
+            obstacles_W=obstacles_W,
+            config=config,
         )
         if hook is not None:
             # The controller's pre-push point (the fingertip centre) is then the gap's middle.
@@ -570,6 +603,7 @@ def push_primitives(
     table_normal_W=(0.0, 0.0, 1.0),
     table_point_W=(0.0, 0.0, 0.0),
     arm_position_W=(0.0, 0.0, 0.0),
+    obstacles_W=None,
     config: PushPrimitiveConfig | None = None,
 ) -> list[PushCommand]:
     """The six primitives on one link, in the order of :data:`ACTIONS`.
@@ -588,4 +622,6 @@ def push_primitives(
         config=config,
     )
     p = np.asarray(points_W, dtype=float)
-    return [_command(p, action, axes, link, table_point_W, config) for action in ACTIONS]
+    return [
+        _command(p, action, axes, link, table_point_W, config, obstacles_W) for action in ACTIONS
+    ]

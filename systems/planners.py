@@ -193,6 +193,9 @@ def random_push(
 ) -> PushCommand | None:
     """The baseline policy: a uniform (link, primitive) pair, seeded.
 
+    The other links' points are obstacles for a pull's hook
+    (:func:`planning.push_primitives.find_hook`).
+
     Args:
         model: the model so far.
         link_points_W: body id -> (N, 3) world points of each link now, m.
@@ -219,7 +222,16 @@ def random_push(
     action = ACTIONS[int(rng.integers(len(ACTIONS)))]
     points = np.asarray(link_points_W[link], dtype=float)
     points = points[np.isfinite(points).all(axis=1)]
-    return push_primitive(points, action, link=link, config=config.primitives)
+    # The other links are obstacles for a pull's hook (an open drawer above a handle).
+    others = [
+        q
+        for i, p in link_points_W.items()
+        if i != link and (q := np.asarray(p, dtype=float)).ndim == 2 and q.shape[1] == 3
+    ]
+    obstacles = np.vstack(others) if others else None
+    return push_primitive(
+        points, action, link=link, obstacles_W=obstacles, config=config.primitives
+    )
 
 
 class RandomPlanner(PlannerSystem):

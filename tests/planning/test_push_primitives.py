@@ -212,6 +212,30 @@ def test_pull_hooks_a_bar_handle_from_behind():
     assert push.contact_point_W[1] < gap_middle[1] - 0.02
 
 
+def test_a_hook_is_free_of_the_other_links_too():
+    pts, gap_middle = _drawer_front()
+    free = find_hook(pts, (0.0, -1.0, 0.0))
+    assert free is not None
+    # An open drawer above the handle (another link): the fingertip cannot descend there.
+    above = _box_surface((0.6, 0.05, 0.16), (0.27, 0.14, 0.02))
+    assert find_hook(pts, (0.0, -1.0, 0.0), obstacles_W=above) is None
+    # Nor where another link fills the gap.
+    inside = _box_surface(gap_middle, (0.1, 0.01, 0.01))
+    assert find_hook(pts, (0.0, -1.0, 0.0), obstacles_W=inside) is None
+    # Far away, or none at all, an obstacle changes nothing.
+    far = _box_surface((0.2, -0.3, 0.05), (0.05, 0.05, 0.1))
+    hook = find_hook(pts, (0.0, -1.0, 0.0), obstacles_W=far)
+    np.testing.assert_allclose(hook.centre_W, free.centre_W)
+    np.testing.assert_allclose(
+        find_hook(pts, (0.0, -1.0, 0.0), obstacles_W=np.zeros((0, 3))).centre_W, free.centre_W
+    )
+    # The pull without a hook goes to the far side; the command carries on.
+    cmd = push_primitive(pts, "pull_minor", obstacles_W=above)
+    assert cmd.contact_point_W[1] > 0.11
+    with pytest.raises(ValueError, match="obstacles_W"):
+        find_hook(pts, (0.0, -1.0, 0.0), obstacles_W=np.zeros((3, 2)))
+
+
 def test_no_hook_without_a_gap_open_from_above():
     # A vertical bar: its upper standoff closes the gap from above.
     pts, _ = _drawer_front(vertical=True)

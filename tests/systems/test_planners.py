@@ -91,6 +91,22 @@ def test_push_is_aimed_at_the_chosen_link():
         assert abs(c.direction_W[2]) < 1e-9  # in the table plane
 
 
+def test_the_other_links_are_obstacles_for_a_pulls_hook():
+    from tests.planning.test_push_primitives import _box_surface, _drawer_front
+
+    front, gap = _drawer_front()
+    above = _box_surface((0.6, 0.05, 0.16), (0.27, 0.14, 0.02))  # an open drawer above
+    empty = KinematicModel(bodies=(), joints=(), ok=False, message="no model yet")
+    config = RandomPlannerConfig(seed=0)
+    picks = [(k, random_push(empty, {0: front, 1: above}, k, config=config)) for k in range(60)]
+    k, pull = next((k, c) for k, c in picks if c.link == 0 and c.action == "pull_minor")
+    # The same draw without the other link hooks the handle; with it, the far side.
+    alone = random_push(empty, {0: front, 5: above + [1.0, 1.0, 0.0]}, k, config=config)
+    assert alone.link == 0 and alone.action == "pull_minor"
+    assert alone.contact_point_W[1] < gap[1] + 0.02
+    assert pull.contact_point_W[1] > 0.11
+
+
 def test_no_model_pushes_any_link_and_no_links_gives_none():
     empty = KinematicModel(bodies=(), joints=(), ok=False, message="no model yet")
     assert candidate_links(empty, {0: _box((0.6, 0, 0))}) == [0]
