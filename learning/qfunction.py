@@ -52,6 +52,12 @@ class QConfig:
         beta: exploration constant of exp(-beta * phi) (thesis: 2).
         ie_z: z-value of the Interval Estimation upper bound (1.96: 95%).
         prior_std: reward spread assumed for an action tried only once.
+        optimistic_untried: Interval Estimation also ranks the untried actions,
+            at the widest interval, ``ie_z * prior_std`` above a value of 0
+            (Kaelbling's IE: nothing known, everything possible). Off (the
+            thesis: IE picks among the experienced actions), a state whose tried
+            actions earned nothing is pushed the same way again until their
+            upper bounds shrink; on, an untried action wins over them.
     """
 
     learning_rate: float = 0.5
@@ -59,6 +65,7 @@ class QConfig:
     beta: float = 2.0
     ie_z: float = 1.96
     prior_std: float = 1.0
+    optimistic_untried: bool = False
 
     def __post_init__(self):
         if not 0 < self.learning_rate <= 1:
@@ -204,8 +211,11 @@ class InstanceQFunction:
             pool = untried if untried else actions
             link, alpha = pool[int(rng.integers(len(pool)))]
             return link, alpha, True
-        best = max(v.upper for v in vals.values())
-        ties = sorted(k for k, v in vals.items() if v.upper >= best - 1e-12)
+        uppers = {k: v.upper for k, v in vals.items()}
+        if self.config.optimistic_untried:
+            uppers.update({a: self.config.ie_z * self.config.prior_std for a in untried})
+        best = max(uppers.values())
+        ties = sorted(k for k, u in uppers.items() if u >= best - 1e-12)
         link, alpha = ties[int(rng.integers(len(ties)))]
         return link, alpha, False
 
@@ -279,6 +289,7 @@ class InstanceQFunction:
                 "beta": self.config.beta,
                 "ie_z": self.config.ie_z,
                 "prior_std": self.config.prior_std,
+                "optimistic_untried": self.config.optimistic_untried,
             },
             "experiences": [
                 {

@@ -169,3 +169,25 @@ def test_save_load_round_trip_and_corrupt_files(tmp_path):
     (tmp_path / "m.json").write_text(json.dumps(data))
     with pytest.raises(ValueError, match="malformed"):
         InstanceQFunction.load(tmp_path / "m.json")
+
+
+def test_optimistic_interval_estimation_prefers_untried_over_unrewarded():
+    """With the untried actions in IE at the widest interval, a state whose tried
+    action earned nothing twice gets a new action; the thesis's IE repeats it."""
+    s = RelationalState.from_edges(
+        {0: {"size": "s"}, 1: {"size": "s"}}, [(0, 1, "P")], background=0
+    )
+    rng = np.random.default_rng(0)
+    picks = {}
+    for optimistic in (False, True):
+        # beta so large that exploration never happens once anything is known.
+        q = InstanceQFunction(config=QConfig(beta=1e9, optimistic_untried=optimistic))
+        q.update(s, 1, "push_major", 0.0)
+        q.update(s, 1, "push_major", 0.0)
+        picks[optimistic] = {q.choose(s, rng)[1] for _ in range(20)}
+    assert picks[False] == {"push_major"}
+    assert "push_major" not in picks[True] and len(picks[True]) > 1
+    # A rewarded action still beats the untried ones.
+    q = InstanceQFunction(config=QConfig(beta=1e9, optimistic_untried=True))
+    q.update(s, 1, "pull_diag", 3.0)
+    assert {q.choose(s, rng)[1] for _ in range(10)} == {"pull_diag"}
