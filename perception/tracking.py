@@ -7,6 +7,18 @@ every step forward and backward: a feature whose backward-tracked position
 misses its start by more than ``fb_threshold_px`` is *lost* from that frame
 on. A lost feature is never reused or re-detected: its id stays retired.
 
+Beyond the thesis, drift correction (``TrackerConfig.anchor_max_px``): frame-to-frame
+LK accumulates its per-frame error, and on rendered images of a body that slides
+steadily by under a pixel per frame the tracks lag behind the body by about 5 % of
+its motion (a shelf pushed 27 cm: 4 px, 1-2 cm in 3-D, enough to break the body's
+rigidity). After each frame-to-frame step every feature is therefore refined by LK
+from its first appearance (the first image) into the new image, starting from the
+frame-to-frame estimate (``cv2.OPTFLOW_USE_INITIAL_FLOW``); the refinement is kept
+where it converges, tracks back to the feature's first position within
+``fb_threshold_px`` and lies within ``anchor_max_px`` of the frame-to-frame estimate.
+Where the body has turned so far that its first appearance no longer matches, the
+check fails and the frame-to-frame estimate stands.
+
 A boolean mask (True = pixels to ignore, e.g. the robot arm seen in the label
 image) keeps detection off those pixels, and a feature that enters the mask
 during tracking is lost, since the arm's motion is no evidence about the object.
@@ -45,6 +57,9 @@ class TrackerConfig:
         mask_dilation_px: the ignore mask is grown by this many pixels, so that
             features right at its edge are not used either.
         min_eig_threshold: OpenCV's minimum eigenvalue threshold for LK.
+        anchor_max_px: drift correction against the first image (see the module
+            docstring): the largest correction accepted, pixels; 0 disables it
+            (plain frame-to-frame tracking, as in the thesis).
     """
 
     max_features: int = 500
@@ -58,6 +73,7 @@ class TrackerConfig:
     fb_threshold_px: float = 1.0
     mask_dilation_px: int = 3
     min_eig_threshold: float = 1e-4
+    anchor_max_px: float = 2.0
 
     def __post_init__(self):
         if self.max_features < 1:
@@ -68,6 +84,10 @@ class TrackerConfig:
             raise ValueError(f"window_size: expected an odd size >= 3, got {self.window_size}")
         if self.fb_threshold_px <= 0:
             raise ValueError(f"fb_threshold_px: expected > 0, got {self.fb_threshold_px}")
+        if not np.isfinite(self.anchor_max_px) or self.anchor_max_px < 0:
+            raise ValueError(
+                f"anchor_max_px: expected a finite value >= 0, got {self.anchor_max_px}"
+            )
         if self.pyramid_levels < 0 or self.mask_dilation_px < 0:
             raise ValueError("pyramid_levels, mask_dilation_px: expected >= 0")
 
@@ -267,6 +287,8 @@ class FeatureTrackerCore:
         self._alive = np.ones(pts.shape[0], dtype=bool)
         gray.setflags(write=False)
         self._gray = gray
+        self._anchor_gray = gray
+        self._anchor_pts = pts.copy()
         self._uv, self._valid, self._colors, self._xyz, self._t = [], [], [], [], []
         self._any_depth = False
         self._first_image = rgb.copy()
@@ -340,12 +362,41 @@ class FeatureTrackerCore:
                 inside = m[ij[:, 1], ij[:, 0]]
                 idx = np.flatnonzero(ok)
                 ok[idx[inside]] = False
+            if c.anchor_max_px > 0 and ok.any():
+                p1[ok] = self._anchor_refine(gray, live[ok], p1[ok], lk)
             self._pts[live[ok]] = p1[ok]
             self._alive[live[~ok]] = False
         gray.setflags(write=False)
         self._gray = gray
         self._record(rgb, t, self._pts, self._alive, d)
         return int(self._alive.sum())
+
+    def _anchor_refine(self, gray, rows, p1, lk) -> np.ndarray:
+        """Drift correction of features ``rows`` at ``p1`` against their first appearance."""
+        c = self._config
+        h, w = self._shape
+        a0 = self._anchor_pts[rows].astype(np.float32).reshape(-1, 1, 2)
+        guess = p1.astype(np.float32).reshape(-1, 1, 2)
+        near = dict(lk, maxLevel=min(1, c.pyramid_levels), flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+        pa, st1, _ = cv2.calcOpticalFlowPyrLK(self._anchor_gray, gray, a0, guess.copy(), **near)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(gray, self._anchor_gray, pa, a0.copy(), **near)
+        pa = pa.reshape(-1, 2).astype(np.float64)
+        fb = np.linalg.norm(back.reshape(-1, 2) - a0.reshape(-1, 2), axis=1)
+        shift = np.linalg.norm(pa - p1, axis=1)
+        good = (
+            (st1.ravel() == 1)
+            & (st2.ravel() == 1)
+            & np.all(np.isfinite(pa), axis=1)
+            & (fb <= c.fb_threshold_px)
+            & (shift <= c.anchor_max_px)
+            & (pa[:, 0] >= 0)
+            & (pa[:, 0] <= w - 1)
+            & (pa[:, 1] >= 0)
+            & (pa[:, 1] <= h - 1)
+        )
+        out = p1.copy()
+        out[good] = pa[good]
+        return out
 
     def tracks(self) -> FeatureTracks:
         """The tracks of the current interaction so far.

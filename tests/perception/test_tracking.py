@@ -62,6 +62,40 @@ def test_rotation_is_tracked():
     assert np.percentile(err, 80) < 1.0
 
 
+def _slow_slide_errors(anchor_max_px: float, *, speed=0.3, frames=150, contrast=8.0):
+    """Final x errors of features on a low-contrast texture sliding ``speed`` px a frame."""
+    rng = np.random.default_rng(3)
+    cells = cv2.resize(rng.random((120, 160)), (480, 360), interpolation=cv2.INTER_NEAREST)
+
+    def frame(k):
+        M = np.array([[1.0, 0.0, 60.0 + speed * k], [0.0, 1.0, 60.0]])
+        g = cv2.warpAffine(cells, M, (W, H), flags=cv2.WARP_INVERSE_MAP | cv2.INTER_LINEAR)
+        g = np.round(128.0 + contrast * (g - 0.5)).astype(np.uint8)
+        return np.dstack([g, g, g])
+
+    tracker = FeatureTrackerCore(
+        K, config=TrackerConfig(max_features=100, anchor_max_px=anchor_max_px)
+    )
+    tracker.start(frame(0))
+    for k in range(1, frames):
+        tracker.step(frame(k), t=k / 30.0)
+    tr = tracker.tracks()
+    ok = tr.valid[:, -1]
+    assert ok.sum() > 50
+    return tr.uv[ok, -1, 0] - tr.uv[ok, 0, 0] + speed * (frames - 1)
+
+
+def test_drift_correction_against_the_first_image():
+    # Frame-to-frame LK accumulates its per-frame error on a slow, faint slide; the
+    # refinement against the first image keeps it at the single-frame level.
+    plain = np.sqrt(np.mean(_slow_slide_errors(0.0) ** 2))
+    anchored = np.sqrt(np.mean(_slow_slide_errors(2.0) ** 2))
+    assert plain > 0.07
+    assert anchored < 0.04
+    with pytest.raises(ValueError, match="anchor_max_px"):
+        TrackerConfig(anchor_max_px=-1.0)
+
+
 def test_occlusion_marks_lost_and_lost_stays_lost():
     base = _texture(2)
     tracker = FeatureTrackerCore(K)
