@@ -16,6 +16,8 @@ from perception.segmentation import adjusted_rand_index
 
 __all__ = [
     "PUSH_OVERRIDES",
+    "RECORDING_OPTIONS",
+    "axis_ambiguous",
     "THESIS_SCENES",
     "adjusted_rand_index",
     "axis_angle_deg",
@@ -44,9 +46,29 @@ THESIS_SCENES = (
 
 #: Scripted pushes that differ from :func:`diagrams.recording.default_pushes`: the laptop's
 #: screen leans back past upright, so a 40-degree push tips it over and it falls shut
-#: (hiding the screen and the keyboard); a 20-degree push leaves it standing.
+#: (hiding the screen and the keyboard); a 20-degree push leaves it standing. The
+#: drawers: see below.
 PUSH_OVERRIDES = {
     "laptop": (ScriptedPush(joint="laptop_hinge", max_turn_deg=20.0),),
+    # The drawers: the default 15 cm pull reaches the bottom drawer's limit (15 cm), the
+    # arm stalls there until the push times out and stays hooked on the handle, and
+    # drags the free cabinet during the next push; a 10 cm pull ends and retracts. The
+    # default 6 N on a 0.3 kg drawer with 1 N s/m of damping slams the top drawer into
+    # its limit within 0.2 s; 0.12 N opens it at about 0.1 m/s (about 7 cm in 1.2 s).
+    "drawers": (
+        ScriptedPush(joint="drawer_bottom_slide", distance=0.10),
+        ScriptedPush(joint="drawer_top_slide", method="force", force_n=0.5),
+    ),
+}
+
+
+#: Recording options that differ from :func:`diagrams.recording.record_interaction`'s
+#: defaults: the arm's approach to the box's flap (over the box, down behind the flap)
+#: takes about 10 of the default 12 s push timeout, so the push itself was cut off after
+#: 2 s and 10 degrees (the flap's features moved under 5 px: no relative motion).
+RECORDING_OPTIONS = {
+    "box_with_flap": {"push_timeout_s": 25.0},
+    "drawers": {"push_timeout_s": 25.0},
 }
 
 
@@ -84,6 +106,7 @@ def load_recordings(
                 height=height,
                 progress=progress,
                 pushes=PUSH_OVERRIDES.get(name),
+                **RECORDING_OPTIONS.get(name, {}),
             )
         except (ValueError, RuntimeError) as e:
             if progress is not None:
@@ -145,6 +168,61 @@ def majority_group(true_groups: np.ndarray, rows: np.ndarray) -> tuple[int, floa
     values, counts = np.unique(true_groups[rows], return_counts=True)
     k = int(np.argmax(counts))
     return int(values[k]), float(counts[k] / rows.size)
+
+
+def axis_ambiguous(recording: Recording, *, tolerance_m: float = 0.005) -> np.ndarray:
+    """(N,) True for features that no motion can assign to their true body (evaluation).
+
+    A feature near a joint axis moves with both bodies of the joint: when the true
+    motion of another moving group carries the feature's first-frame point (its
+    depth-measured 3-D position) within ``tolerance_m`` of where its own group's true
+    motion carries it, in every frame where it is tracked, its motion cannot tell the
+    two groups apart (on a 20-degree hinge turn, the features within 1.4 cm of the
+    axis). Uses the recording's ground-truth body poses; never part of perception.
+
+    Args:
+        recording: the recording.
+        tolerance_m: the distance, metres.
+
+    Returns:
+        (N,) bool over the recording's features (False where the feature has no depth
+        in its first frame).
+    """
+    tracks = recording.tracks
+    n, num_t = tracks.num_features, tracks.num_frames
+    groups = recording.moving_groups()
+    truth = recording.true_groups()
+    # One pose trajectory per group: a member body's (the group is rigid), the static
+    # group the identity.
+    poses = {0: np.tile(np.eye(4), (num_t, 1, 1))}
+    for b, index in enumerate(recording.body_indices):
+        poses.setdefault(groups[int(index)], recording.body_poses[b])
+    out = np.zeros(n, dtype=bool)
+    if tracks.xyz is None or len(poses) < 2:
+        return out
+    first = np.argmax(tracks.valid, axis=1)
+    p_C = tracks.xyz[np.arange(n), first]
+    p_W = p_C @ tracks.X_WC[:3, :3].T + tracks.X_WC[:3, 3]
+    has = np.all(np.isfinite(p_W), axis=1) & tracks.valid.any(axis=1)
+    moved = {}
+    for g, X in poses.items():
+        # D(t) = X(t) X(first)^-1 applied to each feature's point: (N, T, 3).
+        inv = np.linalg.inv(X[first])  # (N, 4, 4)
+        q = np.einsum("nij,nj->ni", inv[:, :3, :3], np.nan_to_num(p_W)) + inv[:, :3, 3]
+        moved[g] = np.einsum("tij,nj->nti", X[:, :3, :3], q) + X[None, :, :3, 3]
+    for i in np.flatnonzero(has):
+        g = int(truth[i])
+        if g not in moved:
+            continue
+        seen = tracks.valid[i]
+        for h, m in moved.items():
+            if h == g:
+                continue
+            gap = np.linalg.norm(m[i, seen] - moved[g][i, seen], axis=1)
+            if gap.size and gap.max() < tolerance_m:
+                out[i] = True
+                break
+    return out
 
 
 def true_relation(recording: Recording, groups: dict[int, int], g1: int, g2: int):

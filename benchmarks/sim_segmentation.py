@@ -19,6 +19,10 @@ The table prints per scene and predictor set:
   features whose true label is consistent (the label image under the feature shows
   the same body in >= 90 % of its frames); true groups with fewer than 8 such features
   (the smallest cluster the segmentation keeps) are left out of the count and the ARI;
+* ``ARI off-axis``: the same without the features that no motion can assign
+  (:func:`benchmarks.common.axis_ambiguous`: another group's true motion carries them
+  within 5 mm of their own group's in every frame, i.e. they lie on a joint axis);
+  ``axis`` is how many such features the scene has;
 * ``kept``: the share of those features the segmentation kept (not discarded);
 * ``missed``: true bodies with no cluster whose majority is theirs;
 * ``s``: seconds of the clustering (the predictor matrices are computed once per scene
@@ -48,6 +52,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 from benchmarks.common import (  # noqa: E402
     THESIS_SCENES,
     adjusted_rand_index,
+    axis_ambiguous,
     format_table,
     load_recordings,
     majority_group,
@@ -95,7 +100,8 @@ def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0, min_si
     """Segments one recording with every predictor set.
 
     Returns:
-        (rows, timing): table rows (predictor set, found/true, ARI, kept, missed, s) and
+        (rows, timing): table rows (predictor set, found/true, ARI, ARI off-axis, axis,
+        kept, missed, s) and
         predictor name -> seconds.
     """
     tracks = recording.tracks
@@ -103,6 +109,7 @@ def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0, min_si
     sub = tracks.subset(usable)
     truth = recording.true_groups()[usable]
     good = recording.label_consistency()[usable] >= consistency
+    on_axis = axis_ambiguous(recording)[usable]
     # A true body with fewer consistently labelled features than the segmentation's
     # smallest cluster (8) cannot be found by design: it is left out of the count and
     # of the ARI (e.g. two stray table features in the shelf scene).
@@ -138,6 +145,8 @@ def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0, min_si
         kept = seg.labels >= 0
         sel = good & kept
         ari = adjusted_rand_index(truth[sel], seg.labels[sel]) if sel.any() else float("nan")
+        off = sel & ~on_axis
+        ari_off = adjusted_rand_index(truth[off], seg.labels[off]) if off.any() else float("nan")
         owners = {
             majority_group(truth, np.flatnonzero(seg.labels == b))[0] for b in range(seg.num_bodies)
         }
@@ -147,6 +156,8 @@ def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0, min_si
                 label,
                 f"{seg.num_bodies}/{num_true}",
                 f"{ari:.3f}",
+                f"{ari_off:.3f}",
+                str(int(np.sum(good & on_axis))),
                 f"{np.mean(kept[good]):.2f}",
                 str(missed),
                 f"{seconds:.1f}",
@@ -155,11 +166,24 @@ def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0, min_si
     return rows, timing, sub
 
 
-def _success(row) -> bool:
+HEADER = [
+    "scene",
+    "predictors",
+    "found/true",
+    "ARI",
+    "ARI off-axis",
+    "axis",
+    "kept",
+    "missed",
+    "s",
+]
+
+
+def _success(row, ari_column: str = "ARI") -> bool:
     """The issue's goal for one table row: ARI >= 0.95, found == true, no body missed."""
-    found, true = row[2].split("/")
-    ari = float(row[3])
-    return ari >= 0.95 and found == true and row[5] == "0"
+    cell = dict(zip(HEADER, row, strict=True))
+    found, true = cell["found/true"].split("/")
+    return float(cell[ari_column]) >= 0.95 and found == true and cell["missed"] == "0"
 
 
 def main(argv=None) -> int:
@@ -184,7 +208,7 @@ def main(argv=None) -> int:
         names = [n for n in object_names() if n != "planar_chain"]  # the chains cover it
     else:
         names = [n.strip() for n in args.objects.split(",") if n.strip()]
-    header = ["scene", "predictors", "found/true", "ARI", "kept", "missed", "s"]
+    header = HEADER
     timing_rows = []
     all_rows = []
     for name in names:
@@ -222,6 +246,8 @@ def main(argv=None) -> int:
         rows = [r for r in all_rows if r[1] == label]
         ok = [r for r in rows if _success(r)]
         print(f"{label}: ARI >= 0.95, right number of bodies, none missed: {len(ok)}/{len(rows)}")
+        ok = [r for r in rows if _success(r, "ARI off-axis")]
+        print(f"{label}: the same with the off-axis ARI: {len(ok)}/{len(rows)}")
     for label, _ in PREDICTORS:
         alone = [r for r in all_rows if r[1] == label]
         ok = [r for r in alone if _success(r)]
