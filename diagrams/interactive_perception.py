@@ -247,6 +247,8 @@ class InteractionRecord:
         first_label_image: (H, W) label image when tracking (re)started (only for
             evaluation against ground truth; perception never reads it).
         first_rgb, last_rgb: (H, W, 3) uint8 images when tracking started and at the end.
+        approach_tracks: with ``track_from="push"``, the tracks of the interaction from its
+            start to the push phase (the tracker then restarts; None otherwise).
     """
 
     index: int
@@ -263,6 +265,7 @@ class InteractionRecord:
     first_label_image: np.ndarray | None = None
     first_rgb: np.ndarray | None = None
     last_rgb: np.ndarray | None = None
+    approach_tracks: FeatureTracks | None = None
 
 
 def model_signature(model: KinematicModel) -> tuple:
@@ -785,6 +788,7 @@ class InteractivePerception:
         wall0 = time.perf_counter()
         cpu0 = time.process_time()
         phase, status = "idle", "no command"
+        approach_tracks = None
         if command is not None:
             world_in("command").FixValue(self.context, command)
             min_time = 2 * cfg.controller.update_period
@@ -796,6 +800,11 @@ class InteractivePerception:
                 phase = self._phase()
                 if waiting and phase in ("push", "retract", "done"):
                     waiting = False
+                    # What was tracked in the approach, before the restart (a closed loop
+                    # re-perceives a joint the approach brushed from it).
+                    approach_tracks = self.tracker.GetOutputPort("tracks").Eval(
+                        self.tracker.GetMyContextFromRoot(self.context)
+                    )
                     world_in("interaction").FixValue(self.context, 2 * k + 2)
                     first_labels = self.label_image()
                     first_rgb = self.rgb()
@@ -837,6 +846,7 @@ class InteractivePerception:
             status=status,
             sim_time=self.context.get_time() - t_start,
             tracks=tracks,
+            approach_tracks=approach_tracks,
             labels=labels,
             segmentation_message=seg_message,
             model=self.model,

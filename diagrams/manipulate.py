@@ -520,7 +520,18 @@ class _Loop:
     def execute(self, command) -> None:
         wall0 = time.perf_counter()
         record = self.ip.run_interaction(command)
-        q_after, details, labels = observe_change(self.model, self.q, record.tracks, self.config)
+        # The joint change of the whole interaction: the approach's tracks first (an arm
+        # reaching behind a cabinet can brush it and move the joint before the push
+        # phase), then the push's, which start afresh (features the approach lost under
+        # the arm are found again). A window that does not see a joint leaves it as it was.
+        q_mid, approach = dict(self.q), {}
+        before = getattr(record, "approach_tracks", None)
+        if before is not None and before.num_frames >= 2 and before.num_features > 0:
+            q_mid, approach, _ = observe_change(self.model, self.q, before, self.config)
+        q_after, details, labels = observe_change(self.model, q_mid, record.tracks, self.config)
+        for name, d in approach.items():
+            if d.get("observed") and name in details:
+                details[name]["approach_change"] = _change(q_mid[name], self.q.get(name))
         log = PushLog(
             record=record,
             q_before=dict(self.q),
@@ -534,6 +545,13 @@ class _Loop:
         self.q = q_after
         if self.on_push is not None:
             self.on_push(log)
+
+
+def _change(after, before):
+    """The change of a joint value (a float), or None for a floating body's pose."""
+    if np.ndim(after) == 0 and before is not None and np.ndim(before) == 0:
+        return float(after) - float(before)
+    return None
 
 
 def run_closed_loop(
@@ -586,17 +604,9 @@ def run_closed_loop(
         truth_fn=truth_fn,
         on_push=on_push,
     )
-    # The re-perception measures the joint change of the whole interaction, so the tracks
-    # must start with it: an approach that brushes the object (the arm reaching behind a
-    # cabinet) moves the joint before the push phase, unseen by push-phase tracks.
-    saved = ip.config
-    ip.config = dataclasses.replace(saved, track_from="start")
-    try:
-        result = loops[planner](
-            model, loop.estimate, loop.execute, target, budget=budget, config=mpc_config
-        )
-    finally:
-        ip.config = saved
+    result = loops[planner](
+        model, loop.estimate, loop.execute, target, budget=budget, config=mpc_config
+    )
     blind = [
         k + 1
         for k, (log, rec) in enumerate(zip(loop.pushes, result.history, strict=True))

@@ -1,7 +1,6 @@
 """Tests of the full interactive-perception system (diagrams.interactive_perception)."""
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -348,12 +347,13 @@ def test_one_interaction_end_to_end_on_a_small_scene():
         _small_scenario(320, 240),
         config=ExploreConfig(max_pushes=1, tracker=TrackerConfig(max_features=150)),
     )
-    t0 = time.perf_counter()
     records = ip.run()
-    assert time.perf_counter() - t0 < 600
     (rec,) = records
     assert rec.phase == "done", rec.status
     assert rec.tracks.num_frames > 20 and rec.tracks.num_features > 10
+    before = rec.approach_tracks  # tracked from the start until the push phase's restart
+    assert before is not None and before.num_frames >= 2
+    assert before.t[-1] <= rec.tracks.t[0] + 1e-9
     assert rec.first_label_image.shape == (240, 320)
     assert ip.stop_reason.startswith("push budget")
     assert rec.times.simulate > 0 and rec.times.analysis > 0

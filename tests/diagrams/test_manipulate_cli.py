@@ -288,32 +288,40 @@ def test_revolute_change_from_tracks_with_noise_and_outliers(door, change_deg):
     assert np.all(labels[60:] == -1)
 
 
-def test_closed_loop_tracks_whole_interactions_and_restores_the_config(door):
-    """Each push's joint change is measured over the whole interaction (an approach that
-    brushes the object moves it before the push phase), and the loop leaves the explorer's
-    own tracking mode as it was."""
+def test_closed_loop_adds_the_approach_and_the_push_changes(door):
+    """An approach that brushes the object turns the joint before the push phase: the
+    re-perceived change is the approach window's plus the push window's (the tracker
+    restarts at the push phase); a push without approach tracks counts its own only."""
     rng = np.random.default_rng(4)
     leaf0 = _leaf_points(rng, 40, 0.3)
-    seen = []
+    hinge = np.array([0.5, 0.2, 0.0])
+    turns = []  # (approach, push) degrees of each interaction
 
     class FakeInteractivePerception:
-        config = ExploreConfig(track_from="push")
+        config = ExploreConfig()
 
         def run_interaction(self, command):
-            seen.append(self.config.track_from)
-            # The leaf turns by 4 degrees in each push (the whole interaction is tracked).
-            a = math.radians(4.0) * len(seen)
-            p0 = _rotz(leaf0, np.array([0.5, 0.2, 0.0]), a - math.radians(4.0))
-            p1 = _rotz(leaf0, np.array([0.5, 0.2, 0.0]), a)
-            return SimpleNamespace(tracks=_tracks(p0, p1, _camera()))
+            a, b = (3.0, 4.0) if len(turns) % 2 == 0 else (0.0, 4.0)
+            start = math.radians(sum(x + y for x, y in turns))
+            turns.append((a, b))
+            mid = start + math.radians(a)
+            approach = _tracks(_rotz(leaf0, hinge, start), _rotz(leaf0, hinge, mid), _camera())
+            push = _tracks(
+                _rotz(leaf0, hinge, mid), _rotz(leaf0, hinge, mid + math.radians(b)), _camera()
+            )
+            if len(turns) == 3:
+                approach = None  # e.g. the push phase began at once
+            return SimpleNamespace(tracks=push, approach_tracks=approach)
 
-    ip = FakeInteractivePerception()
-    result, pushes = run_closed_loop(ip, door, {"joint_0_1": 0.3}, {"joint_0_1": 0.45}, budget=6)
-    assert seen and set(seen) == {"start"}
-    assert ip.config.track_from == "push"
-    assert len(pushes) == len(seen)
-    observed = [p.q_after["joint_0_1"] - p.q_before["joint_0_1"] for p in pushes]
-    assert observed == pytest.approx([math.radians(4.0)] * len(seen), abs=math.radians(0.3))
+    result, pushes = run_closed_loop(
+        FakeInteractivePerception(), door, {"joint_0_1": 0.3}, {"joint_0_1": 0.6}, budget=3
+    )
+    assert len(pushes) == len(turns) == 3
+    observed = [math.degrees(p.q_after["joint_0_1"] - p.q_before["joint_0_1"]) for p in pushes]
+    assert observed == pytest.approx([7.0, 4.0, 4.0], abs=0.3)
+    assert pushes[0].details["joint_0_1"]["approach_change"] == pytest.approx(
+        math.radians(3.0), abs=math.radians(0.3)
+    )
 
 
 def test_prismatic_change_and_too_few_features(tmp_path):
