@@ -91,6 +91,8 @@ class ReperceptionConfig:
     Fields:
         box_inflate_m: a feature belongs to a link when its first 3-D position is inside the
             link's oriented box grown by this much, m.
+        box_min_half_m: the half widths of a link's box are first raised to at least this,
+            m (see :func:`label_features`).
         min_features: a link needs at least this many features to be observed.
         inlier_m: a feature fits a motion when the motion maps its first position within
             this distance of its last one, m. The fits maximize the fitting features (a
@@ -105,6 +107,7 @@ class ReperceptionConfig:
     """
 
     box_inflate_m: float = 0.005
+    box_min_half_m: float = 0.02
     min_features: int = 6
     inlier_m: float = 0.004
     ransac_iterations: int = 200
@@ -118,7 +121,7 @@ class ReperceptionConfig:
             v = float(getattr(self, name))
             if not math.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: expected a finite positive value, got {v}")
-        for name in ("box_inflate_m",):
+        for name in ("box_inflate_m", "box_min_half_m"):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0 in m, got {v}")
@@ -132,7 +135,7 @@ class ReperceptionConfig:
             raise ValueError(f"grid: expected an integer >= 3, got {self.grid}")
 
 
-def label_features(model, q, p_W: np.ndarray, *, inflate: float = 0.005):
+def label_features(model, q, p_W: np.ndarray, *, inflate: float = 0.005, min_half: float = 0.02):
     """Gives each 3-D point the model link whose oriented box holds it.
 
     Args:
@@ -140,10 +143,16 @@ def label_features(model, q, p_W: np.ndarray, *, inflate: float = 0.005):
         q: the configuration the boxes are placed at (see ``TargetModel.check_configuration``).
         p_W: (N, 3) points in the world, m (NaN rows get no link).
         inflate: the boxes are grown by this much, m.
+        min_half: before that, every half width is raised to at least this, m: a thin
+            plate's box (a door leaf, seen on one face) is as thin as its points, and a
+            centimetre of error in the estimated axis puts the leaf's features beside it.
 
     Returns:
         ``(labels, names)``: (N,) int index into ``names`` (-1: in no box), and the link
-        names. A point inside several boxes goes to the one it is deepest inside.
+        names. A point inside several boxes goes to the link of the smallest of them: a
+        door leaf's or a drawer's features also lie inside the bounding box of the frame
+        around them. Points of another link that fall in a small box are outliers for the
+        robust fits that use the labels.
 
     Raises:
         ValueError: a bad configuration or points not of shape (N, 3).
@@ -153,18 +162,21 @@ def label_features(model, q, p_W: np.ndarray, *, inflate: float = 0.005):
         raise ValueError(f"p_W: expected (N, 3) points, got shape {p_W.shape}")
     model.set_configuration(q)
     names = list(model.bodies_with_candidates)
-    depth = np.full((len(p_W), len(names)), -np.inf)
+    volume = np.full((len(p_W), len(names)), np.inf)  # of the smallest box holding a point
     finite = np.isfinite(p_W).all(axis=1)
     for k, name in enumerate(names):
         for R, p, half in model.body_boxes_W(name):
+            grown = np.maximum(np.asarray(half, dtype=float), min_half) + inflate
             local = (p_W[finite] - p) @ R
-            d = np.min(half + inflate - np.abs(local), axis=1)
-            depth[finite, k] = np.maximum(depth[finite, k], d)
+            inside = np.all(np.abs(local) <= grown, axis=1)
+            v = float(np.prod(2.0 * grown))
+            rows = np.flatnonzero(finite)[inside]
+            volume[rows, k] = np.minimum(volume[rows, k], v)
     labels = np.full(len(p_W), -1, dtype=np.int64)
     if names:
-        best = np.argmax(depth, axis=1)
-        inside = depth[np.arange(len(p_W)), best] > 0
-        labels[inside] = best[inside]
+        best = np.argmin(volume, axis=1)
+        held = np.isfinite(volume[np.arange(len(p_W)), best])
+        labels[held] = best[held]
     return labels, names
 
 
@@ -276,7 +288,9 @@ def observe_change(model, q, tracks, config: ReperceptionConfig | None = None):
     rows = np.flatnonzero(both)
     p0 = xyz0[rows] @ X_WC[:3, :3].T + X_WC[:3, 3]
     p1 = xyz1[rows] @ X_WC[:3, :3].T + X_WC[:3, 3]
-    labels, names = label_features(model, q_before, p0, inflate=config.box_inflate_m)
+    labels, names = label_features(
+        model, q_before, p0, inflate=config.box_inflate_m, min_half=config.box_min_half_m
+    )
     labels_all[rows] = labels
     index = {n: k for k, n in enumerate(names)}
 

@@ -257,8 +257,16 @@ def test_features_go_to_the_link_whose_box_holds_them(door):
     table = np.stack([rng.uniform(0.3, 0.9, 10), rng.uniform(-0.3, 0.0, 10), np.zeros(10)], 1)
     labels, names = label_features(door, {"joint_0_1": 0.5}, np.concatenate([leaf, table]))
     assert set(names) == {"body_0", "body_1"}
-    assert np.all(labels[:20] == names.index("body_1"))
+    # Beside the hinge the post's (smaller) box holds leaf points too: ambiguous there.
+    off_hinge = np.linalg.norm(leaf[:, :2] - [0.5, 0.2], axis=1) > 0.04
+    assert np.count_nonzero(off_hinge) >= 15
+    assert np.all(labels[:20][off_hinge] == names.index("body_1"))
     assert np.all(labels[20:] == -1)
+    # The leaf's box is as thin as its points: features 1.5 cm off its plane (an axis
+    # estimated a little off) still go to it.
+    normal = np.array([-math.sin(0.5), math.cos(0.5), 0.0])
+    shifted, _ = label_features(door, {"joint_0_1": 0.5}, leaf[off_hinge] + 0.015 * normal)
+    assert np.all(shifted == names.index("body_1"))
     # At another configuration the same points (but those near the hinge) are not in the
     # leaf's box any more.
     far = np.linalg.norm(leaf[:, :2] - [0.5, 0.2], axis=1) > 0.05
