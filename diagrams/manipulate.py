@@ -12,17 +12,20 @@ The closed loop, one push at a time, in the real (simulated) station:
 2. **Execute** it with the PushController in the station
    (:meth:`InteractivePerception.run_interaction`, which also tracks LK features in the
    rendered RGB-D images during the push and runs the perception chain on them).
-3. **Re-perceive** the configuration (:func:`observe_change`): every feature tracked from
-   the first to the last frame of the push is given to the model link whose oriented box
-   (at the configuration estimated before the push) contains its first 3-D position (from
-   depth, in the world); a floating link's new pose is the RANSAC Kabsch fit of its
-   features' motion; then, parents before children, each joint's new value is the one whose
-   model motion of the child (the model's forward kinematics, the parent at its new
-   estimate) maps most of the child's features from their first to their last positions
-   within ``inlier_m`` (a grid search and a bounded Brent refinement of the truncated
-   squared error, then least squares over the features that fit). Features of the table
-   or of another link that fall in a link's box do not pull the estimate. This is
-   registration of the
+3. **Re-perceive** the configuration (:func:`observe_change`), over the approach's tracks
+   and then the push's (the tracker restarts at the push phase; an approach can brush the
+   object): every feature tracked from the first to the last frame of a window is given to
+   the model link whose oriented box (at the configuration estimated before, grown to at
+   least 2 cm half-thickness; the smallest box where several hold it) contains its first
+   3-D position (from depth, in the world); a floating link's new pose is the RANSAC Kabsch
+   fit of its features' motion; then, parents before children, each joint's new value is
+   the one whose model motion of the child (the model's forward kinematics, the parent at
+   its new estimate) maps most of the child's features from their first to their last
+   positions within ``inlier_m`` (a grid search and a bounded Brent refinement of the
+   truncated squared error, then least squares over the features that fit). The features
+   that moved are tried first (for a one-joint model, also those no link's box claims: the
+   box of a leaf is off by its axis's error); features of the table or of another link
+   that fall in a link's box do not pull the estimate. This is registration of the
    discovered model to the tracked features: it measures each push's joint change from the
    camera only.
 4. **Update** the estimate and the MPC's push efficiency, **re-plan**; stop when every target
@@ -94,6 +97,9 @@ class ReperceptionConfig:
         box_min_half_m: the half widths of a link's box are first raised to at least this,
             m (see :func:`label_features`).
         min_features: a link needs at least this many features to be observed.
+        moved_m: a feature moved in the push when its first and last positions are this
+            far apart, m; a joint's change is first sought in the features that moved (see
+            :func:`observe_change`).
         inlier_m: a feature fits a motion when the motion maps its first position within
             this distance of its last one, m. The fits maximize the fitting features (a
             truncated squared error: features of the table or of another link that fall in
@@ -108,6 +114,7 @@ class ReperceptionConfig:
 
     box_inflate_m: float = 0.005
     box_min_half_m: float = 0.02
+    moved_m: float = 0.008
     min_features: int = 6
     inlier_m: float = 0.004
     ransac_iterations: int = 200
@@ -117,7 +124,7 @@ class ReperceptionConfig:
     grid: int = 121
 
     def __post_init__(self):
-        for name in ("inlier_m", "window_rad", "window_m"):
+        for name in ("inlier_m", "window_rad", "window_m", "moved_m"):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: expected a finite positive value, got {v}")
@@ -254,7 +261,8 @@ def observe_change(model, q, tracks, config: ReperceptionConfig | None = None):
     Returns:
         ``(q_after, details, labels)``: the new estimate (joints and floating bodies not
         observed keep their value); per joint or floating body a dict ``{observed, features,
-        inliers, rms_m}``; (N,) the link index (into ``model.bodies_with_candidates``) each
+        inliers, rms_m}`` (and ``moved_features`` when the features that moved decided);
+        (N,) the link index (into ``model.bodies_with_candidates``) each
         track was given, -1 for none.
 
     Raises:
@@ -312,70 +320,108 @@ def observe_change(model, q, tracks, config: ReperceptionConfig | None = None):
             continue
         q_after[body] = T @ np.asarray(q_before[body], dtype=float)
         details[body] = {"observed": True, "features": int(len(sel)), "inliers": n, "rms_m": rms}
+    # Features that moved in the push and that no joint's child or floating body claims
+    # by its box: a leaf whose box is off by the estimated axis's error leaves its features
+    # in the frame's (larger) box or in none.
+    moved = np.linalg.norm(p1 - p0, axis=1) > config.moved_m
+    children = {model.joints[n].child for n in model.joints}
+    claimed = np.zeros(len(rows), dtype=bool)
+    for body in children | set(model.floating_bodies):
+        claimed[features_of(body)] = True
+    # Only for a model with one joint: with several, an unclaimed feature could be any
+    # child's and would pull the first joint searched.
+    spare = np.flatnonzero(moved & ~claimed) if len(model.joints) == 1 else np.zeros(0, int)
     for name in _topological_joints(model):
         info = model.joints[name]
         sel = features_of(info.child)
         record = {"observed": False, "features": int(len(sel)), "inliers": 0, "rms_m": None}
         details[name] = record
-        if len(sel) < config.min_features:
+        # First the features that moved (the child's own in its box, and the unclaimed
+        # ones): when enough of them fit one joint change, the joint moved and the still
+        # features in the child's box are the background's.
+        fit = None
+        cand = np.union1d(sel[moved[sel]], spare)
+        if len(cand) >= config.min_features:
+            fit = _fit_joint_change(model, name, q_before, q_after, p0[cand], p1[cand], config)
+            if fit is not None and fit[2] < config.min_features:
+                fit = None
+            elif fit is not None:
+                record.update(moved_features=int(len(cand)))
+        if fit is None and len(sel) >= config.min_features:
+            fit = _fit_joint_change(model, name, q_before, q_after, p0[sel], p1[sel], config)
+        if fit is None:
             continue
-        model.set_configuration(q_before)
-        X_old_inv = model.body_pose_W(info.child).inverse().GetAsMatrix4()
-        P = p0[sel] @ X_old_inv[:3, :3].T + X_old_inv[:3, 3]  # in the child's old frame
-        Q = p1[sel]
-        base = dict(q_after)
+        value, rms, n = fit
+        q_after[name] = value
+        record.update(observed=True, inliers=int(n), rms_m=rms)
+    model.set_configuration(q_before)
+    return q_after, details, labels_all
 
-        def errors(value, P=P, Q=Q, base=base, name=name, child=info.child):
-            model.set_configuration({**base, name: value})
-            X = model.body_pose_W(child).GetAsMatrix4()
-            return np.linalg.norm(P @ X[:3, :3].T + X[:3, 3] - Q, axis=1)
 
-        window = config.window_rad if info.type == "revolute" else config.window_m
-        q0 = float(q_before[name])
-        c2 = config.inlier_m**2
-        grid = np.linspace(q0 - window, q0 + window, int(config.grid))
-        step = grid[1] - grid[0]
+def _fit_joint_change(model, name, q_before, q_after, p0, p1, config):
+    """The joint value after the push that carries most features from ``p0`` to ``p1``.
 
-        def truncated(v, c2=c2):
-            return float(np.sum(np.minimum(errors(v) ** 2, c2)))
+    The child's points are taken in its frame before the push (``q_before``), moved by the
+    model's forward kinematics with the parents at their new estimates (``q_after``) and the
+    joint at a trial value: a grid over the search window, a bounded Brent refinement of
+    the truncated squared error, then least squares over the features that fit.
 
-        costs = [truncated(v) for v in grid]
-        k = int(np.argmin(costs))
+    Returns:
+        ``(value, rms_m, inliers)``, or None with fewer than 3 features.
+    """
+    if len(p0) < 3:
+        return None
+    info = model.joints[name]
+    model.set_configuration(q_before)
+    X_old_inv = model.body_pose_W(info.child).inverse().GetAsMatrix4()
+    P = p0 @ X_old_inv[:3, :3].T + X_old_inv[:3, 3]  # in the child's old frame
+    Q = p1
+    base = dict(q_after)
+
+    def errors(value):
+        model.set_configuration({**base, name: value})
+        X = model.body_pose_W(info.child).GetAsMatrix4()
+        return np.linalg.norm(P @ X[:3, :3].T + X[:3, 3] - Q, axis=1)
+
+    window = config.window_rad if info.type == "revolute" else config.window_m
+    q0 = float(q_before[name])
+    c2 = config.inlier_m**2
+    grid = np.linspace(q0 - window, q0 + window, int(config.grid))
+    step = grid[1] - grid[0]
+
+    def truncated(v):
+        return float(np.sum(np.minimum(errors(v) ** 2, c2)))
+
+    costs = [truncated(v) for v in grid]
+    k = int(np.argmin(costs))
+    res = minimize_scalar(
+        truncated,
+        bounds=(grid[k] - step, grid[k] + step),
+        method="bounded",
+        options={"xatol": 1e-7},
+    )
+    value = float(res.x) if res.fun <= costs[k] else float(grid[k])
+    mask = errors(value) <= config.inlier_m
+    for _ in range(3):
+        if np.count_nonzero(mask) < 3:
+            break
+
+        def squared(v, mask=mask):
+            return float(np.mean(errors(v)[mask] ** 2))
+
         res = minimize_scalar(
-            truncated,
-            bounds=(grid[k] - step, grid[k] + step),
+            squared,
+            bounds=(value - step, value + step),
             method="bounded",
             options={"xatol": 1e-7},
         )
-        value = float(res.x) if res.fun <= costs[k] else float(grid[k])
-        mask = errors(value) <= config.inlier_m
-        for _ in range(3):
-            if np.count_nonzero(mask) < 3:
-                break
-
-            def squared(v, mask=mask):
-                return float(np.mean(errors(v)[mask] ** 2))
-
-            res = minimize_scalar(
-                squared,
-                bounds=(value - step, value + step),
-                method="bounded",
-                options={"xatol": 1e-7},
-            )
-            value = float(res.x)
-            keep = errors(value) <= config.inlier_m
-            if np.array_equal(keep, mask):
-                break
-            mask = keep
-        err = errors(value)[mask] if np.any(mask) else errors(value)
-        q_after[name] = value
-        record.update(
-            observed=True,
-            inliers=int(np.count_nonzero(mask)),
-            rms_m=float(np.sqrt(np.mean(err**2))),
-        )
-    model.set_configuration(q_before)
-    return q_after, details, labels_all
+        value = float(res.x)
+        keep = errors(value) <= config.inlier_m
+        if np.array_equal(keep, mask):
+            break
+        mask = keep
+    err = errors(value)[mask] if np.any(mask) else errors(value)
+    return value, float(np.sqrt(np.mean(err**2))), int(np.count_nonzero(mask))
 
 
 # --------------------------------------------------------------------------- models

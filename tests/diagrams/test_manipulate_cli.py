@@ -291,7 +291,8 @@ def test_revolute_change_from_tracks_with_noise_and_outliers(door, change_deg):
     assert q1["joint_0_1"] - q0 == pytest.approx(change, abs=math.radians(0.3))
     d = details["joint_0_1"]
     assert d["observed"] and d["features"] == 60
-    assert d["inliers"] >= 40 if change_deg else d["inliers"] >= 54
+    # With motion, the features that moved decide (those beside the hinge move < 8 mm).
+    assert d["inliers"] >= 30 if change_deg else d["inliers"] >= 54
     assert d["rms_m"] < 0.003
     assert np.all(labels[60:] == -1)
 
@@ -330,6 +331,29 @@ def test_closed_loop_adds_the_approach_and_the_push_changes(door):
     assert pushes[0].details["joint_0_1"]["approach_change"] == pytest.approx(
         math.radians(3.0), abs=math.radians(0.3)
     )
+
+
+def test_a_leaf_seen_off_its_box_is_re_perceived_from_the_features_that_moved(door):
+    """The leaf's features stand 4 cm off the model's leaf box (its axis a little off), in
+    no box; still features of the frame fill the leaf's box. The features that moved give
+    the change; without motion the box's still features say 0."""
+    rng = np.random.default_rng(5)
+    q0, change = 0.4, math.radians(-9.0)
+    hinge = np.array([0.5, 0.2, 0.0])
+    normal = np.array([-math.sin(q0), math.cos(q0), 0.0])
+    leaf = _leaf_points(rng, 50, q0)
+    leaf = leaf[np.linalg.norm(leaf[:, :2] - hinge[:2], axis=1) > 0.06] + 0.04 * normal
+    still = _leaf_points(rng, 40, q0)  # frame features in the leaf's box
+    P0 = np.concatenate([leaf, still])
+    P1 = np.concatenate([_rotz(leaf, hinge, change), still])
+    tracks = _tracks(P0, P1, _camera())
+    q1, details, labels = observe_change(door, {"joint_0_1": q0}, tracks)
+    assert np.all(labels[: len(leaf)] == -1)  # in no box
+    assert q1["joint_0_1"] - q0 == pytest.approx(change, abs=math.radians(0.3))
+    assert details["joint_0_1"]["moved_features"] == len(leaf)
+    q2, details, _ = observe_change(door, {"joint_0_1": q0}, _tracks(P0, P0, _camera()))
+    assert q2["joint_0_1"] == pytest.approx(q0, abs=math.radians(0.1))
+    assert "moved_features" not in details["joint_0_1"]
 
 
 def test_prismatic_change_and_too_few_features(tmp_path):
