@@ -29,14 +29,21 @@ time. Never passes or fails on time. Usage::
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from diagrams.planar_learning import latched_door_environment
-from learning.experiments import RandomPolicy, RelationalPolicy, run_experiment
-from learning.qfunction import QConfig
-from learning.relational_state import joint_displacement_level
+if __package__ in (None, ""):
+    # Run as a script: the repository first, or benchmarks/learning.py would
+    # shadow the learning package.
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from diagrams.planar_learning import latched_door_environment  # noqa: E402
+from learning.experiments import RandomPolicy, RelationalPolicy, run_experiment  # noqa: E402
+from learning.qfunction import QConfig  # noqa: E402
+from learning.relational_state import joint_displacement_level  # noqa: E402
 
 
 def format_table(header, rows, *, title: str = "") -> str:
