@@ -10,12 +10,16 @@ The pipeline (:func:`estimate_monocular_motion`), as in thesis section 8.2:
 
 1. **Key frames** (:func:`select_keyframes`): frame 0, then a new key frame each
    time the mean image motion of the features since the last key frame crosses
-   ``keyframe_motion_px``. The thesis gives no value; 10 px is the default: at
-   the thesis's 640x480 and a focal length of ~580 px it is 20 times the
-   tracking noise (~0.5 px) and about 1 degree of viewing-angle change for a
-   body 0.9 m away, enough parallax to triangulate from two key frames, while a
-   push that moves a link by 20-40 px still yields 3-5 key frames and a long one
-   is capped at ``max_keyframes``.
+   ``keyframe_motion_px``. The thesis gives no value; 5 px is the default: at
+   the thesis's 640x480 and a focal length of ~580 px it is 10 times the
+   tracking noise (~0.5 px; rendered images track to ~0.2 px), while the recorded
+   pushes move a link by only 15-50 px (a fridge door turned 34 degrees: 18 px
+   mean): with 10 px (the first choice) such a push gave 3 key frames, and the
+   bundle adjustment settled in the depth-relief ambiguity (the door's structure
+   1.5 gauge units deep), so the one-dof refinement found no hinge; with 5 px it
+   gets 5 and the hinge. On the ten recorded thesis scenes (ground-truth
+   segmentation, ``benchmarks/kinematics.py``) monocular structures went from 4 to
+   6 of 10. A long push is capped at ``max_keyframes``.
 2. **Initialisation** from the essential matrix (OpenCV ``findEssentialMat``
    with RANSAC, ``recoverPose``) between frame 0 and the key frame with the
    most parallax (:func:`rotation_only_residual`) that still shares most
@@ -161,7 +165,7 @@ class MonocularConfig:
     """
 
     min_features: int = 25
-    keyframe_motion_px: float = 10.0
+    keyframe_motion_px: float = 5.0
     max_keyframes: int = 20
     min_keyframes: int = 3
     min_keyframe_motion_px: float = 1.0

@@ -225,8 +225,8 @@ def test_monocular_validation():
         MonocularConfig(min_features=0)
 
 
-def _one_dof_tracks(rng, kind, *, num_frames=40, noise_px=0.2):
-    """A thin panel ~1 m away moving a few pixels: turned 15 degrees about a hinge seen
+def _one_dof_tracks(rng, kind, *, num_frames=40, noise_px=0.2, angle_deg=15.0):
+    """A thin panel ~1 m away moving a few pixels: turned ``angle_deg`` about a hinge seen
     nearly edge-on, or slid 6 cm sideways and away; its image tracks with noise."""
     P = np.c_[
         rng.uniform(-0.1, 0.1, 60), rng.uniform(-0.15, 0.05, 60), rng.uniform(-0.02, 0.02, 60)
@@ -236,7 +236,7 @@ def _one_dof_tracks(rng, kind, *, num_frames=40, noise_px=0.2):
     if kind == "revolute":
         axis = np.array([0.0, 1.0, 0.3]) / np.linalg.norm([0.0, 1.0, 0.3])
         hinge = np.array([-0.05, 0.0, 1.0])
-        q = np.deg2rad(15.0) * s
+        q = np.deg2rad(angle_deg) * s
     else:
         axis = np.array([1.0, 0.0, 0.6]) / np.linalg.norm([1.0, 0.0, 0.6])
         hinge = None
@@ -253,6 +253,21 @@ def _one_dof_tracks(rng, kind, *, num_frames=40, noise_px=0.2):
     uv = uv + rng.normal(0.0, noise_px, uv.shape)
     uv[:, 0] = np.stack([_project(np.eye(4), P)], axis=1)[:, 0]
     return P, poses, uv, np.ones(uv.shape[:2], bool), axis, q
+
+
+def test_a_short_push_gets_enough_key_frames():
+    # A hinge turned 40 degrees nearly edge-on moves its panel ~15 px: the recorded
+    # pushes move links 15-50 px, and 3 key frames (10 px) left the bundle adjustment of
+    # a door in the depth-relief ambiguity; the default threshold (5 px) gives more.
+    rng = np.random.default_rng(5)
+    P, poses, uv, valid, axis, q = _one_dof_tracks(rng, "revolute", angle_deg=40.0)
+    assert 12.0 < np.mean(np.linalg.norm(uv[:, -1] - uv[:, 0], axis=1)) < 18.0
+    assert MonocularConfig().keyframe_motion_px == 5.0
+    assert len(select_keyframes(uv, valid, motion_px=MonocularConfig().keyframe_motion_px)) >= 4
+    t = np.arange(uv.shape[1]) / 30.0
+    motion, _ = estimate_monocular_motion(uv, valid, t, K, body=1, feature_rows=np.arange(len(P)))
+    assert motion.ok, motion.message
+    assert int(motion.message.split(" key frames")[0].split()[-1]) >= 4, motion.message
 
 
 @pytest.mark.parametrize("kind", ["revolute", "prismatic"])
