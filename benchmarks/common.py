@@ -54,10 +54,12 @@ PUSH_OVERRIDES = {
     # arm stalls there until the push times out and stays hooked on the handle, and
     # drags the free cabinet during the next push; a 10 cm pull ends and retracts. The
     # default 6 N on a 0.3 kg drawer with 1 N s/m of damping slams the top drawer into
-    # its limit within 0.2 s; 0.12 N opens it at about 0.1 m/s (about 7 cm in 1.2 s).
+    # its limit within 0.2 s, but 0.5 N and 0.8 N moved it under 3 mm (open: the top
+    # drawer is not worked in this recording; the results tables are at 0.5 N, 0.8 N
+    # gives the same rows).
     "drawers": (
         ScriptedPush(joint="drawer_bottom_slide", distance=0.10),
-        ScriptedPush(joint="drawer_top_slide", method="force", force_n=0.5),
+        ScriptedPush(joint="drawer_top_slide", method="force", force_n=0.8),
     ),
 }
 
