@@ -5,15 +5,16 @@ motions through a pinhole camera, Gaussian noise, bad and lost features) and for
 each predictor alone, all six together and the rgbd set (the six and the metric
 rigid-motion predictor, on the same scene with depth), prints: clusters found vs true
 bodies, the adjusted Rand index over the good features, and the share of good
-features kept. Then times each predictor and the clustering on a 500-feature x
-300-frame scene, with the fundamental-matrix predictor at its default number of
-hypotheses and at the thesis's 500,000.
+features kept. Then times (wall and CPU) each predictor and the clustering on a
+500-feature x 300-frame scene, with the fundamental-matrix predictor at its default
+number of hypotheses and at the thesis's 500,000, and the later stages of the analysis
+(shape and motion, kinematic structure) in both modes, with the whole analysis's CPU time.
 
 Scenes put features only on the faces of each box that face the camera in the
 first frame: the generator has no occlusion, and features on hidden faces would
 cross the visible ones in the image, which a real tracker never sees.
 
-Usage: ``python benchmarks/segmentation.py [--seeds 3] [--quick]``. Timings
+Usage: ``python benchmarks/segmentation.py [--seeds 3] [--quick] [--timing-only]``. Timings
 depend on the machine's load; the table says so.
 """
 
@@ -28,6 +29,7 @@ import numpy as np
 from perception import synthetic
 from perception.clustering import ClusteringConfig, cluster_affinity
 from perception.jlinkage import JLinkageConfig
+from perception.kinematics import analyze_kinematic_structure
 from perception.predictors import (
     color_segmentation,
     fundamental_matrix,
@@ -45,6 +47,7 @@ from perception.segmentation import (
     adjusted_rand_index,
     segment_rigid_bodies,
 )
+from perception.shape_motion import estimate_shape_and_motion
 
 CAMERA_POSITION = np.array([0.6, -0.8, 0.75])
 
@@ -274,7 +277,17 @@ def timing_table(num_features=500, num_frames=300, thesis_hypotheses=True):
         f"\nTiming: {tracks.num_features} features x {tracks.num_frames} frames "
         "(shared 2-core machine under load from other jobs: wall times are inflated and noisy)"
     )
-    print(f"{'step':<40} {'seconds':>8}")
+    print(f"{'step':<40} {'wall s':>8} {'cpu s':>8}")
+    clock = {}
+
+    def timed(label, f, *args, **kwargs):
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = f(*args, **kwargs)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        clock[label] = cpu
+        print(f"{label:<40} {wall:8.2f} {cpu:8.2f}", flush=True)
+        return out
+
     rows = [
         ("relative motion", relative_motion),
         ("short distance", short_distance),
@@ -294,35 +307,64 @@ def timing_table(num_features=500, num_frames=300, thesis_hypotheses=True):
         )
     mats = {}
     for label, f in rows:
-        t0 = time.perf_counter()
-        mats[label] = f(tracks, rng=np.random.default_rng(0))
-        print(f"{label:<40} {time.perf_counter() - t0:8.2f}", flush=True)
+        mats[label] = timed(label, f, tracks, rng=np.random.default_rng(0))
     W = np.ones_like(mats["relative motion"])
     for label, _ in rows[:6]:
         W = W * mats[label]
     np.fill_diagonal(W, 0.0)
     C = mats["short distance"] * mats["long distance"]
     np.fill_diagonal(C, 0.0)
-    t0 = time.perf_counter()
-    cluster_affinity(W, capacity=C, config=ClusteringConfig(min_size=8))
-    print(f"{'clustering (recursive min-cut)':<40} {time.perf_counter() - t0:8.2f}")
-    t0 = time.perf_counter()
-    seg = segment_rigid_bodies(tracks, rng=np.random.default_rng(0))
-    print(f"{'whole segment_rigid_bodies (defaults)':<40} {time.perf_counter() - t0:8.2f}")
+    timed(
+        "clustering (recursive min-cut)",
+        cluster_affinity,
+        W,
+        capacity=C,
+        config=ClusteringConfig(min_size=8),
+    )
+    seg = timed(
+        "whole segment_rigid_bodies (defaults)",
+        segment_rigid_bodies,
+        tracks,
+        rng=np.random.default_rng(0),
+    )
     print(f"  -> {seg.message}")
-    # The rgbd pipeline: the same scene with depth.
+    # The rgbd pipeline: the same scene with depth, then shape/motion and kinematics.
     seq3, image3 = make_sequence(
         "two_boxes", rng_seed, num_frames=num_frames, per_body=num_features // 3 + 10, with_xyz=True
     )
     tracks3 = seq3.tracks.subset(np.arange(min(num_features, seq3.tracks.num_features)))
     tracks3 = dataclasses.replace(tracks3, first_image=image3)
-    t0 = time.perf_counter()
-    rigid_motion_3d(tracks3, rng=np.random.default_rng(0))
-    print(f"{'rigid motion 3-D (rgbd)':<40} {time.perf_counter() - t0:8.2f}")
-    t0 = time.perf_counter()
-    seg = segment_rigid_bodies(tracks3, predictors=RGBD_PREDICTORS, rng=np.random.default_rng(0))
-    print(f"{'whole segment_rigid_bodies (rgbd)':<40} {time.perf_counter() - t0:8.2f}")
-    print(f"  -> {seg.message}")
+    timed("rigid motion 3-D (rgbd)", rigid_motion_3d, tracks3, rng=np.random.default_rng(0))
+    seg3 = timed(
+        "whole segment_rigid_bodies (rgbd)",
+        segment_rigid_bodies,
+        tracks3,
+        predictors=RGBD_PREDICTORS,
+        rng=np.random.default_rng(0),
+    )
+    print(f"  -> {seg3.message}")
+    motions = {}
+    for mode, tr in (("rgbd", tracks3), ("monocular", tracks)):
+        s_m = seg3 if mode == "rgbd" else seg
+        motions[mode] = timed(
+            f"shape and motion ({mode})", estimate_shape_and_motion, tr, s_m, mode=mode
+        )
+        timed(
+            f"kinematic structure ({mode})",
+            analyze_kinematic_structure,
+            motions[mode],
+            feature_ids=tr.ids,
+        )
+    for mode, seg_label in (
+        ("rgbd", "whole segment_rigid_bodies (rgbd)"),
+        ("monocular", "whole segment_rigid_bodies (defaults)"),
+    ):
+        total = (
+            clock[seg_label]
+            + clock[f"shape and motion ({mode})"]
+            + clock[f"kinematic structure ({mode})"]
+        )
+        print(f"{'whole analysis, cpu (' + mode + ')':<40} {'':>8} {total:8.2f}")
 
 
 def main():
@@ -330,8 +372,10 @@ def main():
     parser.add_argument("--seeds", type=int, default=3, help="scenes per kind")
     parser.add_argument("--frames", type=int, default=120, help="frames per accuracy scene")
     parser.add_argument("--quick", action="store_true", help="skip the 500,000-hypothesis timing")
+    parser.add_argument("--timing-only", action="store_true", help="skip the accuracy table")
     args = parser.parse_args()
-    accuracy_table(list(range(args.seeds)), args.frames)
+    if not args.timing_only:
+        accuracy_table(list(range(args.seeds)), args.frames)
     timing_table(thesis_hypotheses=not args.quick)
 
 
