@@ -44,8 +44,10 @@ observed relative motion is positive evidence of a degree of freedom, while the 
 relative motion in one push only says that the push did not actuate that joint. So, per
 child body (bodies are matched by id, as the segmenter keeps them): a revolute or prismatic
 joint found in the new interaction replaces the old one (its geometry is in the current
-configuration) and its observed range is widened by the old range; a joint found "rigid" or
-"disconnected" now does *not* erase an old revolute/prismatic joint, even when the new
+configuration) and its observed range is widened by the old range, and so does a
+"disconnected" joint between the same two bodies found with evidence (relative motion that
+no joint explains); a joint found "rigid" (or "disconnected" from another parent or
+without evidence) now does *not* erase an old revolute/prismatic joint, even when the new
 tree hangs the child from another parent (a push that does not actuate a joint says nothing
 about it, and the tree of such a push is free to attach the unmoved child to any static
 body): the old joint is kept with its old parent, moved into the new configuration when
@@ -577,7 +579,14 @@ def merge_kinematic_models(previous: KinematicModel, new: KinematicModel) -> Kin
                 j = dataclasses.replace(j, q_range=np.array([lo, hi]))
             joints.append(j)
             continue
-        # No relative motion now ("rigid" or "disconnected", maybe from another parent:
+        if same and j.type == "disconnected" and j.confidences[3] > 0:
+            # Relative motion that no joint explains, between the same two bodies: evidence
+            # against the earlier joint (one straight slide of a free laptop looked
+            # prismatic; thesis section 10.4: more pushes show it is disconnected).
+            joints.append(j)
+            continue
+        # No relative motion now ("rigid", or "disconnected" without evidence or from
+        # another parent:
         # the tree of a push that did not actuate the joint can hang the child elsewhere).
         # That is no evidence against the earlier degree of freedom: keep it, with its
         # parent, moved into the new configuration where the parent's motion is known.

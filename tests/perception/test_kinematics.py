@@ -452,3 +452,32 @@ def test_a_free_base_that_becomes_the_still_root_is_free_in_the_world():
     (instance,) = Parser(plant).AddModelsFromString(object_model_sdf(second), "sdf")
     plant.Finalize()
     assert not plant.GetBodyByName(link_name(1), instance).is_floating_base_body()
+
+
+def test_unexplained_relative_motion_replaces_an_earlier_joint():
+    """One straight slide of a free keyboard over the table looked prismatic; a later push
+    moves it in a way no joint explains (disconnected, with evidence): the freedom wins. A
+    disconnected result without evidence (all-zero confidences) keeps the joint."""
+    prismatic = DiscoveredJoint(
+        parent=0,
+        child=1,
+        type="prismatic",
+        confidences=np.array([0.0, 0.9, 0.0, 0.1]),
+        axis=np.array([1.0, 0.0, 0.0]),
+    )
+    bodies = (_hand_body(0, static=True), _hand_body(1, offset=0.3))
+    first = KinematicModel(bodies=bodies, joints=(prismatic,), root=0, frame="world")
+    later = dataclasses.replace(
+        first,
+        joints=(
+            DiscoveredJoint(
+                parent=0, child=1, type="disconnected", confidences=np.array([0, 0.2, 0.1, 0.7])
+            ),
+        ),
+    )
+    assert joint_of(merge_kinematic_models(first, later), 1).type == "disconnected"
+    no_evidence = dataclasses.replace(
+        later,
+        joints=(DiscoveredJoint(parent=0, child=1, type="disconnected", confidences=np.zeros(4)),),
+    )
+    assert joint_of(merge_kinematic_models(first, no_evidence), 1).type == "prismatic"
