@@ -452,13 +452,15 @@ class PushController(LeafSystem):
         # The approach first rises to a pose above the hover point (at least as high as
         # the fingertip starts), then comes down to it: it reaches the hover from above,
         # not through the side of a tall object next to it.
-        p_above = p_hover.copy()
-        p_above[2] = max(p_hover[2] + c.approach_lift, float(self._tip_position(q)[2]))
+        # Where that pose is out of reach (a fingertip left high above a far link), lower
+        # it to approach_lift above the hover, then leave the rise out.
+        lifted = p_hover[2] + c.approach_lift
+        above_z = [max(lifted, float(self._tip_position(q)[2]))]
+        above_z += [z for z in (lifted, p_hover[2]) if z < above_z[-1] - 1e-9]
         ik = c.ik
-        seeds = q
         solutions = []
-        targets = (("above hover", p_above), ("hover", p_hover), ("pre-push", p_pre))
-        for name, p in (*targets, ("push end", p_end)):
+
+        def solve(p, seed):
             # The tool leans (if at all) toward the push, so that the rod above the
             # fingertip stays off the face being pushed; else anywhere within the tilt.
             for lean in (d, None):
@@ -467,23 +469,35 @@ class PushController(LeafSystem):
                     self._ik_context,
                     self._arm,
                     p,
-                    q_seed=seeds,
+                    q_seed=seed,
                     q_nominal=self._q_nominal if not solutions else solutions[-1],
                     config=ik,
                     lean_W=lean,
                 )
                 if result.success:
                     break
+            return result
+
+        for z in above_z:
+            p_above = np.array([p_hover[0], p_hover[1], z])
+            result = solve(p_above, q)
+            if result.success:
+                break
+        if not result.success:
+            return None, f"above hover pose: {result.reason}"
+        solutions.append(result.q)
+        rise = z > p_hover[2] + 1e-9
+        for name, p in (("hover", p_hover), ("pre-push", p_pre), ("push end", p_end)):
+            result = solve(p, solutions[-1])
             if not result.success:
                 return None, f"{name} pose: {result.reason}"
             solutions.append(result.q)
-            seeds = result.q
         q_above, q_hover, q_pre, _ = solutions
         try:
             trajectory = plan_joint_trajectory(
                 q,
                 v,
-                [q_above, q_hover],
+                [q_above, q_hover] if rise else [q_hover],
                 velocity_limits=self._limits.velocity,
                 config=c.trajectory,
             )

@@ -306,3 +306,31 @@ def test_closed_loop_push_on_the_arm():
     assert np.all(np.abs(xs[:, 1]) < 0.01) and np.all(np.abs(xs[:, 2] - 0.03) < 0.01)
     p_end = plant.CalcRelativeTransform(plant_ctx, plant.world_frame(), tip).translation()
     assert p_end[2] > 0.08
+
+
+def test_a_far_link_is_approached_from_a_lower_pose_when_the_tip_starts_high(arm_plant):
+    """The approach rises to at least the fingertip's start height above the hover point;
+    over a far link (0.81 m out) that pose is out of reach from a tip left 0.7 m high, so
+    the rise is lowered (or left out) instead of refusing the push."""
+    plant, arm = arm_plant
+    config = PushControllerConfig(control_period=0.0)
+    start = solve_fingertip_ik(
+        plant,
+        plant.CreateDefaultContext(),
+        arm,
+        np.array([0.35, 0.0, 0.7]),
+        q_seed=Q_HOME,
+        q_nominal=Q_HOME,
+        config=config.ik,
+    )
+    assert start.success, start.reason
+    bench = _Bench(plant, arm, config)
+    bench.set_state(start.q)
+    bench.advance(0.02)
+    far = PushCommand(
+        contact_point_W=[0.75, 0.3, 0.05], direction_W=[0, -1, 0], distance=0.05, max_force=10.0
+    )
+    bench.command(far)
+    bench.advance(0.02)
+    assert bench.phase == Phase.APPROACH, bench.out("status")
+    assert bench.out("status") == ""
