@@ -23,11 +23,14 @@
 - ``arm.state``: 14 values, the arm's joint positions (rad) then velocities (rad/s).
 - ``camera0.*``: the images of the camera named in the scenario (RGBA8 color, 32-bit float
   depth in metres, 16-bit render labels; a label is the index of the body a pixel shows),
-  sampled at the camera's rate by an ``RgbdSensorDiscrete``. With
-  ``CameraConfig.label_image = "on_demand"`` the label image instead comes from an
-  unsampled ``RgbdSensor`` (subsystem ``camera0_label``): rendered only when the port is
-  evaluated, at the current configuration, so a run that never reads it renders only
-  color and depth (measured: about a third less rendering time per frame).
+  sampled at the camera's rate. The camera is a sub-diagram named after it (``camera0``):
+  one ``RgbdSensor`` (``rgbd_sensor``) and a ``ZeroOrderHold`` per sampled image
+  (``color_image_hold``, ``depth_image_32f_hold``, ``label_image_hold``), so a tick renders
+  exactly the images the station exports (Drake's ``RgbdSensorDiscrete`` would also hold
+  and so render a 16-bit depth image nobody reads). With
+  ``CameraConfig.label_image = "on_demand"`` the label image is the sensor's unsampled
+  port instead: rendered only when it is evaluated, at the current configuration, so a
+  run that never reads it renders only color and depth.
 - ``plant.contact_results``, ``plant.body_poses``: the plant's outputs of those names.
 - ``query_object``: the SceneGraph's query object.
 
@@ -48,6 +51,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     ClippingRange,
     ColorRenderCamera,
@@ -70,7 +74,14 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPort
-from pydrake.systems.sensors import CameraInfo, RgbdSensor, RgbdSensorDiscrete
+from pydrake.systems.primitives import ZeroOrderHold
+from pydrake.systems.sensors import (
+    CameraInfo,
+    ImageDepth32F,
+    ImageLabel16I,
+    ImageRgba8U,
+    RgbdSensor,
+)
 
 from diagrams.scenario import CameraConfig, Scenario
 
@@ -225,7 +236,16 @@ def _add_models(plant: MultibodyPlant, url: str) -> list[ModelInstanceIndex]:
 
 def _add_camera(
     builder: DiagramBuilder, scene_graph: SceneGraph, config: CameraConfig
-) -> tuple[RgbdSensorDiscrete, OutputPort, StationCamera]:
+) -> tuple[Diagram, StationCamera]:
+    """Adds the camera diagram (named ``config.name``) and connects its query input.
+
+    The camera is one ``RgbdSensor`` whose color and 32-bit depth images are sampled by
+    two ``ZeroOrderHold`` systems at ``config.fps`` (and its label image by a third one
+    when ``config.label_image == "sampled"``; on demand it is the sensor's own, unsampled
+    port). Drake's ``RgbdSensorDiscrete`` also holds the sensor's 16-bit depth image,
+    which RenderEngineVtk renders again from scratch: a third render at every tick that
+    no station port exposes (measured 9 ms per 640x480 frame).
+    """
     info = CameraInfo(
         width=config.width, height=config.height, fov_y=float(np.deg2rad(config.fov_y_deg))
     )
@@ -238,32 +258,40 @@ def _add_camera(
     color = ColorRenderCamera(core, show_window=False)
     depth = DepthRenderCamera(core, DepthRange(config.depth_min_m, config.depth_max_m))
     X_WC = camera_pose_from_look_at(config.position_m, config.target_m)
-    sensor = RgbdSensor(
-        parent_id=scene_graph.world_frame_id(), X_PB=X_WC, color_camera=color, depth_camera=depth
-    )
-    sampled_label = config.label_image == "sampled"
-    discrete = RgbdSensorDiscrete(
-        sensor=sensor, period=1.0 / config.fps, render_label_image=sampled_label
-    )
-    discrete.set_name(config.name)
-    builder.AddSystem(discrete)
-    builder.Connect(scene_graph.get_query_output_port(), discrete.query_object_input_port())
-    if sampled_label:
-        label_port = discrete.label_image_output_port()
-    else:
-        # An unsampled sensor with the same camera: its label image is rendered only when
-        # the port is evaluated (its color and depth ports are never read).
-        label_sensor = builder.AddSystem(
-            RgbdSensor(
-                parent_id=scene_graph.world_frame_id(),
-                X_PB=X_WC,
-                color_camera=color,
-                depth_camera=depth,
-            )
+    period = 1.0 / config.fps
+
+    camera_builder = DiagramBuilder()
+    sensor = camera_builder.AddSystem(
+        RgbdSensor(
+            parent_id=scene_graph.world_frame_id(),
+            X_PB=X_WC,
+            color_camera=color,
+            depth_camera=depth,
         )
-        label_sensor.set_name(f"{config.name}_label")
-        builder.Connect(scene_graph.get_query_output_port(), label_sensor.query_object_input_port())
-        label_port = label_sensor.label_image_output_port()
+    )
+    sensor.set_name("rgbd_sensor")
+    camera_builder.ExportInput(sensor.query_object_input_port(), "query_object")
+
+    def hold(port: OutputPort, model, name: str) -> None:
+        zoh = camera_builder.AddSystem(ZeroOrderHold(period, AbstractValue.Make(model)))
+        zoh.set_name(f"{name}_hold")
+        camera_builder.Connect(port, zoh.get_input_port())
+        camera_builder.ExportOutput(zoh.get_output_port(), name)
+
+    w, h = config.width, config.height
+    hold(sensor.color_image_output_port(), ImageRgba8U(w, h), "color_image")
+    hold(sensor.depth_image_32F_output_port(), ImageDepth32F(w, h), "depth_image_32f")
+    if config.label_image == "sampled":
+        hold(sensor.label_image_output_port(), ImageLabel16I(w, h), "label_image")
+    else:
+        camera_builder.ExportOutput(sensor.label_image_output_port(), "label_image")
+    camera_diagram = camera_builder.Build()
+    camera_diagram.set_name(config.name)
+    builder.AddSystem(camera_diagram)
+    builder.Connect(
+        scene_graph.get_query_output_port(), camera_diagram.GetInputPort("query_object")
+    )
+
     K = np.array(info.intrinsic_matrix(), dtype=float)
     K.setflags(write=False)
     X = np.array(X_WC.GetAsMatrix4(), dtype=float)
@@ -278,7 +306,7 @@ def _add_camera(
         depth_min_m=config.depth_min_m,
         depth_max_m=config.depth_max_m,
     )
-    return discrete, label_port, camera
+    return camera_diagram, camera
 
 
 def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None) -> Station:
@@ -352,7 +380,7 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None) -> Statio
     plant.Finalize()
     plant.SetDefaultPositions(arm, np.deg2rad(np.asarray(scenario.arm_q0_deg, dtype=float)))
 
-    sensor, label_port, camera = _add_camera(builder, scene_graph, scenario.camera)
+    camera_diagram, camera = _add_camera(builder, scene_graph, scenario.camera)
 
     if meshcat is None and scenario.meshcat:
         meshcat = StartMeshcat()
@@ -367,9 +395,9 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None) -> Statio
     builder.ExportInput(plant.get_actuation_input_port(arm), "arm.torque")
     builder.ExportOutput(plant.get_state_output_port(arm), "arm.state")
     name = scenario.camera.name
-    builder.ExportOutput(sensor.color_image_output_port(), f"{name}.rgb_image")
-    builder.ExportOutput(sensor.depth_image_32F_output_port(), f"{name}.depth_image")
-    builder.ExportOutput(label_port, f"{name}.label_image")
+    builder.ExportOutput(camera_diagram.GetOutputPort("color_image"), f"{name}.rgb_image")
+    builder.ExportOutput(camera_diagram.GetOutputPort("depth_image_32f"), f"{name}.depth_image")
+    builder.ExportOutput(camera_diagram.GetOutputPort("label_image"), f"{name}.label_image")
     builder.ExportOutput(plant.get_contact_results_output_port(), "plant.contact_results")
     builder.ExportOutput(plant.get_body_poses_output_port(), "plant.body_poses")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")

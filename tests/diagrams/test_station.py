@@ -151,11 +151,39 @@ def test_images_show_the_table_and_the_arm_bodies(station):
     assert np.mean(rgb[tip][:, 0]) > np.mean(rgb[tip][:, 2])
 
 
+def _camera_holds(station) -> list[str]:
+    camera = station.diagram.GetSubsystemByName("camera0")
+    return sorted(s.get_name() for s in camera.GetSystems() if s.get_name().endswith("_hold"))
+
+
+def test_camera_samples_only_the_exported_images(station):
+    """One sensor; a hold per exported image, none on the 16-bit depth (a second render)."""
+    camera = station.diagram.GetSubsystemByName("camera0")
+    names = sorted(s.get_name() for s in camera.GetSystems())
+    assert names == ["color_image_hold", "depth_image_32f_hold", "label_image_hold", "rgbd_sensor"]
+    sensor = camera.GetSubsystemByName("rgbd_sensor")
+    held = {}
+    for (system, _), (source, index) in camera.connection_map().items():
+        assert source is sensor
+        held[system.get_name()] = sensor.get_output_port(index).get_name()
+        # Every hold ticks at the camera's rate, first at t = 0.
+        assert (system.period(), system.offset()) == (pytest.approx(1.0 / 30.0), 0.0)
+    assert held == {
+        "color_image_hold": "color_image",
+        "depth_image_32f_hold": "depth_image_32f",
+        "label_image_hold": "label_image",
+    }
+
+
 def test_label_image_on_demand_matches_the_sampled_one():
     sampled = MakeStation(load_scenario(SMALL))
     lazy = MakeStation(load_scenario("camera: {width: 160, height: 120, label_image: on_demand}"))
-    assert lazy.diagram.HasSubsystemNamed("camera0_label")
-    assert not sampled.diagram.HasSubsystemNamed("camera0_label")
+    assert _camera_holds(lazy) == ["color_image_hold", "depth_image_32f_hold"]
+    assert _camera_holds(sampled) == [
+        "color_image_hold",
+        "depth_image_32f_hold",
+        "label_image_hold",
+    ]
     q = np.deg2rad([0.0, 60.0, 0.0, -60.0, 0.0, 60.0, 0.0])
     label_sampled, depth_sampled, _ = _images(sampled, q)
     label_lazy, depth_lazy, _ = _images(lazy, q)
