@@ -137,6 +137,10 @@ class PushControllerConfig:
             the hover point to the pre-push point, m/s.
         descend_settle_time: time after the descent's end before the push starts (from the
             fingertip's height if it landed on something above the pre-push point), s.
+        landing_lag: the descent has landed on something (and the push starts at once from
+            where the fingertip is) when the fingertip is this far behind the descent's set
+            point, m (moving freely it lags about 2 mm: damping 80 N*s/m at 0.05 m/s
+            against 2000 N/m).
         push_tolerance: the push ends when the fingertip is this close to its goal, m.
         push_timeout_margin: extra time allowed beyond distance / speed, s.
         approach_tolerance: fingertip distance to the pre-push point that starts the push, m.
@@ -181,6 +185,7 @@ class PushControllerConfig:
     descent_contact_zone: float = 0.04
     descend_speed: float = 0.05
     descend_settle_time: float = 0.3
+    landing_lag: float = 0.01
     push_tolerance: float = 0.005
     push_timeout_margin: float = 1.0
     approach_tolerance: float = 0.02
@@ -253,6 +258,17 @@ def _smoothstep(x: float) -> float:
     """0 below 0, 1 above 1, a smooth cubic in between."""
     w = float(np.clip(x, 0.0, 1.0))
     return w * w * (3 - 2 * w)
+
+
+def _descent_lag(plan: _Plan, segments, t_stage: float, p_tip) -> float:
+    """How far the fingertip ``p_tip`` is behind the descent's set point at ``t_stage``
+    (measured along the descent from the hover to the pre-push point), m."""
+    delta = plan.p_pre - plan.p_hover
+    length = float(np.linalg.norm(delta))
+    if length <= 0:
+        return 0.0
+    travel, _ = piecewise_setpoint(segments, t_stage)
+    return travel - float(np.dot(np.asarray(p_tip) - plan.p_hover, delta / length))
 
 
 def _same_command(a, b) -> bool:
@@ -573,9 +589,26 @@ class PushController(LeafSystem):
                     )
                 return s
             # Force-limited descent to the pre-push point; if something is in the way the
-            # fingertip rests on it (at most max_force) and the push starts from there.
-            descent = piecewise_duration(self._descent_segments(plan))
+            # fingertip lands on it (at most max_force) and the push starts from there.
+            segments = self._descent_segments(plan)
+            descent = piecewise_duration(segments)
             in_stage = t - s.t_stage
+            lag = _descent_lag(plan, segments, in_stage, p)
+            if lag > c.landing_lag:
+                # Landed: the set point would run on below the blocked fingertip, and when
+                # the fingertip slipped off the obstacle's edge the arm fell onto what lay
+                # below (an impact of 55 N on the office door, 190-300 N on the tricycle,
+                # cap 15 N). Push from the landing point at once.
+                return replace(
+                    s,
+                    phase=Phase.PUSH,
+                    t_phase=t,
+                    p_from=p.copy(),
+                    status=(
+                        f"approach: blocked {np.linalg.norm(p - plan.p_pre):.3f} m from the "
+                        "pre-push point; pushed from there"
+                    ),
+                )
             if in_stage < descent + c.descend_settle_time:
                 return s
             # Settled. If the fingertip landed on something (e.g. another link) above the

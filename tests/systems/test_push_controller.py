@@ -246,6 +246,37 @@ def test_sampled_torque_is_held_between_control_ticks(arm_plant):
         PushControllerConfig(control_period=-0.001)
 
 
+def test_descent_that_lands_early_pushes_from_the_landing_point(arm_plant):
+    """A fingertip held at the hover pose (landed on something) while the descent's set
+    point moves on: the push starts from there as soon as the lag exceeds landing_lag,
+    not after the whole descent (the set point would run far below the fingertip)."""
+    plant, arm = arm_plant
+    config = PushControllerConfig(control_period=0.0)
+    bench = _Bench(plant, arm, config)
+    bench.command(GOOD)
+    bench.advance(0.02)
+    plan = bench.dut.get_state(bench.context).plan
+    bench.set_state(plan.trajectory.q[-1])
+    bench.advance(plan.trajectory.duration + 0.05)
+    state = bench.dut.get_state(bench.context)
+    assert state.descending
+    descent = np.linalg.norm(plan.p_pre - plan.p_hover) / config.descend_speed
+    waited = bench.advance_until(Phase.PUSH, descent)
+    assert bench.phase == Phase.PUSH
+    # The set point ran landing_lag (plus at most one update) ahead, at the fast speed.
+    lead = config.landing_lag + config.update_period * config.descend_speed
+    assert waited <= lead / config.descend_speed + 2 * config.update_period
+    assert waited < 0.5 * descent
+    assert "blocked" in bench.out("status")
+    state = bench.dut.get_state(bench.context)
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, arm, plan.trajectory.q[-1])
+    p_tip = plant.GetFrameByName("pusher_tip").CalcPoseInWorld(ctx).translation()
+    np.testing.assert_allclose(state.p_from, p_tip, atol=1e-9)
+    with pytest.raises(ValueError, match="landing_lag"):
+        PushControllerConfig(landing_lag=0.0)
+
+
 def test_push_times_out_when_blocked(arm_plant):
     plant, arm = arm_plant
     config = PushControllerConfig(push_timeout_margin=0.5, control_period=0.0)
