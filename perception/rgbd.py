@@ -29,14 +29,70 @@ The algorithm (:func:`estimate_rgbd_motion`):
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
-from perception.evidence import BodyMotion
+from perception.evidence import BodyMotion, FeatureTracks
 from perception.registration import _solve, robust_kabsch, to_transform
 
-__all__ = ["RgbdConfig", "estimate_rgbd_motion"]
+__all__ = ["RgbdConfig", "drop_depth_jumps", "estimate_rgbd_motion"]
+
+
+def drop_depth_jumps(
+    tracks: FeatureTracks, *, max_step_m: float = 0.01, ratio: float = 2.0
+) -> FeatureTracks:
+    """Forgets each feature's depth from the frame it jumps along the viewing ray.
+
+    A tracked point that a moving body covers (a sliding door passing over the
+    frame behind it, a drawer front over the cabinet) keeps its image position,
+    since LK follows the texture that stays, but the depth under it becomes the
+    occluder's: its 3-D point jumps towards the camera by the gap between the two
+    surfaces in one frame, with hardly any sideways motion. A rigid body moving
+    smoothly does not do that at 30 Hz. Such a 3-D track is one body's up to the
+    jump and another's after it, and it broke the rigid-motion tests of the
+    segmentation (the occluded points of a cupboard's frame came out as a third
+    body). The image track is kept; only ``xyz`` is set to NaN from the jump on.
+
+    A jump is a step between two consecutive frames with depth whose component
+    along the viewing ray exceeds ``max_step_m`` and ``ratio`` times the component
+    across it.
+
+    Args:
+        tracks: the tracks; without ``xyz`` they come back unchanged.
+        max_step_m: the smallest jump along the ray, metres, per frame.
+        ratio: how much larger than the sideways step the jump must be.
+
+    Returns:
+        The tracks with the depth after each feature's first jump unknown (the
+        same object when nothing jumped).
+
+    Raises:
+        ValueError: if a parameter is not a finite positive value.
+    """
+    for name, value in (("max_step_m", max_step_m), ("ratio", ratio)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name}: expected a finite value > 0, got {value}")
+    if tracks.xyz is None:
+        return tracks
+    xyz = np.array(tracks.xyz, dtype=np.float64)
+    known = tracks.valid & np.all(np.isfinite(xyz), axis=2)
+    changed = False
+    for i in np.flatnonzero(known.sum(axis=1) >= 2):
+        frames = np.flatnonzero(known[i])
+        p = xyz[i, frames]
+        step = np.diff(p, axis=0)
+        ray = p[:-1] / np.maximum(np.linalg.norm(p[:-1], axis=1, keepdims=True), 1e-12)
+        along = np.sum(step * ray, axis=1)
+        across = np.linalg.norm(step - along[:, None] * ray, axis=1)
+        jump = np.flatnonzero((np.abs(along) > max_step_m) & (np.abs(along) > ratio * across))
+        if jump.size:
+            xyz[i, frames[jump[0] + 1] :] = np.nan
+            changed = True
+    if not changed:
+        return tracks
+    return dataclasses.replace(tracks, xyz=xyz.astype(tracks.xyz.dtype, copy=False))
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -25,6 +25,17 @@ body in two) and drops clusters that fit none (tracks that slid). On rendered
 scenes the image-only predictors confirm too few same-body pairs for the
 product to separate bodies (``benchmarks/sim_segmentation.py``); the 3-D
 motion model does not suffer from perspective.
+
+Depth outliers and track lag (session 3, measured on the recorded thesis scenes):
+a feature that a moving body covers keeps its image position but takes the
+occluder's depth, so its 3-D track jumps along the viewing ray
+(:func:`perception.rgbd.drop_depth_jumps`, ``SegmentationConfig.depth_jump_m``:
+371 features of the ten scenes, 367 of them truly off their body after the
+jump; a cupboard's and an elevator's frame features came out as extra bodies).
+Its depth is forgotten from the jump on, before any predictor reads it. And the
+rigid merge's tolerance grows with the distance a point moves
+(``rigid_merge_relative``): LK tracks lag, and features on a door's edge slid
+15 mm of its 190 mm turn, which split a refrigerator door in two.
 """
 
 from __future__ import annotations
@@ -48,6 +59,7 @@ from perception.predictors import (
     short_distance,
     triangulation,
 )
+from perception.rgbd import drop_depth_jumps
 
 __all__ = [
     "DEFAULT_BASELINE",
@@ -120,6 +132,13 @@ class SegmentationConfig:
         rigid_merge_reassign_passes: the merge's last step, passes moving each
             kept feature to the cluster whose rigid motion carries it best (see
             :func:`merge_rigid_clusters`); 0 disables.
+        rigid_merge_relative: the merge's inlier distance grows by this share
+            of the distance the motion carries a point (see
+            :func:`merge_rigid_clusters`); 0: a fixed distance.
+        depth_jump_m: with depth, each feature's 3-D track ends where its depth
+            jumps by more than this along the viewing ray in one frame (it was
+            covered by a moving body; :func:`perception.rgbd.drop_depth_jumps`),
+            before any predictor reads it; 0 disables.
     """
 
     min_cluster_size: int = 8
@@ -132,6 +151,8 @@ class SegmentationConfig:
     rigid_merge_threshold_m: float = 0.01
     rigid_merge_share: float = 0.9
     rigid_merge_reassign_passes: int = 2
+    rigid_merge_relative: float = 0.1
+    depth_jump_m: float = 0.01
 
     def __post_init__(self):
         if int(self.min_cluster_size) < 1:
@@ -148,6 +169,10 @@ class SegmentationConfig:
         value = float(self.rigid_merge_threshold_m)
         if not np.isfinite(value) or value <= 0:
             raise ValueError(f"rigid_merge_threshold_m: expected a finite value > 0, got {value}")
+        for name in ("rigid_merge_relative", "depth_jump_m"):
+            value = float(getattr(self, name))
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name}: expected a finite value >= 0, got {value}")
         if int(self.rigid_merge_reassign_passes) < 0:
             raise ValueError(
                 "rigid_merge_reassign_passes: expected >= 0, got "
@@ -288,6 +313,8 @@ def segment_rigid_bodies(
             f"{config.min_valid_frames} frames, got {usable.size}"
         )
     sub = tracks.subset(usable)
+    if sub.xyz is not None and float(config.depth_jump_m) > 0:
+        sub = drop_depth_jumps(sub, max_step_m=float(config.depth_jump_m))
     labels = np.full(tracks.num_features, -1, dtype=np.int64)
 
     # No relative motion at all: one body (a finding, not a failure).
@@ -309,6 +336,9 @@ def segment_rigid_bodies(
     C = _product(
         [P for p, P in zip(predictors, matrices, strict=True) if p in baseline], sub.num_features
     )
+    use_depth = any(p in DEPTH_PREDICTORS for p in predictors)
+    merge = use_depth if config.rigid_merge is None else bool(config.rigid_merge)
+    merge = merge and sub.xyz is not None
     sub_labels = cluster_affinity(
         W,
         capacity=C,
@@ -319,15 +349,14 @@ def segment_rigid_bodies(
             drop_sparse_clusters=bool(config.drop_sparse_clusters),
         ),
     )
-    use_depth = any(p in DEPTH_PREDICTORS for p in predictors)
-    merge = use_depth if config.rigid_merge is None else bool(config.rigid_merge)
-    if merge and sub.xyz is not None:
+    if merge:
         sub_labels = merge_rigid_clusters(
             sub,
             sub_labels,
             threshold_m=float(config.rigid_merge_threshold_m),
             share=float(config.rigid_merge_share),
             reassign_passes=int(config.rigid_merge_reassign_passes),
+            relative=float(config.rigid_merge_relative),
         )
     labels[usable] = sub_labels
     num_bodies = int(sub_labels.max()) + 1 if sub_labels.size else 0
@@ -345,8 +374,36 @@ def segment_rigid_bodies(
     )
 
 
+def _renumber(labels: np.ndarray) -> np.ndarray:
+    """Labels 0.. largest cluster first (ties by smallest index); -1 stays -1."""
+    kept = [np.flatnonzero(labels == c) for c in np.unique(labels) if c >= 0]
+    kept.sort(key=lambda c: (-c.size, int(c.min())))
+    out = np.full(labels.size, -1, dtype=np.int64)
+    for i, c in enumerate(kept):
+        out[c] = i
+    return out
+
+
+def _tolerance2(pred: np.ndarray, x0: np.ndarray, threshold_m: float, relative: float):
+    """Squared inlier distance of points carried to ``pred`` from ``x0``.
+
+    ``threshold_m + relative * |pred - x0|``: tracking error grows with the image
+    motion (an LK track lags a few per cent of it, a feature on an occluding edge
+    slides along it), so a point that the motion carries far is allowed a
+    proportionally larger residual.
+    """
+    if relative <= 0:
+        return threshold_m**2
+    return (threshold_m + relative * np.linalg.norm(pred - x0, axis=-1)) ** 2
+
+
 def _rigid_fit_inliers(
-    x0: np.ndarray, xk: np.ndarray, kn: np.ndarray, rows: np.ndarray, threshold_m: float
+    x0: np.ndarray,
+    xk: np.ndarray,
+    kn: np.ndarray,
+    rows: np.ndarray,
+    threshold_m: float,
+    relative: float = 0.0,
 ) -> np.ndarray:
     """(len(rows),) True where one rigid motion of ``rows`` carries the point within the threshold.
 
@@ -354,7 +411,10 @@ def _rigid_fit_inliers(
     frames, ``kn`` (K, n) where they are known. Per compared frame, the
     least-squares (Kabsch) transform of the rows is fitted, refitted once on
     its inliers (so that another body's points do not drag it), and a point is
-    an inlier when it is within ``threshold_m`` in every frame where it is known.
+    an inlier when it is within the tolerance (:func:`_tolerance2`) in every
+    frame where it is known and the rows define a motion. A point known in no
+    such frame is an inlier (nothing speaks against it); see
+    :func:`_informative` for the points that carry evidence.
     """
     w = kn[:, rows][None]  # (1, K, r)
     xr0, xrk = x0[rows], xk[:, rows]
@@ -363,7 +423,8 @@ def _rigid_fit_inliers(
     for step in range(2):
         pred = np.einsum("hkij,nj->hkni", R, xr0) + t[:, :, None, :]
         res2 = ((pred - xrk[None]) ** 2).sum(axis=-1)[0]  # (K, r)
-        ok = ~np.any(used & (res2 > threshold_m**2), axis=0)
+        tol2 = _tolerance2(pred[0], xr0[None], threshold_m, relative)
+        ok = ~np.any(used & (res2 > tol2), axis=0)
         if step == 0:  # refit on the inliers where they still define a motion
             R1, t1, ok1 = _weighted_kabsch(xr0, xrk, w & ok[None, None], 3)
             R = np.where(ok1[..., None, None], R1, R)
@@ -371,7 +432,7 @@ def _rigid_fit_inliers(
     return ok
 
 
-def _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m):
+def _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m, relative=0.0):
     """Moves kept features to the cluster whose rigid motion fits them best.
 
     Returns the new labels and whether any changed.
@@ -385,16 +446,17 @@ def _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m):
         members = np.flatnonzero((labels == c) & at_ref)
         if members.size < 3:
             continue
-        fit = _rigid_fit_inliers(x0, xk, kn, members, threshold_m)
+        fit = _rigid_fit_inliers(x0, xk, kn, members, threshold_m, relative)
         w = kn[:, members[fit]][None]  # fit the motion on the cluster's inliers
         R, t, frame_ok = _weighted_kabsch(x0[members[fit]], xk[:, members[fit]], w, 3)
         pred = np.einsum("hkij,nj->hkni", R, x0[rows]) + t[:, :, None, :]
         res2 = ((pred - xk[:, rows][None]) ** 2).sum(axis=-1)[0]  # (K, r)
+        tol2 = _tolerance2(pred[0], x0[rows][None], threshold_m, relative)
         used = frame_ok[0][:, None] & kn[:, rows]
         count = used.sum(axis=0)
-        worst = np.where(used, res2, 0.0).max(axis=0)
+        worst = np.where(used, res2 / tol2, 0.0).max(axis=0)
         mean = np.where(used, res2, 0.0).sum(axis=0) / np.maximum(count, 1)
-        cost[k] = np.where((count > 0) & (worst <= threshold_m**2), mean, np.inf)
+        cost[k] = np.where((count > 0) & (worst <= 1.0), mean, np.inf)
     best = np.argmin(cost, axis=0)
     fits = np.isfinite(cost[best, np.arange(rows.size)])
     new = labels.copy()
@@ -411,6 +473,7 @@ def merge_rigid_clusters(
     num_frames: int = 10,
     min_rigid_share: float = 0.5,
     reassign_passes: int = 2,
+    relative: float = 0.1,
 ) -> np.ndarray:
     """Merges clusters whose union still moves as one rigid body (rgbd tracks).
 
@@ -422,7 +485,11 @@ def merge_rigid_clusters(
     least squares from the reference frame, the first frame with depth, to up
     to ``num_frames`` frames spread over the interaction, refitted once on its
     inliers) and count each cluster's points that it carries within
-    ``threshold_m`` in every frame. The pair merges when, for *both* clusters,
+    ``threshold_m + relative * d`` in every frame, ``d`` the distance the
+    motion carries the point (LK tracks lag a few per cent of their motion,
+    and a door's edge features slid 15 mm of its 190 mm: a refrigerator door
+    came out in two pieces). Points known in no compared frame carry no
+    evidence and are left out of the shares. The pair merges when, for *both* clusters,
     that share is at least ``share`` times the share that the cluster's own
     rigid fit reaches: two pieces of one body fit one motion; two bodies that
     moved relative to each other by more than the threshold do not (the fit
@@ -447,6 +514,8 @@ def merge_rigid_clusters(
             A feature near a joint axis fits both bodies' motions within the
             threshold (the pairwise beliefs cannot tell), but usually one
             clearly better. 0 disables.
+        relative: the tolerance's growth with the motion (see above); 0: a
+            fixed ``threshold_m``.
 
     Returns:
         (N,) labels with merged clusters, renumbered 0.. largest first (ties by
@@ -473,47 +542,62 @@ def merge_rigid_clusters(
     kn = known[:, later].T & at_ref[None]  # (K, N)
     xk = np.nan_to_num(tracks.xyz[:, later].astype(np.float64)).transpose(1, 0, 2)
     labels = labels.copy()
+    # Points known in no compared frame carry no motion evidence: they neither vote in
+    # the share tests nor count as inliers of every motion (which let any cluster of
+    # them "fit" every other cluster).
+    informative = kn.any(axis=0) & at_ref
+    rel = float(relative)
+
+    def fit_share(rows):
+        ok = _rigid_fit_inliers(x0, xk, kn, rows, threshold_m, rel)
+        inf = informative[rows]
+        return ok, inf
+
     first = True
     while True:
-        ids = [c for c in np.unique(labels) if c >= 0]
+        ids = [int(c) for c in np.unique(labels) if c >= 0]
         members = {c: np.flatnonzero((labels == c) & at_ref) for c in ids}
-        own = {
-            c: float(np.mean(_rigid_fit_inliers(x0, xk, kn, m, threshold_m)))
-            if m.size >= 3
-            else 0.0
-            for c, m in members.items()
-        }
+        own, evidence = {}, {}
+        for c, m in members.items():
+            evidence[c] = int(informative[m].sum())
+            if m.size >= 3 and evidence[c] > 0:
+                ok, inf = fit_share(m)
+                own[c] = float(np.mean(ok[inf]))
+            else:
+                own[c] = 0.0
         if first and min_rigid_share > 0:
             # A cluster most of whose points no rigid motion carries is not a body.
-            for c in ids:
-                if own[c] < min_rigid_share and members[c].size > 0:
-                    labels[labels == c] = -1
-            ids = [c for c in ids if not (own[c] < min_rigid_share and members[c].size > 0)]
+            bad = [c for c in ids if evidence[c] >= 3 and own[c] < min_rigid_share]
+            for c in bad:
+                labels[labels == c] = -1
+            ids = [c for c in ids if c not in bad]
             first = False
-        best, best_score = None, -1.0
+        best, best_score = None, None
         for i, a in enumerate(ids):
             for b in ids[i + 1 :]:
                 ma, mb = members[a], members[b]
-                if ma.size < 3 or mb.size < 3 or own[a] <= 0 or own[b] <= 0:
+                if ma.size < 3 or mb.size < 3:
                     continue
-                union = np.concatenate([ma, mb])
-                ok = _rigid_fit_inliers(x0, xk, kn, union, threshold_m)
-                score = min(ok[: ma.size].mean() / own[a], ok[ma.size :].mean() / own[b])
-                if score >= share and score > best_score:
+                if evidence[a] >= 3 and evidence[b] >= 3:
+                    if own[a] <= 0 or own[b] <= 0:
+                        continue
+                    ok, inf = fit_share(np.concatenate([ma, mb]))
+                    ia, ib = inf[: ma.size], inf[ma.size :]
+                    score = min(
+                        ok[: ma.size][ia].mean() / own[a], ok[ma.size :][ib].mean() / own[b]
+                    )
+                else:
+                    score = 1.0  # nothing speaks against the pair
+                if score >= share and (best_score is None or score > best_score):
                     best, best_score = (a, b), score
         if best is None:
             break
         labels[labels == best[1]] = best[0]
     for _ in range(int(reassign_passes)):
-        labels, changed = _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m)
+        labels, changed = _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m, rel)
         if not changed:
             break
-    kept = [np.flatnonzero(labels == c) for c in np.unique(labels) if c >= 0]
-    kept.sort(key=lambda c: (-c.size, int(c.min())))
-    out = np.full(labels.size, -1, dtype=np.int64)
-    for i, c in enumerate(kept):
-        out[c] = i
-    return out
+    return _renumber(labels)
 
 
 def adjusted_rand_index(labels_true: np.ndarray, labels_pred: np.ndarray) -> float:

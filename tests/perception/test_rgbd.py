@@ -1,11 +1,13 @@
 """Tests of the RGB-D shape-and-motion estimate on synthetic scenes with known motion."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from perception import synthetic
-from perception.rgbd import RgbdConfig, estimate_rgbd_motion
+from perception.rgbd import RgbdConfig, drop_depth_jumps, estimate_rgbd_motion
 
 
 def _door(seed, *, num_frames=80, depth_noise=0.002, bad_fraction=0.1):
@@ -125,3 +127,49 @@ def test_rgbd_validation():
         )
     with pytest.raises(ValueError, match="inlier_threshold"):
         RgbdConfig(inlier_threshold=0.0)
+
+
+def _door_tracks(seed):
+    rng = np.random.default_rng(seed)
+    scene = synthetic.door_scene(rng, features_per_body=60)
+    frames = 30
+    motion = synthetic.SyntheticMotion(
+        t=np.arange(frames) / 30.0, q={"hinge": np.linspace(0.0, 0.5, frames)}
+    )
+    return synthetic.generate(
+        scene,
+        motion,
+        synthetic.default_camera(),
+        rng,
+        noise_px=0.5,
+        depth_noise_m=0.001,
+        with_xyz=True,
+    )
+
+
+def test_drop_depth_jumps_ends_the_3d_track_of_a_covered_feature():
+    seq = _door_tracks(3)
+    tracks = seq.tracks
+    # Nothing jumps in a smooth door turn (1 mm depth noise): the same tracks come back.
+    assert drop_depth_jumps(tracks) is tracks
+    # Ten frame features are covered at frame 12: their points jump 2 cm towards the
+    # camera (onto the occluder) while the image position stays.
+    xyz = np.array(tracks.xyz)
+    covered = np.flatnonzero(seq.labels == 0)[:10]
+    ray = xyz[covered, 12:] / np.linalg.norm(xyz[covered, 12:], axis=-1, keepdims=True)
+    xyz[covered, 12:] -= 0.02 * ray
+    jumped = dataclasses.replace(tracks, xyz=xyz)
+    out = drop_depth_jumps(jumped)
+    assert np.all(np.isnan(out.xyz[covered, 12:]))
+    assert np.all(np.isfinite(out.xyz[covered, :12]))
+    others = np.setdiff1d(np.arange(tracks.num_features), covered)
+    assert np.array_equal(out.xyz[others], jumped.xyz[others], equal_nan=True)
+    assert np.array_equal(out.uv, jumped.uv, equal_nan=True)  # the image tracks stay
+    # A threshold above the jump keeps them.
+    assert drop_depth_jumps(jumped, max_step_m=0.03) is jumped
+    # Without depth nothing to do; bad parameters are refused.
+    no_depth = dataclasses.replace(tracks, xyz=None)
+    assert drop_depth_jumps(no_depth) is no_depth
+    for kw in ({"max_step_m": 0.0}, {"ratio": float("nan")}):
+        with pytest.raises(ValueError):
+            drop_depth_jumps(tracks, **kw)

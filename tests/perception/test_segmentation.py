@@ -434,3 +434,60 @@ def test_rigid_merge_reassignment_moves_nothing_when_the_labels_are_right():
     assert np.all(out[:5] == -1)
     assert out[slid] == out[np.flatnonzero(truth == 1)[1]]
     assert adjusted_rand_index(labels[labels >= 0], out[labels >= 0]) == 1.0
+
+
+def test_rigid_merge_tolerance_grows_with_the_motion():
+    seq = _door_sequence(14)
+    truth = seq.labels.copy()
+    xyz = np.array(seq.tracks.xyz)
+    # The door features that move farthest lag 10 % of their motion (LK tracks lag; edge
+    # features slide): 1.3 cm and more off the door's rigid motion at the end of the turn.
+    door = np.flatnonzero(truth == 1)
+    moved = np.linalg.norm(xyz[door, -1] - xyz[door, 0], axis=1)
+    lag = door[np.argsort(-moved)[:15]]
+    assert np.linalg.norm(xyz[lag, -1] - xyz[lag, 0], axis=1).min() > 0.13
+    xyz[lag] -= 0.1 * (xyz[lag] - xyz[lag, :1])
+    tracks = dataclasses.replace(seq.tracks, xyz=xyz)
+    split = truth.copy()
+    split[lag] = 2
+    # A fixed 1 cm tolerance keeps them apart as a third body; the relative one
+    # merges them into the door (one feature next to the hinge may go to the frame:
+    # the lagging features now bias the door's fit), and keeps the door and its frame
+    # apart.
+    assert np.unique(merge_rigid_clusters(tracks, split, relative=0.0)).size == 3
+    merged = merge_rigid_clusters(tracks, split)
+    assert np.unique(merged).size == 2
+    assert np.all(merged[lag] == merged[door[0]])
+    assert adjusted_rand_index(truth, merged) > 0.95
+    assert adjusted_rand_index(truth, merge_rigid_clusters(seq.tracks, truth)) == 1.0
+
+
+def test_segmentation_forgets_depth_after_a_jump():
+    seq = _door_sequence(14)
+    xyz = np.array(seq.tracks.xyz)
+    # 12 frame features get covered at frame 20: their depth jumps 2 cm towards the
+    # camera. Their 3-D tracks then follow neither body; without the jump rule they
+    # come out as a body of their own (or are dropped).
+    covered = np.flatnonzero(seq.labels == 0)[:12]
+    ray = xyz[covered, 20:] / np.linalg.norm(xyz[covered, 20:], axis=-1, keepdims=True)
+    xyz[covered, 20:] -= 0.02 * ray
+    tracks = dataclasses.replace(seq.tracks, xyz=xyz)
+    truth = seq.labels.copy()
+    split = truth.copy()
+    split[covered] = 2
+
+    def labels_given(tracks, *, rng=None):
+        return (split[:, None] == split[None, :]).astype(float)
+
+    def run(depth_jump_m):
+        return segment_rigid_bodies(
+            tracks,
+            predictors=(labels_given,),
+            baseline=(),
+            config=SegmentationConfig(rigid_merge=True, depth_jump_m=depth_jump_m),
+        )
+
+    assert adjusted_rand_index(truth, run(0.01).labels) == 1.0
+    assert adjusted_rand_index(truth, run(0.0).labels) < 0.99
+    with pytest.raises(ValueError, match="depth_jump_m"):
+        SegmentationConfig(depth_jump_m=-1.0)
