@@ -29,7 +29,7 @@ from diagrams.planar_world import PlanarWorld, PlanarWorldConfig
 from learning.relational_state import state_from_model
 from perception.camera_geometry import backproject_to_plane
 from perception.evidence import FeatureTracks, KinematicModel
-from perception.planar import PlanarConfig, analyze_planar
+from perception.planar import IncrementalPlanar, PlanarConfig, analyze_planar
 from perception.synthetic import (
     SyntheticBody,
     SyntheticJoint,
@@ -73,6 +73,14 @@ class PlanarEnvironmentConfig:
         perception: planar-skill parameters (thesis defaults).
         feature_height: height of the features above the table, m (the plane
             the image points are back-projected to).
+        incremental: perceive with :class:`~perception.planar.IncrementalPlanar`
+            (bodies persist and only split, joint evidence accumulated over the
+            trial) instead of :func:`~perception.planar.analyze_planar` of every
+            frame of the trial after each push (whose structure flickers between
+            pushes). Off by default: on 6 random-planner PRPRPRP trials (seed 0)
+            it needed more pushes (30.3 mean, 3 of 6 capped at 40) than the whole-trial
+            analysis (14.3, none capped): a body's mistakes are permanent (see
+            benchmarks/results/learning.md).
     """
 
     link_length: float = 0.06
@@ -83,6 +91,7 @@ class PlanarEnvironmentConfig:
     world: PlanarWorldConfig = field(default_factory=PlanarWorldConfig)
     perception: PlanarConfig = field(default_factory=PlanarConfig)
     feature_height: float = 0.01
+    incremental: bool = False
 
 
 def _concatenate(a: SyntheticMotion | None, b: SyntheticMotion) -> SyntheticMotion:
@@ -267,6 +276,7 @@ class PlanarSceneEnvironment:
         )
         # A still observation: everything is one body until something moves.
         self._rng = rng
+        self._analyzer = IncrementalPlanar(config=cfg.perception)
         self._motion = self.world.still()
         self._noise = np.zeros((0, 0, 2))
         self._lost_from = None
@@ -274,7 +284,10 @@ class PlanarSceneEnvironment:
         return self._perceive()
 
     def _perceive(self) -> KinematicModel:
-        model = analyze_planar(self.tracks, config=self.config.perception).model
+        if self.config.incremental:
+            model = self._analyzer.update(self.tracks).model
+        else:
+            model = analyze_planar(self.tracks, config=self.config.perception).model
         if not model.ok:
             return model
         return model_on_plane(model, self.world.camera, self.config.feature_height)

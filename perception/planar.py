@@ -49,7 +49,7 @@ pixels relative to the first frame.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import networkx as nx
 import numpy as np
@@ -67,6 +67,7 @@ from perception.evidence import (
 
 __all__ = [
     "DHParameters",
+    "IncrementalPlanar",
     "PairRelation",
     "PlanarConfig",
     "PlanarResult",
@@ -293,12 +294,23 @@ def _body_motion(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, p
 
 
-def _rigid_inliers(uv: np.ndarray, threshold_px: float, passes: int = 2) -> np.ndarray:
+def _residual(pred: np.ndarray, uv: np.ndarray, rms: bool) -> np.ndarray:
+    """Per feature: the largest (or, with ``rms``, the rms) residual over the frames."""
+    norm = np.linalg.norm(pred - uv, axis=2)
+    return np.sqrt(np.mean(norm**2, axis=1)) if rms else norm.max(axis=1)
+
+
+def _rigid_inliers(
+    uv: np.ndarray, threshold_px: float, passes: int = 2, *, rms: bool = False
+) -> np.ndarray:
     """Bool mask of the features whose track a single 2-D rigid motion explains.
 
     Fits the body's motion, drops features whose largest residual over the
     frames exceeds ``threshold_px`` / 2 (a rigid-body feature's residual is
-    the tracking noise), refits on the rest, ``passes`` times.
+    the tracking noise), refits on the rest, ``passes`` times. With ``rms``
+    the rms residual over the frames is compared instead of the largest: over
+    hundreds of frames the largest residual of a rigid feature grows with the
+    tails of the noise.
     """
     keep = np.ones(uv.shape[0], dtype=bool)
     for _ in range(passes):
@@ -306,7 +318,7 @@ def _rigid_inliers(uv: np.ndarray, threshold_px: float, passes: int = 2) -> np.n
             break
         R, p = _body_motion(uv[keep])
         pred = np.einsum("tij,mj->mti", R, uv[:, 0]) + p[None]
-        res = np.linalg.norm(pred - uv, axis=2).max(axis=1)
+        res = _residual(pred, uv, rms)
         new = res <= threshold_px / 2
         if new.sum() < 3 or np.array_equal(new, keep):
             keep = new if new.sum() >= 3 else keep
@@ -334,6 +346,7 @@ def _split_rigid(
     *,
     hypotheses: int = 200,
     score_px: float | None = None,
+    rms: bool = False,
 ) -> list[np.ndarray]:
     """Splits features into groups that each move rigidly (sequential RANSAC).
 
@@ -342,7 +355,8 @@ def _split_rigid(
     residual over the frames is below ``score_px`` (default ``threshold_px`` / 2). The best
     hypothesis is refitted (Kabsch) on its inliers and grown over all
     remaining features with residuals below ``threshold_px`` / 2, and that
-    group is removed, until no hypothesis has ``min_size`` inliers.
+    group is removed, until no hypothesis has ``min_size`` inliers. ``rms``:
+    residuals are rms over the frames instead of the largest.
 
     Returns:
         Index arrays into ``uv``, one per rigid group with >= ``min_size`` features.
@@ -363,7 +377,7 @@ def _split_rigid(
                 continue
             R, p = _pair_motion(sub, int(i), int(j))
             pred = np.einsum("tij,mj->mti", R, sub[:, 0]) + p[None]
-            inl = np.linalg.norm(pred - sub, axis=2).max(axis=1) <= score_px
+            inl = _residual(pred, sub, rms) <= score_px
             if best is None or inl.sum() > best.sum():
                 best = inl
         if best is None or best.sum() < min_size:
@@ -373,7 +387,7 @@ def _split_rigid(
         for _ in range(3):
             R, p = _body_motion(sub[inl])
             pred = np.einsum("tij,mj->mti", R, sub[:, 0]) + p[None]
-            new = np.linalg.norm(pred - sub, axis=2).max(axis=1) <= threshold_px / 2
+            new = _residual(pred, sub, rms) <= threshold_px / 2
             if new.sum() < min_size or np.array_equal(new, inl):
                 break
             inl = new
@@ -825,8 +839,17 @@ def analyze_planar(
     members = [m for m in checked if len(m) >= config.min_cluster_size]
     if not members:
         return _empty_result(tracks, rows, A, "no rigid body with enough consistent features")
-    # Pieces of one body (over-segmentation) show no relative motion: merge them and
-    # analyse the pairs again (thesis 9.2.4: pieces found rigidly connected are merged).
+    members, pairs = _merge_rigid(uv, A, members, rows, config)
+    return _planar_model(tracks, rows, uv, members, pairs, A, config, message=seg.message)
+
+
+def _merge_rigid(uv, A, members, rows, config):
+    """Merges bodies whose pairs show no relative motion and re-analyses the pairs.
+
+    Pieces of one body (over-segmentation) show no relative motion: merge them and
+    analyse the pairs again (thesis 9.2.4: pieces found rigidly connected are merged).
+    Returns (members, pairs).
+    """
     while True:
         pairs = _all_pairs(uv, A, members, rows, config)
         rigid = nx.Graph()
@@ -834,8 +857,22 @@ def analyze_planar(
         rigid.add_edges_from((pr.a, pr.b) for pr in pairs if pr.type == "rigid")
         groups = sorted((sorted(c) for c in nx.connected_components(rigid)), key=min)
         if len(groups) == len(members):
-            break
+            return members, pairs
         members = [np.sort(np.concatenate([members[i] for i in g])) for g in groups]
+
+
+def _planar_model(
+    tracks: FeatureTracks,
+    rows: np.ndarray,
+    uv: np.ndarray,
+    members: list[np.ndarray],
+    pairs: list[PairRelation],
+    A: np.ndarray,
+    config: PlanarConfig,
+    *,
+    message: str,
+) -> PlanarResult:
+    """The kinematic model of ``members`` (rows into ``uv``) from their pair relations."""
     labels_all = np.full(tracks.num_features, -1, dtype=np.int64)
     for k, m in enumerate(members):
         labels_all[rows[m]] = k
@@ -845,7 +882,7 @@ def analyze_planar(
         num_bodies=len(members),
         no_relative_motion=len(members) == 1,
         ok=True,
-        message=seg.message,
+        message=message,
     )
 
     # Kinematic tree: maximum spanning forest of the joint pairs, rooted at the stillest body.
@@ -904,6 +941,223 @@ def analyze_planar(
         adjacency=A,
         rows=rows,
     )
+
+
+class IncrementalPlanar:
+    """The planar skill built up push by push: the model grows with each interaction.
+
+    :func:`analyze_planar` of the whole trial after each push clusters every
+    feature again: a slightly different constant-distance graph gives another
+    partition, and the perceived structure flickers between pushes (a link
+    appears and disappears, a joint turns from R to P and back, a joint next
+    to the base is lost). Here the evidence is cumulative and the bodies
+    persist from push to push:
+
+    * **Bodies can only split.** The constant-distance graph of the whole
+      trial is kept up to date with the new frames (the extremes of each
+      pair's distance), and each body found so far is clustered again *on its
+      own subgraph* (the thesis's recursive min-cut): a body that stayed
+      highly connected stays one body. Features a clustering drops go to the
+      piece whose rigid motion over the trial explains them (rms residual
+      within half the distance threshold) or are dropped. A piece that one
+      rigid motion does not explain is split by sequential RANSAC, as in
+      :func:`analyze_planar`.
+    * **Spurious splits are repaired.** Bodies whose relative motion over the
+      whole trial shows no joint evidence (``rigid``) are merged for good.
+    * **Joints** are fitted on each pair's relative motion over *all* frames
+      so far: evidence accumulates, a joint that turned clearly once stays
+      revolute, and a pair two joints apart that looked like a joint while
+      only one of them moved is disconnected once the other one moves.
+    * **Discovery order.** Joints are listed in the order they were first
+      perceived (the relational state nests the first one deepest).
+
+    Only features valid in every frame so far are used (as in the thesis: a
+    lost feature stays lost).
+
+    Args:
+        config: the planar skill's parameters.
+    """
+
+    def __init__(self, *, config: PlanarConfig = PlanarConfig()):  # noqa: B008
+        self.config = config
+        self._frames = 0
+        self._ids: np.ndarray | None = None
+        self._groups: dict[int, np.ndarray] = {}  # body id -> rows of the tracks
+        self._next = 0
+        self._pool = np.zeros(0, dtype=np.int64)  # alive features of no body
+        self._dmin: np.ndarray | None = None
+        self._dmax: np.ndarray | None = None
+        self._first_seen: dict[tuple, int] = {}
+        self._calls = 0
+
+    @property
+    def groups(self) -> dict[int, np.ndarray]:
+        """Persistent body id -> rows (into the tracks) of its features, so far."""
+        return {k: v.copy() for k, v in self._groups.items()}
+
+    def update(self, tracks: FeatureTracks) -> PlanarResult:
+        """Adds the frames of ``tracks`` not seen yet and returns the model so far.
+
+        Args:
+            tracks: the tracks of the whole trial so far: the same features (ids,
+                in the same order) as in the previous call, with more frames.
+
+        Raises:
+            ValueError: if ``tracks`` is not a ``FeatureTracks``, has other
+                features than before or fewer frames.
+        """
+        if not isinstance(tracks, FeatureTracks):
+            raise ValueError(f"tracks: expected FeatureTracks, got {type(tracks).__name__}")
+        cfg = self.config
+        T = tracks.num_frames
+        n = tracks.num_features
+        if self._ids is None:
+            self._ids = tracks.ids.copy()
+            self._dmin = np.full((n, n), np.inf)
+            self._dmax = np.full((n, n), -np.inf)
+        elif not np.array_equal(self._ids, tracks.ids):
+            raise ValueError("tracks: expected the same features as in the previous call")
+        if T < self._frames:
+            raise ValueError(f"tracks: {T} frames, fewer than the {self._frames} already analysed")
+        self._calls += 1
+        alive = np.flatnonzero(tracks.valid.all(axis=1))
+        empty = np.zeros((0, 0), bool)
+        if T < 2:
+            return _empty_result(tracks, alive, empty, "needs at least 2 frames")
+        if alive.size < cfg.min_cluster_size:
+            return _empty_result(tracks, alive, empty, f"only {alive.size} features tracked")
+        # The constant-distance graph of the whole trial, extended by the new frames.
+        sub = np.ix_(alive, alive)
+        dmin, dmax = self._dmin[sub], self._dmax[sub]
+        for t in range(max(self._frames - 1, 0), T):
+            d = squareform(pdist(tracks.uv[alive, t]))
+            np.minimum(dmin, d, out=dmin)
+            np.maximum(dmax, d, out=dmax)
+        self._dmin[sub], self._dmax[sub] = dmin, dmax
+        self._frames = T
+        if not self._groups:
+            self._groups = {0: alive}
+            self._next = 1
+        A_all = np.zeros((n, n), dtype=bool)
+        A_all[sub] = (dmax - dmin) <= cfg.distance_threshold_px
+        np.fill_diagonal(A_all, False)
+        self._split(tracks, alive, A_all)
+        if not self._groups:
+            return _empty_result(tracks, alive, empty, "no rigid body with enough features")
+        rows = np.sort(np.concatenate(list(self._groups.values())))
+        uv = tracks.uv[rows]
+        ids = sorted(self._groups)
+        members = [np.searchsorted(rows, self._groups[k]) for k in ids]
+        A = A_all[np.ix_(rows, rows)]
+        # Bodies rigid to each other over the whole trial are one body in the model (a
+        # spurious split, or a joint that has not moved enough yet); the bodies kept from
+        # push to push stay apart, so that the model changes only when the evidence does.
+        while True:
+            pairs = _all_pairs(uv, A, members, rows, cfg)
+            rigid = nx.Graph()
+            rigid.add_nodes_from(range(len(members)))
+            rigid.add_edges_from((pr.a, pr.b) for pr in pairs if pr.type == "rigid")
+            comps = sorted((sorted(c) for c in nx.connected_components(rigid)), key=min)
+            if len(comps) == len(members):
+                break
+            members = [np.sort(np.concatenate([members[i] for i in c])) for c in comps]
+            ids = [ids[c[0]] for c in comps]
+        result = _planar_model(tracks, rows, uv, members, pairs, A, cfg, message="incremental")
+        return self._in_discovery_order(result, ids)
+
+    def _split(self, tracks: FeatureTracks, alive: np.ndarray, A_all: np.ndarray) -> None:
+        """Clusters every body on its own subgraph; keeps the rigid pieces."""
+        cfg = self.config
+        threshold = cfg.distance_threshold_px
+        clustering = ClusteringConfig(
+            min_size=int(cfg.min_cluster_size), stop_fraction=cfg.stop_fraction
+        )
+        rng = np.random.default_rng(cfg.seed)
+        groups: dict[int, np.ndarray] = {}
+        for gid in sorted(self._groups):
+            g = np.intersect1d(self._groups[gid], alive)
+            if g.size < cfg.min_cluster_size:
+                continue
+            try:
+                labels = cluster_affinity(A_all[np.ix_(g, g)].astype(float), config=clustering)
+            except np.linalg.LinAlgError:
+                labels = np.zeros(g.size, dtype=np.int64)
+            pieces = [g[labels == k] for k in range(int(labels.max()) + 1)] if labels.size else []
+            pieces = [p for p in pieces if p.size >= cfg.min_cluster_size]
+            if not pieces:
+                continue
+            uv = tracks.uv
+            dropped = g[labels < 0]
+            if dropped.size:  # To the piece whose rigid motion explains them best.
+                res = []
+                for piece in pieces:
+                    R, p = _body_motion(uv[piece])
+                    pred = np.einsum("tij,mj->mti", R, uv[dropped, 0]) + p[None]
+                    res.append(_residual(pred, uv[dropped], rms=True))
+                res = np.stack(res, axis=1)
+                best = np.argmin(res, axis=1)
+                ok = res[np.arange(dropped.size), best] <= threshold / 2
+                pieces = [
+                    np.sort(np.concatenate([piece, dropped[ok & (best == k)]]))
+                    for k, piece in enumerate(pieces)
+                ]
+            checked = []
+            for piece in pieces:
+                # The features the piece's rigid motion does not explain may be a body
+                # of their own that the graph did not separate (it turned too little
+                # for most of its features' distances to change): their rigid pieces
+                # are kept.
+                inliers = _rigid_inliers(uv[piece], threshold, rms=True)
+                if inliers.mean() >= cfg.rigid_fraction:
+                    checked.append(piece[inliers])
+                    rest = piece[~inliers]
+                else:
+                    rest = piece
+                if rest.size >= 2 * cfg.min_cluster_size:
+                    checked.extend(
+                        rest[part]
+                        for part in _split_rigid(
+                            uv[rest], threshold, 2 * cfg.min_cluster_size, rng, rms=True
+                        )
+                    )
+            checked = sorted(
+                (c for c in checked if c.size >= cfg.min_cluster_size), key=len, reverse=True
+            )
+            for k, piece in enumerate(checked):
+                if k == 0:
+                    groups[gid] = piece
+                else:
+                    groups[self._next] = piece
+                    self._next += 1
+            kept = np.concatenate(checked) if checked else np.zeros(0, np.int64)
+            self._pool = np.union1d(self._pool, np.setdiff1d(g, kept))
+        # Features a body shed one or two at a time (a joint turning slowly moves its
+        # far features off the body's rigid motion first) gather in a pool; once they
+        # are enough, their rigid pieces are bodies of their own.
+        self._pool = np.intersect1d(self._pool, alive)
+        if self._pool.size >= 2 * cfg.min_cluster_size:
+            parts = _split_rigid(
+                tracks.uv[self._pool], threshold, 2 * cfg.min_cluster_size, rng, rms=True
+            )
+            for part in parts:
+                groups[self._next] = self._pool[part]
+                self._next += 1
+            if parts:
+                taken = np.concatenate([self._pool[q] for q in parts])
+                self._pool = np.setdiff1d(self._pool, taken)
+        self._groups = groups
+
+    def _in_discovery_order(self, result: PlanarResult, ids: list[int]) -> PlanarResult:
+        """``result`` with its joints in the order their pairs were first perceived."""
+        model = result.model
+        keys = []
+        for j in model.joints:
+            key = (tuple(sorted((ids[j.parent], ids[j.child]))), j.type)
+            self._first_seen.setdefault(key, self._calls)
+            keys.append(self._first_seen[key])
+        order = sorted(range(len(model.joints)), key=lambda k: (keys[k], k))
+        model = replace(model, joints=tuple(model.joints[k] for k in order))
+        return replace(result, model=model, dh=denavit_hartenberg(model))
 
 
 def _pair_index(a: int, b: int, n: int) -> int:

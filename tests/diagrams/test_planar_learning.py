@@ -7,6 +7,7 @@ from diagrams.planar_learning import (
     LATCHED_DOOR_STRUCTURE,
     LatchedDoorConfig,
     PlanarChainEnvironment,
+    PlanarEnvironmentConfig,
     PlanarSceneEnvironment,
     latched_door_environment,
     structure_matches,
@@ -28,6 +29,16 @@ def test_a_chain_is_discovered_from_perception_alone():
     assert result.solved
     assert "R(" in result.states[-1] and "P(" in result.states[-1]
     assert sum(result.rewards) >= 6  # two links and two joints found, at least
+
+
+def test_incremental_perception_discovers_a_chain():
+    """The incremental planar skill (opt-in) perceives the fast mode's chain too."""
+    env = PlanarChainEnvironment("RP", config=PlanarEnvironmentConfig(incremental=True))
+    rng = np.random.default_rng(4)
+    assert len(env.reset(rng).bodies) == 1
+    result = run_trial(env, RandomPolicy(), rng, max_pushes=20)
+    assert result.solved
+    assert env._analyzer._calls == result.pushes + 1  # it saw every push, once
 
 
 def test_link_points_come_from_the_image_on_the_table():

@@ -191,3 +191,25 @@ def test_optimistic_interval_estimation_prefers_untried_over_unrewarded():
     q = InstanceQFunction(config=QConfig(beta=1e9, optimistic_untried=True))
     q.update(s, 1, "pull_diag", 3.0)
     assert {q.choose(s, rng)[1] for _ in range(10)} == {"pull_diag"}
+
+
+def test_phi_comes_from_the_best_partial_match():
+    """Thesis 11.3.3: with no exact match, the closest partial match gives the values
+    (instantiated through it) and phi, the share of actions with experience."""
+    small = RelationalState.from_edges(
+        {0: {"size": "s"}, 1: {"size": "s"}}, [(0, 1, "R")], background=0
+    )
+    big = RelationalState.from_edges(
+        {0: {"size": "s"}, 1: {"size": "s"}, 2: {"size": "l"}},
+        [(0, 1, "R"), (1, 2, "P")],
+        background=0,
+    )
+    q = InstanceQFunction()
+    for a in ACTIONS:
+        q.update(small, 1, a, 1.0)
+    found = q._lookup(big)
+    assert found is not None and not found[1].exact
+    vals = q.values(big)
+    assert {link for link, _ in vals} == {1}  # the stored link 1 binds to link 1
+    # 6 of the 12 actions on links 1 and 2 have experience: phi = 1/2.
+    assert q.exploration_probability(big) == pytest.approx(np.exp(-2.0 * 0.5))
