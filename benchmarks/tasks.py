@@ -6,31 +6,34 @@ a reduced 15 Hz: at 320x240 the LK features on thin links such as the 8 mm sciss
 lag the motion and see about half of a push's joint change; 15 Hz halves the rendering and
 tracked as well as 30 Hz on the scissors):
 
-1. The object is placed at its catalog pose and the task's joint set to a random initial
-   value (seeded; scripted setup through the plant, evaluation only).
-2. **Discovery**: one scripted push aimed with the ground truth (as the recordings are,
-   :func:`diagrams.recording.aim_push`) is observed by the full perception chain
-   (tracking, segmentation, rgbd shape and motion, kinematics;
+1. The object is placed at its catalog pose (with the task's parameters) and each of the
+   task's joints set to a random initial value (seeded; scripted setup through the plant,
+   evaluation only).
+2. **Discovery**: one scripted push per task joint, aimed with the ground truth (as the
+   recordings are, :func:`diagrams.recording.aim_push`), is observed by the full perception
+   chain (tracking, segmentation, rgbd shape and motion, kinematics;
    :meth:`InteractivePerception.run_interaction`); the model is the perceived
    ``KinematicModel`` turned into a planning model
    (:func:`planning.target_mpc.target_model_from_kinematic_model`). Exploring with the
    baseline planner instead (``ipm explore``) costs 5-10 pushes per trial and finds the
-   right structure too rarely today; the scripted push isolates manipulation from the
-   exploration policy. No model joint for the task's joint: the trial fails ("no model").
-3. The task's true target is put into the model's coordinates once, at the start
+   right structure too rarely today; the scripted pushes isolate manipulation from the
+   exploration policy. No model joint for one of the task's joints: the trial fails
+   ("no model").
+3. The task's true targets are put into the model's coordinates once, at the start
    (``q0 + s (target - q_true_now)``, ``s`` the sign between the discovered and the true
    axis): the only use of the truth before the loop, like a user saying "30 degrees more".
    A target outside the model's observed range is refused ("outside range": the model has
    not seen the joint go there).
 4. **Closed loop** (:func:`diagrams.manipulate.run_closed_loop`): plan with the discovered
-   model (MPC or reactive), push with the PushController, re-perceive the joint change from
+   model (MPC or reactive), push with the PushController, re-perceive the joint changes from
    the features tracked during the push (:func:`diagrams.manipulate.observe_change`),
-   update, re-plan, until the target is reached (in the estimate), the budget is spent or
+   update, re-plan, until every target is reached (in the estimate), the budget is spent or
    the planner says infeasible.
 
-Scored against the truth: success (final TRUE error <= 2 degrees or 5 mm), the final true
-error, pushes used, wall time, and the largest overshoot of the true joint value beyond the
-observed range plus the MPC's margin (degrees or mm; should be 0).
+Scored against the truth: success (final TRUE error <= 2 degrees or 5 mm on every task
+joint), the final true error (of the worst joint), pushes used, wall time, and the largest
+overshoot of a true joint value beyond the observed range plus the MPC's margin (degrees
+or mm; should be 0).
 
     .venv/bin/python benchmarks/tasks.py --tasks office_door,laptop --seeds 10 --verbose
 
@@ -56,21 +59,61 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 
 from benchmarks.common import format_table  # noqa: E402
 
-#: Task name -> (object, true joint, true target (rad or m), initial range (rad or m), turn
-#: of the discovery push (degrees)). The crossing tools' joint is the angle between the
-#: links less the catalog opening (scissors 45 deg, shears and pliers 40 deg), the stapler's
-#: less its 15 deg opening. The initial ranges are such that the discovery push (toward the
-#: farther joint limit) can show the joint at the target: a discovered model only knows the
-#: range it has seen.
-TASKS: dict[str, tuple[str, str, float, tuple[float, float], float]] = {
-    "scissors": ("scissors", "scissors_pivot", math.radians(45.0), (0.26, 0.52), 30.0),
-    "shears": ("shears", "shears_pivot", math.radians(50.0), (0.35, 0.61), 30.0),
-    "pliers": ("pliers", "pliers_pivot", math.radians(50.0), (0.35, 0.61), 30.0),
-    "stapler": ("stapler", "stapler_hinge", math.radians(75.0), (0.79, 1.05), 30.0),
-    "drawers": ("drawers", "drawer_top_slide", 0.10, (0.0, 0.03), 30.0),
-    "office_door": ("office_door", "door_hinge", math.radians(45.0), (0.26, 0.61), 30.0),
-    "laptop": ("laptop", "laptop_hinge", math.radians(100.0), (1.83, 2.0), 20.0),
-    "cupboard": ("cupboard", "cupboard_slide", 0.15, (0.0, 0.05), 30.0),
+
+@dataclass(frozen=True)
+class TaskJoint:
+    """One joint of a task: the true joint, its true target, the range its initial value is
+    drawn from, and the discovery push that shows it (rad or m)."""
+
+    joint: str
+    target: float
+    initial: tuple[float, float]
+    turn_deg: float = 30.0  #: a revolute discovery push turns the joint about this much
+    distance: float = 0.15  #: a prismatic discovery push is this long, m
+
+
+@dataclass(frozen=True)
+class Task:
+    """An object (catalog name and parameters) and the joints to put at their targets."""
+
+    object: str
+    joints: tuple[TaskJoint, ...]
+    params: dict = dataclasses.field(default_factory=dict)
+
+
+#: The tasks. The crossing tools' joint is the angle between the links less the catalog
+#: opening (scissors 45 deg, shears and pliers 40 deg), the stapler's less its 15 deg
+#: opening. The initial ranges are such that the discovery push (toward the farther joint
+#: limit) can show the joint at the target: a discovered model only knows the range it has
+#: seen. The cupboard's slide is lengthened from the catalog's 15 cm to 17.5 cm (its door
+#: then slides over the whole left door) so that "slid by 15 cm" is inside the range the
+#: discovery push shows rather than the end stop it pushes the door against. The planar
+#: chain is "RR" with its first link welded: two revolute joints, both given a target.
+TASKS: dict[str, Task] = {
+    "scissors": Task("scissors", (TaskJoint("scissors_pivot", math.radians(45.0), (0.26, 0.52)),)),
+    "shears": Task("shears", (TaskJoint("shears_pivot", math.radians(50.0), (0.35, 0.61)),)),
+    "pliers": Task("pliers", (TaskJoint("pliers_pivot", math.radians(50.0), (0.35, 0.61)),)),
+    "stapler": Task("stapler", (TaskJoint("stapler_hinge", math.radians(75.0), (0.79, 1.05)),)),
+    "drawers": Task("drawers", (TaskJoint("drawer_top_slide", 0.10, (0.0, 0.03)),)),
+    "office_door": Task(
+        "office_door", (TaskJoint("door_hinge", math.radians(45.0), (0.26, 0.61)),)
+    ),
+    "laptop": Task(
+        "laptop", (TaskJoint("laptop_hinge", math.radians(100.0), (1.83, 2.0), turn_deg=20.0),)
+    ),
+    "cupboard": Task(
+        "cupboard",
+        (TaskJoint("cupboard_slide", 0.15, (0.0, 0.01), distance=0.17),),
+        params={"slide_travel": 0.175},
+    ),
+    "planar_chain": Task(
+        "planar_chain",
+        (
+            TaskJoint("joint_0", math.radians(20.0), (math.radians(-10.0), 0.0)),
+            TaskJoint("joint_1", math.radians(-20.0), (0.0, math.radians(10.0))),
+        ),
+        params={"spec": "RR", "first_fixed": True},
+    ),
 }
 
 PLANNERS = ("mpc", "reactive")
@@ -90,7 +133,7 @@ class Trial:
     planner: str
     outcome: str  # reached / budget spent / infeasible / no model / outside range / error
     success: bool
-    error: float | None  # final true error, rad or m
+    error: float | None  # final true error of the worst joint, rad or m
     pushes: int
     wall_s: float
     overshoot: float  # beyond observed range + margin, rad or m (>= 0)
@@ -138,13 +181,13 @@ def run_trial(
     from perception.tracking import TrackerConfig
     from planning.target_mpc import TargetMpcConfig, target_model_from_kinematic_model
 
-    obj_name, true_joint, target_true, init_range, turn = TASKS[task]
+    spec = TASKS[task]
     wall0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    q_init = float(rng.uniform(*init_range))
+    q_init = {tj.joint: float(rng.uniform(*tj.initial)) for tj in spec.joints}
     ip = build_interactive_perception(
         Scenario(
-            objects=[ObjectPlacement(name=obj_name)],
+            objects=[ObjectPlacement(name=spec.object, params=dict(spec.params))],
             camera=CameraConfig(width=width, height=height, fps=fps),
             random_seed=seed,
         ),
@@ -153,26 +196,31 @@ def run_trial(
     key = next(iter(ip.station.objects))
     obj, instances = ip.station.objects[key]
     plant = ip.station.plant
-    _set_joint(ip, key, true_joint, q_init)
+    for name, value in q_init.items():
+        _set_joint(ip, key, name, value)
     ip.simulator.AdvanceTo(ip.context.get_time() + 0.3)
 
     def truth():
         return obj.ground_truth(plant, plant.GetMyContextFromRoot(ip.context), instances)
 
-    kind = truth().joint(true_joint).type
+    kinds = {truth().joint(tj.joint).type for tj in spec.joints}
+    if len(kinds) != 1:
+        raise ValueError(f"task {task!r}: its joints must be of one type, got {sorted(kinds)}")
+    kind = kinds.pop()
+    targets_true = {tj.joint: tj.target for tj in spec.joints}
     mpc = TargetMpcConfig()
     margin = mpc.margin(kind)
 
     def done(outcome, message="", **kw):
-        t = truth().joint(true_joint)
-        err = target_true - float(t.q)
-        tol = mpc.tolerance(kind)
+        t = truth()
+        errs = [target - float(t.joint(name).q) for name, target in targets_true.items()]
+        err = max(errs, key=abs)
         return Trial(
             task=task,
             seed=seed,
             planner=planner,
             outcome=outcome,
-            success=abs(err) <= tol,
+            success=all(abs(e) <= mpc.tolerance(kind) for e in errs),
             error=err,
             wall_s=time.perf_counter() - wall0,
             joint_type=kind,
@@ -183,8 +231,11 @@ def run_trial(
     adapter = SimpleNamespace(
         station=ip.station, plant_context=plant.GetMyContextFromRoot(ip.context)
     )
-    command, _, _ = aim_push(adapter, key, true_joint, max_turn_deg=turn)
-    ip.run_interaction(command)
+    for tj in spec.joints:  # one scripted discovery push per joint
+        command, _, _ = aim_push(
+            adapter, key, tj.joint, distance=tj.distance, max_turn_deg=tj.turn_deg
+        )
+        ip.run_interaction(command)
     if not ip.model.ok:
         return done("no model", ip.model.message)
     try:
@@ -196,47 +247,62 @@ def run_trial(
     link_truth = {f"body_{i}": name for i, name in ids.items()}
     t_start = truth()
     align = true_joint_alignment(model, q0, link_truth, t_start)
-    mine = [n for n, (tn, _) in align.items() if tn == true_joint]
-    if not mine:
+    mine = {}  # true joint -> (model joint, sign)
+    for name, (true_name, sign) in align.items():
+        if true_name in targets_true and true_name not in mine:
+            mine[true_name] = (name, sign)
+    missing = [n for n in targets_true if n not in mine]
+    if missing:
         found = {
             n: (j.type, link_truth.get(j.parent), link_truth.get(j.child))
             for n, j in model.joints.items()
         }
-        return done("no model", f"no model joint is {true_joint!r}: {found}")
-    joint = mine[0]
-    sign = align[joint][1]
-    q_true0 = float(t_start.joint(true_joint).q)
-    target = q0[joint] + sign * (target_true - q_true0)
-    info = model.joints[joint]
-    if not info.lower <= target <= info.upper:
-        return done(
-            "outside range",
-            f"target {target:.3f} outside the observed [{info.lower:.3f}, {info.upper:.3f}]",
-        )
-
-    if verbose:
-        print(
-            f"    discovery: {joint} estimate {_fmt(q0[joint], kind)} is {true_joint} "
-            f"{_fmt(q_true0, kind)} (sign {sign:+.0f}), observed range "
-            f"[{_fmt(info.lower, kind)}, {_fmt(info.upper, kind)}], target {_fmt(target, kind)}",
-            flush=True,
-        )
+        return done("no model", f"no model joint is {missing}: {found}")
+    q_true0 = {n: float(t_start.joint(n).q) for n in targets_true}
+    target = {}
+    for true_name, (name, sign) in mine.items():
+        target[name] = q0[name] + sign * (targets_true[true_name] - q_true0[true_name])
+        info = model.joints[name]
+        if not info.lower <= target[name] <= info.upper:
+            return done(
+                "outside range",
+                f"{name} ({true_name}): target {target[name]:.3f} outside the observed "
+                f"[{info.lower:.3f}, {info.upper:.3f}]",
+            )
+        if verbose:
+            print(
+                f"    discovery: {name} estimate {_fmt(q0[name], kind)} is {true_name} "
+                f"{_fmt(q_true0[true_name], kind)} (sign {sign:+.0f}), observed range "
+                f"[{_fmt(info.lower, kind)}, {_fmt(info.upper, kind)}], target "
+                f"{_fmt(target[name], kind)}",
+                flush=True,
+            )
 
     def true_in_model():
-        return q0[joint] + sign * (float(truth().joint(true_joint).q) - q_true0)
+        t = truth()
+        return {
+            name: q0[name] + sign * (float(t.joint(true_name).q) - q_true0[true_name])
+            for true_name, (name, sign) in mine.items()
+        }
 
     trace = []
 
     def on_push(log):
-        before = trace[-1] if trace else q0[joint]
+        before = trace[-1] if trace else {n: q0[n] for n in target}
         trace.append(true_in_model())
         if verbose:
-            d = log.details.get(joint, {})
+            parts = []
+            for name in target:
+                d = log.details.get(name, {})
+                parts.append(
+                    f"{name} observed {_fmt(log.q_after[name] - log.q_before[name], kind)}, "
+                    f"true {_fmt(trace[-1][name] - before[name], kind)} (features "
+                    f"{d.get('features')}, inliers {d.get('inliers')})"
+                )
             print(
-                f"    push {len(trace)}: {log.record.phase} {log.record.status}; observed "
-                f"{_fmt(log.q_after[joint] - log.q_before[joint], kind)}, true "
-                f"{_fmt(trace[-1] - before, kind)}; features {d.get('features')}, inliers "
-                f"{d.get('inliers')}; {log.wall_s:.0f} s",
+                f"    push {len(trace)}: {log.record.phase} {log.record.status}; "
+                + "; ".join(parts)
+                + f"; {log.wall_s:.0f} s",
                 flush=True,
             )
 
@@ -245,7 +311,7 @@ def run_trial(
             ip,
             model,
             q0,
-            {joint: target},
+            target,
             planner=planner,
             budget=budget,
             mpc_config=mpc,
@@ -254,8 +320,10 @@ def run_trial(
     except ValueError as e:
         return done("error", str(e), pushes=len(trace))
     over = 0.0
-    for v in trace:
-        over = max(over, v - (info.upper + margin), (info.lower - margin) - v)
+    for values in trace:
+        for name, v in values.items():
+            info = model.joints[name]
+            over = max(over, v - (info.upper + margin), (info.lower - margin) - v)
     return done(result.reason, result.message, pushes=len(pushes), overshoot=max(over, 0.0))
 
 

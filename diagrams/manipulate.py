@@ -323,19 +323,26 @@ def observe_change(model, q, tracks, config: ReperceptionConfig | None = None):
     # Features that moved in the push and that no joint's child or floating body claims
     # by its box: a leaf whose box is off by the estimated axis's error leaves its features
     # in the frame's (larger) box or in none.
-    moved = np.linalg.norm(p1 - p0, axis=1) > config.moved_m
     children = {model.joints[n].child for n in model.joints}
     claimed = np.zeros(len(rows), dtype=bool)
     for body in children | set(model.floating_bodies):
         claimed[features_of(body)] = True
-    # Only for a model with one joint: with several, an unclaimed feature could be any
-    # child's and would pull the first joint searched.
-    spare = np.flatnonzero(moved & ~claimed) if len(model.joints) == 1 else np.zeros(0, int)
     for name in _topological_joints(model):
         info = model.joints[name]
         sel = features_of(info.child)
         record = {"observed": False, "features": int(len(sel)), "inliers": 0, "rms_m": None}
         details[name] = record
+        # "Moved" is relative to the parent: a feature that went where the parent's new
+        # estimate carries it did not move the joint (a free drawer pushed into its still
+        # cabinet: the drawer's top, inside the cabinet's box, moved with the drawer, and
+        # the cabinet's still features are what moved relative to it).
+        moved = _moved_from_parent(model, info.parent, q_before, q_after, p0, p1, config)
+        # Only for a model with one joint: with several, an unclaimed feature could be any
+        # child's and would pull the first joint searched.
+        if len(model.joints) == 1:
+            spare = np.flatnonzero(moved & ~claimed)
+        else:
+            spare = np.zeros(0, int)
         # First the features that moved (the child's own in its box, and the unclaimed
         # ones): when enough of them fit one joint change, the joint moved and the still
         # features in the child's box are the background's.
@@ -356,6 +363,24 @@ def observe_change(model, q, tracks, config: ReperceptionConfig | None = None):
         record.update(observed=True, inliers=int(n), rms_m=rms)
     model.set_configuration(q_before)
     return q_after, details, labels_all
+
+
+def _moved_from_parent(model, parent, q_before, q_after, p0, p1, config) -> np.ndarray:
+    """(N,) True where a feature's last position is more than ``moved_m`` from where the
+    parent's motion (its pose at ``q_after`` against ``q_before``, the world for a
+    parent that is not a model body) carries its first position."""
+    try:
+        model.set_configuration(q_before)
+        X0 = model.body_pose_W(parent).GetAsMatrix4()
+        model.set_configuration(q_after)
+        X1 = model.body_pose_W(parent).GetAsMatrix4()
+    except (RuntimeError, ValueError):  # the world: no motion
+        X0 = X1 = np.eye(4)
+    finally:
+        model.set_configuration(q_before)
+    T = X1 @ np.linalg.inv(X0)
+    carried = p0 @ T[:3, :3].T + T[:3, 3]
+    return np.linalg.norm(p1 - carried, axis=1) > config.moved_m
 
 
 def _fit_joint_change(model, name, q_before, q_after, p0, p1, config):

@@ -150,6 +150,12 @@ class TargetMpcConfig:
             unit joint error (revolute, prismatic).
         overshoot_guard: if True the pessimistic prediction must also stay within the
             tolerance past the target (pushing only: an overshoot may be impossible to undo).
+        parent_push_mass_ratio: a joint whose parent is a floating body (an object lying
+            free on the table, e.g. a drawer perceived as the free body and its cabinet as
+            the child) is moved by pushing the parent, the other way, when the parent's
+            model mass is below this share of the mass of the child and its descendants:
+            a push on the heavier side drags the lighter one along through the joint's
+            friction instead of moving the joint. 0 always pushes the child.
         solver: the cvxpy solver name.
     """
 
@@ -187,6 +193,7 @@ class TargetMpcConfig:
     reactive_gain_m_per_rad: float = 0.15
     reactive_gain_m_per_m: float = 0.8
     overshoot_guard: bool = True
+    parent_push_mass_ratio: float = 0.5
     solver: str = "CLARABEL"
 
     def __post_init__(self):
@@ -226,6 +233,7 @@ class TargetMpcConfig:
             "min_contact_height",
             "min_point_height",
             "preferred_contact_height",
+            "parent_push_mass_ratio",
         )
         for name in non_negative:
             v = float(getattr(self, name))
@@ -721,6 +729,33 @@ class TargetModel:
         w = D.rotation().ToAngleAxis()
         return np.concatenate([w.axis() * w.angle(), D.translation()]) / step
 
+    def body_mass(self, body_name: str) -> float:
+        """The model mass of a body (from its geometry and the writer's density), kg.
+
+        Raises:
+            ValueError: a body the model does not have (the message lists its bodies).
+        """
+        if body_name not in self._boxes:
+            raise ValueError(
+                f"body_name: the model has no body {body_name!r}; its bodies are "
+                f"{sorted(self._boxes)}"
+            )
+        return float(self._plant.GetBodyByName(body_name).default_mass())
+
+    def subtree_mass(self, body_name: str) -> float:
+        """The mass of a body and of every body below it in the kinematic tree, kg.
+
+        Raises:
+            ValueError: a body the model does not have.
+        """
+        total = self.body_mass(body_name)
+        plant = self._plant
+        for index in plant.GetJointIndices():
+            joint = plant.get_joint(index)
+            if joint.parent_body().name() == body_name and joint.child_body().name() != body_name:
+                total += self.subtree_mass(joint.child_body().name())
+        return total
+
     def body_id(self, body_name: str) -> int:
         """The perceived body id of ``body_<id>`` links (as the object-model writer names
         them), else -1."""
@@ -837,6 +872,20 @@ def _inside_boxes(points: np.ndarray, boxes, inflate: float) -> np.ndarray:
     return inside
 
 
+def _pushed_side(model: TargetModel, info: JointInfo, config: TargetMpcConfig):
+    """``(body, +1)`` to push a joint's child, ``(parent, -1)`` to push its parent instead
+    (see ``TargetMpcConfig.parent_push_mass_ratio``)."""
+    parent = info.parent
+    if (
+        config.parent_push_mass_ratio > 0
+        and parent in model.floating_bodies
+        and parent in model.bodies_with_candidates
+        and model.body_mass(parent) < config.parent_push_mass_ratio * model.subtree_mass(info.child)
+    ):
+        return parent, -1
+    return info.child, 1
+
+
 def select_contact(
     model: TargetModel,
     q: Mapping[str, float],
@@ -870,18 +919,26 @@ def select_contact(
         raise ValueError(f"sign: expected +1 or -1, got {sign!r}")
     info = model.joints[joint_name]
     model.set_configuration(q)
-    body = info.child
+    body, side = _pushed_side(model, info, config)
     if body not in model.bodies_with_candidates:
         return None, (
-            f"no contact candidates on {body!r}, the child link of {joint_name!r} (no "
-            "collision geometry and no link points)"
+            f"no contact candidates on {body!r}, the {'child' if side > 0 else 'parent'} "
+            f"link of {joint_name!r} (no collision geometry and no link points)"
         )
     p_B, n_B = model.candidates(body)
     X_WB = model.body_pose_W(body)
     R_WB = X_WB.rotation().matrix()
     p_W = p_B @ R_WB.T + X_WB.translation()
     n_W = n_B @ R_WB.T
-    v = sign * model.point_velocities_W(body, p_B, joint_name)
+    if side > 0:
+        v = sign * model.point_velocities_W(body, p_B, joint_name)
+    else:
+        # A point of the parent moves against the child: minus the velocity the same
+        # world point would have as a point of the child (the parent held still).
+        X_WC = model.body_pose_W(info.child)
+        R_WC = X_WC.rotation().matrix()
+        p_C = (p_W - X_WC.translation()) @ R_WC
+        v = -sign * model.point_velocities_W(info.child, p_C, joint_name)
     speed = np.linalg.norm(v, axis=1)
     v_h = v.copy()
     v_h[:, 2] = 0.0

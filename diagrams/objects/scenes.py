@@ -496,6 +496,7 @@ def cupboard(
     door_thickness: float = 0.012,
     door_mass: float = 0.2,
     picture_cube: bool = True,
+    slide_travel: float | None = None,
     x: float = 0.6,
     y: float = 0.12,
 ) -> CatalogObject:
@@ -510,12 +511,22 @@ def cupboard(
         door_thickness: metres.
         door_mass: the sliding door, kg.
         picture_cube: add the static picture cube.
+        slide_travel: how far the right door slides open, metres, at most the door's
+            width less 5 mm (it then covers the left door); None: the door's width less
+            3 cm (0.15 m with the default width).
         x, y: the cabinet centre on the table, metres.
     """
     _check_sizes(width=width, depth=depth, height=height, door_thickness=door_thickness)
     _check_sizes(door_mass=door_mass)
     params = dict(locals())
     door_w = width / 2 + 0.01
+    if slide_travel is None:
+        slide_travel = door_w - 0.03
+    if not (isinstance(slide_travel, int | float) and 0 < slide_travel <= door_w - 0.005):
+        raise ValueError(
+            f"slide_travel: expected a length in (0, {door_w - 0.005:.3f}] m (the door's width "
+            f"less 5 mm), got {slide_travel!r}"
+        )
     door_h = height - 0.02
     cupboard_handle = (door_w / 2 - 0.03, -door_thickness / 2, door_h / 2)
 
@@ -555,7 +566,7 @@ def cupboard(
             X_OJ=RigidTransform(right_origin),
             axis_O=(-1, 0, 0),
             lower=0.0,
-            upper=door_w - 0.03,
+            upper=float(slide_travel),
             damping=1.0,
         )
         models = [

@@ -401,6 +401,49 @@ def test_floating_base_and_joint_together(tmp_path):
     assert q1["joint_0_1"] - 0.3 == pytest.approx(hinge_turn, abs=math.radians(0.1))
 
 
+FREE_DRAWER_SDF = """<?xml version="1.0"?>
+<sdf version="1.9"><model name="free_drawer">
+  <link name="body_0">
+    <inertial><mass>0.2</mass></inertial>
+    <collision name="front"><pose>0.45 0 0.06 0 0 0</pose>
+      <geometry><box><size>0.02 0.25 0.1</size></box></geometry></collision>
+  </link>
+  <link name="body_1">
+    <inertial><mass>5</mass></inertial>
+    <collision name="cabinet"><pose>0.75 0 0.1 0 0 0</pose>
+      <geometry><box><size>0.5 0.3 0.2</size></box></geometry></collision>
+  </link>
+  <joint name="joint_0_1" type="prismatic"><parent>body_0</parent><child>body_1</child>
+    <axis><xyz>1 0 0</xyz><limit><lower>-0.1</lower><upper>0.2</upper></limit></axis>
+  </joint>
+</model></sdf>
+"""
+
+
+def test_a_free_parent_pushed_into_its_still_child(tmp_path):
+    """A free drawer (the parent: perception saw only its front) pushed 2 cm into its
+    still cabinet (the child): the drawer's top, inside the cabinet's box, moves with the
+    drawer and must not count as the joint's motion; the cabinet's still features moved
+    relative to the drawer, and give the joint's change."""
+    model = load_target_model(_write(tmp_path, FREE_DRAWER_SDF))
+    assert model.floating_bodies == ("body_0",)
+    rng = np.random.default_rng(4)
+    front = np.stack([np.full(20, 0.44), rng.uniform(-0.1, 0.1, 20), rng.uniform(0.02, 0.1, 20)], 1)
+    top = np.stack([rng.uniform(0.52, 0.7, 30), rng.uniform(-0.1, 0.1, 30), np.full(30, 0.11)], 1)
+    cabinet = np.stack(
+        [rng.uniform(0.75, 0.95, 40), rng.uniform(-0.14, 0.14, 40), np.full(40, 0.2)], 1
+    )
+    push = np.array([0.02, 0.0, 0.0])
+    p0 = np.concatenate([front, top, cabinet])
+    p1 = np.concatenate([front + push, top + push, cabinet]) + rng.normal(0, 0.0005, p0.shape)
+    q0 = {"joint_0_1": 0.0, "body_0": np.eye(4)}
+    q1, details, _ = observe_change(model, q0, _tracks(p0, p1, _camera()))
+    assert details["body_0"]["observed"]
+    assert np.asarray(q1["body_0"])[:3, 3] == pytest.approx(push, abs=0.001)
+    assert details["joint_0_1"]["observed"]
+    assert q1["joint_0_1"] == pytest.approx(-0.02, abs=0.001)
+
+
 def test_tracks_without_depth_are_refused(door):
     t = _tracks(np.zeros((3, 3)) + [0.6, 0.2, 0.1], np.zeros((3, 3)) + [0.6, 0.2, 0.1], _camera())
     no_depth = FeatureTracks(

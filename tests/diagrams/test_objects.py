@@ -267,6 +267,14 @@ def test_scene_distractors_and_welds():
     assert [b.name for b in gt.movable_bodies()] == ["cupboard_right_door"]
     slide = gt.joint("cupboard_slide")
     np.testing.assert_allclose(slide.axis_W, [-1, 0, 0], atol=1e-12)
+    assert slide.upper == pytest.approx(0.15)
+    longer = get_object("cupboard", slide_travel=0.175)
+    _, plant, _, instances, context = _load(longer)
+    gt = longer.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    assert gt.joint("cupboard_slide").upper == pytest.approx(0.175)
+    for bad in (0.0, 0.2, "far"):
+        with pytest.raises(ValueError, match="slide_travel"):
+            get_object("cupboard", slide_travel=bad)
     # The shelf's two parts are welded to each other, not to the world.
     _, plant, _, instances, context = _load(get_object("shelf_on_wheels"))
     gt = get_object("shelf_on_wheels").ground_truth(

@@ -656,3 +656,62 @@ def test_clearance_exclude_leaves_a_background_box_out_of_the_clearance_check():
     assert choice is not None, why
     with pytest.raises(ValueError, match="clearance_exclude"):
         _build(sdf, clearance_exclude="body_0")
+
+
+FREE_DRAWER_SDF = """<?xml version="1.0"?>
+<sdf version="1.9"><model name="free_drawer">
+  <link name="body_0">
+    <inertial><mass>0.2</mass></inertial>
+    <collision name="drawer"><pose>0.69 0 0.08 0 0 0</pose>
+      <geometry><box><size>0.3 0.25 0.1</size></box></geometry></collision>
+  </link>
+  <link name="body_1">
+    <inertial><mass>5</mass></inertial>
+    <collision name="cabinet"><pose>0.75 0 0.1 0 0 0</pose>
+      <geometry><box><size>0.3 0.3 0.2</size></box></geometry></collision>
+  </link>
+  <link name="body_2">
+    <inertial><mass>1</mass></inertial>
+    <collision name="top"><pose>0.75 0 0.25 0 0 0</pose>
+      <geometry><box><size>0.3 0.3 0.1</size></box></geometry></collision>
+  </link>
+  <joint name="slide" type="prismatic"><parent>body_0</parent><child>body_1</child>
+    <axis><xyz>1 0 0</xyz><limit><lower>0</lower><upper>0.2</upper></limit></axis>
+  </joint>
+  <joint name="fix_top" type="fixed"><parent>body_1</parent><child>body_2</child></joint>
+</model></sdf>
+"""
+
+
+def test_a_light_floating_parent_is_pushed_instead_of_its_heavy_child():
+    # Perception made the drawer (light, free on the table) the parent of its cabinet: q
+    # grows as the cabinet moves +x from the drawer, i.e. as the drawer comes out toward
+    # the arm. Closing it (q down) pushes the drawer's front away from the arm, not the
+    # cabinet's back toward it.
+    model = _build(FREE_DRAWER_SDF)
+    assert model.body_mass("body_0") == pytest.approx(0.2)
+    assert model.subtree_mass("body_1") == pytest.approx(6.0)
+    assert model.subtree_mass("body_0") == pytest.approx(6.2)
+    with pytest.raises(ValueError, match="no body 'nope'"):
+        model.body_mass("nope")
+    c, why = select_contact(model, {"slide": 0.1}, "slide", -1)
+    assert c is not None, why
+    assert c.body == "body_0"
+    assert c.direction_W @ [1.0, 0.0, 0.0] == pytest.approx(1.0, abs=1e-9)
+    assert c.normal_W @ [-1.0, 0.0, 0.0] == pytest.approx(1.0, abs=1e-9)
+    assert c.contact_point_W[0] == pytest.approx(0.54, abs=1e-9)  # the drawer's front face
+    assert c.gain == pytest.approx(1.0, abs=1e-9)
+    # Opening it (q up) would need the drawer's back, inside the cabinet: refused.
+    c, why = select_contact(model, {"slide": 0.1}, "slide", 1)
+    assert c is None and "no contact on 'body_0'" in why and "pulling is not planned" in why
+    # With the rule off the heavy cabinet's back would have to be pushed toward the arm.
+    off = TargetMpcConfig(parent_push_mass_ratio=0.0, max_reach=1.5)
+    c, why = select_contact(model, {"slide": 0.1}, "slide", -1, off)
+    assert c is not None and c.body == "body_1", why
+    assert c.direction_W @ [-1.0, 0.0, 0.0] == pytest.approx(1.0, abs=1e-9)
+    # Equal masses: the child, as before.
+    even = _build(FREE_DRAWER_SDF.replace("<mass>0.2</mass>", "<mass>6</mass>"))
+    c, _ = select_contact(even, {"slide": 0.1}, "slide", -1, off)
+    assert c.body == "body_1"
+    with pytest.raises(ValueError, match="parent_push_mass_ratio"):
+        TargetMpcConfig(parent_push_mass_ratio=-1.0)
