@@ -29,6 +29,7 @@ from diagrams.demo import (
     joint_displacements,
     joint_moved,
     link_points_W,
+    object_points_W,
     pushed_joint,
     reset_push_diagram,
 )
@@ -101,10 +102,14 @@ def benchmark_object(
     distance: float,
     timeout: float,
     first_success: bool = False,
+    clearance: bool = True,
 ):
     """Runs every primitive on every movable link of one object; returns result rows.
 
     With ``first_success`` the primitives of a link stop at the first that succeeds.
+    With ``clearance`` the controller gets the object's points (ground-truth geometry
+    samples at the start of each push, standing in for its perceived point cloud, as
+    the link points do for the primitive) and keeps its descent clear of them.
     """
     scenario = Scenario(
         objects=[ObjectPlacement(name=name)],
@@ -125,6 +130,7 @@ def benchmark_object(
             reset_push_diagram(pd, default)
             points = link_points_W(pd.station, pd.plant_context, body.name)
             command = push_primitive(points, action, config=config)
+            cloud = object_points_W(pd.station, pd.plant_context, key) if clearance else None
             wall = time.perf_counter()
             start = obj.ground_truth(pd.station.plant, pd.plant_context, instances)
             largest: dict = {}
@@ -137,7 +143,7 @@ def benchmark_object(
                     if j not in largest or abs(value) > abs(largest[j][1]):
                         largest[j] = (unit, value)
 
-            outcome = execute_push(pd, command, timeout=timeout, on_step=track)
+            outcome = execute_push(pd, command, timeout=timeout, on_step=track, object_points=cloud)
             wall = time.perf_counter() - wall
             moved = largest or outcome.displacements[key]
             if joint is not None and joint.name in moved:
@@ -182,6 +188,11 @@ def main(argv=None) -> int:
         action="store_true",
         help="stop trying primitives on a link once one succeeded (a shorter sweep)",
     )
+    parser.add_argument(
+        "--no-clearance",
+        action="store_true",
+        help="do not give the controller the object's points (descent planned blind)",
+    )
     args = parser.parse_args(argv)
     names = [n for n in args.objects.split(",") if n] or object_names()
     actions = [a for a in args.actions.split(",") if a]
@@ -197,6 +208,7 @@ def main(argv=None) -> int:
             distance=args.distance,
             timeout=args.timeout,
             first_success=args.first_success,
+            clearance=not args.no_clearance,
         )
         all_rows.extend(rows)
         links = sorted({r["link"] for r in rows})

@@ -39,6 +39,7 @@ __all__ = [
     "execute_push",
     "joint_displacements",
     "link_points_W",
+    "object_points_W",
     "main",
     "pushed_joint",
     "reset_push_diagram",
@@ -55,7 +56,8 @@ class PushDiagram:
     Attributes:
         station: the built station.
         controller: the push controller in the diagram.
-        diagram: the outer diagram (station + controller); input "command" is exported.
+        diagram: the outer diagram (station + controller); inputs "command" and
+            "object_points" (the controller's) are exported.
         simulator: its simulator (initialized).
         context: the root context.
         arm_bodies: body indices of the arm.
@@ -102,6 +104,7 @@ def reset_push_diagram(pd: PushDiagram, default_context) -> None:
         default_context: a context of ``pd.diagram`` to copy (e.g. its default context).
     """
     pd.diagram.GetInputPort("command").FixValue(pd.context, None)
+    pd.diagram.GetInputPort("object_points").FixValue(pd.context, None)
     pd.context.SetTimeStateAndParametersFrom(default_context)
     pd.simulator.Initialize()
 
@@ -175,6 +178,7 @@ def build_push_diagram(
     )
     builder.Connect(controller.GetOutputPort("torque"), station.diagram.GetInputPort("arm.torque"))
     builder.ExportInput(controller.GetInputPort("command"), "command")
+    builder.ExportInput(controller.GetInputPort("object_points"), "object_points")
     diagram = builder.Build()
     diagram.set_name("push_station")
     simulator = Simulator(diagram)
@@ -197,6 +201,7 @@ def build_push_diagram(
         object_bodies=object_bodies,
     )
     diagram.GetInputPort("command").FixValue(context, None)
+    diagram.GetInputPort("object_points").FixValue(context, None)
     inspector = station.scene_graph.model_inspector()
     geometry_body = {
         gid: int(plant.GetBodyFromFrameId(inspector.GetFrameId(gid)).index())
@@ -303,6 +308,41 @@ def link_points_W(station: Station, plant_context, body_name: str, *, spacing: f
     return np.vstack(points)
 
 
+def object_points_W(station: Station, plant_context, key: str, *, spacing: float = 0.01):
+    """Ground-truth surface points of every body of one placed object, world frame.
+
+    A stand-in for the object's perceived point cloud (the controller's
+    ``object_points`` input) in the scripted demo and the benchmarks only.
+
+    Args:
+        station: the station.
+        plant_context: the plant's context (the configuration to read).
+        key: the object's key in ``station.objects``.
+        spacing: grid spacing of the samples, m.
+
+    Returns:
+        (N, 3) points, m (bodies without primitive geometry are left out).
+
+    Raises:
+        ValueError: no object with that key.
+    """
+    if key not in station.objects:
+        raise ValueError(f"key: expected one of {sorted(station.objects)}, got {key!r}")
+    plant = station.plant
+    points = [np.zeros((0, 3))]
+    for instance in station.objects[key][1]:
+        for index in plant.GetBodyIndices(instance):
+            try:
+                points.append(
+                    link_points_W(
+                        station, plant_context, plant.get_body(index).name(), spacing=spacing
+                    )
+                )
+            except ValueError:
+                continue  # no primitive geometry to sample
+    return np.vstack(points)
+
+
 def pushed_joint(ground_truth, body_name: str):
     """The ground-truth joint whose child is ``body_name`` (the one a push on it moves)."""
     for joint in ground_truth.joints:
@@ -388,6 +428,7 @@ def execute_push(
     timeout: float = 20.0,
     step: float = 0.05,
     on_step=None,
+    object_points=None,
 ) -> PushOutcome:
     """Sends one command and simulates until the controller is done (or a timeout).
 
@@ -397,6 +438,9 @@ def execute_push(
         timeout: the most simulated time to spend, s.
         step: the simulation chunk between checks, s.
         on_step: optional callback ``f(pd)`` after each chunk (e.g. to save frames).
+        object_points: (N, 3) points of the object in the world frame (m) for the
+            controller's descent clearance (see ``PushController``'s ``object_points``
+            input), or None to plan the descent blind.
 
     Returns:
         The :class:`PushOutcome`.
@@ -404,6 +448,7 @@ def execute_push(
     before = _ground_truths(pd)
     pd.peak_force = 0.0
     pd.peak_phase = ""
+    pd.diagram.GetInputPort("object_points").FixValue(pd.context, object_points)
     pd.diagram.GetInputPort("command").FixValue(pd.context, command)
     t0 = pd.context.get_time()
     phase = pd.output("phase_name")
@@ -531,7 +576,8 @@ def run(args: argparse.Namespace) -> int:
         action = actions[k % len(actions)]
         points = link_points_W(pd.station, pd.plant_context, link)
         command = push_primitive(points, action, link=k, config=primitive_config)
-        outcome = execute_push(pd, command, timeout=args.timeout)
+        cloud = object_points_W(pd.station, pd.plant_context, key)
+        outcome = execute_push(pd, command, timeout=args.timeout, object_points=cloud)
         outcomes.append(outcome)
         _save_png(pd, out / f"frame_{k + 1:02d}_{action}.png")
         print(

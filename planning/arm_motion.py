@@ -6,6 +6,9 @@
   posture cost toward a nominal configuration. It solves with SNOPT when the drake
   wheel has it (it does for 1.51.1), else IPOPT, else NLopt, and returns success
   and a reason instead of raising when there is no solution.
+* :func:`clear_pre_push_offset` moves the pre-push point back along the push until the
+  fingertip's vertical descent onto it passes no point of the object (a perceived point
+  cloud): the descent does not land on a door frame's lintel or a tricycle's frame.
 * :func:`plan_joint_trajectory` chains time-optimal, jerk-limited ruckig segments
   through joint waypoints (stopping at each), from the current position and
   velocity, with the arm's velocity limits (and chosen acceleration and jerk
@@ -34,6 +37,7 @@ __all__ = [
     "TrajectoryConfig",
     "arm_joint_indices",
     "arm_limits",
+    "clear_pre_push_offset",
     "piecewise_duration",
     "piecewise_setpoint",
     "plan_joint_trajectory",
@@ -481,3 +485,84 @@ def piecewise_setpoint(segments, t: float) -> tuple[float, float]:
 def piecewise_duration(segments) -> float:
     """Total time of :func:`piecewise_setpoint`'s segments, s."""
     return float(sum(float(length) / float(speed) for length, speed in segments))
+
+
+def clear_pre_push_offset(
+    points_W,
+    p_contact_W,
+    direction_W,
+    *,
+    offset: float,
+    max_offset: float,
+    radius: float,
+    z_top: float,
+    step: float = 0.005,
+    allowance: float = 0.005,
+) -> tuple[float, float | None]:
+    """The smallest pre-push offset whose descent column is free of an object's points.
+
+    The fingertip comes down vertically onto the pre-push point ``p_contact_W - offset *
+    direction_W`` (its centre) from the height ``z_top``. A point of the object (e.g. a
+    perceived point cloud, world frame) is in the way when it lies within ``radius``
+    (fingertip radius plus a margin) of that vertical line horizontally and between
+    ``allowance`` above the pre-push point and ``z_top``: the fingertip would land on it
+    (a door frame's lintel in front of the door panel, a tricycle's frame over the wheel).
+    Offsets from ``offset`` to ``max_offset`` in steps of ``step`` are tried in turn; the
+    push then starts that much further back along the push direction.
+
+    Args:
+        points_W: (N, 3) points of the object in the world frame, m (N may be 0).
+        p_contact_W: (3,) the contact point, m.
+        direction_W: (3,) the push direction (its horizontal part is used), any length.
+        offset: the planned distance from the contact point to the fingertip centre, m.
+        max_offset: the largest offset to try, m (>= ``offset``).
+        radius: horizontal clearance of the column, m (> 0).
+        z_top: the top of the descent (the hover height), m.
+        step: offset increment, m (> 0).
+        allowance: points up to this high above the pre-push point do not count (the
+            pushed link's own bottom edge and what it rests on), m.
+
+    Returns:
+        ``(offset, None)`` with the first clear offset, or ``(offset, z)`` with the input
+        ``offset`` and the height z of the highest point in its column when no offset up
+        to ``max_offset`` is clear.
+
+    Raises:
+        ValueError: bad shapes, non-finite values or out-of-range parameters.
+    """
+    points = np.asarray(points_W, dtype=float).reshape(-1, 3) if np.size(points_W) else None
+    if points is not None and not np.all(np.isfinite(points)):
+        raise ValueError("points_W: expected finite (N, 3) points")
+    p_c = np.asarray(p_contact_W, dtype=float)
+    d = np.asarray(direction_W, dtype=float)
+    if p_c.shape != (3,) or d.shape != (3,) or not np.all(np.isfinite(np.r_[p_c, d])):
+        raise ValueError(
+            f"p_contact_W, direction_W: expected finite 3-vectors, got {p_contact_W}, {direction_W}"
+        )
+    norm = float(np.linalg.norm(d))
+    if norm < 1e-9:
+        raise ValueError(f"direction_W: expected a non-zero direction, got {direction_W}")
+    d = d / norm
+    for name, value in (("offset", offset), ("radius", radius), ("step", step)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name}: expected a finite positive distance in m, got {value}")
+    if not (np.isfinite(max_offset) and max_offset >= offset):
+        raise ValueError(f"max_offset: expected a distance >= offset ({offset}), got {max_offset}")
+    if not (np.isfinite(allowance) and allowance >= 0 and np.isfinite(z_top)):
+        raise ValueError(f"allowance, z_top: expected finite values, got {allowance}, {z_top}")
+
+    def highest_in_column(o: float) -> float | None:
+        if points is None:
+            return None
+        p_pre = p_c - o * d
+        horizontal = np.hypot(points[:, 0] - p_pre[0], points[:, 1] - p_pre[1])
+        z = points[:, 2]
+        inside = (horizontal < radius) & (z > p_pre[2] + allowance) & (z < z_top)
+        return float(z[inside].max()) if np.any(inside) else None
+
+    n = int(np.floor((max_offset - offset) / step + 1e-9))
+    for k in range(n + 1):
+        o = offset + k * step
+        if highest_in_column(o) is None:
+            return o, None
+    return offset, highest_in_column(offset)

@@ -37,6 +37,7 @@ waits until it is done.
     input_ports:
     - arm.state
     - command
+    - object_points
     output_ports:
     - torque
     - phase
@@ -64,6 +65,7 @@ from planning.arm_motion import (
     TrajectoryConfig,
     arm_joint_indices,
     arm_limits,
+    clear_pre_push_offset,
     piecewise_duration,
     piecewise_setpoint,
     plan_joint_trajectory,
@@ -108,6 +110,10 @@ class PushControllerConfig:
         pre_push_offset: gap between the fingertip surface and the contact point at the
             pre-push pose, m.
         hover_height: the approach passes this far above the pre-push point, m.
+        column_margin: with object points, the descent's column (fingertip radius plus
+            this) must be free of them above the pre-push point, m.
+        max_pre_push_offset: with object points, the pre-push gap grows from
+            ``pre_push_offset`` up to this until the column is free, m.
         travel_height: lowest fingertip height of the hover pose above the table, m.
         hover_clearance: the hover pose is at least this far above twice the contact
             height (the top of a link pushed at half its height), m.
@@ -137,10 +143,12 @@ class PushControllerConfig:
             the hover point to the pre-push point, m/s.
         descend_settle_time: time after the descent's end before the push starts (from the
             fingertip's height if it landed on something above the pre-push point), s.
-        landing_lag: the descent has landed on something (and the push starts at once from
-            where the fingertip is) when the fingertip is this far behind the descent's set
-            point, m (moving freely it lags about 2 mm: damping 80 N*s/m at 0.05 m/s
-            against 2000 N/m).
+        landing_lag, landing_speed: the descent has landed on something (and the push
+            starts at once from where the fingertip is) when the fingertip is more than
+            ``landing_lag`` behind the descent's set point (m; moving freely it lags about
+            2 mm: damping 80 N*s/m at 0.05 m/s against 2000 N/m) and moves slower than
+            ``landing_speed`` (m/s; at the switch from the joint trajectory to the
+            impedance the fingertip may drift a centimetre or two at 0.2 m/s).
         push_tolerance: the push ends when the fingertip is this close to its goal, m.
         push_timeout_margin: extra time allowed beyond distance / speed, s.
         approach_tolerance: fingertip distance to the pre-push point that starts the push, m.
@@ -165,6 +173,8 @@ class PushControllerConfig:
     fingertip_radius: float = 0.015
     pre_push_offset: float = 0.015
     hover_height: float = 0.08
+    column_margin: float = 0.005
+    max_pre_push_offset: float = 0.06
     travel_height: float = 0.12
     hover_clearance: float = 0.05
     approach_lift: float = 0.1
@@ -186,6 +196,7 @@ class PushControllerConfig:
     descend_speed: float = 0.05
     descend_settle_time: float = 0.3
     landing_lag: float = 0.01
+    landing_speed: float = 0.01
     push_tolerance: float = 0.005
     push_timeout_margin: float = 1.0
     approach_tolerance: float = 0.02
@@ -237,6 +248,7 @@ class _Plan:
     p_pre: np.ndarray
     p_hover: np.ndarray
     push_length: float
+    pre_push_gap: float = 0.015
 
 
 @dataclass(frozen=True)
@@ -292,6 +304,12 @@ class PushController(LeafSystem):
     Ports:
         arm.state (input, 2n vector): arm joint positions (rad) then velocities (rad/s).
         command (input, abstract): a :class:`PushCommand` or None (nothing to do).
+        object_points (input, abstract, optional): an (N, 3) array of the pushed object's
+            points in the world frame, m (a perceived point cloud, read when a command is
+            planned), or None. With points the pre-push point moves back along the push
+            until the fingertip's descent onto it passes none of them
+            (:func:`~planning.arm_motion.clear_pre_push_offset`); unconnected or None,
+            the descent is planned blind.
         torque (output, n vector): joint torques, N*m, within the effort limits.
         phase (output, 1 vector): the :class:`Phase` as a number.
         phase_name (output, abstract str): the phase's name in lower case.
@@ -339,6 +357,9 @@ class PushController(LeafSystem):
         n = self._n
         self._state_port = self.DeclareVectorInputPort("arm.state", 2 * n)
         self._command_port = self.DeclareAbstractInputPort("command", AbstractValue.Make(object()))
+        self._points_port = self.DeclareAbstractInputPort(
+            "object_points", AbstractValue.Make(object())
+        )
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(_State()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.update_period, 0.0, self._update)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
@@ -403,10 +424,34 @@ class PushController(LeafSystem):
             return None
         return self._command_port.Eval(context)
 
+    def _points(self, context):
+        """The object points on the input: an (N, 3) array, None (none given), or the
+        reason (a str) they cannot be used."""
+        if not self._points_port.HasValue(context):
+            return None
+        points = self._points_port.Eval(context)
+        if points is None:
+            return None
+        try:
+            points = np.asarray(points, dtype=float)
+        except (TypeError, ValueError):
+            return f"object_points: expected an (N, 3) array, got {type(points).__name__}"
+        if points.ndim != 2 or points.shape[1] != 3 or not np.all(np.isfinite(points)):
+            return f"object_points: expected finite (N, 3) points, got shape {points.shape}"
+        return points
+
     def _set_arm(self, q, v=None):
         self._plant.SetPositions(self._context, self._arm, q)
         if v is not None:
             self._plant.SetVelocities(self._context, self._arm, v)
+
+    def _tip_velocity(self, q, v) -> np.ndarray:
+        self._set_arm(q, v)
+        world = self._plant.world_frame()
+        J = self._plant.CalcJacobianTranslationalVelocity(
+            self._context, JacobianWrtVariable.kV, self._tip, np.zeros(3), world, world
+        )[:, self._v_idx]
+        return J @ v
 
     def _tip_position(self, q) -> np.ndarray:
         self._set_arm(q)
@@ -424,14 +469,16 @@ class PushController(LeafSystem):
 
     def _push_segments(self, plan: _Plan) -> list[tuple[float, float]]:
         c = self._config
-        slow = min(plan.push_length, c.pre_push_offset + c.contact_zone)
+        slow = min(plan.push_length, plan.pre_push_gap + c.contact_zone)
         return [(slow, c.contact_speed), (plan.push_length - slow, c.push_speed)]
 
-    def _plan(self, command, q, v) -> tuple[_Plan | None, str]:
+    def _plan(self, command, q, v, points=None) -> tuple[_Plan | None, str]:
         """Turns a command into a plan, or returns (None, reason)."""
         c = self._config
         if not isinstance(command, PushCommand):
             return None, f"command: expected a PushCommand, got {type(command).__name__}"
+        if isinstance(points, str):
+            return None, points
         p_c = np.asarray(command.contact_point_W, dtype=float)
         d = np.asarray(command.direction_W, dtype=float)
         if not (np.all(np.isfinite(p_c)) and np.all(np.isfinite(d))):
@@ -442,7 +489,22 @@ class PushController(LeafSystem):
         if norm < 1e-9:
             return None, "command: zero push direction"
         d = d / norm
-        p_pre = p_c - (c.fingertip_radius + c.pre_push_offset) * d
+        gap = c.pre_push_offset
+        p_pre = p_c - (c.fingertip_radius + gap) * d
+        if points is not None and len(points):
+            # Move the pre-push point back until the descent onto it is clear of the
+            # object's points (else keep it: the descent may land, see the approach).
+            offset, _ = clear_pre_push_offset(
+                points,
+                p_c,
+                d,
+                offset=c.fingertip_radius + gap,
+                max_offset=c.fingertip_radius + max(gap, c.max_pre_push_offset),
+                radius=c.fingertip_radius + c.column_margin,
+                z_top=self._hover_z(p_pre, p_c) + c.fingertip_radius,
+            )
+            gap = offset - c.fingertip_radius
+            p_pre = p_c - offset * d
         p_end = p_c + (command.distance - c.fingertip_radius) * d
         z_min = c.table_height + c.min_tip_height
         for name, p in (("pre-push point", p_pre), ("push end point", p_end)):
@@ -460,11 +522,7 @@ class PushController(LeafSystem):
         # Hover above the pushed link: the primitives put the contact halfway between the
         # link's bottom and top, so its top is at most twice the contact height.
         p_hover = p_pre.copy()
-        p_hover[2] = max(
-            p_pre[2] + c.hover_height,
-            c.table_height + c.travel_height,
-            c.table_height + 2.0 * (p_c[2] - c.table_height) + c.hover_clearance,
-        )
+        p_hover[2] = self._hover_z(p_pre, p_c)
         # The approach first rises to a pose above the hover point (at least as high as
         # the fingertip starts), then comes down to it: it reaches the hover from above,
         # not through the side of a tall object next to it.
@@ -526,8 +584,17 @@ class PushController(LeafSystem):
             p_pre=p_pre,
             p_hover=p_hover,
             push_length=float(np.dot(p_end - p_pre, d)),
+            pre_push_gap=float(gap),
         )
         return plan, ""
+
+    def _hover_z(self, p_pre, p_c) -> float:
+        c = self._config
+        return max(
+            p_pre[2] + c.hover_height,
+            c.table_height + c.travel_height,
+            c.table_height + 2.0 * (p_c[2] - c.table_height) + c.hover_clearance,
+        )
 
     # ------------------------------------------------------------------ events
 
@@ -552,7 +619,7 @@ class PushController(LeafSystem):
             command = self._command(context)
             if command is None or _same_command(command, s.last_seen):
                 return s
-            plan, reason = self._plan(command, q, v)
+            plan, reason = self._plan(command, q, v, self._points(context))
             if plan is None:
                 return replace(
                     s,
@@ -575,7 +642,9 @@ class PushController(LeafSystem):
                     elapsed >= plan.trajectory.duration
                     and np.linalg.norm(p - plan.p_hover) <= c.approach_tolerance
                 ):
-                    return replace(s, descending=True, t_stage=t)
+                    # p_from: where the descent starts (within approach_tolerance of
+                    # the hover point), for the landing test.
+                    return replace(s, descending=True, t_stage=t, p_from=p.copy())
                 if elapsed > plan.trajectory.duration + c.approach_timeout_margin:
                     return replace(
                         s,
@@ -593,8 +662,11 @@ class PushController(LeafSystem):
             segments = self._descent_segments(plan)
             descent = piecewise_duration(segments)
             in_stage = t - s.t_stage
-            lag = _descent_lag(plan, segments, in_stage, p)
-            if lag > c.landing_lag:
+            # The lag the fingertip had when the descent started (it may start up to
+            # approach_tolerance behind the hover point) does not count as landing.
+            start_lag = max(0.0, _descent_lag(plan, segments, 0.0, s.p_from))
+            lag = _descent_lag(plan, segments, in_stage, p) - start_lag
+            if lag > c.landing_lag and np.linalg.norm(self._tip_velocity(q, v)) < c.landing_speed:
                 # Landed: the set point would run on below the blocked fingertip, and when
                 # the fingertip slipped off the obstacle's edge the arm fell onto what lay
                 # below (an impact of 55 N on the office door, 190-300 N on the tricycle,

@@ -42,6 +42,17 @@ def test_link_points_follow_the_geometry():
     assert np.linalg.norm(points.mean(axis=0)[:2] - body.X_WB[:2, 3]) < 0.2
     with pytest.raises(ValueError, match="body_name"):
         demo.link_points_W(pd.station, pd.plant_context, "no_such_body")
+    # The whole object's points: every body's, each of them near its own.
+    cloud = demo.object_points_W(pd.station, pd.plant_context, "scissors")
+    for b in truth.movable_bodies():
+        own = demo.link_points_W(pd.station, pd.plant_context, b.name, spacing=0.01)
+        distances = np.linalg.norm(cloud[:, None, :] - own[None, :, :], axis=2)
+        assert np.all(distances.min(axis=0) < 1e-9)
+    assert "object_points" in [
+        pd.diagram.get_input_port(i).get_name() for i in range(pd.diagram.num_input_ports())
+    ]
+    with pytest.raises(ValueError, match="key"):
+        demo.object_points_W(pd.station, pd.plant_context, "no_such_object")
 
 
 def test_joint_displacements_and_success_rule():

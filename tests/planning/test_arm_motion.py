@@ -12,6 +12,7 @@ from planning.arm_motion import (
     TrajectoryConfig,
     arm_joint_indices,
     arm_limits,
+    clear_pre_push_offset,
     piecewise_duration,
     piecewise_setpoint,
     plan_joint_trajectory,
@@ -180,3 +181,33 @@ def test_piecewise_setpoint():
     assert piecewise_setpoint(segments, 10.0) == (pytest.approx(0.07), 0.0)
     with pytest.raises(ValueError, match="speeds"):
         piecewise_setpoint([(0.1, 0.0)], 1.0)
+
+
+def test_clear_pre_push_offset_steps_back_past_an_obstacle():
+    contact = np.array([0.6, 0.0, 0.05])
+    d = np.array([1.0, 0.0, 0.0])
+    kw = dict(offset=0.03, max_offset=0.06, radius=0.02, z_top=0.3, step=0.005)
+    # Nothing in the way: the planned offset.
+    assert clear_pre_push_offset(np.zeros((0, 3)), contact, d, **kw) == (0.03, None)
+    # The pushed link's own face (at the contact, as high as the hover) is 3 cm away.
+    face = np.array([[0.6, 0.0, z] for z in np.linspace(0.0, 0.2, 21)])
+    assert clear_pre_push_offset(face, contact, d, **kw) == (0.03, None)
+    # Points at and just above the pre-push height do not count (the allowance).
+    low = np.array([[0.57, 0.0, 0.052]])
+    assert clear_pre_push_offset(low, contact, d, **kw) == (0.03, None)
+    # A lintel from x = 0.56 to 0.59 at z = 0.2: the column must stay 2 cm behind 0.56.
+    lintel = np.array([[x, 0.0, 0.2] for x in np.linspace(0.56, 0.59, 7)])
+    offset, z = clear_pre_push_offset(lintel, contact, d, **kw)
+    assert z is None
+    assert offset == pytest.approx(0.06)  # the pre-push point at x = 0.54
+    # Above the descent's top it does not matter.
+    assert clear_pre_push_offset(lintel, contact, d, **{**kw, "z_top": 0.15}) == (0.03, None)
+    # Too wide to clear within max_offset: the planned offset and the obstacle's height.
+    wide = np.array([[x, 0.0, 0.2] for x in np.linspace(0.5, 0.59, 19)])
+    assert clear_pre_push_offset(wide, contact, d, **kw) == (0.03, pytest.approx(0.2))
+    with pytest.raises(ValueError, match="direction_W"):
+        clear_pre_push_offset(lintel, contact, [0, 0, 0], **kw)
+    with pytest.raises(ValueError, match="max_offset"):
+        clear_pre_push_offset(lintel, contact, d, **{**kw, "max_offset": 0.01})
+    with pytest.raises(ValueError, match="points_W"):
+        clear_pre_push_offset([[np.nan, 0, 0]], contact, d, **kw)

@@ -88,6 +88,7 @@ def test_ports(arm_plant):
     assert [dut.get_input_port(i).get_name() for i in range(dut.num_input_ports())] == [
         "arm.state",
         "command",
+        "object_points",
     ]
     names = [dut.get_output_port(i).get_name() for i in range(dut.num_output_ports())]
     assert names == ["torque", "phase", "phase_name", "done", "status"]
@@ -261,12 +262,15 @@ def test_descent_that_lands_early_pushes_from_the_landing_point(arm_plant):
     state = bench.dut.get_state(bench.context)
     assert state.descending
     descent = np.linalg.norm(plan.p_pre - plan.p_hover) / config.descend_speed
+    # Moving (the base joint turning at 0.2 rad/s: the fingertip at about 0.1 m/s) it is
+    # not a landing, however far behind the set point.
+    bench.set_state(plan.trajectory.q[-1], np.r_[0.2, np.zeros(6)])
+    bench.advance(0.2 * descent)
+    assert bench.phase == Phase.APPROACH
+    bench.set_state(plan.trajectory.q[-1])
     waited = bench.advance_until(Phase.PUSH, descent)
+    assert waited <= 2 * config.update_period
     assert bench.phase == Phase.PUSH
-    # The set point ran landing_lag (plus at most one update) ahead, at the fast speed.
-    lead = config.landing_lag + config.update_period * config.descend_speed
-    assert waited <= lead / config.descend_speed + 2 * config.update_period
-    assert waited < 0.5 * descent
     assert "blocked" in bench.out("status")
     state = bench.dut.get_state(bench.context)
     ctx = plant.CreateDefaultContext()
@@ -275,6 +279,68 @@ def test_descent_that_lands_early_pushes_from_the_landing_point(arm_plant):
     np.testing.assert_allclose(state.p_from, p_tip, atol=1e-9)
     with pytest.raises(ValueError, match="landing_lag"):
         PushControllerConfig(landing_lag=0.0)
+
+
+def test_descent_starting_behind_the_hover_point_is_not_a_landing(arm_plant):
+    """The descent may start up to approach_tolerance above the hover point: that lag
+    does not count; the landing test fires only once the set point has moved on."""
+    plant, arm = arm_plant
+    config = PushControllerConfig(control_period=0.0)
+    bench = _Bench(plant, arm, config)
+    bench.command(GOOD)
+    bench.advance(0.02)
+    plan = bench.dut.get_state(bench.context).plan
+    above = solve_fingertip_ik(
+        plant,
+        plant.CreateDefaultContext(),
+        arm,
+        plan.p_hover + [0.0, 0.0, 0.015],
+        q_seed=plan.trajectory.q[-1],
+    )
+    assert above.success
+    bench.set_state(above.q)
+    bench.advance(plan.trajectory.duration + 0.02)
+    assert bench.dut.get_state(bench.context).descending
+    # The set point has moved less than landing_lag: still descending.
+    bench.advance(0.8 * config.landing_lag / config.descend_speed)
+    assert bench.phase == Phase.APPROACH
+    waited = bench.advance_until(Phase.PUSH, 1.0)
+    assert bench.phase == Phase.PUSH and "blocked" in bench.out("status")
+    assert waited < 0.5 * config.landing_lag / config.descend_speed
+
+
+def test_object_points_move_the_pre_push_point_clear_of_a_lintel(arm_plant):
+    """A bar above the contact point, 2 cm in front of the pushed face (a door frame's
+    lintel): with its points the pre-push point moves back until the descent is clear."""
+    plant, arm = arm_plant
+    blind = _Bench(plant, arm)
+    blind.command(GOOD)
+    blind.advance(0.02)
+    plan_blind = blind.dut.get_state(blind.context).plan
+    # The fingertip centre at the blind pre-push point is 3 cm in front of the contact.
+    np.testing.assert_allclose(plan_blind.p_pre, GOOD.contact_point_W - [0.03, 0, 0])
+    x = np.linspace(0.57, 0.60, 7)  # a bar from the face 3 cm back, 6-8 cm high
+    y = np.linspace(-0.1, 0.1, 21)
+    z = np.linspace(0.06, 0.08, 3)
+    bar = np.stack(np.meshgrid(x, y, z, indexing="ij"), axis=-1).reshape(-1, 3)
+    bench = _Bench(plant, arm)
+    bench.dut.GetInputPort("object_points").FixValue(bench.context, bar)
+    bench.command(GOOD)
+    bench.advance(0.02)
+    assert bench.phase == Phase.APPROACH
+    plan = bench.dut.get_state(bench.context).plan
+    config = bench.dut.config
+    # Clear of the bar's back (x = 0.57) by the fingertip radius and the margin.
+    clear = 0.57 - config.fingertip_radius - config.column_margin
+    assert plan.p_pre[0] <= clear + 1e-9 and plan.p_pre[0] > clear - 0.006
+    assert plan.push_length == pytest.approx(plan_blind.push_length + 0.57 - plan.p_pre[0])
+    assert plan.pre_push_gap == pytest.approx(0.6 - plan.p_pre[0] - config.fingertip_radius)
+    # Bad points reject the command with a reason.
+    bad = _Bench(plant, arm)
+    bad.dut.GetInputPort("object_points").FixValue(bad.context, np.zeros((4, 2)))
+    bad.command(GOOD)
+    bad.advance(0.02)
+    assert bad.phase == Phase.REJECTED and "object_points" in bad.out("status")
 
 
 def test_push_times_out_when_blocked(arm_plant):
