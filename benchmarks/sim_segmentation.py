@@ -25,6 +25,8 @@ The table prints per scene and predictor set:
   ``axis`` is how many such features the scene has;
 * ``kept``: the share of those features the segmentation kept (not discarded);
 * ``missed``: true bodies with no cluster whose majority is theirs;
+* the rows ``rigid 3-D before`` and ``six+rigid before``: the rgbd rows without the
+  depth-jump rule and with a fixed merge tolerance (see ``BEFORE_ROWS``);
 * ``s``: seconds of the clustering (the predictor matrices are computed once per scene
   and timed in the second table).
 
@@ -40,6 +42,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -68,6 +71,7 @@ from perception.predictors import (  # noqa: E402
     short_distance,
     triangulation,
 )
+from perception.rgbd import drop_depth_jumps  # noqa: E402
 from perception.segmentation import SegmentationConfig, segment_rigid_bodies  # noqa: E402
 
 PREDICTORS = (
@@ -84,6 +88,11 @@ RIGID_3D = ("rigid 3-D", rigid_motion_3d)
 
 #: Rows whose predictors read depth: the rigid-motion merge/drop runs after the clustering.
 RGBD_ROWS = ("rigid 3-D", "six + rigid 3-D")
+
+#: The rgbd rows without session 3's depth-jump rule and relative merge tolerance
+#: (``depth_jump_m=0``, ``rigid_merge_relative=0``; the merge's other change, points
+#: without motion evidence left out of its shares, cannot be switched off).
+BEFORE_ROWS = ("rigid 3-D before", "six+rigid before")
 
 
 def _cached(name, matrix):
@@ -118,10 +127,15 @@ def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0, min_si
     good &= np.isin(truth, list(present))
     num_true = len(present)
     matrices, timing = {}, {}
+    # segment_rigid_bodies forgets the depth after a jump before its predictors run;
+    # the 3-D predictor is cached on the same tracks (and on the raw ones for the
+    # rows without the rule).
+    clean = drop_depth_jumps(sub)
     for name, p in (*PREDICTORS, RIGID_3D):
         t0 = time.perf_counter()
-        matrices[name] = p(sub, rng=np.random.default_rng(seed))
+        matrices[name] = p(clean if name == RIGID_3D[0] else sub, rng=np.random.default_rng(seed))
         timing[name] = time.perf_counter() - t0
+    matrices["raw rigid 3-D"] = RIGID_3D[1](sub, rng=np.random.default_rng(seed))
     wrapped = {name: _cached(name, m) for name, m in matrices.items()}
     variants = [(name, (wrapped[name],), ()) for name, _ in PREDICTORS]
     six = tuple(wrapped[name] for name, _ in PREDICTORS)
@@ -129,10 +143,14 @@ def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0, min_si
     variants.append(("all six", six, distance))
     variants.append(("rigid 3-D", (wrapped["rigid 3-D"],), ()))
     variants.append(("six + rigid 3-D", (*six, wrapped["rigid 3-D"]), distance))
+    variants.append(("rigid 3-D before", (wrapped["raw rigid 3-D"],), ()))
+    variants.append(("six+rigid before", (*six, wrapped["raw rigid 3-D"]), distance))
     rows = []
     for label, preds, baseline in variants:
         # The image-only rows never see depth; the rgbd rows run the rigid merge.
-        config = SegmentationConfig(rigid_merge=label in RGBD_ROWS)
+        config = SegmentationConfig(rigid_merge=label in RGBD_ROWS or label in BEFORE_ROWS)
+        if label in BEFORE_ROWS:
+            config = dataclasses.replace(config, depth_jump_m=0.0, rigid_merge_relative=0.0)
         t0 = time.perf_counter()
         seg = segment_rigid_bodies(
             sub,
@@ -242,7 +260,7 @@ def main(argv=None) -> int:
         )
     )
     print()
-    for label in ("all six", "six + rigid 3-D", "rigid 3-D"):
+    for label in ("all six", "six + rigid 3-D", "rigid 3-D", *BEFORE_ROWS):
         rows = [r for r in all_rows if r[1] == label]
         ok = [r for r in rows if _success(r)]
         print(f"{label}: ARI >= 0.95, right number of bodies, none missed: {len(ok)}/{len(rows)}")

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perception.clustering import ClusteringConfig, cluster_affinity
+from perception.clustering import ClusteringConfig, _drop_sparse, cluster_affinity
 from perception.evidence import FeatureTracks, Segmentation
 from perception.predictors import (
     _weighted_kabsch,
@@ -139,6 +139,11 @@ class SegmentationConfig:
             jumps by more than this along the viewing ray in one frame (it was
             covered by a moving body; :func:`perception.rgbd.drop_depth_jumps`),
             before any predictor reads it; 0 disables.
+        sparse_drop_after_merge: when the rigid merge runs, the sparse-cluster
+            drop (``drop_sparse_clusters``) waits until after it: a large body
+            cut in two by graded beliefs may leave a sparse piece that the drop
+            would discard (a pushed shelf's 75-feature piece, 0.60 of its
+            features kept) before the merge can join it to the rest.
     """
 
     min_cluster_size: int = 8
@@ -153,6 +158,7 @@ class SegmentationConfig:
     rigid_merge_reassign_passes: int = 2
     rigid_merge_relative: float = 0.1
     depth_jump_m: float = 0.01
+    sparse_drop_after_merge: bool = True
 
     def __post_init__(self):
         if int(self.min_cluster_size) < 1:
@@ -339,6 +345,7 @@ def segment_rigid_bodies(
     use_depth = any(p in DEPTH_PREDICTORS for p in predictors)
     merge = use_depth if config.rigid_merge is None else bool(config.rigid_merge)
     merge = merge and sub.xyz is not None
+    late_drop = merge and bool(config.drop_sparse_clusters) and bool(config.sparse_drop_after_merge)
     sub_labels = cluster_affinity(
         W,
         capacity=C,
@@ -346,7 +353,7 @@ def segment_rigid_bodies(
             min_size=min_size,
             stop_fraction=float(config.stop_fraction),
             polish_passes=int(config.polish_passes),
-            drop_sparse_clusters=bool(config.drop_sparse_clusters),
+            drop_sparse_clusters=bool(config.drop_sparse_clusters) and not late_drop,
         ),
     )
     if merge:
@@ -358,6 +365,8 @@ def segment_rigid_bodies(
             reassign_passes=int(config.rigid_merge_reassign_passes),
             relative=float(config.rigid_merge_relative),
         )
+        if late_drop:
+            sub_labels = _renumber(_drop_sparse(W, C, sub_labels, float(config.stop_fraction)))
     labels[usable] = sub_labels
     num_bodies = int(sub_labels.max()) + 1 if sub_labels.size else 0
     kept = int(np.count_nonzero(labels >= 0))

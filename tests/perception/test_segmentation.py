@@ -491,3 +491,36 @@ def test_segmentation_forgets_depth_after_a_jump():
     assert adjusted_rand_index(truth, run(0.0).labels) < 0.99
     with pytest.raises(ValueError, match="depth_jump_m"):
         SegmentationConfig(depth_jump_m=-1.0)
+
+
+def test_sparse_clusters_are_dropped_after_the_rigid_merge():
+    seq = _door_sequence(15)
+    truth = seq.labels.copy()
+    door = np.flatnonzero(truth == 1)
+    piece = np.full(truth.size, 0)
+    piece[door[: door.size // 2]] = 1  # door piece A: dense
+    piece[door[door.size // 2 :]] = 2  # door piece B: sparse, weakly tied to A
+    inside = np.array([0.4, 1.0, 0.45])  # the frame is sparse too
+
+    def given(tracks, *, rng=None):
+        # The segmentation passes the usable features only (valid in >= 2 frames).
+        p = piece[np.searchsorted(seq.tracks.ids, tracks.ids)]
+        same = p[:, None] == p[None, :]
+        W = np.where(same, inside[p][:, None], 0.01)
+        doors = (p[:, None] > 0) & (p[None, :] > 0) & ~same
+        return np.where(doors, 0.2, W)
+
+    def run(late):
+        return segment_rigid_bodies(
+            seq.tracks,
+            predictors=(given,),
+            baseline=(),
+            config=SegmentationConfig(rigid_merge=True, sparse_drop_after_merge=late),
+        )
+
+    # Dropped before the merge, piece B and the frame (each at most half as dense as
+    # piece A) are lost; after it, the merged door is the densest body and both stay.
+    early, late = run(False), run(True)
+    assert np.all(early.labels[piece == 2] == -1) and np.all(early.labels[piece == 0] == -1)
+    assert late.num_bodies == 2
+    assert adjusted_rand_index(truth, late.labels) > 0.95  # a few hinge features move
