@@ -91,6 +91,7 @@ __all__ = [
     "model_signature",
     "object_blobs",
     "relabel_motions",
+    "voxel_thin",
 ]
 
 _KSE_PERIOD = 0.1
@@ -133,6 +134,10 @@ class ExploreConfig:
             points above the table whose nearest feature (within this distance, m) is
             one of the link's (:func:`dense_links`): the dense surface shows handles and
             boundaries that a few hundred features miss.
+        clearance_voxel_m: each push gives the controller the depth points above the
+            table (the objects as the camera sees them when the push starts, the arm
+            masked) on its ``object_points`` input, thinned to one point per voxel of
+            this size, m, for the descent's clearance; 0 plans the descent blind.
         seed: seed of the planner's and the segmenter's random choices.
         tracker, segmentation, shape_motion, kinematics: the components' parameters.
         primitives: the push primitives (distance, force cap).
@@ -156,6 +161,7 @@ class ExploreConfig:
     blob_radius_m: float = 0.01
     min_blob_points: int = 30
     dense_link_radius_m: float = 0.04
+    clearance_voxel_m: float = 0.01
     seed: int = 0
     tracker: TrackerConfig = TrackerConfig()
     segmentation: SegmentationConfig = SegmentationConfig()
@@ -193,6 +199,10 @@ class ExploreConfig:
             )
         if int(self.min_blob_points) < 1:
             raise ValueError(f"min_blob_points: expected >= 1, got {self.min_blob_points}")
+        if not np.isfinite(self.clearance_voxel_m) or self.clearance_voxel_m < 0:
+            raise ValueError(
+                f"clearance_voxel_m: expected a size >= 0 in m, got {self.clearance_voxel_m}"
+            )
         if int(self.seed) < 0:
             raise ValueError(f"seed: expected a non-negative integer, got {self.seed}")
 
@@ -464,6 +474,31 @@ def _first_valid(xyz: np.ndarray, valid: np.ndarray, last: bool) -> np.ndarray:
     return out
 
 
+def voxel_thin(points_W, voxel: float) -> np.ndarray:
+    """One point per occupied voxel (the first one found in it), in input order.
+
+    Args:
+        points_W: (N, 3) finite points, m.
+        voxel: the voxel edge, m (> 0).
+
+    Returns:
+        (M, 3) points, M <= N.
+
+    Raises:
+        ValueError: bad points or voxel size.
+    """
+    points = np.asarray(points_W, dtype=float).reshape(-1, 3)
+    if not np.all(np.isfinite(points)):
+        raise ValueError("points_W: expected finite (N, 3) points")
+    if not (np.isfinite(voxel) and voxel > 0):
+        raise ValueError(f"voxel: expected a positive size in m, got {voxel}")
+    if len(points) == 0:
+        return points
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return points[np.sort(first)]
+
+
 def _to_world(X_WC: np.ndarray, p_C: np.ndarray) -> np.ndarray:
     return p_C @ X_WC[:3, :3].T + X_WC[:3, 3]
 
@@ -659,6 +694,7 @@ class InteractivePerception:
         self.simulator = Simulator(world)
         self.context = self.simulator.get_mutable_context()
         world.GetInputPort("command").FixValue(self.context, None)
+        world.GetInputPort("object_points").FixValue(self.context, None)
         world.GetInputPort("interaction").FixValue(self.context, 0)
         self.simulator.Initialize()
         # The camera's images are blank until its first ticks: let it see the scene.
@@ -711,6 +747,14 @@ class InteractivePerception:
         y = (v[ok] - K[1, 2]) / K[1, 1] * z
         p_W = _to_world(np.asarray(cam.X_WC), np.stack([x, y, z], axis=1))
         return p_W[self._in_workspace(p_W)]
+
+    def clearance_points(self) -> np.ndarray | None:
+        """The objects' points for the controller's descent clearance now: the depth
+        points above the table (:meth:`depth_points_W`) thinned to one per
+        ``config.clearance_voxel_m`` voxel; None when that is 0 (plan blind)."""
+        if self.config.clearance_voxel_m <= 0:
+            return None
+        return voxel_thin(self.depth_points_W(), self.config.clearance_voxel_m)
 
     def _in_workspace(self, p_W: np.ndarray) -> np.ndarray:
         """(N,) whether each world point is above the table inside the workspace box."""
@@ -790,6 +834,7 @@ class InteractivePerception:
         phase, status = "idle", "no command"
         approach_tracks = None
         if command is not None:
+            world_in("object_points").FixValue(self.context, self.clearance_points())
             world_in("command").FixValue(self.context, command)
             min_time = 2 * cfg.controller.update_period
             waiting = cfg.track_from == "push"
@@ -1075,6 +1120,7 @@ def build_interactive_perception(
     builder.Connect(sd.GetOutputPort("arm.state"), controller.GetInputPort("arm.state"))
     builder.Connect(controller.GetOutputPort("torque"), sd.GetInputPort("arm.torque"))
     builder.ExportInput(controller.GetInputPort("command"), "command")
+    builder.ExportInput(controller.GetInputPort("object_points"), "object_points")
     builder.ExportInput(tracker.GetInputPort("interaction"), "interaction")
     builder.ExportOutput(tracker.GetOutputPort("tracks"), "tracks")
     world = builder.Build()

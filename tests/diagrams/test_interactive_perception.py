@@ -16,6 +16,7 @@ from diagrams.interactive_perception import (
     model_signature,
     object_blobs,
     relabel_motions,
+    voxel_thin,
 )
 from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
 from perception import synthetic
@@ -338,6 +339,26 @@ def test_world_diagram_sees_the_object_before_any_push():
     # Link points for aiming keep only what is above the table in the workspace.
     inside = ip._in_workspace(np.array([[0.6, 0.0, 0.05], [0.6, 0.0, -0.001], [3.0, 0, 0.1]]))
     assert inside.tolist() == [True, False, False]
+    # The controller's clearance cloud: the same points, one per 1 cm voxel.
+    cloud = ip.clearance_points()
+    assert 0 < len(cloud) <= len(blob)
+    assert len(np.unique(np.floor(cloud / 0.01).astype(int), axis=0)) == len(cloud)
+    assert np.min(np.linalg.norm(blob[:, None] - cloud[None], axis=2), axis=1).max() < 0.018
+    blind = dataclasses.replace(ip.config, clearance_voxel_m=0.0)
+    ip.config = blind
+    assert ip.clearance_points() is None
+
+
+def test_voxel_thin():
+    points = np.array([[0.001, 0.0, 0.0], [0.004, 0.002, 0.0], [0.012, 0.0, 0.0], [0.0, 0, 0.03]])
+    np.testing.assert_array_equal(voxel_thin(points, 0.01), points[[0, 2, 3]])
+    assert voxel_thin(np.zeros((0, 3)), 0.01).shape == (0, 3)
+    with pytest.raises(ValueError, match="voxel"):
+        voxel_thin(points, 0.0)
+    with pytest.raises(ValueError, match="points_W"):
+        voxel_thin([[np.nan, 0, 0]], 0.01)
+    with pytest.raises(ValueError, match="clearance_voxel_m"):
+        ExploreConfig(clearance_voxel_m=-0.01)
 
 
 @pytest.mark.slow
