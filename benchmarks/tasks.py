@@ -62,11 +62,12 @@ from benchmarks.common import format_table  # noqa: E402
 
 @dataclass(frozen=True)
 class TaskJoint:
-    """One joint of a task: the true joint, its true target, the range its initial value is
-    drawn from, and the discovery push that shows it (rad or m)."""
+    """One joint of a task: the true joint, its true target (None: its initial value), the
+    range its initial value is drawn from, and the discovery push that shows it (rad or
+    m)."""
 
     joint: str
-    target: float
+    target: float | None
     initial: tuple[float, float]
     turn_deg: float = 30.0  #: a revolute discovery push turns the joint about this much
     distance: float = 0.15  #: a prismatic discovery push is this long, m
@@ -109,10 +110,10 @@ TASKS: dict[str, Task] = {
     "planar_chain": Task(
         "planar_chain",
         (
-            TaskJoint("joint_0", math.radians(20.0), (math.radians(-10.0), 0.0)),
-            TaskJoint("joint_1", math.radians(-20.0), (0.0, math.radians(10.0))),
+            TaskJoint("joint_0", None, (math.radians(-15.0), math.radians(15.0))),
+            TaskJoint("joint_1", None, (math.radians(-15.0), math.radians(15.0))),
         ),
-        params={"spec": "RR", "first_fixed": True},
+        params={"spec": "RR", "first_fixed": True, "link_length": 0.16},
     ),
 }
 
@@ -207,7 +208,9 @@ def run_trial(
     if len(kinds) != 1:
         raise ValueError(f"task {task!r}: its joints must be of one type, got {sorted(kinds)}")
     kind = kinds.pop()
-    targets_true = {tj.joint: tj.target for tj in spec.joints}
+    targets_true = {
+        tj.joint: q_init[tj.joint] if tj.target is None else tj.target for tj in spec.joints
+    }
     mpc = TargetMpcConfig()
     margin = mpc.margin(kind)
 
@@ -298,6 +301,12 @@ def run_trial(
                     f"{name} observed {_fmt(log.q_after[name] - log.q_before[name], kind)}, "
                     f"true {_fmt(trace[-1][name] - before[name], kind)} (features "
                     f"{d.get('features')}, inliers {d.get('inliers')})"
+                )
+            for body in model.floating_bodies:
+                d = log.details.get(body, {})
+                parts.append(
+                    f"{body} (free) observed {d.get('observed')}, features {d.get('features')}"
+                    f", inliers {d.get('inliers')}"
                 )
             print(
                 f"    push {len(trace)}: {log.record.phase} {log.record.status}; "

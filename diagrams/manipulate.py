@@ -738,8 +738,8 @@ def true_joint_alignment(model, q0: dict, link_truth: dict, truth) -> dict:
 
     A model joint is the true joint between the true bodies of its links (either way
     round; reversed: the sign flips; a child matched with another parent, e.g. the static
-    background, also counts); the sign is that of the model's child motion per unit
-    coordinate along the true axis.
+    background, also counts; every body welded to the world counts as the world); the sign
+    is that of the model's child motion per unit coordinate along the true axis.
 
     Args:
         model: the :class:`~planning.target_mpc.TargetModel`.
@@ -751,21 +751,31 @@ def true_joint_alignment(model, q0: dict, link_truth: dict, truth) -> dict:
     Returns:
         Model joint name -> ``(true joint name, sign)`` for the joints that were matched.
     """
+    # Bodies welded to the world (a cabinet, the static left door of a cupboard) are all
+    # "the world": a model link whose features are mostly on the left door is the static
+    # background the true slide's cabinet belongs to.
+    fixed = {b.name for b in truth.bodies if b.fixed_to_world}
+
+    def canon(body):
+        return "world" if body is None or body in fixed else body
+
     out = {}
     for name, info in model.joints.items():
         tc = link_truth.get(info.child)
-        tp = link_truth.get(info.parent, "world")
+        tp = canon(link_truth.get(info.parent))
         if tc is None:
             continue
+        tc = canon(tc)
         match, flip, exact = None, 1.0, False
         for j in truth.joints:
             if j.type != info.type or exact:
                 continue
-            if j.child == tc and j.parent == tp:
+            jc, jp = canon(j.child), canon(j.parent)
+            if jc == tc and jp == tp:
                 match, flip, exact = j, 1.0, True
-            elif j.parent == tc and j.child == tp:
+            elif jp == tc and jc == tp:
                 match, flip, exact = j, -1.0, True
-            elif j.child == tc and match is None:
+            elif jc == tc and jc != "world" and match is None:
                 match, flip = j, 1.0
         if match is None:
             continue

@@ -444,6 +444,37 @@ def test_a_free_parent_pushed_into_its_still_child(tmp_path):
     assert q1["joint_0_1"] == pytest.approx(-0.02, abs=0.001)
 
 
+def test_true_joint_alignment_counts_bodies_welded_to_the_world_as_the_world(tmp_path):
+    """Evaluation: a model slide from the cupboard's right door (parent) to a static link
+    whose features are mostly on the welded left door (child) is the true cupboard_slide
+    (cabinet -> right door), reversed."""
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    from diagrams.manipulate import true_joint_alignment
+    from diagrams.objects import get_object
+
+    model = load_target_model(_write(tmp_path, FREE_DRAWER_SDF))
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlantSceneGraph(builder, 0.0)
+    cupboard = get_object("cupboard")
+    instances = cupboard.add_to_plant(plant)
+    plant.Finalize()
+    truth = cupboard.ground_truth(plant, plant.CreateDefaultContext(), instances)
+    q0 = {"joint_0_1": 0.0, "body_0": np.eye(4)}
+    links = {"body_0": "cupboard_right_door", "body_1": "cupboard_left_door"}
+    # The model's child (the static link) moves +x per unit q relative to the door: the
+    # door moves -x, the true slide's opening direction (axis -x): the same sense.
+    assert true_joint_alignment(model, q0, links, truth) == {"joint_0_1": ("cupboard_slide", 1.0)}
+    # The cabinet itself or the picture cube on it: the same.
+    for static in ("cupboard_cabinet", "cupboard_picture_cube"):
+        links = {"body_0": "cupboard_right_door", "body_1": static}
+        assert true_joint_alignment(model, q0, links, truth)["joint_0_1"] == ("cupboard_slide", 1.0)
+    # A moving link on a static one's features: the slide's child is the static link.
+    links = {"body_0": "cupboard_left_door", "body_1": "cupboard_picture_cube"}
+    assert true_joint_alignment(model, q0, links, truth) == {}
+
+
 def test_tracks_without_depth_are_refused(door):
     t = _tracks(np.zeros((3, 3)) + [0.6, 0.2, 0.1], np.zeros((3, 3)) + [0.6, 0.2, 0.1], _camera())
     no_depth = FeatureTracks(
