@@ -77,9 +77,11 @@ class PlanarEnvironmentConfig:
             (bodies persist and only split, joint evidence accumulated over the
             trial) instead of :func:`~perception.planar.analyze_planar` of every
             frame of the trial after each push (whose structure flickers between
-            pushes). Off by default: on 6 random-planner PRPRPRP trials (seed 0)
-            it needed more pushes (30.3 mean, 3 of 6 capped at 40) than the whole-trial
-            analysis (14.3, none capped): a body's mistakes are permanent (see
+            pushes). Off by default: on 12 random-planner PRPRPRP trials (seed 0)
+            it needed more pushes (26.5 mean, 3 capped at 40) than the whole-trial
+            analysis (19.7, 2 capped): a joint that turned too little to split two
+            links keeps them one body for good, where the re-clustering may split
+            them by chance (see
             benchmarks/results/learning.md).
     """
 

@@ -953,7 +953,7 @@ class IncrementalPlanar:
     to the base is lost). Here the evidence is cumulative and the bodies
     persist from push to push:
 
-    * **Bodies can only split.** The constant-distance graph of the whole
+    * **Bodies persist.** The constant-distance graph of the whole
       trial is kept up to date with the new frames (the extremes of each
       pair's distance), and each body found so far is clustered again *on its
       own subgraph* (the thesis's recursive min-cut): a body that stayed
@@ -962,8 +962,15 @@ class IncrementalPlanar:
       within half the distance threshold) or are dropped. A piece that one
       rigid motion does not explain is split by sequential RANSAC, as in
       :func:`analyze_planar`.
-    * **Spurious splits are repaired.** Bodies whose relative motion over the
-      whole trial shows no joint evidence (``rigid``) are merged for good.
+    * **Spurious splits are repaired.** Bodies that moved less than half of
+      ``min_motion_px`` relative to each other over the whole trial are merged
+      for good; bodies whose pair shows no joint evidence (``rigid``) are one
+      body of the model, and stay apart in the kept bodies (so that a pair near
+      the evidence bar does not flip between split and merged). Shed features
+      (a body's far features leave its rigid motion first when a joint turns
+      slowly) gather in a pool whose rigid pieces become bodies; a body that
+      two rigid motions explain with a relative motion above ``min_motion_px``
+      is split. A body of the model needs ``2 * min_cluster_size`` features.
     * **Joints** are fitted on each pair's relative motion over *all* frames
       so far: evidence accumulates, a joint that turned clearly once stays
       revolute, and a pair two joints apart that looked like a joint while
@@ -1042,12 +1049,16 @@ class IncrementalPlanar:
         A_all[sub] = (dmax - dmin) <= cfg.distance_threshold_px
         np.fill_diagonal(A_all, False)
         self._split(tracks, alive, A_all)
-        if not self._groups:
+        self._merge_still(tracks)
+        # A body of the model needs twice the smallest cluster (as a piece of a split
+        # does): the motion of a handful of features is too noisy for joint evidence.
+        shown = {k: v for k, v in self._groups.items() if v.size >= 2 * cfg.min_cluster_size}
+        if not shown:
             return _empty_result(tracks, alive, empty, "no rigid body with enough features")
-        rows = np.sort(np.concatenate(list(self._groups.values())))
+        rows = np.sort(np.concatenate(list(shown.values())))
         uv = tracks.uv[rows]
-        ids = sorted(self._groups)
-        members = [np.searchsorted(rows, self._groups[k]) for k in ids]
+        ids = sorted(shown)
+        members = [np.searchsorted(rows, shown[k]) for k in ids]
         A = A_all[np.ix_(rows, rows)]
         # Bodies rigid to each other over the whole trial are one body in the model (a
         # spurious split, or a joint that has not moved enough yet); the bodies kept from
@@ -1074,6 +1085,7 @@ class IncrementalPlanar:
         )
         rng = np.random.default_rng(cfg.seed)
         groups: dict[int, np.ndarray] = {}
+        noise = tracking_noise(tracks.uv, [np.intersect1d(v, alive) for v in self._groups.values()])
         for gid in sorted(self._groups):
             g = np.intersect1d(self._groups[gid], alive)
             if g.size < cfg.min_cluster_size:
@@ -1120,9 +1132,9 @@ class IncrementalPlanar:
                             uv[rest], threshold, 2 * cfg.min_cluster_size, rng, rms=True
                         )
                     )
-            checked = sorted(
-                (c for c in checked if c.size >= cfg.min_cluster_size), key=len, reverse=True
-            )
+            checked = [c for c in checked if c.size >= cfg.min_cluster_size]
+            checked = [part for c in checked for part in self._two_motions(uv, c, noise, rng)]
+            checked = sorted(checked, key=len, reverse=True)
             for k, piece in enumerate(checked):
                 if k == 0:
                     groups[gid] = piece
@@ -1146,6 +1158,68 @@ class IncrementalPlanar:
                 taken = np.concatenate([self._pool[q] for q in parts])
                 self._pool = np.setdiff1d(self._pool, taken)
         self._groups = groups
+
+    def _merge_still(self, tracks: FeatureTracks) -> None:
+        """Merges for good the bodies that moved less than half of ``min_motion_px``
+        relative to each other over the whole trial: pieces of one body that a noisy
+        graph split (a body closer to the joint evidence bar stays apart and is merged
+        in the model only, so that the kept bodies do not flip between pushes)."""
+        ids = [k for k in sorted(self._groups) if self._groups[k].size >= 3]
+        if len(ids) < 2:
+            return
+        motions = {k: _body_motion(tracks.uv[self._groups[k]]) for k in ids}
+        parent = {k: k for k in ids}
+
+        def find(k):
+            while parent[k] != k:
+                k = parent[k]
+            return k
+
+        for i, a in enumerate(ids):
+            for b in ids[i + 1 :]:
+                R, p = _relative(*motions[a], *motions[b])
+                x0 = tracks.uv[self._groups[b], 0]
+                moved = np.einsum("tij,mj->mti", R, x0) + p[None]
+                still = np.linalg.norm(moved - x0[:, None], axis=2).max()
+                if still < self.config.min_motion_px / 2:
+                    ra, rb = find(a), find(b)
+                    if ra != rb:
+                        parent[max(ra, rb)] = min(ra, rb)
+        merged: dict[int, list[np.ndarray]] = {}
+        for k in sorted(self._groups):
+            merged.setdefault(find(k) if k in parent else k, []).append(self._groups[k])
+        self._groups = {k: np.sort(np.concatenate(v)) for k, v in merged.items()}
+
+    def _two_motions(
+        self, uv: np.ndarray, body: np.ndarray, noise_px: float, rng: np.random.Generator
+    ) -> list[np.ndarray]:
+        """``body`` split in two when two rigid motions explain it and differ.
+
+        A joint that turned a little over many pushes changes few distances by
+        more than the graph's threshold, and one rigid motion still explains
+        the two links within half of it. Sequential RANSAC with the tracking
+        noise's tolerance (rms residual within ``joint_tolerance_sigmas`` sigma,
+        at least ``joint_tolerance_px``) finds the two motions; they are two
+        bodies when each has ``2 * min_cluster_size`` features and their
+        relative motion exceeds ``min_motion_px`` (the joint evidence bar).
+        Features of neither go back to the larger piece.
+        """
+        cfg = self.config
+        size = 2 * cfg.min_cluster_size
+        if body.size < 2 * size:
+            return [body]
+        tol = max(cfg.joint_tolerance_px, cfg.joint_tolerance_sigmas * noise_px * np.sqrt(2.0))
+        parts = _split_rigid(uv[body], 2.0 * tol, size, rng, hypotheses=100, rms=True)
+        if len(parts) < 2:
+            return [body]
+        a, b = parts[0], parts[1]
+        R, p = planar_relative_motion(uv[body[a]], uv[body[b]])
+        x0 = uv[body[b], 0]
+        moved = np.einsum("tij,mj->mti", R, x0) + p[None]
+        if float(np.linalg.norm(moved - x0[:, None], axis=2).max()) <= cfg.min_motion_px:
+            return [body]
+        rest = np.setdiff1d(np.arange(body.size), np.concatenate([a, b]))
+        return [body[np.sort(np.concatenate([a, rest]))], body[b]]
 
     def _in_discovery_order(self, result: PlanarResult, ids: list[int]) -> PlanarResult:
         """``result`` with its joints in the order their pairs were first perceived."""

@@ -49,17 +49,21 @@ def test_structure_built_up_over_pieces_of_the_interaction(name, seed):
     ]
 
 
-def test_bodies_persist_and_only_split():
+def test_bodies_persist_from_update_to_update():
     seq = _sequence("scissors", 2)
     inc = IncrementalPlanar()
     inc.update(_first(seq.tracks, 15))
     before = inc.groups
     inc.update(seq.tracks)
     after = inc.groups
-    # Every body after is inside one body before (a body never gains another's features).
+    assert len(after) >= 3  # background and the two halves
+    # A body keeps its id as evidence comes in (after 15 frames one half of the
+    # scissors still sat with the other's first features; they were split off and
+    # joined the half they belong to).
+    assert set(before) <= set(after)
     for rows in after.values():
-        owners = [k for k, old in before.items() if np.isin(rows, old).all()]
-        assert len(owners) == 1
+        counts = np.bincount(seq.labels[rows] + 1)
+        assert counts.max() / rows.size >= 0.95  # one true body each
 
 
 def test_bad_input():
