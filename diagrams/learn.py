@@ -36,6 +36,7 @@ from diagrams.parallel import map_tasks
 __all__ = ["add_arguments", "learning_run", "run", "summarize"]
 
 PLANNERS = ("learned", "random", "transfer")
+PERCEPTION = ("whole", "incremental")
 
 
 def _spec(text: str) -> str:
@@ -98,6 +99,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="planners may also push the background link (where the links not yet "
         "separated from the fixed base are perceived)",
     )
+    parser.add_argument(
+        "--perception",
+        choices=PERCEPTION,
+        default="whole",
+        help="planar skill of the fast mode: 'whole' (analyze_planar of every frame of "
+        "the trial after each push) or 'incremental' (IncrementalPlanar: bodies and "
+        "joint evidence kept from push to push)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="base random seed")
     parser.add_argument("--workers", type=_positive, default=1, help="local processes")
     parser.add_argument("--scheduler", default=None, help="Dask scheduler address")
@@ -114,18 +123,23 @@ def learning_run(
     transfer_from: tuple[str, ...] = (),
     transfer_trials: int = 0,
     push_background: bool = False,
+    perception: str = "whole",
 ) -> list[dict]:
     """One run: ``trials`` trials of ``planner`` on chain ``spec``; a row per trial.
 
     ``planner`` is "learned", "random" or "transfer" (learned, after
     ``transfer_trials`` trials on each structure of ``transfer_from``).
     ``push_background``: the planners may push the background link too.
+    ``perception``: "whole" or "incremental" (see ``PlanarEnvironmentConfig.incremental``).
     """
-    from diagrams.planar_learning import PlanarChainEnvironment
+    from diagrams.planar_learning import PlanarChainEnvironment, PlanarEnvironmentConfig
     from learning.experiments import RandomPolicy, RelationalPolicy, run_experiment
 
     if planner not in PLANNERS:
         raise ValueError(f"planner: expected one of {PLANNERS}, got {planner!r}")
+    if perception not in PERCEPTION:
+        raise ValueError(f"perception: expected one of {PERCEPTION}, got {perception!r}")
+    config = PlanarEnvironmentConfig(incremental=perception == "incremental")
     rng = np.random.default_rng([seed, run_index, PLANNERS.index(planner)])
     if planner == "random":
         policy = RandomPolicy(include_background=push_background)
@@ -134,14 +148,18 @@ def learning_run(
     if planner == "transfer":
         for source in transfer_from:
             run_experiment(
-                PlanarChainEnvironment(source),
+                PlanarChainEnvironment(source, config=config),
                 policy,
                 rng,
                 trials=transfer_trials,
                 max_pushes=max_pushes,
             )
     results = run_experiment(
-        PlanarChainEnvironment(spec), policy, rng, trials=trials, max_pushes=max_pushes
+        PlanarChainEnvironment(spec, config=config),
+        policy,
+        rng,
+        trials=trials,
+        max_pushes=max_pushes,
     )
     return [
         {
@@ -246,6 +264,7 @@ def run(args: argparse.Namespace) -> int:
             tuple(args.transfer_from),
             transfer_trials,
             bool(getattr(args, "push_background", False)),
+            getattr(args, "perception", "whole"),
         )
         for planner in planners
         for k in range(args.runs)
@@ -266,6 +285,7 @@ def run(args: argparse.Namespace) -> int:
         "transfer_from": list(args.transfer_from),
         "planners": list(planners),
         "push_background": bool(getattr(args, "push_background", False)),
+        "perception": getattr(args, "perception", "whole"),
         "transfer_trials": transfer_trials if "transfer" in planners else 0,
         "trials": args.trials,
         "runs": args.runs,

@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from diagrams.cli import main
 from diagrams.learn import summarize
 
@@ -97,3 +99,27 @@ def test_planners_option(tmp_path):
     assert r.returncode == 2 and "comma-separated" in r.stderr and "Traceback" not in r.stderr
     r = ipm("--planners", "transfer")
     assert r.returncode == 2 and "needs --transfer-from" in r.stderr
+
+
+def test_perception_option(tmp_path, monkeypatch):
+    import diagrams.planar_learning as pl
+    from diagrams.learn import learning_run
+
+    seen = []
+    real = pl.PlanarChainEnvironment.__init__
+
+    def spy(self, spec, *, config):
+        seen.append(config.incremental)
+        real(self, spec, config=config)
+
+    monkeypatch.setattr(pl.PlanarChainEnvironment, "__init__", spy)
+    rows = learning_run("R", "random", 0, 0, 1, 3, perception="incremental")
+    assert len(rows) == 1 and seen == [True]
+    learning_run("R", "transfer", 0, 0, 1, 3, ("R",), 1)
+    assert seen[1:] == [False, False]  # the default: whole-trial analysis, sources too
+    with pytest.raises(ValueError, match="perception"):
+        learning_run("R", "random", 0, 0, 1, 3, perception="psychic")
+    out = tmp_path / "learn"
+    args = ["learn", "--structure", "r", "--trials", "1", "--runs", "1", "--max-pushes", "3"]
+    assert main([*args, "--perception", "incremental", "--out", str(out)]) == 0
+    assert json.loads((out / "summary.json").read_text())["_meta"]["perception"] == "incremental"
