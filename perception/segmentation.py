@@ -441,7 +441,7 @@ def _rigid_fit_inliers(
     return ok
 
 
-def _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m, relative=0.0):
+def _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m):
     """Moves kept features to the cluster whose rigid motion fits them best.
 
     Returns the new labels and whether any changed.
@@ -455,17 +455,16 @@ def _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m, relative=0.0)
         members = np.flatnonzero((labels == c) & at_ref)
         if members.size < 3:
             continue
-        fit = _rigid_fit_inliers(x0, xk, kn, members, threshold_m, relative)
+        fit = _rigid_fit_inliers(x0, xk, kn, members, threshold_m)
         w = kn[:, members[fit]][None]  # fit the motion on the cluster's inliers
         R, t, frame_ok = _weighted_kabsch(x0[members[fit]], xk[:, members[fit]], w, 3)
         pred = np.einsum("hkij,nj->hkni", R, x0[rows]) + t[:, :, None, :]
         res2 = ((pred - xk[:, rows][None]) ** 2).sum(axis=-1)[0]  # (K, r)
-        tol2 = _tolerance2(pred[0], x0[rows][None], threshold_m, relative)
         used = frame_ok[0][:, None] & kn[:, rows]
         count = used.sum(axis=0)
-        worst = np.where(used, res2 / tol2, 0.0).max(axis=0)
+        worst = np.where(used, res2, 0.0).max(axis=0)
         mean = np.where(used, res2, 0.0).sum(axis=0) / np.maximum(count, 1)
-        cost[k] = np.where((count > 0) & (worst <= 1.0), mean, np.inf)
+        cost[k] = np.where((count > 0) & (worst <= threshold_m**2), mean, np.inf)
     best = np.argmin(cost, axis=0)
     fits = np.isfinite(cost[best, np.arange(rows.size)])
     new = labels.copy()
@@ -523,8 +522,9 @@ def merge_rigid_clusters(
             A feature near a joint axis fits both bodies' motions within the
             threshold (the pairwise beliefs cannot tell), but usually one
             clearly better. 0 disables.
-        relative: the tolerance's growth with the motion (see above); 0: a
-            fixed ``threshold_m``.
+        relative: the tolerance's growth with the motion (see above), in the
+            share tests; the reassignment keeps the fixed ``threshold_m``. 0: a
+            fixed ``threshold_m`` everywhere.
 
     Returns:
         (N,) labels with merged clusters, renumbered 0.. largest first (ties by
@@ -603,7 +603,10 @@ def merge_rigid_clusters(
             break
         labels[labels == best[1]] = best[0]
     for _ in range(int(reassign_passes)):
-        labels, changed = _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m, rel)
+        # The fixed tolerance: a feature moves only to a motion that carries it to
+        # within the depth noise (with the relative one, features of clusters that mix
+        # two bodies hopped between them: drawers ARI 0.83 -> 0.70).
+        labels, changed = _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m)
         if not changed:
             break
     return _renumber(labels)

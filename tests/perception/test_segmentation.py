@@ -524,3 +524,26 @@ def test_sparse_clusters_are_dropped_after_the_rigid_merge():
     assert np.all(early.labels[piece == 2] == -1) and np.all(early.labels[piece == 0] == -1)
     assert late.num_bodies == 2
     assert adjusted_rand_index(truth, late.labels) > 0.95  # a few hinge features move
+
+
+def test_rigid_reassignment_keeps_the_fixed_tolerance():
+    seq = _door_sequence(14)
+    truth = seq.labels.copy()
+    xyz = np.array(seq.tracks.xyz)
+    door = np.flatnonzero(truth == 1)
+    moved = np.linalg.norm(xyz[door, -1] - xyz[door, 0], axis=1)
+    far, follows = door[np.argsort(-moved)[:2]]
+    # Both are put in the frame's cluster; 'far' lags 10 % of its motion (> 1 cm off
+    # the door's rigid motion), 'follows' follows the door.
+    xyz[far] -= 0.1 * (xyz[far] - xyz[far, :1])
+    tracks = dataclasses.replace(seq.tracks, xyz=xyz)
+    labels = truth.copy()
+    labels[[far, follows]] = 0
+    out = merge_rigid_clusters(tracks, labels)
+    frame = out[np.flatnonzero(truth == 0)[0]]
+    other_door = out[door[~np.isin(door, [far, follows])][0]]
+    assert other_door != frame
+    # Only a motion that carries a feature within the fixed 1 cm takes it: 'follows' goes
+    # to the door, 'far' (within the merge's motion-relative tolerance only) stays.
+    assert out[follows] == other_door
+    assert out[far] == frame
