@@ -2,17 +2,22 @@
 
 Builds the full interactive-perception system (:mod:`diagrams.interactive_perception`)
 around one object - a catalog name or the user's own SDFormat/URDF file - and runs
-interactions (one push each: approach, push, retract) chosen by the baseline planner
-among the six push primitives on the links perceived so far, until the model has been
+interactions (one push each: approach, push, retract) chosen by the planner in the slot
+(``--planner random``: the seeded baseline; ``--planner learned``: the relational
+planner of thesis chapter 11, learning online from each push's reward, with prior
+experience from ``--experience FILE`` if given) among the six push primitives on the
+links perceived so far, until the model has been
 unchanged for ``--stable`` interactions or ``--pushes`` pushes are spent. Prints one line
 per interaction and, at the end, the confidence table per pair of joined bodies.
 
 Writes into ``--out``: ``report.json`` (:mod:`diagrams.report`, world frame),
 ``model.sdf`` (+ ``model_body_<id>.obj`` hulls) of the discovered object, the overlays
 ``interaction_NN_before.png``/``_after.png`` (features coloured by body; the joint axes
-on the after frame) and ``replay.html`` (a Meshcat replay with the discovered axes drawn,
-unless ``--no-replay``). Files are written to a staging folder next to ``--out`` and moved
-in at the end: a failed run leaves nothing partial in ``--out``.
+on the after frame), with ``--planner learned`` ``experience.json`` (the experience
+table after the run; ``--experience`` is read, never written) and ``replay.html`` (a
+Meshcat replay with the discovered axes drawn, unless ``--no-replay``). Files are
+written to a staging folder next to ``--out`` and moved in at the end: a failed run
+leaves nothing partial in ``--out``.
 
 A model file is placed with its model frame at ``--object-pose`` (default
 0.6,0,0,0,0,0: on the table, 0.6 m in front of the arm); its bodies welded to the world
@@ -39,6 +44,7 @@ __all__ = [
     "add_arguments",
     "commit_out_dir",
     "explore_setup",
+    "make_planner",
     "parse_pose",
     "prepare_out_dir",
     "run",
@@ -146,6 +152,66 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--distance", type=float, default=0.05, help="push distance past contact, m"
     )
+    parser.add_argument(
+        "--planner",
+        choices=PLANNERS,
+        default="random",
+        help="the planner in the slot: the seeded random baseline, or the learned "
+        "relational planner (thesis ch. 11) (default random)",
+    )
+    parser.add_argument(
+        "--experience",
+        default=None,
+        metavar="FILE",
+        help="with --planner learned: prior experience, an experience table written by "
+        "an earlier run (experience.json) or by InstanceQFunction.save; read only",
+    )
+
+
+#: The planners ``--planner`` names.
+PLANNERS = ("random", "learned")
+
+
+def make_planner(
+    planner: str = "random",
+    *,
+    experience: str | os.PathLike | None = None,
+    seed: int = 0,
+    primitives=None,
+):
+    """The planner system for the slot: None (the diagram's seeded random planner) or
+    a :class:`~systems.relational_planner.RelationalPlanner`.
+
+    Args:
+        planner: "random" or "learned".
+        experience: with "learned", an experience file to start from (read only).
+        seed: seed of the learned planner's exploration and ties.
+        primitives: the push-primitive parameters (``PushPrimitiveConfig``), or None.
+
+    Raises:
+        ValueError: an unknown planner, an experience file with the random planner, or
+            an experience file that is missing, corrupt or not an experience table.
+    """
+    if planner not in PLANNERS:
+        raise ValueError(f"--planner: expected one of {', '.join(PLANNERS)}, got {planner!r}")
+    if planner == "random":
+        if experience is not None:
+            raise ValueError("--experience: needs --planner learned")
+        return None
+    from learning.qfunction import InstanceQFunction
+    from planning.push_primitives import PushPrimitiveConfig
+    from systems.relational_planner import RelationalPlanner, RelationalPlannerConfig
+
+    q = None
+    if experience is not None:
+        try:
+            q = InstanceQFunction.load(experience)
+        except ValueError as e:
+            raise ValueError(f"--experience: {e}") from e
+    config = RelationalPlannerConfig(
+        seed=int(seed), primitives=primitives if primitives is not None else PushPrimitiveConfig()
+    )
+    return RelationalPlanner(q=q, config=config)
 
 
 def _check_args(args) -> None:
@@ -276,16 +342,22 @@ def run(args: argparse.Namespace) -> int:
         max_features=args.max_features,
         distance=args.distance,
     )
+    planner = make_planner(
+        getattr(args, "planner", "random"),
+        experience=getattr(args, "experience", None),
+        seed=args.seed,
+        primitives=config.primitives,
+    )
     out, staging, created = prepare_out_dir(args.out)
     try:
-        status = _explore(args, scenario, config, obj, out, staging)
+        status = _explore(args, scenario, config, obj, out, staging, planner=planner)
     except BaseException:
         abort_out_dir(staging, out, created)
         raise
     return status
 
 
-def _explore(args, scenario, config, obj, out: Path, staging: Path) -> int:
+def _explore(args, scenario, config, obj, out: Path, staging: Path, *, planner=None) -> int:
     from diagrams.interactive_perception import build_interactive_perception
     from diagrams.overlays import save_interaction_overlays
     from diagrams.report import (
@@ -307,7 +379,7 @@ def _explore(args, scenario, config, obj, out: Path, staging: Path) -> int:
         meshcat = StartMeshcat()
         if args.meshcat:
             print(f"ipm explore: Meshcat at {meshcat.web_url()}", flush=True)
-    ip = build_interactive_perception(scenario, config=config, meshcat=meshcat)
+    ip = build_interactive_perception(scenario, config=config, planner=planner, meshcat=meshcat)
     key = next(iter(ip.station.objects))
     catalog_obj, instances = ip.station.objects[key]
     plant_context = ip.station.plant.GetMyContextFromRoot(ip.context)
@@ -317,7 +389,8 @@ def _explore(args, scenario, config, obj, out: Path, staging: Path) -> int:
     cam = ip.station.camera
     print(
         f"ipm explore: {obj.name} ({args.mode}, camera {cam.width}x{cam.height} at "
-        f"{cam.fps:g} Hz), at most {config.max_pushes} pushes",
+        f"{cam.fps:g} Hz), at most {config.max_pushes} pushes, "
+        f"{getattr(args, 'planner', 'random')} planner",
         flush=True,
     )
 
@@ -354,6 +427,9 @@ def _explore(args, scenario, config, obj, out: Path, staging: Path) -> int:
             after=rec.last_rgb,
             X_WC=X_WC,
         )
+    if planner is not None:  # The learned planner's experience, for the next run.
+        planner.policy.q.save(staging / "experience.json")
+        files.append("experience.json")
     if model.ok and model.bodies:
         try:
             sdf_path = write_object_model(model, staging, name="model")
