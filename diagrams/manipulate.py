@@ -110,6 +110,10 @@ class ReperceptionConfig:
         window_rad, window_m: the joint change searched, either side of the estimate before
             the push (revolute rad, prismatic m).
         grid: the number of grid samples over the window before the Brent refinement.
+        touch_look_ahead_m, touch_margin_m: before each push the contact point moves back
+            along the push to the first surface the depth points show in the fingertip's
+            path (its radius plus ``touch_margin_m``) up to ``touch_look_ahead_m`` before
+            it (:func:`planning.target_mpc.first_touch`); 0 leaves it on the model's box.
     """
 
     box_inflate_m: float = 0.005
@@ -122,13 +126,15 @@ class ReperceptionConfig:
     window_rad: float = math.radians(60.0)
     window_m: float = 0.15
     grid: int = 121
+    touch_look_ahead_m: float = 0.04
+    touch_margin_m: float = 0.003
 
     def __post_init__(self):
         for name in ("inlier_m", "window_rad", "window_m", "moved_m"):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: expected a finite positive value, got {v}")
-        for name in ("box_inflate_m", "box_min_half_m"):
+        for name in ("box_inflate_m", "box_min_half_m", "touch_look_ahead_m", "touch_margin_m"):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0 in m, got {v}")
@@ -603,7 +609,20 @@ class _Loop:
         return dict(self.q)
 
     def execute(self, command) -> None:
+        from planning.target_mpc import first_touch
+
         wall0 = time.perf_counter()
+        cloud = self.ip.clearance_points()
+        if cloud is not None and self.config.touch_look_ahead_m > 0:
+            # The push distance counts from where the fingertip first touches: a handle
+            # standing out of the link's box would otherwise make the push that much longer.
+            tip = self.ip.config.controller.fingertip_radius
+            command = first_touch(
+                command,
+                cloud,
+                radius=tip + self.config.touch_margin_m,
+                look_ahead=self.config.touch_look_ahead_m,
+            )
         record = self.ip.run_interaction(command)
         # The joint change of the whole interaction: the approach's tracks first (an arm
         # reaching behind a cabinet can brush it and move the joint before the push

@@ -94,6 +94,7 @@ __all__ = [
     "plan_push",
     "reactive_plan",
     "reactive_push",
+    "first_touch",
     "select_contact",
     "solve_push_distances",
     "target_model_from_kinematic_model",
@@ -1023,6 +1024,65 @@ def select_contact(
         ),
         "",
     )
+
+
+def first_touch(
+    command: PushCommand,
+    points_W,
+    *,
+    radius: float,
+    look_ahead: float,
+    min_points: int = 3,
+) -> PushCommand:
+    """The command with its contact point moved back along the push to the first surface
+    the fingertip would touch, seen in a point cloud (e.g. the depth points above the table).
+
+    A model's link box is where its features were; a drawer's handle or a door's knob can
+    stand out in front of it, and the fingertip, counting the push distance from the box's
+    face, would push that much too far (a drawer closed 88 mm by a 36 mm push). The points
+    within ``radius`` of the push line (the fingertip's swept cylinder) that lie between
+    ``look_ahead`` before the contact point and the contact point give the first touch:
+    the ``min_points``-th nearest of them along the push (a stray depth pixel does not
+    count). With fewer such points the command is returned unchanged.
+
+    Args:
+        command: the planned push.
+        points_W: (N, 3) points of the objects in the world, m (N may be 0).
+        radius: the fingertip's radius plus a margin, m (> 0).
+        look_ahead: how far before the planned contact to look, m (>= 0; e.g. the
+            pre-push gap: a surface nearer the fingertip than that would be inside the
+            pre-push pose).
+        min_points: how many points make a surface.
+
+    Returns:
+        The command, its contact point moved by at most ``look_ahead`` against the push.
+
+    Raises:
+        ValueError: bad points or parameters.
+    """
+    if not isinstance(command, PushCommand):
+        raise ValueError(f"command: expected a PushCommand, got {type(command).__name__}")
+    if not (math.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius: expected a positive distance in m, got {radius}")
+    if not (math.isfinite(look_ahead) and look_ahead >= 0):
+        raise ValueError(f"look_ahead: expected a distance >= 0 in m, got {look_ahead}")
+    if int(min_points) != min_points or min_points < 1:
+        raise ValueError(f"min_points: expected an integer >= 1, got {min_points}")
+    points = np.asarray(points_W, dtype=float).reshape(-1, 3) if np.size(points_W) else None
+    if points is None:
+        return command
+    if not np.all(np.isfinite(points)):
+        raise ValueError("points_W: expected finite (N, 3) points")
+    d = np.asarray(command.direction_W, dtype=float)
+    c = np.asarray(command.contact_point_W, dtype=float)
+    rel = points - c
+    t = rel @ d
+    off = np.linalg.norm(rel - t[:, None] * d, axis=1)
+    near = (off <= radius) & (t >= -look_ahead) & (t <= 0.0)
+    if np.count_nonzero(near) < min_points:
+        return command
+    first = float(np.sort(t[near])[int(min_points) - 1])
+    return replace(command, contact_point_W=c + first * d)
 
 
 # --------------------------------------------------------------------------- the QP

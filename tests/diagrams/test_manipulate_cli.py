@@ -309,6 +309,9 @@ def test_closed_loop_adds_the_approach_and_the_push_changes(door):
     class FakeInteractivePerception:
         config = ExploreConfig()
 
+        def clearance_points(self):
+            return None
+
         def run_interaction(self, command):
             a, b = (3.0, 4.0) if len(turns) % 2 == 0 else (0.0, 4.0)
             start = math.radians(sum(x + y for x, y in turns))
@@ -331,6 +334,34 @@ def test_closed_loop_adds_the_approach_and_the_push_changes(door):
     assert pushes[0].details["joint_0_1"]["approach_change"] == pytest.approx(
         math.radians(3.0), abs=math.radians(0.3)
     )
+
+
+def test_closed_loop_counts_each_push_from_the_first_surface_the_depth_points_show(door):
+    """A surface in front of the planned contact (a handle) moves the contact back to it."""
+    g = np.arange(-0.3, 0.3, 0.005)
+    slab = np.stack(np.meshgrid(g + 0.6, g, np.arange(0.0, 0.3, 0.005)), -1).reshape(-1, 3)
+    sent = []
+
+    class FakeInteractivePerception:
+        config = ExploreConfig()
+
+        def clearance_points(self):
+            return slab
+
+        def run_interaction(self, command):
+            sent.append(command)
+            still = _leaf_points(np.random.default_rng(1), 40, 0.3)
+            return SimpleNamespace(tracks=_tracks(still, still, _camera()), approach_tracks=None)
+
+    result, _ = run_closed_loop(
+        FakeInteractivePerception(), door, {"joint_0_1": 0.3}, {"joint_0_1": 0.6}, budget=1
+    )
+    planned = result.history[0].plan.command
+    d = planned.direction_W
+    # The slab fills the fingertip's path: the first touch is the look-ahead (4 cm) back.
+    back = (planned.contact_point_W - sent[0].contact_point_W) @ d
+    assert back == pytest.approx(0.04, abs=0.006)
+    assert np.allclose(sent[0].direction_W, d) and sent[0].distance == planned.distance
 
 
 def test_a_leaf_seen_off_its_box_is_re_perceived_from_the_features_that_moved(door):

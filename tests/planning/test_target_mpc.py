@@ -715,3 +715,43 @@ def test_a_light_floating_parent_is_pushed_instead_of_its_heavy_child():
     assert c.body == "body_1"
     with pytest.raises(ValueError, match="parent_push_mass_ratio"):
         TargetMpcConfig(parent_push_mass_ratio=-1.0)
+
+
+def test_first_touch_moves_the_contact_back_to_a_handle_in_the_fingertips_path():
+    from perception.evidence import PushCommand
+    from planning.target_mpc import first_touch
+
+    rng = np.random.default_rng(5)
+    command = PushCommand(
+        contact_point_W=np.array([0.6, -0.08, 0.18]),
+        direction_W=np.array([0.0, 1.0, 0.0]),
+        distance=0.03,
+        max_force=15.0,
+        link=3,
+    )
+    # The drawer's face at y = -0.08 and a bar handle 2.5 cm in front of it, around the
+    # contact point; a stray pixel 3.5 cm out; the drawer's top 5 cm above the push line.
+    face = np.stack(
+        [rng.uniform(0.5, 0.7, 200), np.full(200, -0.08), rng.uniform(0.14, 0.22, 200)], 1
+    )
+    handle = np.stack(
+        [rng.uniform(0.55, 0.65, 40), np.full(40, -0.105), rng.uniform(0.17, 0.19, 40)], 1
+    )
+    stray = np.array([[0.6, -0.115, 0.18]])
+    top = np.stack([rng.uniform(0.5, 0.7, 50), rng.uniform(-0.08, 0.1, 50), np.full(50, 0.23)], 1)
+    cloud = np.concatenate([face, handle, stray, top])
+    moved = first_touch(command, cloud, radius=0.018, look_ahead=0.04)
+    assert moved.contact_point_W == pytest.approx([0.6, -0.105, 0.18], abs=1e-9)
+    assert moved.distance == command.distance and moved.link == 3
+    # Only the face: it stays where it is; nothing in the path or an empty cloud: unchanged.
+    assert first_touch(command, face, radius=0.018, look_ahead=0.04).contact_point_W[1] == (
+        pytest.approx(-0.08)
+    )
+    assert first_touch(command, top, radius=0.018, look_ahead=0.04) is command
+    assert first_touch(command, np.zeros((0, 3)), radius=0.018, look_ahead=0.04) is command
+    # The handle beyond the look-ahead is not searched.
+    assert first_touch(command, handle, radius=0.018, look_ahead=0.02) is command
+    with pytest.raises(ValueError, match="radius"):
+        first_touch(command, cloud, radius=0.0, look_ahead=0.04)
+    with pytest.raises(ValueError, match="points_W"):
+        first_touch(command, [[np.nan, 0, 0]], radius=0.018, look_ahead=0.04)
