@@ -82,6 +82,7 @@ def curve_rows(summaries: dict[str, dict]) -> list[dict]:
         rows.append(
             {
                 "structure": spec,
+                "perception": meta.get("perception", "whole"),
                 "runs": meta["runs"],
                 "trials": meta["trials"],
                 "max_pushes": meta["max_pushes"],
@@ -145,7 +146,8 @@ def transfer_rows(summaries: dict[str, dict]) -> list[dict]:
 def print_tables(curves: list[dict], transfers: list[dict]) -> None:
     print("Learning curves (mean pushes to the correct structure)")
     print(
-        f"{'structure':>10} {'runs x trials':>13} {'random 1st':>10} {'random L10':>10}"
+        f"{'structure':>10} {'perception':>11} {'runs x trials':>13} {'random 1st':>10}"
+        f" {'random L10':>10}"
         f" {'learned 1st':>11} {'learned L10':>11} {'L/R L10':>8} {'median L10 L/R':>14}"
         f" {'capped L10 L/R':>14} {'thesis L/R':>10} {'s/trial':>8}"
     )
@@ -155,7 +157,7 @@ def print_tables(curves: list[dict], transfers: list[dict]) -> None:
         )
         s = (r["s_per_trial_learned"] + r["s_per_trial_random"]) / 2
         print(
-            f"{r['structure']:>10} {r['runs']:>6} x {r['trials']:<4}"
+            f"{r['structure']:>10} {r['perception']:>11} {r['runs']:>6} x {r['trials']:<4}"
             f" {r['random_first']:10.1f} {r['random_last10']:10.1f}"
             f" {r['learned_first']:11.1f} {r['learned_last10']:11.1f}"
             f" {r['ratio_last10']:8.2f}"
