@@ -126,7 +126,7 @@ class ReperceptionConfig:
     window_rad: float = math.radians(60.0)
     window_m: float = 0.15
     grid: int = 121
-    touch_look_ahead_m: float = 0.04
+    touch_look_ahead_m: float = 0.06
     touch_margin_m: float = 0.003
 
     def __post_init__(self):

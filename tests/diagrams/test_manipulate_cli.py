@@ -358,9 +358,9 @@ def test_closed_loop_counts_each_push_from_the_first_surface_the_depth_points_sh
     )
     planned = result.history[0].plan.command
     d = planned.direction_W
-    # The slab fills the fingertip's path: the first touch is the look-ahead (4 cm) back.
+    # The slab fills the fingertip's path: the first touch is the look-ahead (6 cm) back.
     back = (planned.contact_point_W - sent[0].contact_point_W) @ d
-    assert back == pytest.approx(0.04, abs=0.006)
+    assert back == pytest.approx(0.06, abs=0.006)
     assert np.allclose(sent[0].direction_W, d) and sent[0].distance == planned.distance
 
 
