@@ -89,10 +89,10 @@ RIGID_3D = ("rigid 3-D", rigid_motion_3d)
 #: Rows whose predictors read depth: the rigid-motion merge/drop runs after the clustering.
 RGBD_ROWS = ("rigid 3-D", "six + rigid 3-D")
 
-#: The rgbd rows without session 3's depth-jump rule, relative merge tolerance and
-#: late sparse drop (``depth_jump_m=0``, ``rigid_merge_relative=0``,
-#: ``sparse_drop_after_merge=False``; the merge's other change, points without motion
-#: evidence left out of its shares, cannot be switched off).
+#: The rgbd rows without session 3's changes (``depth_jump_m=0``,
+#: ``rigid_merge_relative=0``, ``sparse_drop_with_merge=True``; two cannot be switched
+#: off: points without motion evidence left out of the merge's shares, and the
+#: reassignment's fixed tolerance, which was the only one before).
 BEFORE_ROWS = ("rigid 3-D before", "six+rigid before")
 
 
@@ -152,7 +152,7 @@ def evaluate_scene(recording, *, consistency: float = 0.9, seed: int = 0, min_si
         config = SegmentationConfig(rigid_merge=label in RGBD_ROWS or label in BEFORE_ROWS)
         if label in BEFORE_ROWS:
             config = dataclasses.replace(
-                config, depth_jump_m=0.0, rigid_merge_relative=0.0, sparse_drop_after_merge=False
+                config, depth_jump_m=0.0, rigid_merge_relative=0.0, sparse_drop_with_merge=True
             )
         t0 = time.perf_counter()
         seg = segment_rigid_bodies(

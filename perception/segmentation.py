@@ -46,7 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perception.clustering import ClusteringConfig, _drop_sparse, cluster_affinity
+from perception.clustering import ClusteringConfig, cluster_affinity
 from perception.evidence import FeatureTracks, Segmentation
 from perception.predictors import (
     _weighted_kabsch,
@@ -139,11 +139,15 @@ class SegmentationConfig:
             jumps by more than this along the viewing ray in one frame (it was
             covered by a moving body; :func:`perception.rgbd.drop_depth_jumps`),
             before any predictor reads it; 0 disables.
-        sparse_drop_after_merge: when the rigid merge runs, the sparse-cluster
-            drop (``drop_sparse_clusters``) waits until after it: a large body
-            cut in two by graded beliefs may leave a sparse piece that the drop
-            would discard (a pushed shelf's 75-feature piece, 0.60 of its
-            features kept) before the merge can join it to the rest.
+        sparse_drop_with_merge: when the rigid merge runs, the sparse-cluster
+            drop (``drop_sparse_clusters``) runs too (before the merge) only if
+            True. By default the merge's rigid tests replace it: a cluster is
+            kept when one rigid motion carries its points (bad features, which
+            the drop is for, fit none and the merge drops them), not judged by
+            its graph density next to the static background's, which a moving
+            body with lagging tracks never matches: the drop removed a pushed
+            shelf's 75-feature piece before the merge could join it (0.60 of its
+            features kept), and every piece of a slid pair of scissors.
     """
 
     min_cluster_size: int = 8
@@ -158,7 +162,7 @@ class SegmentationConfig:
     rigid_merge_reassign_passes: int = 2
     rigid_merge_relative: float = 0.1
     depth_jump_m: float = 0.01
-    sparse_drop_after_merge: bool = True
+    sparse_drop_with_merge: bool = False
 
     def __post_init__(self):
         if int(self.min_cluster_size) < 1:
@@ -345,7 +349,11 @@ def segment_rigid_bodies(
     use_depth = any(p in DEPTH_PREDICTORS for p in predictors)
     merge = use_depth if config.rigid_merge is None else bool(config.rigid_merge)
     merge = merge and sub.xyz is not None
-    late_drop = merge and bool(config.drop_sparse_clusters) and bool(config.sparse_drop_after_merge)
+    # With the rigid merge, its rigid tests replace the sparse-cluster drop (see
+    # SegmentationConfig.sparse_drop_with_merge).
+    sparse_drop = bool(config.drop_sparse_clusters) and (
+        not merge or bool(config.sparse_drop_with_merge)
+    )
     sub_labels = cluster_affinity(
         W,
         capacity=C,
@@ -353,7 +361,7 @@ def segment_rigid_bodies(
             min_size=min_size,
             stop_fraction=float(config.stop_fraction),
             polish_passes=int(config.polish_passes),
-            drop_sparse_clusters=bool(config.drop_sparse_clusters) and not late_drop,
+            drop_sparse_clusters=sparse_drop,
         ),
     )
     if merge:
@@ -365,8 +373,6 @@ def segment_rigid_bodies(
             reassign_passes=int(config.rigid_merge_reassign_passes),
             relative=float(config.rigid_merge_relative),
         )
-        if late_drop:
-            sub_labels = _renumber(_drop_sparse(W, C, sub_labels, float(config.stop_fraction)))
     labels[usable] = sub_labels
     num_bodies = int(sub_labels.max()) + 1 if sub_labels.size else 0
     kept = int(np.count_nonzero(labels >= 0))

@@ -493,37 +493,58 @@ def test_segmentation_forgets_depth_after_a_jump():
         SegmentationConfig(depth_jump_m=-1.0)
 
 
-def test_sparse_clusters_are_dropped_after_the_rigid_merge():
+def test_rigid_merge_replaces_the_sparse_cluster_drop():
     seq = _door_sequence(15)
     truth = seq.labels.copy()
     door = np.flatnonzero(truth == 1)
     piece = np.full(truth.size, 0)
     piece[door[: door.size // 2]] = 1  # door piece A: dense
     piece[door[door.size // 2 :]] = 2  # door piece B: sparse, weakly tied to A
-    inside = np.array([0.4, 1.0, 0.45])  # the frame is sparse too
+    inside = np.array([1.0, 1.0, 0.45, 0.3])
 
     def given(tracks, *, rng=None):
         # The segmentation passes the usable features only (valid in >= 2 frames).
         p = piece[np.searchsorted(seq.tracks.ids, tracks.ids)]
         same = p[:, None] == p[None, :]
         W = np.where(same, inside[p][:, None], 0.01)
-        doors = (p[:, None] > 0) & (p[None, :] > 0) & ~same
-        return np.where(doors, 0.2, W)
+        ab = (p == 1) | (p == 2)
+        return np.where(ab[:, None] & ab[None, :] & ~same, 0.2, W)
 
-    def run(late):
+    def run(tracks, **kw):
         return segment_rigid_bodies(
-            seq.tracks,
+            tracks,
             predictors=(given,),
             baseline=(),
-            config=SegmentationConfig(rigid_merge=True, sparse_drop_after_merge=late),
+            config=SegmentationConfig(rigid_merge=True, **kw),
         )
 
-    # Dropped before the merge, piece B and the frame (each at most half as dense as
-    # piece A) are lost; after it, the merged door is the densest body and both stay.
-    early, late = run(False), run(True)
-    assert np.all(early.labels[piece == 2] == -1) and np.all(early.labels[piece == 0] == -1)
-    assert late.num_bodies == 2
-    assert adjusted_rand_index(truth, late.labels) > 0.95  # a few hinge features move
+    # With the sparse drop, piece B (at most half as dense as piece A) is lost before
+    # the merge; without it, B is part of the door (which as a whole, A, B and their
+    # weak ties, is less than half as dense as the frame: a density test after the
+    # merge would drop the whole door).
+    early, default = run(seq.tracks, sparse_drop_with_merge=True), run(seq.tracks)
+    assert np.all(early.labels[piece == 2] == -1)
+    assert np.all(early.labels[piece == 1] >= 0)
+    assert default.num_bodies == 2
+    assert adjusted_rand_index(truth, default.labels) > 0.95  # a few hinge features move
+    # A weakly tied cluster is kept when it moves rigidly (20 door features that also
+    # slide 5 cm sideways: a third body) and dropped when it does not (a random walk).
+    xyz = np.array(seq.tracks.xyz)
+    odd = door[:20]
+    slide = np.linspace(0.0, 0.05, xyz.shape[1])[None, :, None] * np.array([1.0, 0.0, 0.0])
+    piece[door] = 1
+    piece[odd] = 3
+    rigid = xyz.copy()
+    rigid[odd] += slide
+    third = run(dataclasses.replace(seq.tracks, xyz=rigid))
+    assert third.num_bodies == 3
+    assert np.all(third.labels[odd] == third.labels[odd[0]])
+    walk = xyz.copy()
+    rng = np.random.default_rng(1)
+    walk[odd] += np.cumsum(rng.normal(0.0, 0.01, (odd.size, xyz.shape[1], 3)), axis=1)
+    dropped = run(dataclasses.replace(seq.tracks, xyz=walk))
+    assert dropped.num_bodies == 2
+    assert np.all(dropped.labels[odd] == -1)
 
 
 def test_rigid_reassignment_keeps_the_fixed_tolerance():
@@ -547,3 +568,39 @@ def test_rigid_reassignment_keeps_the_fixed_tolerance():
     # to the door, 'far' (within the merge's motion-relative tolerance only) stays.
     assert out[follows] == other_door
     assert out[far] == frame
+
+
+@pytest.mark.slow
+def test_a_slid_rigid_object_is_one_body():
+    # Scissors slid 25 cm and turned 20 degrees on the table without opening, tracks
+    # lagging 4-12 % of their motion (image and depth), a static table-top background:
+    # two bodies (the end-to-end runs over-segmented such a push).
+    rng = np.random.default_rng(0)
+    scene = synthetic.scissors_scene(rng, background_features=150, opening=0.6)
+    frames = 40
+    s = np.linspace(0.0, 1.0, frames)
+    c = np.array([0.6, 0.0, 0.0])
+    D = np.tile(np.eye(4), (frames, 1, 1))
+    for k in range(frames):
+        R = synthetic.rotation_about_axis(np.array([0.0, 0.0, 1.0]), 0.35 * s[k])
+        D[k, :3, :3] = R
+        D[k, :3, 3] = c - R @ c + np.array([0.0, 0.25 * s[k], 0.0])
+    motion = synthetic.SyntheticMotion(t=np.arange(frames) / 30.0, poses={"base": D})
+    seq = synthetic.generate(
+        scene,
+        motion,
+        synthetic.default_camera(),
+        rng,
+        noise_px=0.5,
+        depth_noise_m=0.001,
+        with_xyz=True,
+    )
+    tracks = seq.tracks
+    lag = 0.08 * rng.uniform(0.5, 1.5, size=(tracks.num_features, 1, 1))
+    xyz = np.array(tracks.xyz) - lag * (tracks.xyz - tracks.xyz[:, :1])
+    uv = np.array(tracks.uv) - lag * (tracks.uv - tracks.uv[:, :1])
+    tracks = dataclasses.replace(tracks, xyz=xyz, uv=uv)
+    truth = np.where(seq.labels == 2, 0, 1)  # the two links moved as one
+    seg = segment_rigid_bodies(tracks, predictors=RGBD_PREDICTORS, rng=np.random.default_rng(0))
+    assert seg.num_bodies == 2
+    assert adjusted_rand_index(truth, seg.labels) > 0.9
