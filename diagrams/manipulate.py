@@ -251,10 +251,17 @@ def _topological_joints(model) -> list[str]:
     return sorted(joints, key=depth)
 
 
-def observe_change(model, q, tracks, config: ReperceptionConfig | None = None):
+def observe_change(
+    model, q, tracks, config: ReperceptionConfig | None = None, *, pushed: str | None = None
+):
     """Re-perceives the configuration after a push from the features tracked during it.
 
-    See the module docstring (step 3) for the method.
+    See the module docstring (step 3) for the method. When the push acted on a floating
+    body that is a joint's parent (``pushed``: a light free drawer pushed into its heavy
+    cabinet), that joint is fitted the other way round: the child held still in the world
+    and the parent's features carried by the joint's motion (the parent's few features,
+    half hidden by the fingertip, gave a poor free-body fit that said the drawer had not
+    moved).
 
     Args:
         model: the discovered :class:`~planning.target_mpc.TargetModel`.
@@ -263,6 +270,7 @@ def observe_change(model, q, tracks, config: ReperceptionConfig | None = None):
         tracks: the push's ``FeatureTracks`` with ``xyz`` (camera frame, from depth) and
             ``X_WC``.
         config: the re-perception parameters.
+        pushed: the name of the body the push acted on, if known.
 
     Returns:
         ``(q_after, details, labels)``: the new estimate (joints and floating bodies not
@@ -338,6 +346,26 @@ def observe_change(model, q, tracks, config: ReperceptionConfig | None = None):
         sel = features_of(info.child)
         record = {"observed": False, "features": int(len(sel)), "inliers": 0, "rms_m": None}
         details[name] = record
+        if pushed is not None and pushed == info.parent and pushed in model.floating_bodies:
+            own = features_of(info.parent)
+            fit = None
+            if len(own) >= config.min_features:
+                fit = _fit_parent_change(model, name, q_before, p0[own], p1[own], config)
+            if fit is not None and fit[2] >= config.min_features:
+                value, rms, n, X_WP = fit
+                q_after[name] = value
+                q_after[info.parent] = X_WP
+                record.update(
+                    observed=True, inliers=int(n), rms_m=rms, features=int(len(own)), side="parent"
+                )
+                details[info.parent] = {
+                    "observed": True,
+                    "features": int(len(own)),
+                    "inliers": int(n),
+                    "rms_m": rms,
+                    "by_joint": name,
+                }
+                continue
         # "Moved" is relative to the parent: a feature that went where the parent's new
         # estimate carries it did not move the joint (a free drawer pushed into its still
         # cabinet: the drawer's top, inside the cabinet's box, moved with the drawer, and
@@ -389,6 +417,43 @@ def _moved_from_parent(model, parent, q_before, q_after, p0, p1, config) -> np.n
     return np.linalg.norm(p1 - carried, axis=1) > config.moved_m
 
 
+def _fit_parent_change(model, name, q_before, p0, p1, config):
+    """The joint value after a push on the joint's floating parent, the child held still.
+
+    The parent's pose at a trial value ``v`` is the child's pose before the push times the
+    inverse of the child's pose in the parent at ``v``; the parent's features are carried
+    there from their first positions. Search as in :func:`_fit_joint_change`.
+
+    Returns:
+        ``(value, rms_m, inliers, X_WP)`` (the parent's new 4x4 pose), or None with fewer
+        than 3 features.
+    """
+    if len(p0) < 3:
+        return None
+    info = model.joints[name]
+    model.set_configuration(q_before)
+    X_WC0 = model.body_pose_W(info.child).GetAsMatrix4()
+    X_WP0 = model.body_pose_W(info.parent).GetAsMatrix4()
+    P = p0 @ np.linalg.inv(X_WP0)[:3, :3].T + np.linalg.inv(X_WP0)[:3, 3]  # parent frame
+
+    def parent_pose(value):
+        model.set_configuration({**q_before, name: value})
+        X_WP = model.body_pose_W(info.parent).GetAsMatrix4()
+        X_PC = np.linalg.inv(X_WP) @ model.body_pose_W(info.child).GetAsMatrix4()
+        return X_WC0 @ np.linalg.inv(X_PC)
+
+    def errors(value):
+        X = parent_pose(value)
+        return np.linalg.norm(P @ X[:3, :3].T + X[:3, 3] - p1, axis=1)
+
+    result = _best_value(errors, float(q_before[name]), info.type, config)
+    model.set_configuration(q_before)
+    value = result[0]
+    X_WP = parent_pose(value)
+    model.set_configuration(q_before)
+    return (*result, X_WP)
+
+
 def _fit_joint_change(model, name, q_before, q_after, p0, p1, config):
     """The joint value after the push that carries most features from ``p0`` to ``p1``.
 
@@ -414,8 +479,18 @@ def _fit_joint_change(model, name, q_before, q_after, p0, p1, config):
         X = model.body_pose_W(info.child).GetAsMatrix4()
         return np.linalg.norm(P @ X[:3, :3].T + X[:3, 3] - Q, axis=1)
 
-    window = config.window_rad if info.type == "revolute" else config.window_m
-    q0 = float(q_before[name])
+    return _best_value(errors, float(q_before[name]), info.type, config)
+
+
+def _best_value(errors, q0: float, joint_type: str, config):
+    """The joint value within the search window around ``q0`` that brings most features
+    within ``inlier_m`` (``errors(value)`` gives each feature's distance): a grid, a bounded
+    Brent refinement of the truncated squared error, then least squares over the inliers.
+
+    Returns:
+        ``(value, rms_m, inliers)``.
+    """
+    window = config.window_rad if joint_type == "revolute" else config.window_m
     c2 = config.inlier_m**2
     grid = np.linspace(q0 - window, q0 + window, int(config.grid))
     step = grid[1] - grid[0]
@@ -629,10 +704,16 @@ class _Loop:
         # phase), then the push's, which start afresh (features the approach lost under
         # the arm are found again). A window that does not see a joint leaves it as it was.
         q_mid, approach = dict(self.q), {}
+        pushed = next(
+            (b for b in self.model.bodies_with_candidates if self.model.body_id(b) == command.link),
+            None,
+        )
         before = getattr(record, "approach_tracks", None)
         if before is not None and before.num_frames >= 2 and before.num_features > 0:
             q_mid, approach, _ = observe_change(self.model, self.q, before, self.config)
-        q_after, details, labels = observe_change(self.model, q_mid, record.tracks, self.config)
+        q_after, details, labels = observe_change(
+            self.model, q_mid, record.tracks, self.config, pushed=pushed
+        )
         for name, d in approach.items():
             if d.get("observed") and name in details:
                 details[name]["approach_change"] = _change(q_mid[name], self.q.get(name))

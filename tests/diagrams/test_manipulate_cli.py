@@ -473,6 +473,19 @@ def test_a_free_parent_pushed_into_its_still_child(tmp_path):
     assert np.asarray(q1["body_0"])[:3, 3] == pytest.approx(push, abs=0.001)
     assert details["joint_0_1"]["observed"]
     assert q1["joint_0_1"] == pytest.approx(-0.02, abs=0.001)
+    # Told the push was on the drawer, the slide is fitted from the drawer's own features
+    # with the cabinet held still, even with only 8 of its 20 features tracked to the end
+    # (the fingertip hides the rest), 3 of them badly, and no features on the cabinet.
+    p1_bad = p1.copy()
+    p1_bad[:3] = p0[:3]
+    rows = np.r_[np.arange(20), 20 + np.arange(30)]
+    lost = np.arange(11, 20)
+    q2, details, _ = observe_change(
+        model, q0, _tracks(p0[rows], p1_bad[rows], _camera(), lost=lost), pushed="body_0"
+    )
+    assert details["joint_0_1"]["side"] == "parent" and details["joint_0_1"]["inliers"] == 8
+    assert q2["joint_0_1"] == pytest.approx(-0.02, abs=0.001)
+    assert np.asarray(q2["body_0"])[:3, 3] == pytest.approx(push, abs=0.001)
 
 
 def test_true_joint_alignment_counts_bodies_welded_to_the_world_as_the_world(tmp_path):
