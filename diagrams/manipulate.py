@@ -110,6 +110,8 @@ class ReperceptionConfig:
         window_rad, window_m: the joint change searched, either side of the estimate before
             the push (revolute rad, prismatic m).
         grid: the number of grid samples over the window before the Brent refinement.
+        held_fraction: after a push on a link, its floating parent keeps its pose when at
+            least this share of its features did not move (within ``inlier_m``).
         touch_look_ahead_m, touch_margin_m: before each push the contact point moves back
             along the push to the first surface the depth points show in the fingertip's
             path (its radius plus ``touch_margin_m``) up to ``touch_look_ahead_m`` before
@@ -126,6 +128,7 @@ class ReperceptionConfig:
     window_rad: float = math.radians(60.0)
     window_m: float = 0.15
     grid: int = 121
+    held_fraction: float = 0.5
     touch_look_ahead_m: float = 0.06
     touch_margin_m: float = 0.003
 
@@ -138,6 +141,8 @@ class ReperceptionConfig:
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0 in m, got {v}")
+        if not 0 < self.held_fraction <= 1:
+            raise ValueError(f"held_fraction: expected a share in (0, 1], got {self.held_fraction}")
         if int(self.min_features) < 3:
             raise ValueError(f"min_features: expected an integer >= 3, got {self.min_features}")
         if int(self.ransac_iterations) < 1:
@@ -320,11 +325,18 @@ def observe_change(
         k = index.get(body)
         return np.flatnonzero(labels == k) if k is not None else np.zeros(0, dtype=np.int64)
 
+    pushed_parents = {
+        model.joints[n].parent for n in model.joints if model.joints[n].child == pushed
+    }
     for body in model.floating_bodies:
         sel = features_of(body)
         if len(sel) < config.min_features:
             details[body] = {"observed": False, "features": int(len(sel)), "inliers": 0}
             details[body]["rms_m"] = None
+            continue
+        if body in pushed_parents:
+            # The push acted on this body's child: held still for now, checked once the
+            # child's motion is known (below).
             continue
         try:
             T, rms, n = _robust_rigid(p0[sel], p1[sel], config)
@@ -395,8 +407,50 @@ def observe_change(
         value, rms, n = fit
         q_after[name] = value
         record.update(observed=True, inliers=int(n), rms_m=rms)
+    for body in pushed_parents & set(model.floating_bodies):
+        sel = (features_of(body), features_of(pushed))
+        _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, sel, details, config)
     model.set_configuration(q_before)
     return q_after, details, labels_all
+
+
+def _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, features, details, config):
+    """A pushed child's floating parent, held still so far: its features that the child's
+    new pose explains are the child's (the drawer's top, outside the drawer's box but
+    inside the free cabinet's: seen only once the drawer came out); if most of the others
+    did not move it stays where it was, else its pose is fitted to them and the child's
+    joint refitted. ``features``: the rows of the parent's and the child's features. Updates
+    ``q_after`` and ``details`` in place."""
+    sel, child = features
+    record = {"observed": False, "features": int(len(sel)), "inliers": 0, "rms_m": None}
+    details[body] = record
+    if len(sel) < config.min_features:
+        return
+    model.set_configuration(q_before)
+    X0 = model.body_pose_W(pushed).GetAsMatrix4()
+    model.set_configuration(q_after)
+    X1 = model.body_pose_W(pushed).GetAsMatrix4()
+    T = X1 @ np.linalg.inv(X0)
+    carried = p0[sel] @ T[:3, :3].T + T[:3, 3]
+    rest = sel[np.linalg.norm(carried - p1[sel], axis=1) > config.inlier_m]
+    still = np.linalg.norm(p1[rest] - p0[rest], axis=1) <= config.inlier_m
+    if len(rest) < config.min_features or np.count_nonzero(still) >= config.held_fraction * len(
+        rest
+    ):
+        record.update(observed=True, inliers=int(np.count_nonzero(still)), held=True)
+        return
+    try:
+        T_body, rms, n = _robust_rigid(p0[rest], p1[rest], config)
+    except ValueError:
+        return
+    q_after[body] = T_body @ np.asarray(q_before[body], dtype=float)
+    record.update(observed=True, features=int(len(rest)), inliers=n, rms_m=rms)
+    for name, info in model.joints.items():
+        if info.parent == body and info.child == pushed:
+            mine = np.union1d(child, np.setdiff1d(sel, rest))  # with those in the parent's box
+            fit = _fit_joint_change(model, name, q_before, q_after, p0[mine], p1[mine], config)
+            if fit is not None and fit[2] >= config.min_features:
+                q_after[name] = fit[0]
 
 
 def _moved_from_parent(model, parent, q_before, q_after, p0, p1, config) -> np.ndarray:

@@ -488,6 +488,56 @@ def test_a_free_parent_pushed_into_its_still_child(tmp_path):
     assert np.asarray(q2["body_0"])[:3, 3] == pytest.approx(push, abs=0.001)
 
 
+HEAVY_PARENT_SDF = """<?xml version="1.0"?>
+<sdf version="1.9"><model name="free_cabinet">
+  <link name="body_0">
+    <inertial><mass>5</mass></inertial>
+    <collision name="cabinet"><pose>0.75 0 0.1 0 0 0</pose>
+      <geometry><box><size>0.5 0.3 0.2</size></box></geometry></collision>
+  </link>
+  <link name="body_1">
+    <inertial><mass>0.2</mass></inertial>
+    <collision name="front"><pose>0.45 0 0.06 0 0 0</pose>
+      <geometry><box><size>0.02 0.25 0.1</size></box></geometry></collision>
+  </link>
+  <joint name="joint_0_1" type="prismatic"><parent>body_0</parent><child>body_1</child>
+    <axis><xyz>-1 0 0</xyz><limit><lower>-0.1</lower><upper>0.2</upper></limit></axis>
+  </joint>
+</model></sdf>
+"""
+
+
+def test_the_free_parent_of_a_pushed_child_is_held_still_unless_its_features_moved(tmp_path):
+    """A drawer (the child: perception saw only its front) pushed 2 cm into its free
+    cabinet (the parent): the drawer's top lies in the cabinet's box and moves with the
+    drawer; those features outnumber the cabinet's still ones, and a free-body fit of the
+    cabinet moved it with the drawer (no joint change). Told the drawer was pushed, the
+    cabinet is held and the slide closes 2 cm; when the cabinet's own features move too,
+    it moves."""
+    model = load_target_model(_write(tmp_path, HEAVY_PARENT_SDF))
+    rng = np.random.default_rng(6)
+    front = np.stack([np.full(20, 0.44), rng.uniform(-0.1, 0.1, 20), rng.uniform(0.02, 0.1, 20)], 1)
+    top = np.stack([rng.uniform(0.52, 0.7, 14), rng.uniform(-0.1, 0.1, 14), np.full(14, 0.11)], 1)
+    cabinet = np.stack([rng.uniform(0.8, 0.95, 9), rng.uniform(-0.14, 0.14, 9), np.full(9, 0.2)], 1)
+    push = np.array([0.02, 0.0, 0.0])
+    p0 = np.concatenate([front, top, cabinet])
+    p1 = np.concatenate([front + push, top + push, cabinet]) + rng.normal(0, 0.0003, p0.shape)
+    q0 = {"joint_0_1": 0.0, "body_0": np.eye(4)}
+    blind, _, _ = observe_change(model, q0, _tracks(p0, p1, _camera()))
+    assert abs(blind["joint_0_1"]) < 0.002  # the cabinet "moved" with the drawer
+    q1, details, _ = observe_change(model, q0, _tracks(p0, p1, _camera()), pushed="body_1")
+    assert details["body_0"]["held"]
+    assert np.allclose(np.asarray(q1["body_0"]), np.eye(4))
+    assert q1["joint_0_1"] == pytest.approx(-0.02, abs=0.001)
+    # The whole cabinet slides 1 cm too: its features moved, it is fitted, the joint refitted.
+    slide = np.array([0.01, 0.0, 0.0])
+    p1b = np.concatenate([front + push, top + push, cabinet + slide])
+    q2, details, _ = observe_change(model, q0, _tracks(p0, p1b, _camera()), pushed="body_1")
+    assert "held" not in details["body_0"] and details["body_0"]["observed"]
+    assert np.asarray(q2["body_0"])[:3, 3] == pytest.approx(slide, abs=0.001)
+    assert q2["joint_0_1"] == pytest.approx(-0.01, abs=0.001)
+
+
 def test_true_joint_alignment_counts_bodies_welded_to_the_world_as_the_world(tmp_path):
     """Evaluation: a model slide from the cupboard's right door (parent) to a static link
     whose features are mostly on the welded left door (child) is the true cupboard_slide
