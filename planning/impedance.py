@@ -79,16 +79,6 @@ def cartesian_impedance_force(
 ) -> np.ndarray:
     """The fingertip force of a Cartesian spring-damper, capped in norm.
 
-    The spring term is capped at ``max_force`` *before* the damping is added (and the sum
-    capped again). With only the sum capped, a set point far ahead of a blocked fingertip
-    (a descent resting on an obstacle while its set point moves on) keeps the spring
-    term hundreds of newtons strong: when the obstacle gives way (the fingertip slips off
-    a door frame's edge) the capped force keeps pulling at full strength however fast
-    the fingertip moves, since the damping cannot outweigh the spring, and the fingertip
-    hits what lies below at speed (measured 190-300 N on the tricycle, 55 N on the
-    office door frame, cap 15 N). Capping the spring first lets the damping brake: the
-    fingertip moves at most ``max_force / damping`` faster than ``v_desired_W``.
-
     Args:
         p_W: (3,) fingertip position, m.
         v_W: (3,) fingertip velocity, m/s.
@@ -110,8 +100,7 @@ def cartesian_impedance_force(
     v_d = _vector("v_desired_W", v_desired_W, 3)
     k = _gain("stiffness", stiffness, 3)
     d = _gain("damping", damping, 3)
-    spring = cap_norm(k * (p_d - p), max_force)
-    return cap_norm(spring + d * (v_d - v), max_force)
+    return cap_norm(k * (p_d - p) + d * (v_d - v), max_force)
 
 
 def null_space_projector(J, M=None) -> np.ndarray:

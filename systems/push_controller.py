@@ -148,7 +148,8 @@ class PushControllerConfig:
             ``landing_lag`` behind the descent's set point (m; moving freely it lags about
             2 mm: damping 80 N*s/m at 0.05 m/s against 2000 N/m) and moves slower than
             ``landing_speed`` (m/s; at the switch from the joint trajectory to the
-            impedance the fingertip may drift a centimetre or two at 0.2 m/s).
+            impedance the fingertip may drift a centimetre or two at 0.2 m/s), both for
+            ``landing_time`` (s; the drift's turning point is still only for an instant).
         push_tolerance: the push ends when the fingertip is this close to its goal, m.
         push_timeout_margin: extra time allowed beyond distance / speed, s.
         approach_tolerance: fingertip distance to the pre-push point that starts the push, m.
@@ -197,6 +198,7 @@ class PushControllerConfig:
     descend_settle_time: float = 0.3
     landing_lag: float = 0.01
     landing_speed: float = 0.01
+    landing_time: float = 0.05
     push_tolerance: float = 0.005
     push_timeout_margin: float = 1.0
     approach_tolerance: float = 0.02
@@ -263,6 +265,7 @@ class _State:
     p_from: np.ndarray | None = None
     descending: bool = False
     t_stage: float = 0.0
+    t_still: float = -1.0
     status: str = ""
 
 
@@ -644,7 +647,7 @@ class PushController(LeafSystem):
                 ):
                     # p_from: where the descent starts (within approach_tolerance of
                     # the hover point), for the landing test.
-                    return replace(s, descending=True, t_stage=t, p_from=p.copy())
+                    return replace(s, descending=True, t_stage=t, p_from=p.copy(), t_still=-1.0)
                 if elapsed > plan.trajectory.duration + c.approach_timeout_margin:
                     return replace(
                         s,
@@ -666,7 +669,14 @@ class PushController(LeafSystem):
             # approach_tolerance behind the hover point) does not count as landing.
             start_lag = max(0.0, _descent_lag(plan, segments, 0.0, s.p_from))
             lag = _descent_lag(plan, segments, in_stage, p) - start_lag
-            if lag > c.landing_lag and np.linalg.norm(self._tip_velocity(q, v)) < c.landing_speed:
+            still = (
+                lag > c.landing_lag and np.linalg.norm(self._tip_velocity(q, v)) < c.landing_speed
+            )
+            if not still and s.t_still >= 0:
+                return replace(s, t_still=-1.0)
+            if still and s.t_still < 0:
+                return replace(s, t_still=t)
+            if still and t - s.t_still >= c.landing_time - 1e-9:
                 # Landed: the set point would run on below the blocked fingertip, and when
                 # the fingertip slipped off the obstacle's edge the arm fell onto what lay
                 # below (an impact of 55 N on the office door, 190-300 N on the tricycle,

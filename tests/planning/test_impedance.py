@@ -21,23 +21,6 @@ def test_cap_norm_keeps_direction():
         cap_norm([1.0], -1.0)
 
 
-def test_impedance_force_caps_the_spring_before_the_damping():
-    """A set point 20 cm ahead of a fingertip falling toward it at 0.5 m/s: it brakes."""
-    kw = dict(stiffness=2000.0, damping=80.0, max_force=10.0)
-    f = cartesian_impedance_force([0, 0, 0.2], [0, 0, -0.5], [0, 0, 0], **kw)
-    # Spring capped at 10 N down, damping 40 N up: the sum (30 N up) capped at 10 N.
-    np.testing.assert_allclose(f, [0, 0, 10.0])
-    # At rest the spring still presses with the full cap (a blocked fingertip).
-    f = cartesian_impedance_force([0, 0, 0.2], [0, 0, 0], [0, 0, 0], **kw)
-    np.testing.assert_allclose(f, [0, 0, -10.0])
-    # The terminal speed: spring and damping balance at max_force / damping + v_desired.
-    v = -(10.0 / 80.0) - 0.02
-    f = cartesian_impedance_force(
-        [0, 0, 0.2], [0, 0, v], [0, 0, 0], v_desired_W=[0, 0, -0.02], **kw
-    )
-    np.testing.assert_allclose(f, [0, 0, 0.0], atol=1e-9)
-
-
 def test_impedance_force_spring_damper_and_cap():
     f = cartesian_impedance_force(
         [0, 0, 0], [0.1, 0, 0], [0.01, 0, 0], stiffness=500, damping=20, max_force=50

@@ -267,9 +267,15 @@ def test_descent_that_lands_early_pushes_from_the_landing_point(arm_plant):
     bench.set_state(plan.trajectory.q[-1], np.r_[0.2, np.zeros(6)])
     bench.advance(0.2 * descent)
     assert bench.phase == Phase.APPROACH
+    # Still for less than landing_time (a drift turning round): not a landing either.
+    bench.set_state(plan.trajectory.q[-1])
+    bench.advance(0.5 * config.landing_time)
+    bench.set_state(plan.trajectory.q[-1], np.r_[0.2, np.zeros(6)])
+    bench.advance(2 * config.update_period)
+    assert bench.phase == Phase.APPROACH
     bench.set_state(plan.trajectory.q[-1])
     waited = bench.advance_until(Phase.PUSH, descent)
-    assert waited <= 2 * config.update_period
+    assert config.landing_time <= waited <= config.landing_time + 2 * config.update_period
     assert bench.phase == Phase.PUSH
     assert "blocked" in bench.out("status")
     state = bench.dut.get_state(bench.context)
