@@ -11,7 +11,11 @@ A thin shell around :mod:`planning.arm_motion` (IK, ruckig) and :mod:`planning.i
 2. **approach**: follows a ruckig trajectory (current state -> hover pose) with
    joint-space PD shaped by the mass matrix plus gravity compensation, then descends to
    the pre-push point under the force-capped Cartesian impedance below (so landing on
-   something on the way presses with at most ``max_force``);
+   something on the way presses with at most ``max_force``). A descent that lands (the
+   fingertip still and behind the set point for ``landing_time``) pushes from there at
+   once instead of letting the set point run on below it. Given the object's points
+   (``object_points``), the pre-push point first moves back along the push until the
+   descent passes none of them;
 3. **push**: Cartesian impedance at the fingertip, the spring's set point moving along
    the push direction (slowly where first touch is expected, then faster), the force's
    norm capped at the command's ``max_force``, a null-space posture term toward the
