@@ -110,8 +110,10 @@ class ReperceptionConfig:
         window_rad, window_m: the joint change searched, either side of the estimate before
             the push (revolute rad, prismatic m).
         grid: the number of grid samples over the window before the Brent refinement.
-        held_fraction: after a push on a link, its floating parent keeps its pose when at
-            least this share of its features did not move (within ``inlier_m``).
+        held_fraction, held_mass_ratio: after a push on a link, its floating parent, if at
+            least ``held_mass_ratio`` times heavier (model masses) than the link and what
+            hangs from it, keeps its pose when at least ``held_fraction`` of its features
+            that the link's motion does not explain did not move (within ``inlier_m``).
         touch_look_ahead_m, touch_margin_m: before each push the contact point moves back
             along the push to the first surface the depth points show in the fingertip's
             path (its radius plus ``touch_margin_m``) up to ``touch_look_ahead_m`` before
@@ -129,6 +131,7 @@ class ReperceptionConfig:
     window_m: float = 0.15
     grid: int = 121
     held_fraction: float = 0.5
+    held_mass_ratio: float = 2.0
     touch_look_ahead_m: float = 0.06
     touch_margin_m: float = 0.003
 
@@ -141,6 +144,10 @@ class ReperceptionConfig:
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0 in m, got {v}")
+        if not (math.isfinite(self.held_mass_ratio) and self.held_mass_ratio > 0):
+            raise ValueError(
+                f"held_mass_ratio: expected a positive ratio, got {self.held_mass_ratio}"
+            )
         if not 0 < self.held_fraction <= 1:
             raise ValueError(f"held_fraction: expected a share in (0, 1], got {self.held_fraction}")
         if int(self.min_features) < 3:
@@ -325,8 +332,14 @@ def observe_change(
         k = index.get(body)
         return np.flatnonzero(labels == k) if k is not None else np.zeros(0, dtype=np.int64)
 
+    # A heavy free parent (a cabinet) stays put when its light child (a drawer) is pushed;
+    # two free links of like mass (scissor blades) both move.
     pushed_parents = {
-        model.joints[n].parent for n in model.joints if model.joints[n].child == pushed
+        info.parent
+        for info in model.joints.values()
+        if info.child == pushed
+        and info.parent in model.floating_bodies
+        and model.body_mass(info.parent) >= config.held_mass_ratio * model.subtree_mass(pushed)
     }
     for body in model.floating_bodies:
         sel = features_of(body)
@@ -758,10 +771,10 @@ class _Loop:
         # phase), then the push's, which start afresh (features the approach lost under
         # the arm are found again). A window that does not see a joint leaves it as it was.
         q_mid, approach = dict(self.q), {}
-        pushed = next(
-            (b for b in self.model.bodies_with_candidates if self.model.body_id(b) == command.link),
-            None,
-        )
+        # The pushed link, when the command names one of the model's perceived links
+        # (a model whose links are not named body_<id> gives -1 for all of them).
+        named = [b for b in self.model.bodies_with_candidates if self.model.body_id(b) >= 0]
+        pushed = next((b for b in named if self.model.body_id(b) == command.link), None)
         before = getattr(record, "approach_tracks", None)
         if before is not None and before.num_frames >= 2 and before.num_features > 0:
             q_mid, approach, _ = observe_change(self.model, self.q, before, self.config)

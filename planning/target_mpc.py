@@ -124,7 +124,10 @@ class TargetMpcConfig:
         efficiency_bounds: one efficiency observation is clipped to this interval.
         efficiency_uncertainty: relative uncertainty ``u`` of the efficiency before any
             observation; after ``n`` observations ``u / sqrt(n + 1)`` (the range constraint
-            uses the pessimistic efficiency ``eta * (1 + u / sqrt(n + 1))``).
+            uses the pessimistic efficiency ``eta * (1 + u / sqrt(n + 1))``). The default 1
+            makes the first push's pessimistic efficiency 2, the upper efficiency bound: in
+            the station a drawer's first push moved it 1.7 times the planned distance, and a
+            drawer closed too far cannot be pulled back.
         efficiency_min_gain: the floor on the recursive-mean gain (forgetting).
         stall_fraction: a push moving the joint less than this share of the prediction
             (with ``eta = 1``) is a stall.
@@ -173,7 +176,7 @@ class TargetMpcConfig:
     effort_weight: float = 0.01
     initial_efficiency: float = 1.0
     efficiency_bounds: tuple[float, float] = (0.05, 2.0)
-    efficiency_uncertainty: float = 0.5
+    efficiency_uncertainty: float = 1.0
     efficiency_min_gain: float = 0.3
     stall_fraction: float = 0.15
     max_stalls: int = 2

@@ -297,7 +297,9 @@ def _linear_door(door, q0):
 
 
 def test_known_model_converges_in_the_expected_number_of_pushes(door, drawer):
-    config = TargetMpcConfig(overshoot_guard=False)
+    # The efficiency prior's uncertainty as it was when these counts were worked out (the
+    # default, 1.0, is more cautious before the first observation).
+    config = TargetMpcConfig(overshoot_guard=False, efficiency_uncertainty=0.5)
     estimate, execute = _linear_door(door, 0.0)
     gain = select_contact(door, {"hinge": 0.0}, "hinge", 1)[0].gain
     target = math.radians(60.0)
@@ -316,10 +318,19 @@ def test_known_model_converges_in_the_expected_number_of_pushes(door, drawer):
     # 55 mm / (1 + 0.5 / sqrt(2)) = 40.6 mm (the pessimistic motion ends 5 mm past the
     # target), then the rest.
     real = SimulatedDrawer(0.12, 1.0, np.random.default_rng(0), noise=0.0)
-    result = manipulate(drawer, real.estimate, real.execute, "slide=2cm")
+    guarded = TargetMpcConfig(efficiency_uncertainty=0.5)
+    result = manipulate(drawer, real.estimate, real.execute, "slide=2cm", config=guarded)
     distances = [r.plan.command.distance for r in result.history]
     assert result.reached and len(distances) == 3
     assert distances[:2] == pytest.approx([0.05, 0.055 / (1 + 0.5 / math.sqrt(2))], rel=1e-3)
+    # The default prior: a pessimistic efficiency of 2 before any observation (the largest
+    # one an observation may give: 50 mm may move it 100 mm, to the target exactly), then
+    # 1 + 1 / sqrt(2) after one: 55 mm / 1.71.
+    real = SimulatedDrawer(0.12, 1.0, np.random.default_rng(0), noise=0.0)
+    result = manipulate(drawer, real.estimate, real.execute, "slide=2cm")
+    distances = [r.plan.command.distance for r in result.history]
+    assert result.reached and distances[0] == pytest.approx(0.05, rel=1e-3)
+    assert distances[1] == pytest.approx(0.055 / (1 + 1.0 / math.sqrt(2)), rel=1e-3)
 
 
 @pytest.mark.parametrize("eta", [0.6, 0.85, 1.0, 1.2])
