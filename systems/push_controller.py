@@ -75,6 +75,7 @@ from planning.arm_motion import (
     plan_joint_trajectory,
     solve_fingertip_ik,
 )
+from planning.clearance import transit_height
 from planning.impedance import (
     cartesian_impedance_force,
     clip_torque,
@@ -125,6 +126,13 @@ class PushControllerConfig:
             above the hover pose (or as high as the fingertip starts, if higher) and then
             comes down to the hover pose, m (coming from the side, the arm swept through
             tall objects next to the hover point).
+        transit_corridor, transit_clearance: with object points, the approach first rises
+            straight up from where the fingertip starts to ``transit_clearance`` above the
+            highest point within ``transit_corridor`` of the straight path to the hover
+            point, and crosses at that height (:func:`planning.clearance.transit_height`:
+            a fingertip left low in front of an open office door swept through the leaf to
+            reach its far face, and pushed it open 16 degrees); where that pose is out of
+            reach, the approach is planned as without points, m.
         min_tip_height: lowest allowed fingertip-centre height above the table, m.
         table_height: z of the table top, m.
         min_reach, max_reach: allowed horizontal distance of the fingertip path from the
@@ -183,6 +191,8 @@ class PushControllerConfig:
     travel_height: float = 0.12
     hover_clearance: float = 0.05
     approach_lift: float = 0.1
+    transit_corridor: float = 0.05
+    transit_clearance: float = 0.05
     min_tip_height: float = 0.015
     table_height: float = 0.0
     min_reach: float = 0.25
@@ -536,7 +546,17 @@ class PushController(LeafSystem):
         # Where that pose is out of reach (a fingertip left high above a far link), lower
         # it to approach_lift above the hover, then leave the rise out.
         lifted = p_hover[2] + c.approach_lift
-        above_z = [max(lifted, float(self._tip_position(q)[2]))]
+        start = self._tip_position(q)
+        z_transit = None
+        if points is not None and len(points):
+            z_transit = transit_height(
+                points,
+                start,
+                p_hover,
+                corridor=c.transit_corridor,
+                clearance=c.transit_clearance,
+            )
+        above_z = [max(lifted, float(start[2]), z_transit or -np.inf)]
         above_z += [z for z in (lifted, p_hover[2]) if z < above_z[-1] - 1e-9]
         ik = c.ik
         solutions = []
@@ -566,6 +586,11 @@ class PushController(LeafSystem):
                 break
         if not result.success:
             return None, f"above hover pose: {result.reason}"
+        q_lift = None
+        if z_transit is not None and z >= z_transit - 1e-9 and start[2] < z - 1e-3:
+            # Straight up first, so that the crossing starts above the objects.
+            lift = solve(np.array([start[0], start[1], z]), q)
+            q_lift = lift.q if lift.success else None
         solutions.append(result.q)
         rise = z > p_hover[2] + 1e-9
         for name, p in (("hover", p_hover), ("pre-push", p_pre), ("push end", p_end)):
@@ -574,11 +599,15 @@ class PushController(LeafSystem):
                 return None, f"{name} pose: {result.reason}"
             solutions.append(result.q)
         q_above, q_hover, q_pre, _ = solutions
+        waypoints = [q_above, q_hover] if rise else [q_hover]
+        if q_lift is not None:
+            waypoints.insert(0, q_lift)
         try:
             trajectory = plan_joint_trajectory(
                 q,
                 v,
-                [q_above, q_hover] if rise else [q_hover],
+                ([q_lift] if q_lift is not None else [])
+                + ([q_above, q_hover] if rise else [q_hover]),
                 velocity_limits=self._limits.velocity,
                 config=c.trajectory,
             )

@@ -349,6 +349,44 @@ def test_object_points_move_the_pre_push_point_clear_of_a_lintel(arm_plant):
     assert bad.phase == Phase.REJECTED and "object_points" in bad.out("status")
 
 
+def test_the_approach_rises_over_an_object_between_the_fingertip_and_the_hover_point(arm_plant):
+    """A wall 25 cm tall stands between where the fingertip was left (low, behind it) and
+    the next hover point (an open door's leaf between the last push and one on its far
+    face): with the wall's points the approach first rises straight up to 5 cm above the
+    wall and crosses there; blind, it sweeps through it."""
+    plant, arm = arm_plant
+    low = solve_fingertip_ik(
+        plant, plant.CreateDefaultContext(), arm, np.array([0.45, 0.15, 0.05]), q_seed=Q_HOME
+    )
+    assert low.success
+    y = np.linspace(0.02, 0.3, 29)
+    z = np.linspace(0.0, 0.25, 26)
+    wall = np.stack(np.meshgrid([0.5], y, z, indexing="ij"), axis=-1).reshape(-1, 3)
+
+    def crossing_heights(points):
+        bench = _Bench(plant, arm)
+        bench.set_state(low.q)
+        if points is not None:
+            bench.dut.GetInputPort("object_points").FixValue(bench.context, points)
+        bench.command(GOOD)
+        bench.advance(0.02)
+        assert bench.phase == Phase.APPROACH
+        plan = bench.dut.get_state(bench.context).plan
+        tips = np.array([bench.dut._tip_position(q) for q in plan.trajectory.q])
+        # The samples where the fingertip passes over the wall's line (x = 0.5, y > 0.02).
+        over = (np.abs(tips[:, 0] - 0.5) < 0.01) & (tips[:, 1] > 0.02)
+        assert np.any(over)
+        return tips[over, 2], tips
+
+    heights, tips = crossing_heights(wall)
+    assert heights.min() > 0.25
+    # It rose first: high above the start before it had moved 2 cm sideways.
+    near_start = np.linalg.norm(tips[:, :2] - [0.45, 0.15], axis=1) < 0.02
+    assert tips[near_start, 2].max() >= 0.3 - 0.01
+    blind, _ = crossing_heights(None)
+    assert blind.min() < 0.25
+
+
 def test_push_times_out_when_blocked(arm_plant):
     plant, arm = arm_plant
     config = PushControllerConfig(push_timeout_margin=0.5, control_period=0.0)
