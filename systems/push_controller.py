@@ -556,7 +556,7 @@ class PushController(LeafSystem):
                 corridor=c.transit_corridor,
                 clearance=c.transit_clearance,
             )
-        above_z = [max(lifted, float(start[2]), z_transit or -np.inf)]
+        above_z = [max(lifted, float(start[2]), -np.inf if z_transit is None else z_transit)]
         above_z += [z for z in (lifted, p_hover[2]) if z < above_z[-1] - 1e-9]
         ik = c.ik
         solutions = []
@@ -606,8 +606,7 @@ class PushController(LeafSystem):
             trajectory = plan_joint_trajectory(
                 q,
                 v,
-                ([q_lift] if q_lift is not None else [])
-                + ([q_above, q_hover] if rise else [q_hover]),
+                waypoints,
                 velocity_limits=self._limits.velocity,
                 config=c.trajectory,
             )
