@@ -100,7 +100,7 @@ TASKS: dict[str, Task] = {
         "office_door", (TaskJoint("door_hinge", math.radians(45.0), (0.26, 0.61)),)
     ),
     "laptop": Task(
-        "laptop", (TaskJoint("laptop_hinge", math.radians(100.0), (1.83, 2.0), turn_deg=20.0),)
+        "laptop", (TaskJoint("laptop_hinge", math.radians(100.0), (1.83, 2.0), turn_deg=30.0),)
     ),
     "cupboard": Task(
         "cupboard",

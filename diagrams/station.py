@@ -43,6 +43,11 @@ proximity properties (``Scenario.default_compliance``, modulus 1e7 Pa); the tabl
 floor are rigid hydroelastic, the fingertip compliant. With point contact instead, a flat
 object resting on the table touches it at one point, rocks and sinks by about 1 cm. Only the
 arm's fingertip (and its rod) collide, so the arm itself adds almost no contact work.
+
+Joints that a catalog object says hold by dry friction (``CatalogObject.joint_friction``,
+e.g. the laptop's hinge) get it from a :class:`systems.joint_friction.JointStiction`
+(``joint_friction``) on the plant's applied generalized force input: Drake 1.51's joints
+have viscous damping only.
 """
 
 import os
@@ -72,7 +77,7 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
-from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.multibody.tree import ModelInstanceIndex, PrismaticJoint
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPort
 from pydrake.systems.primitives import ZeroOrderHold
 from pydrake.systems.sensors import (
@@ -84,6 +89,12 @@ from pydrake.systems.sensors import (
 )
 
 from diagrams.scenario import CameraConfig, Scenario
+from systems.joint_friction import (
+    STICK_DEFLECTION,
+    JointStiction,
+    StictionJoint,
+    stiction_gains,
+)
 
 __all__ = [
     "ARM_URL",
@@ -309,6 +320,53 @@ def _add_camera(
     return camera_diagram, camera
 
 
+def _add_joint_friction(
+    builder: DiagramBuilder, plant: MultibodyPlant, objects: dict, time_step: float
+) -> None:
+    """Adds one JointStiction for every object joint with dry friction (if any)."""
+    joints = [
+        (plant.GetJointByName(name, instances[0]), tau)
+        for obj, instances in objects.values()
+        for name, tau in obj.joint_friction.items()
+    ]
+    if not joints:
+        return
+    context = plant.CreateDefaultContext()
+    M = plant.CalcMassMatrix(context)
+    specs = []
+    for joint, tau in joints:
+        if joint.num_velocities() != 1:
+            raise ValueError(
+                f"joint_friction: joint {joint.name()!r} has {joint.num_velocities()} "
+                "velocities, expected a one-degree-of-freedom joint"
+            )
+        kind = "prismatic" if isinstance(joint, PrismaticJoint) else "revolute"
+        v = joint.velocity_start()
+        stiffness, damping = stiction_gains(
+            tau_max=tau, inertia=M[v, v], period=time_step, deflection=STICK_DEFLECTION[kind]
+        )
+        specs.append(
+            StictionJoint(
+                position_index=joint.position_start(),
+                velocity_index=v,
+                tau_max=tau,
+                stiffness=stiffness,
+                damping=damping,
+            )
+        )
+    friction = builder.AddSystem(
+        JointStiction(
+            num_positions=plant.num_positions(),
+            num_velocities=plant.num_velocities(),
+            joints=specs,
+            period=time_step,
+        )
+    )
+    friction.set_name("joint_friction")
+    builder.Connect(plant.get_state_output_port(), friction.get_input_port())
+    builder.Connect(friction.get_output_port(), plant.get_applied_generalized_force_input_port())
+
+
 def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None) -> Station:
     """Build the station described by ``scenario``.
 
@@ -380,6 +438,7 @@ def MakeStation(scenario: Scenario, *, meshcat: Meshcat | None = None) -> Statio
     plant.Finalize()
     plant.SetDefaultPositions(arm, np.deg2rad(np.asarray(scenario.arm_q0_deg, dtype=float)))
 
+    _add_joint_friction(builder, plant, objects, scenario.time_step_s)
     camera_diagram, camera = _add_camera(builder, scene_graph, scenario.camera)
 
     if meshcat is None and scenario.meshcat:

@@ -9,6 +9,7 @@ joints back from the plant (for tests, benchmarks and evaluation only).
 from __future__ import annotations
 
 import inspect
+import math
 import os
 import re
 from collections.abc import Callable, Mapping
@@ -79,6 +80,10 @@ class CatalogObject:
             frame (metres), behind a bar handle where the fingertip sphere's
             centre fits to pull. Ground truth for scripted pushes in benchmarks
             and tests only.
+        joint_friction: joint name -> dry friction limit, N m (revolute) or N
+            (prismatic), of joints of the main model that hold their position by
+            friction (Drake's joints have none; the station adds
+            :class:`systems.joint_friction.JointStiction` for them).
     """
 
     name: str
@@ -89,6 +94,7 @@ class CatalogObject:
     file_path: Path | None = None
     default_positions: Mapping[str, float] = field(default_factory=dict)
     hook_points: Mapping[str, tuple[str, tuple[float, float, float]]] = field(default_factory=dict)
+    joint_friction: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self):
         object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
@@ -96,6 +102,13 @@ class CatalogObject:
             self, "default_positions", MappingProxyType(dict(self.default_positions))
         )
         object.__setattr__(self, "hook_points", MappingProxyType(dict(self.hook_points)))
+        object.__setattr__(self, "joint_friction", MappingProxyType(dict(self.joint_friction)))
+        for joint_name, tau in self.joint_friction.items():
+            if not (isinstance(tau, int | float) and math.isfinite(tau) and tau > 0):
+                raise ValueError(
+                    f"joint_friction[{joint_name!r}]: expected a positive friction limit "
+                    f"(N m or N), got {tau!r}"
+                )
         if (self.builder is None) == (self.file_path is None):
             raise ValueError("builder, file_path: expected exactly one of them to be set")
 

@@ -404,27 +404,36 @@ def laptop(
     screen_open: float = math.radians(115),
     base_mass: float = 0.6,
     screen_mass: float = 0.2,
+    hinge_friction: float | None = None,
     power_supply: bool = True,
     x: float = 0.6,
     y: float = 0.0,
 ) -> CatalogObject:
     """A laptop (free on the table) with its screen hinged at the back edge.
 
-    q = 0 is closed; the hinge stops at 115 degrees, where the default
-    ``screen_open`` leaves the screen resting (a screen opened less than 90
-    degrees falls closed: Drake's joints have no dry friction). A static power supply lies
-    to the right (thesis experiment IV).
+    q = 0 is closed; the hinge stops at 115 degrees. Like a real laptop's, the
+    hinge holds the screen at any opening by dry friction (Drake's joints have none:
+    the station adds :class:`systems.joint_friction.JointStiction` for it), so a
+    push leaves the screen where it took it. A static power supply lies to the
+    right (thesis experiment IV).
 
     Args:
         width, depth, base_height: the keyboard base, metres.
         screen_thickness: metres.
         screen_open: the screen's default opening, radians, in [0, 115 degrees].
         base_mass, screen_mass: kg.
+        hinge_friction: the hinge's dry friction limit, N m; None: 1.5 times the
+            screen's largest gravity torque about the hinge (screen_mass * g * depth / 2,
+            0.18 N m by default), so it holds anywhere and a fingertip at the screen's
+            top edge opens or closes it with about 1.5 N.
         power_supply: add the static power supply.
         x, y: the base centre on the table, metres.
     """
     _check_sizes(width=width, depth=depth, base_height=base_height)
     _check_sizes(screen_thickness=screen_thickness, base_mass=base_mass, screen_mass=screen_mass)
+    if hinge_friction is None:
+        hinge_friction = 1.5 * screen_mass * 9.81 * depth / 2
+    _check_sizes(hinge_friction=hinge_friction)
     if not 0 <= screen_open <= _SCREEN_STOP:
         raise ValueError(
             f"screen_open: expected radians in [0, {_SCREEN_STOP:.3f}], got {screen_open}"
@@ -484,6 +493,7 @@ def laptop(
         description="laptop with a hinged screen and a static power supply (thesis exp. IV)",
         builder=build,
         default_positions={"laptop_hinge": screen_open},
+        joint_friction={"laptop_hinge": hinge_friction},
     )
 
 
