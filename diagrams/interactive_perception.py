@@ -706,6 +706,7 @@ class InteractivePerception:
         self.link_points_W: dict[int, np.ndarray] = {}
         self._match_points_W: dict[int, np.ndarray] = {}
         self.stop_reason = ""
+        self._seen_depth: np.ndarray | None = None  # clearance_points' memory, m
         self._next_id = 0
         self._stable = 0
         self._tried: set[int] = set()
@@ -735,12 +736,22 @@ class InteractivePerception:
         The arm's pixels are masked (its own render labels); this is how the object is
         found before anything has been segmented.
         """
+        depth, arm = self._depth_and_arm()
+        return self._back_project(np.where(arm, np.nan, depth))
+
+    def _depth_and_arm(self) -> tuple[np.ndarray, np.ndarray]:
+        """The depth image now (H, W), m, and where it shows the arm (H, W) bool."""
         cam = self.station.camera
         depth = np.array(self._station_out(f"{cam.name}.depth_image").data)[:, :, 0]
-        labels = self.label_image()
+        return depth, np.isin(self.label_image(), self._arm_labels)
+
+    def _back_project(self, depth: np.ndarray) -> np.ndarray:
+        """World points of the finite positive pixels of ``depth`` in the workspace."""
+        cam = self.station.camera
         h, w = depth.shape
         v, u = np.mgrid[0:h, 0:w]
-        ok = np.isfinite(depth) & (depth > 0) & ~np.isin(labels, self._arm_labels)
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(depth) & (depth > 0)
         z = depth[ok]
         K = cam.K
         x = (u[ok] - K[0, 2]) / K[0, 0] * z
@@ -749,12 +760,24 @@ class InteractivePerception:
         return p_W[self._in_workspace(p_W)]
 
     def clearance_points(self) -> np.ndarray | None:
-        """The objects' points for the controller's descent clearance now: the depth
-        points above the table (:meth:`depth_points_W`) thinned to one per
-        ``config.clearance_voxel_m`` voxel; None when that is 0 (plan blind)."""
+        """The objects' points for the controller's descent clearance now, thinned to one
+        per ``config.clearance_voxel_m`` voxel; None when that is 0 (plan blind).
+
+        The depth points above the table, where the pixels the arm hides now take the
+        depth last seen there without the arm (at an earlier call): an arm parked in
+        front of a door's top edge after a retract would otherwise hide the very part
+        the next approach must rise over. A remembered point is where the surface was
+        when last seen; if it has moved since, the approach only rises higher than it
+        needs to.
+        """
         if self.config.clearance_voxel_m <= 0:
             return None
-        return voxel_thin(self.depth_points_W(), self.config.clearance_voxel_m)
+        depth, arm = self._depth_and_arm()
+        if self._seen_depth is None or self._seen_depth.shape != depth.shape:
+            self._seen_depth = np.full(depth.shape, np.nan)
+        self._seen_depth[~arm] = depth[~arm]
+        filled = np.where(arm, self._seen_depth, depth)
+        return voxel_thin(self._back_project(filled), self.config.clearance_voxel_m)
 
     def _in_workspace(self, p_W: np.ndarray) -> np.ndarray:
         """(N,) whether each world point is above the table inside the workspace box."""

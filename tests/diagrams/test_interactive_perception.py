@@ -344,6 +344,18 @@ def test_world_diagram_sees_the_object_before_any_push():
     assert 0 < len(cloud) <= len(blob)
     assert len(np.unique(np.floor(cloud / 0.01).astype(int), axis=0)) == len(cloud)
     assert np.min(np.linalg.norm(blob[:, None] - cloud[None], axis=2), axis=1).max() < 0.018
+    # An arm parked in front of the object later: the pixels it hides keep the depth
+    # seen there before, and the arm's own (nearer) depth is never taken for an object.
+    depth, arm = ip._depth_and_arm()
+    hidden = np.isfinite(depth) & (depth > 0)
+    hidden[:, : depth.shape[1] // 2] = False
+    parked = np.where(hidden, 0.3 * depth, depth)  # the arm between the camera and it
+    ip._depth_and_arm = lambda: (parked, arm | hidden)
+    remembered = ip.clearance_points()
+    np.testing.assert_array_equal(remembered, cloud)
+    ip._seen_depth = None  # no memory: the hidden half is simply missing
+    assert len(ip.clearance_points()) < len(cloud)
+    del ip._depth_and_arm
     blind = dataclasses.replace(ip.config, clearance_voxel_m=0.0)
     ip.config = blind
     assert ip.clearance_points() is None
