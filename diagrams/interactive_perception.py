@@ -832,11 +832,16 @@ class InteractivePerception:
             self._use_object_links()
         return self.analysis.plan(dict(self.link_points_W), len(self.records), times)
 
-    def run_interaction(self, command: PushCommand | None = None) -> InteractionRecord:
+    def run_interaction(
+        self, command: PushCommand | None = None, *, extra_object_points=None
+    ) -> InteractionRecord:
         """Runs one interaction: plan (unless given), push, analyse, accumulate.
 
         Args:
             command: the push to make; None asks the planner.
+            extra_object_points: (M, 3) world points added to the controller's clearance
+                cloud (:meth:`clearance_points`) for this push, e.g. a discovered model's
+                links where the camera cannot see them; None: none.
 
         Returns:
             The :class:`InteractionRecord` (also appended to ``records``).
@@ -857,7 +862,11 @@ class InteractivePerception:
         phase, status = "idle", "no command"
         approach_tracks = None
         if command is not None:
-            world_in("object_points").FixValue(self.context, self.clearance_points())
+            points = self.clearance_points()
+            if points is not None and extra_object_points is not None:
+                extra = np.asarray(extra_object_points, dtype=float).reshape(-1, 3)
+                points = np.concatenate([points, extra[np.isfinite(extra).all(axis=1)]])
+            world_in("object_points").FixValue(self.context, points)
             world_in("command").FixValue(self.context, command)
             min_time = 2 * cfg.controller.update_period
             waiting = cfg.track_from == "push"

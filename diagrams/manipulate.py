@@ -118,6 +118,11 @@ class ReperceptionConfig:
             along the push to the first surface the depth points show in the fingertip's
             path (its radius plus ``touch_margin_m``) up to ``touch_look_ahead_m`` before
             it (:func:`planning.target_mpc.first_touch`); 0 leaves it on the model's box.
+        model_clearance_m: the controller's clearance cloud also gets points this far
+            apart on the model's link boxes at the current estimate
+            (:meth:`planning.target_mpc.TargetModel.surface_points_W`): the camera does not
+            see what the parked arm hides (after a retract in front of a door, the leaf's
+            top edge, which the next approach must rise over); 0: depth points only.
     """
 
     box_inflate_m: float = 0.005
@@ -134,13 +139,20 @@ class ReperceptionConfig:
     held_mass_ratio: float = 2.0
     touch_look_ahead_m: float = 0.06
     touch_margin_m: float = 0.003
+    model_clearance_m: float = 0.01
 
     def __post_init__(self):
         for name in ("inlier_m", "window_rad", "window_m", "moved_m"):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: expected a finite positive value, got {v}")
-        for name in ("box_inflate_m", "box_min_half_m", "touch_look_ahead_m", "touch_margin_m"):
+        for name in (
+            "box_inflate_m",
+            "box_min_half_m",
+            "touch_look_ahead_m",
+            "touch_margin_m",
+            "model_clearance_m",
+        ):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0 in m, got {v}")
@@ -765,7 +777,11 @@ class _Loop:
                 radius=tip + self.config.touch_margin_m,
                 look_ahead=self.config.touch_look_ahead_m,
             )
-        record = self.ip.run_interaction(command)
+        model_points = None
+        if self.config.model_clearance_m > 0:
+            self.model.set_configuration(self.q)
+            model_points = self.model.surface_points_W(self.config.model_clearance_m)
+        record = self.ip.run_interaction(command, extra_object_points=model_points)
         # The joint change of the whole interaction: the approach's tracks first (an arm
         # reaching behind a cabinet can brush it and move the joint before the push
         # phase), then the push's, which start afresh (features the approach lost under

@@ -690,6 +690,18 @@ class TargetModel:
                 out.append((R @ R_BO, R @ p_BO + p, half))
         return out
 
+    def surface_points_W(self, spacing: float = 0.01) -> np.ndarray:
+        """(N, 3) points about ``spacing`` apart on the faces of :meth:`boxes_W` (every
+        link but the excluded ones) at the configuration last set, m: the model's idea of
+        where the object is, for a fingertip's clearance where the camera cannot see."""
+        if not (math.isfinite(spacing) and spacing > 0):
+            raise ValueError(f"spacing: expected a positive length in m, got {spacing!r}")
+        out = [np.zeros((0, 3))]
+        for R, p, half in self.boxes_W():
+            points, _, _ = _box_face_samples(np.asarray(half, float), spacing, 0.0)
+            out.append(points @ R.T + p)
+        return np.concatenate(out)
+
     def body_boxes_W(self, body_name: str) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """One body's oriented boxes in the real world at the configuration last set:
         (R_WO, p_WO, half widths); empty for a body without collision geometry.

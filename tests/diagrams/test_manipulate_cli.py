@@ -312,7 +312,7 @@ def test_closed_loop_adds_the_approach_and_the_push_changes(door):
         def clearance_points(self):
             return None
 
-        def run_interaction(self, command):
+        def run_interaction(self, command, extra_object_points=None):
             a, b = (3.0, 4.0) if len(turns) % 2 == 0 else (0.0, 4.0)
             start = math.radians(sum(x + y for x, y in turns))
             turns.append((a, b))
@@ -340,7 +340,7 @@ def test_closed_loop_counts_each_push_from_the_first_surface_the_depth_points_sh
     """A surface in front of the planned contact (a handle) moves the contact back to it."""
     g = np.arange(-0.3, 0.3, 0.005)
     slab = np.stack(np.meshgrid(g + 0.6, g, np.arange(0.0, 0.3, 0.005)), -1).reshape(-1, 3)
-    sent = []
+    sent, extras = [], []
 
     class FakeInteractivePerception:
         config = ExploreConfig()
@@ -348,8 +348,9 @@ def test_closed_loop_counts_each_push_from_the_first_surface_the_depth_points_sh
         def clearance_points(self):
             return slab
 
-        def run_interaction(self, command):
+        def run_interaction(self, command, extra_object_points=None):
             sent.append(command)
+            extras.append(extra_object_points)
             still = _leaf_points(np.random.default_rng(1), 40, 0.3)
             return SimpleNamespace(tracks=_tracks(still, still, _camera()), approach_tracks=None)
 
@@ -362,6 +363,10 @@ def test_closed_loop_counts_each_push_from_the_first_surface_the_depth_points_sh
     back = (planned.contact_point_W - sent[0].contact_point_W) @ d
     assert back == pytest.approx(0.06, abs=0.006)
     assert np.allclose(sent[0].direction_W, d) and sent[0].distance == planned.distance
+    # The controller's clearance also gets the model's links where the estimate puts them
+    # (the camera may not see them all).
+    door.set_configuration({"joint_0_1": 0.3})
+    np.testing.assert_allclose(extras[0], door.surface_points_W(0.01))
 
 
 def test_a_leaf_seen_off_its_box_is_re_perceived_from_the_features_that_moved(door):

@@ -646,6 +646,18 @@ def test_body_boxes_and_joint_motion_follow_the_configuration(door):
     assert np.allclose(motion[3:], np.cross([0, 0, 1], -np.array([0.5, 0.2, 0.0])), atol=1e-4)
     with pytest.raises(ValueError, match="no body 'nope'"):
         door.body_boxes_W("nope")
+    # Points on the boxes' faces where the leaf is now, about 1 cm apart.
+    points = door.surface_points_W(0.01)
+    boxes = door.boxes_W()
+    local = [(points - p) @ R for R, p, _ in boxes]
+    on_face = np.zeros(len(points), bool)
+    for (_, _, half), x in zip(boxes, local, strict=True):
+        inside = np.all(np.abs(x) <= half + 1e-9, axis=1)
+        on_face |= inside & np.any(np.isclose(np.abs(x), half, atol=1e-9), axis=1)
+    assert on_face.all() and len(points) > 2 * (LEAF_LENGTH / 0.01) * (0.15 / 0.01)
+    assert np.isclose(points[:, 2], 0.085 + 0.075).any()  # the leaf's top face
+    with pytest.raises(ValueError, match="spacing"):
+        door.surface_points_W(0.0)
     with pytest.raises(ValueError, match="no joint 'nope'"):
         door.joint_motion_W("nope", {})
 
