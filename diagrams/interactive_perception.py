@@ -764,11 +764,11 @@ class InteractivePerception:
         per ``config.clearance_voxel_m`` voxel; None when that is 0 (plan blind).
 
         The depth points above the table, where the pixels the arm hides now take the
-        depth last seen there without the arm (at an earlier call): an arm parked in
-        front of a door's top edge after a retract would otherwise hide the very part
-        the next approach must rise over. A remembered point is where the surface was
-        when last seen; if it has moved since, the approach only rises higher than it
-        needs to.
+        depth last seen there without the arm (at an earlier call), and the points where
+        the last interaction's tracked features were last seen: an arm parked in front of
+        a door's top edge after a retract would otherwise hide the very part the next
+        approach must rise over. A remembered point is where the surface was when last
+        seen; if it has moved since, the approach only rises higher than it needs to.
         """
         if self.config.clearance_voxel_m <= 0:
             return None
@@ -777,7 +777,20 @@ class InteractivePerception:
             self._seen_depth = np.full(depth.shape, np.nan)
         self._seen_depth[~arm] = depth[~arm]
         filled = np.where(arm, self._seen_depth, depth)
-        return voxel_thin(self._back_project(filled), self.config.clearance_voxel_m)
+        points = [self._back_project(filled), self._last_feature_points_W()]
+        return voxel_thin(np.concatenate(points), self.config.clearance_voxel_m)
+
+    def _last_feature_points_W(self) -> np.ndarray:
+        """(M, 3) world points where the last interaction's features were last seen (in
+        the workspace): they saw a moving link all along its push, while the arm low at
+        the contact hid little of it."""
+        if not self.records:
+            return np.zeros((0, 3))
+        tracks = self.records[-1].tracks
+        if tracks.xyz is None or tracks.X_WC is None or tracks.num_frames == 0:
+            return np.zeros((0, 3))
+        p_W = _to_world(tracks.X_WC, _first_valid(tracks.xyz, tracks.valid, last=True))
+        return p_W[self._in_workspace(p_W)]
 
     def _in_workspace(self, p_W: np.ndarray) -> np.ndarray:
         """(N,) whether each world point is above the table inside the workspace box."""

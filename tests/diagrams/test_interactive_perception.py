@@ -1,6 +1,7 @@
 """Tests of the full interactive-perception system (diagrams.interactive_perception)."""
 
 import dataclasses
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -20,7 +21,7 @@ from diagrams.interactive_perception import (
 )
 from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
 from perception import synthetic
-from perception.evidence import BodyMotion, BodyMotions, PushCommand
+from perception.evidence import BodyMotion, BodyMotions, FeatureTracks, PushCommand
 from perception.tracking import TrackerConfig
 
 
@@ -356,6 +357,32 @@ def test_world_diagram_sees_the_object_before_any_push():
     ip._seen_depth = None  # no memory: the hidden half is simply missing
     assert len(ip.clearance_points()) < len(cloud)
     del ip._depth_and_arm
+    # Where the last interaction's features were last seen counts too (a feature lost in
+    # the last frame keeps its earlier position; one never seen adds nothing).
+    X_WC = np.asarray(ip.station.camera.X_WC)
+    top_W = np.array([[0.6, 0.0, 0.35], [0.6, 0.05, 0.36], [0.6, 0.1, 0.37]])
+    p_C = (top_W - X_WC[:3, 3]) @ X_WC[:3, :3]
+    xyz = np.repeat(p_C[:, None], 2, axis=1)
+    valid = np.array([[True, True], [True, False], [False, False]])
+    xyz[~valid] = np.nan
+    uv = np.where(valid[..., None], np.full((3, 2, 2), 100.0), np.nan)
+    tracks = FeatureTracks(
+        ids=np.arange(3),
+        uv=uv,
+        valid=valid,
+        colors=np.zeros((3, 2, 3), np.uint8),
+        t=np.array([0.0, 0.1]),
+        K=ip.station.camera.K,
+        image_size=(160, 120),
+        xyz=xyz,
+        X_WC=X_WC,
+    )
+    ip.records.append(SimpleNamespace(tracks=tracks))
+    with_features = ip.clearance_points()
+    assert np.isclose(with_features[:, 2], 0.35).sum() == 1
+    assert np.isclose(with_features[:, 2], 0.36).sum() == 1
+    assert not np.isclose(with_features[:, 2], 0.37).any()
+    ip.records.clear()
     blind = dataclasses.replace(ip.config, clearance_voxel_m=0.0)
     ip.config = blind
     assert ip.clearance_points() is None
