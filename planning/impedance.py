@@ -23,6 +23,7 @@ __all__ = [
     "impedance_torque",
     "joint_pd_torque",
     "null_space_projector",
+    "posture_along",
 ]
 
 
@@ -136,6 +137,32 @@ def null_space_projector(J, M=None) -> np.ndarray:
         Lambda_inv = J @ Minv_Jt
         Jbar = Minv_Jt @ np.linalg.pinv(Lambda_inv)
     return np.eye(n) - J.T @ Jbar.T
+
+
+def posture_along(q_from, q_to, fraction: float) -> np.ndarray:
+    """The null-space posture target a fraction of the way from ``q_from`` to ``q_to``.
+
+    During the force-limited descent the fingertip's set point moves from the hover to
+    the pre-push point; a posture target that moves with it (rather than sitting at the
+    pre-push configuration from the start) leaves the posture term nothing to pull
+    against at the switch from the joint trajectory, where the arm is at ``q_from``.
+
+    Args:
+        q_from, q_to: (n,) joint positions at the start and the end of the motion, rad.
+        fraction: how far along, clipped to [0, 1].
+
+    Returns:
+        (n,) ``q_from + fraction * (q_to - q_from)``, rad.
+
+    Raises:
+        ValueError: wrong shapes, non-finite values or a non-finite fraction.
+    """
+    a = _vector("q_from", q_from)
+    b = _vector("q_to", q_to, a.shape[0])
+    fraction = float(fraction)
+    if not np.isfinite(fraction):
+        raise ValueError(f"fraction: expected a finite value, got {fraction}")
+    return a + float(np.clip(fraction, 0.0, 1.0)) * (b - a)
 
 
 def impedance_torque(J, force_W, gravity_torque, *, posture_torque=None, M=None) -> np.ndarray:

@@ -11,9 +11,12 @@ A thin shell around :mod:`planning.arm_motion` (IK, ruckig) and :mod:`planning.i
 2. **approach**: follows a ruckig trajectory (current state -> hover pose) with
    joint-space PD shaped by the mass matrix plus gravity compensation, then descends to
    the pre-push point under the force-capped Cartesian impedance below (so landing on
-   something on the way presses with at most ``max_force``). A descent that lands (the
-   fingertip still and behind the set point for ``landing_time``) pushes from there at
-   once instead of letting the set point run on below it. Given the object's points
+   something on the way presses with at most ``max_force``; the null-space posture
+   target moves with the set point from the hover to the pre-push configuration, so
+   that the switch from the trajectory does not throw the fingertip off its line). A
+   descent that lands (the fingertip still and behind the set point for
+   ``landing_time``) pushes from there at once instead of letting the set point run on
+   below it. Given the object's points
    (``object_points``), the pre-push point first moves back along the push until the
    descent passes none of them;
 3. **push**: Cartesian impedance at the fingertip, the spring's set point moving along
@@ -81,6 +84,7 @@ from planning.impedance import (
     clip_torque,
     impedance_torque,
     joint_pd_torque,
+    posture_along,
 )
 
 __all__ = ["Phase", "PushController", "PushControllerConfig"]
@@ -261,6 +265,7 @@ class _Plan:
     command: PushCommand
     trajectory: JointTrajectory
     q_pre: np.ndarray
+    q_hover: np.ndarray
     p_pre: np.ndarray
     p_hover: np.ndarray
     push_length: float
@@ -616,6 +621,7 @@ class PushController(LeafSystem):
             command=command,
             trajectory=trajectory,
             q_pre=q_pre,
+            q_hover=q_hover,
             p_pre=p_pre,
             p_hover=p_hover,
             push_length=float(np.dot(p_end - p_pre, d)),
@@ -802,12 +808,20 @@ class PushController(LeafSystem):
                 travel, speed = piecewise_setpoint(self._descent_segments(s.plan), tau_s)
                 p_d = s.plan.p_hover + travel * unit
                 v_d = speed * unit
+                # The posture target moves with the set point from the hover to the
+                # pre-push configuration: held at the pre-push configuration from the
+                # switch on, the posture term threw the fingertip 3.7 cm off the hover
+                # point and back (office door: the rod hit the door post, 25.6 N).
+                q_posture = posture_along(
+                    s.plan.q_hover, s.plan.q_pre, travel / length if length > 0 else 1.0
+                )
                 max_force = c.force_fraction * s.plan.command.max_force
             elif s.phase == Phase.PUSH:
                 travel, speed = piecewise_setpoint(self._push_segments(s.plan), t)
                 p_d = s.p_from + travel * d
                 v_d = speed * d
                 max_force = c.force_fraction * s.plan.command.max_force
+                q_posture = s.plan.q_pre
             else:
                 # Up first, then back off (a fingertip hooked behind a handle rises out of
                 # the gap before it moves toward the face); never pressing harder than the
@@ -818,6 +832,7 @@ class PushController(LeafSystem):
                 p_d = p_d - w_back * c.retract_back * d
                 v_d = np.zeros(3)
                 max_force = min(c.retract_max_force, c.force_fraction * s.plan.command.max_force)
+                q_posture = s.plan.q_pre
             F = cartesian_impedance_force(
                 p,
                 v_tip,
@@ -827,7 +842,7 @@ class PushController(LeafSystem):
                 max_force=max_force,
                 v_desired_W=v_d,
             )
-            posture = M @ (c.posture_kp * (s.plan.q_pre - q) - c.posture_kd * v)
+            posture = M @ (c.posture_kp * (q_posture - q) - c.posture_kd * v)
             # The static projector: the posture torque makes no fingertip force at rest, so
             # the contact force stays within the cap while the fingertip is blocked.
             tau = impedance_torque(J, F, g, posture_torque=posture)

@@ -10,6 +10,7 @@ from planning.impedance import (
     impedance_torque,
     joint_pd_torque,
     null_space_projector,
+    posture_along,
 )
 
 
@@ -92,3 +93,15 @@ def test_clip_torque_respects_limits_and_removes_nan():
     np.testing.assert_allclose(out, [320.0, -320.0, 3.0, 0.0])
     with pytest.raises(ValueError, match="effort_limits"):
         clip_torque([1.0, 2.0], [1.0, 0.0])
+
+
+def test_posture_along_interpolates_and_clips():
+    a, b = np.zeros(3), np.array([1.0, -2.0, 0.5])
+    np.testing.assert_allclose(posture_along(a, b, 0.0), a)
+    np.testing.assert_allclose(posture_along(a, b, 0.25), 0.25 * b)
+    np.testing.assert_allclose(posture_along(a, b, 1.7), b)
+    np.testing.assert_allclose(posture_along(a, b, -1.0), a)
+    with pytest.raises(ValueError, match="q_to"):
+        posture_along(a, np.zeros(2), 0.5)
+    with pytest.raises(ValueError, match="fraction"):
+        posture_along(a, b, float("nan"))

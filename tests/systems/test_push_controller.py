@@ -475,3 +475,43 @@ def test_a_far_link_is_approached_from_a_lower_pose_when_the_tip_starts_high(arm
     bench.advance(0.02)
     assert bench.phase == Phase.APPROACH, bench.out("status")
     assert bench.out("status") == ""
+
+
+def test_the_descent_keeps_the_fingertip_on_its_line_from_the_hover_point():
+    """The posture target follows the descent: with it at the pre-push configuration from
+    the switch on, the fingertip left its line by 2.8 cm here (3.7 cm on the office door, whose
+    post the rod then hit)."""
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlantSceneGraph(builder, 0.002)
+    arm = _add_arm(plant)
+    plant.Finalize()
+    ctrl = builder.AddSystem(PushController(plant, arm))
+    builder.Connect(plant.get_state_output_port(arm), ctrl.GetInputPort("arm.state"))
+    builder.Connect(ctrl.GetOutputPort("torque"), plant.get_actuation_input_port(arm))
+    sim = Simulator(builder.Build())
+    root = sim.get_mutable_context()
+    plant_ctx = plant.GetMyContextFromRoot(root)
+    ctrl_ctx = ctrl.GetMyContextFromRoot(root)
+    plant.SetPositions(plant_ctx, arm, Q_HOME)
+    # The office door's hinge-side push: a 20 cm descent at x = 0.425.
+    command = PushCommand(
+        contact_point_W=[0.49, 0.1, 0.155],
+        direction_W=[1, 0, 0],
+        distance=0.05,
+        max_force=15.0,
+        action="push_major",
+    )
+    ctrl.GetInputPort("command").FixValue(ctrl_ctx, command)
+    tip = plant.GetFrameByName("pusher_tip")
+    off_line = []
+    while root.get_time() < 8.0:
+        sim.AdvanceTo(root.get_time() + 0.01)
+        state = ctrl.get_state(ctrl_ctx)
+        if state.phase != Phase.APPROACH:
+            break
+        if state.descending:
+            p = plant.CalcRelativeTransform(plant_ctx, plant.world_frame(), tip).translation()
+            off_line.append(np.linalg.norm(p[:2] - state.plan.p_pre[:2]))
+    assert state.phase == Phase.PUSH
+    assert len(off_line) > 100
+    assert max(off_line) < 0.005
