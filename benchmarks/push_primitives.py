@@ -9,7 +9,9 @@ stapler arm swings back after the push), the peak fingertip-object contact force
 the controller phase it came in) against the command's cap, and success (the joint
 moved >= 5 degrees or >= 2 cm; a free body: its translation or rotation). Prints one table
 row per primitive and a summary per object: whether every movable link had at least one
-successful primitive, and the worst force ratio (goal: never more than 1.1 x the cap).
+successful primitive, and the worst force ratio over all its pushes (successful or
+not); the goal is met when both hold: a success on every movable link and no push above
+1.1 x the cap (:func:`object_summary`).
 
 Never passes or fails on time. Usage::
 
@@ -41,6 +43,30 @@ from systems.push_controller import PushControllerConfig
 #: A ready pose (degrees) with the fingertip pointing down above the workspace; shorter
 #: approaches than the station's default posture.
 READY_Q_DEG = tuple(float(np.degrees(q)) for q in PushControllerConfig().q_nominal)
+
+
+#: The goal's force bound: the peak fingertip-object contact force of every push, as a
+#: multiple of the command's cap (issue 2: "never exceeded by more than 10%").
+MAX_FORCE_RATIO = 1.10
+
+
+def object_summary(rows, *, max_force_ratio: float = MAX_FORCE_RATIO):
+    """One object's summary from its result rows.
+
+    Args:
+        rows: the rows of :func:`benchmark_object` (``link``, ``success``, ``force``, ``cap``).
+        max_force_ratio: the largest allowed peak force / cap.
+
+    Returns:
+        ``(links, worst, met)``: "successful links/links", the worst peak force / cap over
+        all the rows, and whether the goal is met (every link has a success and no row is
+        above ``max_force_ratio``).
+    """
+    links = {r["link"] for r in rows}
+    ok_links = {r["link"] for r in rows if r["success"]}
+    worst = max((r["force"] / r["cap"] for r in rows), default=0.0)
+    met = len(ok_links) == len(links) and worst <= max_force_ratio
+    return f"{len(ok_links)}/{len(links)}", worst, met
 
 
 HEADER = [
@@ -211,13 +237,9 @@ def main(argv=None) -> int:
             clearance=not args.no_clearance,
         )
         all_rows.extend(rows)
-        links = sorted({r["link"] for r in rows})
-        ok_links = sorted({r["link"] for r in rows if r["success"]})
-        worst = max((r["force"] / r["cap"] for r in rows), default=0.0)
-        summary.append(
-            (name, f"{len(ok_links)}/{len(links)}", f"{worst:.2f}", len(ok_links) == len(links))
-        )
-        print(f"# {name}: {len(ok_links)}/{len(links)} links moved, worst peak/cap {worst:.2f}")
+        frac, worst, met = object_summary(rows)
+        summary.append((name, frac, f"{worst:.2f}", met))
+        print(f"# {name}: {frac} links moved, worst peak/cap {worst:.2f}")
     print()
     header = ["object", "links with a success", "worst peak/cap", "goal met"]
     widths = [max(len(h), 12) for h in header]

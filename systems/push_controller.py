@@ -163,9 +163,10 @@ class PushControllerConfig:
             starts at once from where the fingertip is) when the fingertip is more than
             ``landing_lag`` behind the descent's set point (m; moving freely it lags about
             2 mm: damping 80 N*s/m at 0.05 m/s against 2000 N/m) and moves slower than
-            ``landing_speed`` (m/s; at the switch from the joint trajectory to the
-            impedance the fingertip may drift a centimetre or two at 0.2 m/s), both for
-            ``landing_time`` (s; the drift's turning point is still only for an instant).
+            ``landing_speed`` (m/s; with the posture target at the pre-push configuration
+            from the switch on, the fingertip drifted 2-4 cm at up to 0.25 m/s there; it
+            now follows the descent), both for ``landing_time`` (s; a drift's turning
+            point is still only for an instant).
         push_tolerance: the push ends when the fingertip is this close to its goal, m.
         push_timeout_margin: extra time allowed beyond distance / speed, s.
         approach_tolerance: fingertip distance to the pre-push point that starts the push, m.
