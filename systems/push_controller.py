@@ -136,7 +136,12 @@ class PushControllerConfig:
             point, and crosses at that height (:func:`planning.clearance.transit_height`:
             a fingertip left low in front of an open office door swept through the leaf to
             reach its far face, and pushed it open 16 degrees); where that pose is out of
-            reach, the approach is planned as without points, m.
+            reach, the approach is planned as without points, m. The corridor is 12 cm,
+            wider than the fingertip: the arm parked after a retract hides the part of a
+            leaf next to the crossing, and the depth points and features show its top only
+            8-10 cm away (benchmarks/tasks.py office_door seed 0: with 5 cm the crossing
+            was at 0.242 m, under the 0.305 m leaf, which it swung 16 degrees open; with
+            12 cm at 0.326 m, and the door was closed to 0.03 degrees in one push).
         min_tip_height: lowest allowed fingertip-centre height above the table, m.
         table_height: z of the table top, m.
         min_reach, max_reach: allowed horizontal distance of the fingertip path from the
@@ -196,7 +201,7 @@ class PushControllerConfig:
     travel_height: float = 0.12
     hover_clearance: float = 0.05
     approach_lift: float = 0.1
-    transit_corridor: float = 0.05
+    transit_corridor: float = 0.12
     transit_clearance: float = 0.05
     min_tip_height: float = 0.015
     table_height: float = 0.0

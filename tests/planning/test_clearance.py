@@ -16,6 +16,26 @@ def _leaf():
     return np.column_stack([xy, Z.reshape(-1)])
 
 
+def test_the_default_corridor_sees_a_leaf_top_shown_only_beside_the_crossing():
+    """The parked arm hides the leaf next to the crossing: only its lower part there, and
+    its top 8-10 cm away, are seen (office door seed 0 of benchmarks/tasks.py)."""
+    from systems.push_controller import PushControllerConfig
+
+    leaf = _leaf()
+    start, hover = np.array([0.654, 0.244, 0.096]), np.array([0.579, 0.276, 0.117])
+    a, b = start[:2], hover[:2]
+    rel = leaf[:, :2] - a
+    s = np.clip(rel @ (b - a) / ((b - a) @ (b - a)), 0, 1)
+    distance = np.linalg.norm(rel - s[:, None] * (b - a), axis=1)
+    seen = leaf[(leaf[:, 2] < 0.19) | (distance > 0.08)]
+    config = PushControllerConfig()
+    z = transit_height(
+        seen, start, hover, corridor=config.transit_corridor, clearance=config.transit_clearance
+    )
+    assert z - config.fingertip_radius > 0.305  # the fingertip passes over the leaf's top
+    assert transit_height(seen, start, hover, corridor=0.05, clearance=0.05) < 0.305
+
+
 def test_crossing_the_open_door_leaf_rises_above_its_top():
     leaf = _leaf()
     # From in front of the leaf (where the last push left the fingertip) to behind it.
