@@ -159,7 +159,11 @@ class TargetMpcConfig:
             the child) is moved by pushing the parent, the other way, when the parent's
             model mass is below this share of the mass of the child and its descendants:
             a push on the heavier side drags the lighter one along through the joint's
-            friction instead of moving the joint. 0 always pushes the child.
+            friction instead of moving the joint. 0 always pushes the child. After a
+            stall the planner tries the other side, where there is one (a floating
+            parent with contact candidates), and keeps to it while it moves the joint
+            (``MpcState.other_side``): a pair of scissors pushed on one blade turned on
+            the table as a whole, its pivot carried along, and the joint did not move.
         solver: the cvxpy solver name.
     """
 
@@ -888,16 +892,20 @@ def _inside_boxes(points: np.ndarray, boxes, inflate: float) -> np.ndarray:
     return inside
 
 
-def _pushed_side(model: TargetModel, info: JointInfo, config: TargetMpcConfig):
+def _pushed_side(
+    model: TargetModel, info: JointInfo, config: TargetMpcConfig, *, other: bool = False
+):
     """``(body, +1)`` to push a joint's child, ``(parent, -1)`` to push its parent instead
-    (see ``TargetMpcConfig.parent_push_mass_ratio``)."""
+    (see ``TargetMpcConfig.parent_push_mass_ratio``); ``other``: the side not chosen so,
+    when the parent can be pushed at all (a floating body with contact candidates)."""
     parent = info.parent
-    if (
+    pushable = parent in model.floating_bodies and parent in model.bodies_with_candidates
+    lighter = (
         config.parent_push_mass_ratio > 0
-        and parent in model.floating_bodies
-        and parent in model.bodies_with_candidates
+        and pushable
         and model.body_mass(parent) < config.parent_push_mass_ratio * model.subtree_mass(info.child)
-    ):
+    )
+    if lighter != (other and pushable):
         return parent, -1
     return info.child, 1
 
@@ -908,6 +916,8 @@ def select_contact(
     joint_name: str,
     sign: int,
     config: TargetMpcConfig | None = None,
+    *,
+    other_side: bool = False,
 ) -> tuple[ContactChoice | None, str]:
     """Chooses the contact point and push direction that move a joint most efficiently.
 
@@ -917,6 +927,8 @@ def select_contact(
         joint_name: the joint to move.
         sign: +1 to increase the joint coordinate, -1 to decrease it.
         config: the planner parameters (reach, heights, alignment, projection).
+        other_side: push the side of the joint that ``parent_push_mass_ratio`` does not
+            choose, where there is one (see ``TargetMpcConfig.parent_push_mass_ratio``).
 
     Returns:
         ``(choice, "")``, or ``(None, why)`` when no candidate can be pushed (the reason
@@ -935,7 +947,7 @@ def select_contact(
         raise ValueError(f"sign: expected +1 or -1, got {sign!r}")
     info = model.joints[joint_name]
     model.set_configuration(q)
-    body, side = _pushed_side(model, info, config)
+    body, side = _pushed_side(model, info, config, other=other_side)
     if body not in model.bodies_with_candidates:
         return None, (
             f"no contact candidates on {body!r}, the {'child' if side > 0 else 'parent'} "
@@ -1219,12 +1231,15 @@ class MpcState:
         efficiency: joint name -> estimated push efficiency.
         observations: joint name -> number of efficiency observations.
         stalls: joint name -> consecutive pushes that did (almost) not move the joint.
+        other_side: joint name -> True to push the side of the joint that
+            ``parent_push_mass_ratio`` does not choose (toggled by every stall).
         pushes: pushes made so far.
     """
 
     efficiency: dict = field(default_factory=dict)
     observations: dict = field(default_factory=dict)
     stalls: dict = field(default_factory=dict)
+    other_side: dict = field(default_factory=dict)
     pushes: int = 0
 
 
@@ -1247,6 +1262,9 @@ class PushPlan:
         horizon_q: the QP's predicted joint values over the horizon (first = q).
         contact: the contact choice.
         efficiency: the efficiency used.
+        efficiency_key: the key of ``MpcState.efficiency`` it came from and the push's
+            outcome goes to: the joint's name, or ``"<joint> via <body>"`` when the other
+            side of the joint is pushed (see ``MpcState.other_side``).
     """
 
     status: str
@@ -1263,6 +1281,7 @@ class PushPlan:
     horizon_q: tuple = ()
     contact: ContactChoice | None = None
     efficiency: float = float("nan")
+    efficiency_key: str | None = None
 
     def __post_init__(self):
         if self.status not in STATUSES:
@@ -1393,11 +1412,18 @@ def plan_push(
         )
     info = model.joints[joint]
     sign = 1 if errors[joint] > 0 else -1
-    contact, why = select_contact(model, q, joint, sign, config)
+    other = bool(state.other_side.get(joint, False))
+    contact, why = select_contact(model, q, joint, sign, config, other_side=other)
+    if contact is None and other:  # e.g. the parent's face toward the push is out of reach
+        contact, why = select_contact(model, q, joint, sign, config)
     if contact is None:
         return PushPlan(status="infeasible", message=why, joint=joint, **base)
-    eta = float(state.efficiency.get(joint, config.initial_efficiency))
-    eta_p = _pessimistic(eta, int(state.observations.get(joint, 0)), config)
+    # The other side's efficiency is its own: a stalled side says nothing about it.
+    key = joint
+    if contact.body != _pushed_side(model, info, config)[0]:
+        key = f"{joint} via {contact.body}"
+    eta = float(state.efficiency.get(key, config.initial_efficiency))
+    eta_p = _pessimistic(eta, int(state.observations.get(key, 0)), config)
     margin = config.margin(info.type)
     lower, upper = info.lower - margin, info.upper + margin
     tol = config.tolerance(info.type)
@@ -1464,6 +1490,7 @@ def plan_push(
         horizon_q=tuple(float(x) for x in qs),
         contact=contact,
         efficiency=eta,
+        efficiency_key=key,
         **base,
     )
 
@@ -1501,20 +1528,24 @@ def update_after_push(
     moved = float(q_observed[joint]) - plan.q[joint]
     ratio = moved / plan.unit_motion if plan.unit_motion != 0 else 0.0
     lo, hi = config.efficiency_bounds
-    n = int(state.observations.get(joint, 0))
-    eta = float(state.efficiency.get(joint, config.initial_efficiency))
+    key = plan.efficiency_key or joint
+    n = int(state.observations.get(key, 0))
+    eta = float(state.efficiency.get(key, config.initial_efficiency))
     stalls = dict(state.stalls)
+    other_side = dict(state.other_side)
     if ratio < config.stall_fraction:
         stalls[joint] = stalls.get(joint, 0) + 1
+        other_side[joint] = not other_side.get(joint, False)
     else:
         stalls[joint] = 0
     k = max(1.0 / (n + 1), config.efficiency_min_gain)
     eta = eta + k * (float(np.clip(ratio, lo, hi)) - eta)
     return replace(
         state,
-        efficiency={**state.efficiency, joint: eta},
-        observations={**state.observations, joint: n + 1},
+        efficiency={**state.efficiency, key: eta},
+        observations={**state.observations, key: n + 1},
         stalls=stalls,
+        other_side=other_side,
         pushes=state.pushes + 1,
     )
 

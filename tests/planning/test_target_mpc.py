@@ -412,6 +412,41 @@ def test_budget_spent_and_already_reached(door):
     assert result.reason == "reached" and result.num_pushes == 0
 
 
+def test_after_a_stall_the_other_side_of_a_free_joint_is_pushed():
+    """Pushing one blade of a pair of scissors turned the whole tool: the joint stalled.
+    The planner then pushes the other body (the floating parent, the other way) with an
+    efficiency of its own, keeps to it while it works, and stops after it stalls too."""
+    even = _build(FREE_DRAWER_SDF.replace("<mass>0.2</mass>", "<mass>6</mass>"))
+    config = TargetMpcConfig(max_reach=1.5)
+    c, _ = select_contact(even, {"slide": 0.1}, "slide", -1, config)
+    assert c.body == "body_1"
+    c, _ = select_contact(even, {"slide": 0.1}, "slide", -1, config, other_side=True)
+    assert c.body == "body_0" and c.direction_W @ [1.0, 0.0, 0.0] == pytest.approx(1.0)
+    # A side that cannot be pushed (a welded parent) leaves the child.
+    c, _ = select_contact(door_model(), {"hinge": 0.3}, "hinge", 1, other_side=True)
+    assert c.body == "body_1"
+
+    def run(moves_on):
+        q, state, bodies = 0.15, MpcState(), []
+        for _ in range(6):
+            plan = plan_push(even, {"slide": q}, {"slide": 0.05}, state, config)
+            if plan.status != "moving":
+                return plan, bodies, state
+            bodies.append(plan.contact.body)
+            if plan.contact.body in moves_on:
+                q += plan.unit_motion
+            state = update_after_push(state, plan, {"slide": q}, config)
+        return plan, bodies, state
+
+    plan, bodies, state = run({"body_0"})
+    assert plan.status == "reached"
+    assert bodies[0] == "body_1" and set(bodies[1:]) == {"body_0"}  # it keeps to it
+    assert state.efficiency["slide via body_0"] == pytest.approx(1.0)
+    assert state.efficiency["slide"] < 0.2  # the stalled side's estimate is its own
+    plan, bodies, _ = run(set())
+    assert plan.status == "infeasible" and bodies == ["body_1", "body_0"]
+
+
 def test_a_blocked_joint_is_reported_infeasible(door):
     real = SimulatedDoor(0.0, 0.0, np.random.default_rng(2), noise=0.0)  # it never moves
     config = TargetMpcConfig(max_stalls=3)
