@@ -237,6 +237,7 @@ def stapler(
     base_mass: float = 0.3,
     arm_mass: float = 0.15,
     spring_stiffness: float = 0.3,
+    hinge_friction: float | None = None,
     x: float = 0.6,
     y: float = 0.0,
     yaw: float = 0.0,
@@ -255,13 +256,36 @@ def stapler(
             chosen so that it holds the arm against gravity at q = 0. 0.3 N m/rad (a
             weak spring, as a desk stapler's): with 1 N m/rad the fingertip's pushes
             (at most 15 N) turned the arm by under 5 degrees.
+        hinge_friction: the hinge's dry friction limit, N m (the station adds
+            :class:`systems.joint_friction.JointStiction`); None: 1.5 times the largest
+            net torque of the spring and gravity over the hinge's range, so that the arm
+            stays where a push leaves it (as an opened stapler does), instead of
+            springing back to ``opening``. 0.28 N m by default.
         x, y, yaw: the default pose on the table (m, m, rad).
     """
     _positive(length=length, width=width, base_height=base_height, arm_height=arm_height)
     _positive(base_mass=base_mass, arm_mass=arm_mass, spring_stiffness=spring_stiffness)
     if not 0 <= opening < math.pi / 3:
         raise ValueError(f"opening: expected radians in [0, pi/3), got {opening}")
+    # The arm's centre of mass in its frame, and gravity's torque about the hinge at
+    # q = 0 (N m), which the spring balances.
+    com = np.array([0.475 * length, arm_height / 2 + 0.002])
+    lever = float(np.linalg.norm(com))
+    tilt = math.atan2(com[1], com[0])
+    gravity_torque = arm_mass * 9.81 * lever * math.cos(opening + tilt)
+    upper = math.radians(100) - opening
+    if hinge_friction is None:
+        q = np.linspace(-opening, upper, 201)
+        net = (
+            -spring_stiffness * q
+            + gravity_torque
+            - arm_mass * 9.81 * lever * np.cos(opening + tilt + q)
+        )
+        hinge_friction = 1.5 * float(np.max(np.abs(net)))
+    _positive(hinge_friction=hinge_friction)
     params = dict(locals())
+    for name in ("q", "net", "com", "lever", "tilt", "gravity_torque", "upper"):
+        params.pop(name, None)
 
     def build(model_name: str, X_WO: RigidTransform):
         base = LinkSpec(
@@ -290,11 +314,6 @@ def stapler(
                 ),
             ),
         )
-        # The arm's centre of mass in its frame, and gravity's torque about
-        # the hinge at q = 0 (N m), which the spring balances.
-        com = np.array([0.475 * length, arm_height / 2 + 0.002])
-        lever = float(np.linalg.norm(com))
-        gravity_torque = arm_mass * 9.81 * lever * math.cos(opening + math.atan2(com[1], com[0]))
         joint = JointSpec(
             name="stapler_hinge",
             type="revolute",
@@ -303,7 +322,7 @@ def stapler(
             X_OJ=RigidTransform(hinge),
             axis_O=(0, -1, 0),
             lower=-opening,
-            upper=math.radians(100) - opening,
+            upper=upper,
             damping=0.02,
             spring_stiffness=spring_stiffness,
             spring_reference=gravity_torque / spring_stiffness,
@@ -317,6 +336,7 @@ def stapler(
         params=params,
         description="stapler scaled to 30 x 8 cm; one horizontal revolute hinge (opens upward)",
         builder=build,
+        joint_friction={"stapler_hinge": hinge_friction},
     )
 
 

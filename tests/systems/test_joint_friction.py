@@ -114,26 +114,33 @@ def test_bad_joints_are_refused():
         StictionJoint(position_index=0, velocity_index=0, tau_max=-1, stiffness=1, damping=0)
 
 
-def test_station_laptop_screen_stays_where_it_is_left():
+@pytest.mark.parametrize(
+    "name, joint, value_deg",
+    [
+        # Without friction a screen at 70 degrees falls closed within half a second.
+        ("laptop", "laptop_hinge", 70.0),
+        # ... and a stapler's arm opened 50 degrees springs back to its rest.
+        ("stapler", "stapler_hinge", 50.0),
+    ],
+)
+def test_station_joints_with_friction_stay_where_they_are_left(name, joint, value_deg):
     from diagrams.scenario import ObjectPlacement, Scenario
     from diagrams.station import MakeStation, arm_gravity_torque
 
-    scenario = Scenario(
-        objects=[ObjectPlacement(name="laptop", params={"screen_open": math.radians(70)})]
-    )
+    scenario = Scenario(objects=[ObjectPlacement(name=name)])
     scenario.camera.width, scenario.camera.height = 64, 48
     station = MakeStation(scenario)
     assert station.diagram.HasSubsystemNamed("joint_friction")
     context = station.diagram.CreateDefaultContext()
     plant_context = station.plant.GetMyContextFromRoot(context)
+    hinge = station.plant.GetJointByName(joint)
+    hinge.set_angle(plant_context, math.radians(value_deg))
     station.diagram.get_input_port(0).FixValue(
         context, arm_gravity_torque(station.plant, plant_context, station.arm)
     )
     simulator = Simulator(station.diagram, context)
     simulator.AdvanceTo(0.5)
-    hinge = station.plant.GetJointByName("laptop_hinge")
-    # Without friction a screen at 70 degrees falls closed within half a second.
-    assert math.degrees(hinge.get_angle(plant_context)) == pytest.approx(70, abs=0.3)
+    assert math.degrees(hinge.get_angle(plant_context)) == pytest.approx(value_deg, abs=0.3)
 
 
 def test_catalog_refuses_a_bad_friction_limit():
