@@ -412,20 +412,25 @@ def test_push_times_out_when_blocked(arm_plant):
     assert "timed out" in bench.out("status")
 
 
-def test_closed_loop_push_on_the_arm():
+def _arm_in_a_loop(time_step: float):
+    """The arm alone in a plant with its PushController closing the loop, at Q_HOME."""
     builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlantSceneGraph(builder, 0.001)
+    plant, _ = AddMultibodyPlantSceneGraph(builder, time_step)
     arm = _add_arm(plant)
     plant.Finalize()
     ctrl = builder.AddSystem(PushController(plant, arm))
     builder.Connect(plant.get_state_output_port(arm), ctrl.GetInputPort("arm.state"))
     builder.Connect(ctrl.GetOutputPort("torque"), plant.get_actuation_input_port(arm))
-    diagram = builder.Build()
-    sim = Simulator(diagram)
+    sim = Simulator(builder.Build())
     root = sim.get_mutable_context()
     plant_ctx = plant.GetMyContextFromRoot(root)
     ctrl_ctx = ctrl.GetMyContextFromRoot(root)
     plant.SetPositions(plant_ctx, arm, Q_HOME)
+    return sim, root, plant, plant_ctx, arm, ctrl, ctrl_ctx
+
+
+def test_closed_loop_push_on_the_arm():
+    sim, root, plant, plant_ctx, arm, ctrl, ctrl_ctx = _arm_in_a_loop(0.001)
     ctrl.GetInputPort("command").FixValue(ctrl_ctx, GOOD)
     tip = plant.GetFrameByName("pusher_tip")
     seen = []
@@ -481,18 +486,7 @@ def test_the_descent_keeps_the_fingertip_on_its_line_from_the_hover_point():
     """The posture target follows the descent: with it at the pre-push configuration from
     the switch on, the fingertip left its line by 2.8 cm here (3.7 cm on the office door, whose
     post the rod then hit)."""
-    builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlantSceneGraph(builder, 0.002)
-    arm = _add_arm(plant)
-    plant.Finalize()
-    ctrl = builder.AddSystem(PushController(plant, arm))
-    builder.Connect(plant.get_state_output_port(arm), ctrl.GetInputPort("arm.state"))
-    builder.Connect(ctrl.GetOutputPort("torque"), plant.get_actuation_input_port(arm))
-    sim = Simulator(builder.Build())
-    root = sim.get_mutable_context()
-    plant_ctx = plant.GetMyContextFromRoot(root)
-    ctrl_ctx = ctrl.GetMyContextFromRoot(root)
-    plant.SetPositions(plant_ctx, arm, Q_HOME)
+    sim, root, plant, plant_ctx, arm, ctrl, ctrl_ctx = _arm_in_a_loop(0.002)
     # The office door's hinge-side push: a 20 cm descent at x = 0.425.
     command = PushCommand(
         contact_point_W=[0.49, 0.1, 0.155],
