@@ -87,9 +87,10 @@ class Task:
 #: opening. The initial ranges are such that the discovery push (toward the farther joint
 #: limit) can show the joint at the target: a discovered model only knows the range it has
 #: seen; the stapler's arm (its hinge holds by friction) starts 80-85 degrees up, so that
-#: the discovery push closes it past the 75-degree target. The cupboard's slide is lengthened from the catalog's 15 cm to 17.5 cm (its door
-#: then slides over the whole left door) so that "slid by 15 cm" is inside the range the
-#: discovery push shows rather than the end stop it pushes the door against. The planar
+#: the discovery push closes it past the 75-degree target. The cupboard's slide is
+#: lengthened from the catalog's 15 cm to 17.5 cm (its door then slides over the whole
+#: left door) so that "slid by 15 cm" is inside the range the discovery push shows rather
+#: than the end stop it pushes the door against. The planar
 #: chain is "RR" with its first link welded: two revolute joints, both given a target.
 TASKS: dict[str, Task] = {
     "scissors": Task("scissors", (TaskJoint("scissors_pivot", math.radians(45.0), (0.26, 0.52)),)),

@@ -427,6 +427,11 @@ def observe_change(
                 record.update(moved_features=int(len(cand)))
         if fit is None and len(sel) >= config.min_features:
             fit = _fit_joint_change(model, name, q_before, q_after, p0[sel], p1[sel], config)
+            if fit is not None and fit[2] < config.min_features:
+                # No joint change explains enough of them: the joint is not observed (a
+                # change fitted to one feature out of 33 read -22 degrees for -0.3).
+                record.update(inliers=int(fit[2]))
+                fit = None
         if fit is None:
             continue
         value, rms, n = fit

@@ -392,6 +392,18 @@ def test_a_leaf_seen_off_its_box_is_re_perceived_from_the_features_that_moved(do
     assert "moved_features" not in details["joint_0_1"]
 
 
+def test_features_that_no_joint_change_explains_leave_the_joint_unobserved(door):
+    """Features in the leaf's box that scatter (bad tracks, an occluding arm): no change of
+    the joint fits enough of them, so the joint is not observed and keeps its value."""
+    rng = np.random.default_rng(6)
+    q0 = 0.4
+    p0 = _leaf_points(rng, 30, q0)
+    p1 = p0 + rng.normal(0.0, 0.03, p0.shape)  # each one somewhere else
+    q1, details, _ = observe_change(door, {"joint_0_1": q0}, _tracks(p0, p1, _camera()))
+    assert q1["joint_0_1"] == q0
+    assert not details["joint_0_1"]["observed"] and details["joint_0_1"]["inliers"] < 6
+
+
 def test_prismatic_change_and_too_few_features(tmp_path):
     drawer = load_target_model(_write(tmp_path, DRAWER_SDF))
     assert drawer.joints["joint_0_2"].lower == pytest.approx(0.0)
