@@ -36,6 +36,7 @@ from diagrams.objects.catalog import CatalogObject, ModelText, register
 from diagrams.objects.sdf_builder import (
     Box,
     Cylinder,
+    Friction,
     JointSpec,
     LinkSpec,
     model_sdf,
@@ -1015,6 +1016,7 @@ def drawers(
     drawer_mass: float = 0.3,
     x: float = 0.6,
     y: float = 0.2,
+    glide_friction: float = 0.125,
 ) -> CatalogObject:
     """A set of two drawers in a cabinet that is itself free on the table.
 
@@ -1023,13 +1025,27 @@ def drawers(
     the top one, then slide the whole set). The cabinet stands at y = 0.2 m, where
     -y is also toward the arm: a *pull* opens a drawer.
 
+    The cabinet stands on low-friction glides (felt or PTFE furniture glides on a wooden
+    top, about 0.1-0.25), modelled as the friction of its box: with the table's 0.5,
+    ``glide_friction`` 0.125 makes a combined 0.2. The reason is the plant's SAP contact
+    approximation: its documented "gliding" artifact (Drake's
+    ``DiscreteContactApproximation``) makes a body sliding at ``v_t`` rise off its support
+    at ``mu v_t`` while in contact (measured here: 6.1-6.2 mm/s at 31 mm/s with mu 0.2).
+    The stiff cabinet (3.4 um of static penetration at the scene's 1e7 Pa) rises out of
+    contact within a step or two, falls and lands at 2-3 times its weight, and the
+    friction of each landing comes back through the push: with the catalog's 0.4 (0.44
+    combined) a push into a closed drawer peaked at 21.4 N for a 15 N cap, with 0.125
+    at 7.2 N. A softer cabinet is no cure: at 1e5 Pa it tilts on its own compliance
+    under the drawers' weight until they slide out by themselves.
+
     Args:
         width, depth, height: the cabinet, metres.
         frame_mass, drawer_mass: kg.
         x, y: the cabinet centre on the table, metres.
+        glide_friction: the cabinet box's friction coefficient (static and dynamic).
     """
     _check_sizes(width=width, depth=depth, height=height)
-    _check_sizes(frame_mass=frame_mass, drawer_mass=drawer_mass)
+    _check_sizes(frame_mass=frame_mass, drawer_mass=drawer_mass, glide_friction=glide_friction)
     params = dict(locals())
     plinth = 0.02
     drawer_h = (height - plinth - 0.03) / 2
@@ -1040,7 +1056,14 @@ def drawers(
         frame = LinkSpec(
             name="drawers_frame",
             mass=frame_mass,
-            parts=(_block((width, depth, height), (0, 0, height / 2), "gray"),),
+            parts=(
+                Box(
+                    size=(width, depth, height),
+                    X_LG=pose((0, 0, height / 2)),
+                    texture="gray",
+                    friction=Friction(mu_static=glide_friction, mu_dynamic=glide_friction),
+                ),
+            ),
         )
         links = [frame]
         joints = []

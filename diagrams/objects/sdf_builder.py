@@ -29,6 +29,7 @@ __all__ = [
     "DEFAULT_TILE_M",
     "Box",
     "Cylinder",
+    "Friction",
     "JointSpec",
     "LinkSpec",
     "model_sdf",
@@ -51,6 +52,29 @@ def _pose_text(X: RigidTransform) -> str:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Friction:
+    """Per-part friction, where the model's coefficients (:func:`model_sdf`) do not fit.
+
+    E.g. a free cabinet standing on low-friction glides (``diagrams.objects.scenes.drawers``).
+    Drake combines the coefficients of two touching geometries as ``2 a b / (a + b)``.
+
+    Attributes:
+        mu_static, mu_dynamic: Coulomb friction coefficients (dimensionless); the
+            discrete plant uses only ``mu_dynamic``.
+    """
+
+    mu_static: float
+    mu_dynamic: float
+
+    def __post_init__(self):
+        if not (0 <= self.mu_dynamic <= self.mu_static and math.isfinite(self.mu_static)):
+            raise ValueError(
+                "mu_static, mu_dynamic: expected 0 <= mu_dynamic <= mu_static (finite), got "
+                f"{self.mu_static}, {self.mu_dynamic}"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
 class Box:
     """A box part of a link.
 
@@ -62,6 +86,7 @@ class Box:
         rgba: the diffuse colour (multiplies the texture when there is one).
         collision: whether the part also gets collision geometry.
         tile_m: the side of the visual tiles, metres; 0 disables tiling.
+        friction: the collision geometry's own friction, or None for the model's.
     """
 
     size: tuple[float, float, float]
@@ -70,6 +95,7 @@ class Box:
     rgba: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     collision: bool = True
     tile_m: float = DEFAULT_TILE_M
+    friction: Friction | None = None
 
     def __post_init__(self):
         if len(self.size) != 3 or not all(s > 0 and math.isfinite(s) for s in self.size):
@@ -121,6 +147,7 @@ class Cylinder:
         texture: texture name or None.
         rgba: diffuse colour.
         collision: whether the part also gets collision geometry.
+        friction: the collision geometry's own friction, or None for the model's.
     """
 
     radius: float
@@ -129,6 +156,7 @@ class Cylinder:
     texture: str | None = None
     rgba: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     collision: bool = True
+    friction: Friction | None = None
 
     def __post_init__(self):
         if not (self.radius > 0 and self.length > 0):
@@ -226,6 +254,12 @@ _FRICTION = """<drake:proximity_properties>
         </drake:proximity_properties>"""
 
 
+def _friction(part: Box | Cylinder, mu_static: float, mu_dynamic: float) -> str:
+    if part.friction is not None:
+        mu_static, mu_dynamic = part.friction.mu_static, part.friction.mu_dynamic
+    return _FRICTION.format(mu_s=mu_static, mu_d=mu_dynamic)
+
+
 def _material(part: Box | Cylinder) -> str:
     rgba = " ".join(f"{c:.4g}" for c in part.rgba)
     texture = ""
@@ -277,7 +311,7 @@ def _link_sdf(link: LinkSpec, mu_static: float, mu_dynamic: float) -> str:
             lines.append(
                 f'      <collision name="collision_{n}"><pose>{_pose_text(part.X_LG)}</pose>\n'
                 f"        <geometry>{_geometry(part)}</geometry>\n"
-                f"        {_FRICTION.format(mu_s=mu_static, mu_d=mu_dynamic)}\n      </collision>"
+                f"        {_friction(part, mu_static, mu_dynamic)}\n      </collision>"
             )
     lines.append("    </link>")
     return "\n".join(lines)

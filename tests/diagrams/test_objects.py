@@ -14,6 +14,7 @@ from pydrake.geometry import Box as BoxShape
 from pydrake.geometry import SceneGraph
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import (
     AddMultibodyPlant,
     AddMultibodyPlantSceneGraph,
@@ -611,3 +612,85 @@ def test_the_pull_primitive_hooks_the_handle_toward_the_arm(name):
         # ... from behind the handle: the fingertip's pre-push point is in the hook gap.
         pre = command.contact_point_W - (config.fingertip_radius + config.pre_push_offset) * d
         assert np.linalg.norm(pre - p_WH) < 0.015, f"{handle}: {pre} vs {p_WH}"
+
+
+def test_a_part_can_carry_its_own_friction():
+    from diagrams.objects.sdf_builder import Box, Friction, LinkSpec, model_sdf
+
+    own = Box(size=(0.1, 0.1, 0.1), friction=Friction(mu_static=0.15, mu_dynamic=0.125))
+    plain = Box(size=(0.1, 0.1, 0.1), X_LG=RigidTransform([0.2, 0, 0]))
+    text = model_sdf(
+        model_name="m",
+        X_WO=RigidTransform(),
+        links=[LinkSpec(name="b", parts=(own, plain))],
+        mu_static=0.5,
+        mu_dynamic=0.4,
+    )
+    plant = MultibodyPlant(0.002)
+    scene_graph = SceneGraph()
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    Parser(plant).AddModelsFromString(text, "sdf")
+    plant.Finalize()
+    inspector = scene_graph.model_inspector()
+    body = plant.GetBodyByName("b")
+    found = {}
+    for gid in plant.GetCollisionGeometriesForBody(body):
+        mu = inspector.GetProximityProperties(gid).GetProperty("material", "coulomb_friction")
+        found[inspector.GetName(gid).split("::")[-1]] = (mu.static_friction(), mu.dynamic_friction())
+    assert found == {"collision_0": (0.15, 0.125), "collision_1": (0.5, 0.4)}
+    with pytest.raises(ValueError, match="mu_dynamic"):
+        Friction(mu_static=0.1, mu_dynamic=0.2)
+
+
+def test_the_drawers_cabinet_stands_on_low_friction_glides():
+    """The cabinet box's friction is the glides' (see ``drawers``); the drawers keep theirs."""
+    obj = get_object("drawers")
+    plant = MultibodyPlant(0.002)
+    scene_graph = SceneGraph()
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    obj.add_to_plant(plant)
+    plant.Finalize()
+    inspector = scene_graph.model_inspector()
+
+    def dynamic_mu(body_name):
+        body = plant.GetBodyByName(body_name)
+        return {
+            inspector.GetProximityProperties(gid)
+            .GetProperty("material", "coulomb_friction")
+            .dynamic_friction()
+            for gid in plant.GetCollisionGeometriesForBody(body)
+        }
+
+    assert dynamic_mu("drawers_frame") == {0.125}
+    assert dynamic_mu("drawer_top") == {0.4}
+    assert get_object("drawers", glide_friction=0.3).params["glide_friction"] == 0.3
+    with pytest.raises(ValueError, match="glide_friction"):
+        get_object("drawers", glide_friction=0.0)
+
+
+@pytest.mark.slow
+def test_pushing_the_closed_drawer_slides_the_cabinet_within_the_force_cap():
+    """The push into the closed top drawer slides the whole cabinet within 1.1 x the cap.
+
+    With the catalog's friction on the cabinet (0.44 combined with the table) the SAP
+    gliding made the cabinet hop off the table every step or two and the landings peaked
+    at 21.4 N for the 15 N cap (benchmarks/results/push_primitives.md).
+    """
+    from benchmarks.push_primitives import READY_Q_DEG
+    from diagrams.demo import build_push_diagram, execute_push, link_points_W, object_points_W
+    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
+    from planning.push_primitives import PushPrimitiveConfig, push_primitive
+
+    scenario = Scenario(
+        objects=[ObjectPlacement(name="drawers")],
+        camera=CameraConfig(width=16, height=12, fps=1.0),
+        arm_q0_deg=list(READY_Q_DEG),
+    )
+    pd = build_push_diagram(scenario)
+    points = link_points_W(pd.station, pd.plant_context, "drawer_top")
+    command = push_primitive(points, "push_minor", config=PushPrimitiveConfig(max_force=15.0))
+    cloud = object_points_W(pd.station, pd.plant_context, "drawers")
+    outcome = execute_push(pd, command, timeout=20.0, object_points=cloud)
+    unit, slid = outcome.displacements["drawers"]["drawers_frame"]
+    assert unit == "mm" and slid > 20.0, outcome.displacements
+    assert outcome.peak_force <= 1.1 * command.max_force, outcome.peak_force
