@@ -443,6 +443,24 @@ def _chain_layout(
     return placed
 
 
+def _chain_top_parity(spec: str) -> int:
+    """The parity (0 even, 1 odd) of the link indices on the upper layer of a chain.
+
+    A prismatic joint's child overlaps its parent along the parent's axis, and a
+    revolute neighbour overlaps its other end: a child on the lower layer (on the
+    table) has both end faces under upper-layer links, where no fingertip reaches
+    (measured on chain_RPRPRPR: the pushes along link_4 and link_6 landed on the
+    neighbour over the end and pushed that; pressed onto the link's own top, the
+    fingertip cannot drag it, since the press adds as much to the link's table
+    friction as to the drag). On the upper layer the child's end faces stand above
+    its parent's top, where the fingertip touches them. So the parity that puts the
+    most prismatic children on top; odd (the first link on the table) on a tie.
+    """
+    children = [i + 1 for i, kind in enumerate(spec) if kind == "P"]
+    odd = sum(c % 2 == 1 for c in children)
+    return 1 if odd >= len(children) - odd else 0
+
+
 def _chain_links_and_joints(
     spec: str,
     *,
@@ -459,14 +477,16 @@ def _chain_links_and_joints(
     """The links and joints of a chain laid out by :func:`_chain_layout`.
 
     Consecutive links alternate between two layers (heights 0 and
-    ``thickness``) so that overlapping neighbours do not interpenetrate.
+    ``thickness``) so that overlapping neighbours do not interpenetrate; which
+    links go on top is :func:`_chain_top_parity`'s choice.
     """
     L, w = link_length, link_width
     layout = _chain_layout(spec, link_length=L, link_width=w, max_turn=max_turn, start_W=start_W)
+    top = _chain_top_parity(spec)
     links: list[LinkSpec] = []
     joints: list[JointSpec] = []
     for i, (p, h) in enumerate(layout):
-        z = (i % 2) * thickness
+        z = thickness if i % 2 == top else 0.0
         links.append(
             LinkSpec(
                 name=f"{prefix}link_{i}",
@@ -485,7 +505,7 @@ def _chain_links_and_joints(
     for i, kind in enumerate(spec):
         p, h = layout[i]
         child_p, child_h = layout[i + 1]
-        z = ((i + 1) % 2) * thickness
+        z = thickness if (i + 1) % 2 == top else 0.0  # the child's layer
         d = np.array([math.cos(h), math.sin(h)])
         if kind == "R":
             pivot = p + d * (L - _R_INSET * w)
