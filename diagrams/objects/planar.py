@@ -345,6 +345,10 @@ _R_INSET = 0.15
 
 #: The overlap of a prismatic child on its parent at q = 0, as a share of a link length.
 _P_OVERLAP = 0.1
+#: The foot under the free end of an upper-layer end link of a chain, in link lengths:
+#: clear of the neighbour's overlap at the other end (at most _P_OVERLAP plus a prismatic
+#: joint's 20 % travel, or the revolute inset).
+_END_FOOT = 0.25
 
 
 #: Where chains may lie (world, metres): x and y bounds in the camera's view,
@@ -487,18 +491,24 @@ def _chain_links_and_joints(
     joints: list[JointSpec] = []
     for i, (p, h) in enumerate(layout):
         z = thickness if i % 2 == top else 0.0
+        texture = textures[i % len(textures)]
+        parts = [Box(size=(L, w, thickness), X_LG=pose((L / 2, 0, thickness / 2)), texture=texture)]
+        if z > 0 and i in (0, len(layout) - 1):
+            # An end link on the upper layer has one neighbour: held level by that joint
+            # alone it would hang above the table and slide without friction (pushing its
+            # neighbour then turned the chain, not the joint between them). It stands on
+            # a foot under its free end, as a real one would rest on the table there.
+            foot = _END_FOOT * L
+            x = foot / 2 if i == 0 else L - foot / 2
+            parts.append(
+                Box(size=(foot, w, thickness), X_LG=pose((x, 0, -thickness / 2)), texture=texture)
+            )
         links.append(
             LinkSpec(
                 name=f"{prefix}link_{i}",
                 X_OL=RigidTransform(RotationMatrix.MakeZRotation(h), [p[0], p[1], z]),
                 mass=mass,
-                parts=(
-                    Box(
-                        size=(L, w, thickness),
-                        X_LG=pose((L / 2, 0, thickness / 2)),
-                        texture=textures[i % len(textures)],
-                    ),
-                ),
+                parts=tuple(parts),
                 welded_to_world=first_fixed and i == 0,
             )
         )

@@ -694,3 +694,52 @@ def test_pushing_the_closed_drawer_slides_the_cabinet_within_the_force_cap():
     unit, slid = outcome.displacements["drawers"]["drawers_frame"]
     assert unit == "mm" and slid > 20.0, outcome.displacements
     assert outcome.peak_force <= 1.1 * command.max_force, outcome.peak_force
+
+
+@pytest.mark.parametrize(
+    "name, on_top",
+    [("chain_PRPRPRP", 4), ("chain_RPRPRPR", 3), ("chain_RRPRPRRPR", 2), ("wooden_toy", 1)],
+)
+def test_prismatic_children_of_the_chains_lie_above_their_parents(name, on_top, loaded):
+    """As many prismatic children as the two layers allow are on the upper one (see
+    ``_chain_top_parity``): on the lower one their end faces lie under the neighbours."""
+    obj, _, plant, _, instances, context = loaded(name)
+    gt = obj.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    above = [
+        gt.body(j.child).X_WB[2, 3] > gt.body(j.parent).X_WB[2, 3] + 1e-6
+        for j in gt.joints
+        if j.type == "prismatic"
+    ]
+    assert sum(above) == on_top, above
+
+
+def test_the_chain_layer_choice_puts_most_prismatic_children_on_top():
+    from diagrams.objects.planar import _chain_top_parity
+
+    # Children 1, 3, 5, 7 / 2, 4, 6 / 3, 5 (odd) and 8 (even); ties keep odd on top.
+    assert [_chain_top_parity(s) for s in ("PRPRPRP", "RPRPRPR", "RRPRPRRPR")] == [1, 0, 1]
+    assert _chain_top_parity("RRRRRRRR") == 1
+
+
+@pytest.mark.slow
+def test_a_push_along_a_prismatic_link_of_chain_RPRPRPR_slides_it():
+    """link_4 push_major moves joint_3 by 2 cm within the cap; with link_4 on the lower
+    layer the fingertip landed on link_5 and pushed that (-0.1 mm)."""
+    from benchmarks.push_primitives import READY_Q_DEG
+    from diagrams.demo import build_push_diagram, execute_push, link_points_W, object_points_W
+    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
+    from planning.push_primitives import PushPrimitiveConfig, push_primitive
+
+    scenario = Scenario(
+        objects=[ObjectPlacement(name="chain_RPRPRPR")],
+        camera=CameraConfig(width=16, height=12, fps=1.0),
+        arm_q0_deg=list(READY_Q_DEG),
+    )
+    pd = build_push_diagram(scenario)
+    points = link_points_W(pd.station, pd.plant_context, "link_4")
+    command = push_primitive(points, "push_major", config=PushPrimitiveConfig(max_force=15.0))
+    cloud = object_points_W(pd.station, pd.plant_context, "chain_RPRPRPR")
+    outcome = execute_push(pd, command, timeout=20.0, object_points=cloud)
+    unit, moved = outcome.displacements["chain_RPRPRPR"]["joint_3"]
+    assert unit == "mm" and abs(moved) >= 20.0, outcome.displacements
+    assert outcome.peak_force <= 1.1 * command.max_force, outcome.peak_force
