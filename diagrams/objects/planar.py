@@ -482,7 +482,8 @@ def _chain_links_and_joints(
 
     Consecutive links alternate between two layers (heights 0 and
     ``thickness``) so that overlapping neighbours do not interpenetrate; which
-    links go on top is :func:`_chain_top_parity`'s choice.
+    links go on top is :func:`_chain_top_parity`'s choice. An upper end link stands
+    on a foot under its free end (:data:`_END_FOOT`).
     """
     L, w = link_length, link_width
     layout = _chain_layout(spec, link_length=L, link_width=w, max_turn=max_turn, start_W=start_W)

@@ -636,7 +636,8 @@ def test_a_part_can_carry_its_own_friction():
     found = {}
     for gid in plant.GetCollisionGeometriesForBody(body):
         mu = inspector.GetProximityProperties(gid).GetProperty("material", "coulomb_friction")
-        found[inspector.GetName(gid).split("::")[-1]] = (mu.static_friction(), mu.dynamic_friction())
+        name = inspector.GetName(gid).split("::")[-1]
+        found[name] = (mu.static_friction(), mu.dynamic_friction())
     assert found == {"collision_0": (0.15, 0.125), "collision_1": (0.5, 0.4)}
     with pytest.raises(ValueError, match="mu_dynamic"):
         Friction(mu_static=0.1, mu_dynamic=0.2)
@@ -711,6 +712,25 @@ def test_prismatic_children_of_the_chains_lie_above_their_parents(name, on_top, 
         if j.type == "prismatic"
     ]
     assert sum(above) == on_top, above
+
+
+@pytest.mark.parametrize("name", [f"chain_{s}" for s in THESIS_CHAINS] + ["wooden_toy"])
+def test_both_end_links_of_a_chain_rest_on_the_table(name, loaded):
+    """An end link has one joint; on the upper layer a foot carries its free end."""
+    obj, _, plant, scene_graph, instances, context = loaded(name)
+    gt = obj.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    inspector = scene_graph.model_inspector()
+    names = [b.name for b in gt.bodies if b.name.split("_")[-1].isdigit()]
+    names.sort(key=lambda n: int(n.split("_")[-1]))
+    for end in (names[0], names[-1]):
+        body = plant.GetBodyByName(end)
+        X_WB = RigidTransform(gt.body(end).X_WB)
+        lowest = min(
+            (X_WB @ inspector.GetPoseInFrame(gid)).translation()[2]
+            - inspector.GetShape(gid).height() / 2
+            for gid in plant.GetCollisionGeometriesForBody(body)
+        )
+        assert abs(lowest) < 1e-6, (end, lowest)
 
 
 def test_the_chain_layer_choice_puts_most_prismatic_children_on_top():
