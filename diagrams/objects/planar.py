@@ -345,7 +345,7 @@ _R_INSET = 0.15
 
 #: The overlap of a prismatic child on its parent at q = 0, as a share of a link length.
 _P_OVERLAP = 0.1
-#: The foot under the free end of an upper-layer end link of a chain, in link lengths:
+#: The foot under the free end of a chain's first link on the upper layer, in link lengths:
 #: clear of the neighbour's overlap at the other end (at most _P_OVERLAP plus a prismatic
 #: joint's 20 % travel, or the revolute inset).
 _END_FOOT = 0.25
@@ -482,8 +482,8 @@ def _chain_links_and_joints(
 
     Consecutive links alternate between two layers (heights 0 and
     ``thickness``) so that overlapping neighbours do not interpenetrate; which
-    links go on top is :func:`_chain_top_parity`'s choice. An upper end link stands
-    on a foot under its free end (:data:`_END_FOOT`).
+    links go on top is :func:`_chain_top_parity`'s choice. A first link on the upper
+    layer stands on a foot under its free end (:data:`_END_FOOT`).
     """
     L, w = link_length, link_width
     layout = _chain_layout(spec, link_length=L, link_width=w, max_turn=max_turn, start_W=start_W)
@@ -494,15 +494,20 @@ def _chain_links_and_joints(
         z = thickness if i % 2 == top else 0.0
         texture = textures[i % len(textures)]
         parts = [Box(size=(L, w, thickness), X_LG=pose((L / 2, 0, thickness / 2)), texture=texture)]
-        if z > 0 and i in (0, len(layout) - 1):
-            # An end link on the upper layer has one neighbour: held level by that joint
-            # alone it would hang above the table and slide without friction (pushing its
-            # neighbour then turned the chain, not the joint between them). It stands on
-            # a foot under its free end, as a real one would rest on the table there.
+        if z > 0 and i == 0:
+            # The first link on the upper layer has one neighbour: held level by that
+            # joint alone it would hang above the table and slide without friction
+            # (chain_RPRPRPR: pushing link_1 then turned the chain, not joint_0). It
+            # stands on a foot under its free end, as a real one would rest on the table
+            # there. Not the last link: on chain_PRPRPRP's link_7 a foot cost link_6 its
+            # only successful push (pull_minor -10.9 -> -1.3 deg), so it still hangs.
             foot = _END_FOOT * L
-            x = foot / 2 if i == 0 else L - foot / 2
             parts.append(
-                Box(size=(foot, w, thickness), X_LG=pose((x, 0, -thickness / 2)), texture=texture)
+                Box(
+                    size=(foot, w, thickness),
+                    X_LG=pose((foot / 2, 0, -thickness / 2)),
+                    texture=texture,
+                )
             )
         links.append(
             LinkSpec(

@@ -715,22 +715,19 @@ def test_prismatic_children_of_the_chains_lie_above_their_parents(name, on_top, 
 
 
 @pytest.mark.parametrize("name", [f"chain_{s}" for s in THESIS_CHAINS] + ["wooden_toy"])
-def test_both_end_links_of_a_chain_rest_on_the_table(name, loaded):
-    """An end link has one joint; on the upper layer a foot carries its free end."""
+def test_the_first_link_of_a_chain_rests_on_the_table(name, loaded):
+    """It has one joint; on the upper layer a foot carries its free end."""
     obj, _, plant, scene_graph, instances, context = loaded(name)
     gt = obj.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
     inspector = scene_graph.model_inspector()
-    names = [b.name for b in gt.bodies if b.name.split("_")[-1].isdigit()]
-    names.sort(key=lambda n: int(n.split("_")[-1]))
-    for end in (names[0], names[-1]):
-        body = plant.GetBodyByName(end)
-        X_WB = RigidTransform(gt.body(end).X_WB)
-        lowest = min(
-            (X_WB @ inspector.GetPoseInFrame(gid)).translation()[2]
-            - inspector.GetShape(gid).height() / 2
-            for gid in plant.GetCollisionGeometriesForBody(body)
-        )
-        assert abs(lowest) < 1e-6, (end, lowest)
+    first = next(b.name for b in gt.bodies if b.name.endswith("link_0"))
+    X_WB = RigidTransform(gt.body(first).X_WB)
+    lowest = min(
+        (X_WB @ inspector.GetPoseInFrame(gid)).translation()[2]
+        - inspector.GetShape(gid).height() / 2
+        for gid in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(first))
+    )
+    assert abs(lowest) < 1e-6, (first, lowest)
 
 
 def test_the_chain_layer_choice_puts_most_prismatic_children_on_top():
