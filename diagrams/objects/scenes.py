@@ -1016,7 +1016,7 @@ def drawers(
     drawer_mass: float = 0.3,
     x: float = 0.6,
     y: float = 0.2,
-    glide_friction: float = 0.125,
+    glide_friction: float | None = None,
 ) -> CatalogObject:
     """A set of two drawers in a cabinet that is itself free on the table.
 
@@ -1025,9 +1025,12 @@ def drawers(
     the top one, then slide the whole set). The cabinet stands at y = 0.2 m, where
     -y is also toward the arm: a *pull* opens a drawer.
 
-    The cabinet stands on low-friction glides (felt or PTFE furniture glides on a wooden
-    top, about 0.1-0.25), modelled as the friction of its box: with the table's 0.5,
-    ``glide_friction`` 0.125 makes a combined 0.2. The reason is the plant's SAP contact
+    ``glide_friction`` stands the cabinet on low-friction glides (felt or PTFE furniture
+    glides on a wooden top, about 0.1-0.25), modelled as the friction of its box: with the
+    table's 0.5, 0.125 makes a combined 0.2. It is off by default (the catalog's friction,
+    0.4 dynamic): with 0.125 the cabinet slid under the discovery pull of the drawers task
+    (``benchmarks/tasks.py`` drawers seed 0: infeasible, 50 mm off, where the catalog's
+    friction reached 4.2 mm in one push). What it is for: the plant's SAP contact
     approximation: its documented "gliding" artifact (Drake's
     ``DiscreteContactApproximation``) makes a body sliding at ``v_t`` rise off its support
     at ``mu v_t`` while in contact (measured here: 6.1-6.2 mm/s at 31 mm/s with mu 0.2).
@@ -1042,10 +1045,13 @@ def drawers(
         width, depth, height: the cabinet, metres.
         frame_mass, drawer_mass: kg.
         x, y: the cabinet centre on the table, metres.
-        glide_friction: the cabinet box's friction coefficient (static and dynamic).
+        glide_friction: the cabinet box's friction coefficient (static and dynamic), or
+            None for the catalog's.
     """
     _check_sizes(width=width, depth=depth, height=height)
-    _check_sizes(frame_mass=frame_mass, drawer_mass=drawer_mass, glide_friction=glide_friction)
+    _check_sizes(frame_mass=frame_mass, drawer_mass=drawer_mass)
+    if glide_friction is not None:
+        _check_sizes(glide_friction=glide_friction)
     params = dict(locals())
     plinth = 0.02
     drawer_h = (height - plinth - 0.03) / 2
@@ -1061,7 +1067,9 @@ def drawers(
                     size=(width, depth, height),
                     X_LG=pose((0, 0, height / 2)),
                     texture="gray",
-                    friction=Friction(mu_static=glide_friction, mu_dynamic=glide_friction),
+                    friction=None
+                    if glide_friction is None
+                    else Friction(mu_static=glide_friction, mu_dynamic=glide_friction),
                 ),
             ),
         )

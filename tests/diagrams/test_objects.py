@@ -643,9 +643,10 @@ def test_a_part_can_carry_its_own_friction():
         Friction(mu_static=0.1, mu_dynamic=0.2)
 
 
-def test_the_drawers_cabinet_stands_on_low_friction_glides():
+@pytest.mark.parametrize("glides, frame_mu", [(None, 0.4), (0.125, 0.125)])
+def test_the_drawers_cabinet_can_stand_on_low_friction_glides(glides, frame_mu):
     """The cabinet box's friction is the glides' (see ``drawers``); the drawers keep theirs."""
-    obj = get_object("drawers")
+    obj = get_object("drawers", glide_friction=glides)
     plant = MultibodyPlant(0.002)
     scene_graph = SceneGraph()
     plant.RegisterAsSourceForSceneGraph(scene_graph)
@@ -662,7 +663,7 @@ def test_the_drawers_cabinet_stands_on_low_friction_glides():
             for gid in plant.GetCollisionGeometriesForBody(body)
         }
 
-    assert dynamic_mu("drawers_frame") == {0.125}
+    assert dynamic_mu("drawers_frame") == {frame_mu}
     assert dynamic_mu("drawer_top") == {0.4}
     assert get_object("drawers", glide_friction=0.3).params["glide_friction"] == 0.3
     with pytest.raises(ValueError, match="glide_friction"):
@@ -671,7 +672,8 @@ def test_the_drawers_cabinet_stands_on_low_friction_glides():
 
 @pytest.mark.slow
 def test_pushing_the_closed_drawer_slides_the_cabinet_within_the_force_cap():
-    """The push into the closed top drawer slides the whole cabinet within 1.1 x the cap.
+    """On glides (``glide_friction=0.125``), the push into the closed top drawer slides the
+    whole cabinet within 1.1 x the cap.
 
     With the catalog's friction on the cabinet (0.44 combined with the table) the SAP
     gliding made the cabinet hop off the table every step or two and the landings peaked
@@ -683,7 +685,7 @@ def test_pushing_the_closed_drawer_slides_the_cabinet_within_the_force_cap():
     from planning.push_primitives import PushPrimitiveConfig, push_primitive
 
     scenario = Scenario(
-        objects=[ObjectPlacement(name="drawers")],
+        objects=[ObjectPlacement(name="drawers", params={"glide_friction": 0.125})],
         camera=CameraConfig(width=16, height=12, fps=1.0),
         arm_q0_deg=list(READY_Q_DEG),
     )
