@@ -670,6 +670,26 @@ def test_the_drawers_cabinet_can_stand_on_low_friction_glides(glides, frame_mu):
         get_object("drawers", glide_friction=0.0)
 
 
+def _one_primitive(name: str, params: dict, link: str, action: str):
+    """One push primitive (15 N cap) on a link of a catalog object in the station, aimed
+    with the ground truth, as benchmarks/push_primitives.py does: (command, outcome)."""
+    from benchmarks.push_primitives import READY_Q_DEG
+    from diagrams.demo import build_push_diagram, execute_push, link_points_W, object_points_W
+    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
+    from planning.push_primitives import PushPrimitiveConfig, push_primitive
+
+    scenario = Scenario(
+        objects=[ObjectPlacement(name=name, params=params)],
+        camera=CameraConfig(width=16, height=12, fps=1.0),
+        arm_q0_deg=list(READY_Q_DEG),
+    )
+    pd = build_push_diagram(scenario)
+    points = link_points_W(pd.station, pd.plant_context, link)
+    command = push_primitive(points, action, config=PushPrimitiveConfig(max_force=15.0))
+    cloud = object_points_W(pd.station, pd.plant_context, name)
+    return command, execute_push(pd, command, timeout=20.0, object_points=cloud)
+
+
 @pytest.mark.slow
 def test_pushing_the_closed_drawer_slides_the_cabinet_within_the_force_cap():
     """On glides (``glide_friction=0.125``), the push into the closed top drawer slides the
@@ -679,21 +699,9 @@ def test_pushing_the_closed_drawer_slides_the_cabinet_within_the_force_cap():
     gliding made the cabinet hop off the table every step or two and the landings peaked
     at 21.4 N for the 15 N cap (benchmarks/results/push_primitives.md).
     """
-    from benchmarks.push_primitives import READY_Q_DEG
-    from diagrams.demo import build_push_diagram, execute_push, link_points_W, object_points_W
-    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
-    from planning.push_primitives import PushPrimitiveConfig, push_primitive
-
-    scenario = Scenario(
-        objects=[ObjectPlacement(name="drawers", params={"glide_friction": 0.125})],
-        camera=CameraConfig(width=16, height=12, fps=1.0),
-        arm_q0_deg=list(READY_Q_DEG),
+    command, outcome = _one_primitive(
+        "drawers", {"glide_friction": 0.125}, "drawer_top", "push_minor"
     )
-    pd = build_push_diagram(scenario)
-    points = link_points_W(pd.station, pd.plant_context, "drawer_top")
-    command = push_primitive(points, "push_minor", config=PushPrimitiveConfig(max_force=15.0))
-    cloud = object_points_W(pd.station, pd.plant_context, "drawers")
-    outcome = execute_push(pd, command, timeout=20.0, object_points=cloud)
     unit, slid = outcome.displacements["drawers"]["drawers_frame"]
     assert unit == "mm" and slid > 20.0, outcome.displacements
     assert outcome.peak_force <= 1.1 * command.max_force, outcome.peak_force
@@ -744,21 +752,7 @@ def test_the_chain_layer_choice_puts_most_prismatic_children_on_top():
 def test_a_push_along_a_prismatic_link_of_chain_RPRPRPR_slides_it():
     """link_4 push_major moves joint_3 by 2 cm within the cap; with link_4 on the lower
     layer the fingertip landed on link_5 and pushed that (-0.1 mm)."""
-    from benchmarks.push_primitives import READY_Q_DEG
-    from diagrams.demo import build_push_diagram, execute_push, link_points_W, object_points_W
-    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
-    from planning.push_primitives import PushPrimitiveConfig, push_primitive
-
-    scenario = Scenario(
-        objects=[ObjectPlacement(name="chain_RPRPRPR")],
-        camera=CameraConfig(width=16, height=12, fps=1.0),
-        arm_q0_deg=list(READY_Q_DEG),
-    )
-    pd = build_push_diagram(scenario)
-    points = link_points_W(pd.station, pd.plant_context, "link_4")
-    command = push_primitive(points, "push_major", config=PushPrimitiveConfig(max_force=15.0))
-    cloud = object_points_W(pd.station, pd.plant_context, "chain_RPRPRPR")
-    outcome = execute_push(pd, command, timeout=20.0, object_points=cloud)
+    command, outcome = _one_primitive("chain_RPRPRPR", {}, "link_4", "push_major")
     unit, moved = outcome.displacements["chain_RPRPRPR"]["joint_3"]
     assert unit == "mm" and abs(moved) >= 20.0, outcome.displacements
     assert outcome.peak_force <= 1.1 * command.max_force, outcome.peak_force
