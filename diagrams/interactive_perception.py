@@ -64,11 +64,17 @@ from scipy.spatial import cKDTree
 
 from diagrams.scenario import Scenario
 from diagrams.station import MakeStation, Station
-from perception.evidence import BodyMotions, FeatureTracks, KinematicModel, PushCommand
+from perception.evidence import (
+    BodyMotions,
+    FeatureTracks,
+    KinematicModel,
+    PushCommand,
+    PushOutcome,
+)
 from perception.kinematics import KinematicsConfig
 from perception.segmentation import DEFAULT_PREDICTORS, RGBD_PREDICTORS, SegmentationConfig
 from perception.shape_motion import MODES, ShapeMotionConfig
-from perception.tracking import TrackerConfig
+from perception.tracking import TrackerConfig, scene_moved
 from planning.push_primitives import PushPrimitiveConfig
 from systems.feature_tracker import FeatureTracker
 from systems.kinematic_structure_estimator import KinematicStructureEstimator
@@ -259,6 +265,9 @@ class InteractionRecord:
         first_rgb, last_rgb: (H, W, 3) uint8 images when tracking started and at the end.
         approach_tracks: with ``track_from="push"``, the tracks of the interaction from its
             start to the push phase (the tracker then restarts; None otherwise).
+        moved: whether the push moved anything in view
+            (:func:`perception.tracking.scene_moved` on ``tracks``); None when no push
+            was made (nothing to push, or the controller refused it).
     """
 
     index: int
@@ -276,6 +285,7 @@ class InteractionRecord:
     first_rgb: np.ndarray | None = None
     last_rgb: np.ndarray | None = None
     approach_tracks: FeatureTracks | None = None
+    moved: bool | None = None
 
 
 def model_signature(model: KinematicModel) -> tuple:
@@ -573,12 +583,14 @@ class AnalysisDiagram:
         times.analysis_cpu += time.process_time() - c0
         return model, sdf, message
 
-    def plan(self, links: dict[int, np.ndarray], interaction: int, times=None):
-        """The planner's command for ``interaction`` given the links' world points."""
+    def plan(self, links: dict[int, np.ndarray], interaction: int, times=None, history=()):
+        """The planner's command for ``interaction`` given the links' world points and
+        the outcomes of the pushes made so far (``PushOutcome``s)."""
         times = times if times is not None else StageTimes()
         t0 = time.perf_counter()
         self.fix("link_points_W", links)
         self.fix("interaction", int(interaction))
+        self.fix("push_history", tuple(history))
         command = self.out("command")
         times.planning += time.perf_counter() - t0
         return command
@@ -631,6 +643,7 @@ def build_analysis_diagram(
     builder.Connect(kse.GetOutputPort("kinematic_model"), planner.GetInputPort("kinematic_model"))
     builder.ExportInput(planner.GetInputPort("link_points_W"), "link_points_W")
     builder.ExportInput(planner.GetInputPort("interaction"), "interaction")
+    builder.ExportInput(planner.GetInputPort("push_history"), "push_history")
     builder.ExportOutput(kse.GetOutputPort("kinematic_model"), "kinematic_model")
     builder.ExportOutput(omb.GetOutputPort("sdf"), "sdf")
     builder.ExportOutput(omb.GetOutputPort("message"), "sdf_message")
@@ -652,6 +665,7 @@ def build_analysis_diagram(
     result.fix("body_motions", BodyMotions(bodies=(), t=np.zeros(0), mode=config.mode))
     result.fix("link_points_W", {})
     result.fix("interaction", 0)
+    result.fix("push_history", ())
     simulator.Initialize()
     return result
 
@@ -843,7 +857,18 @@ class InteractivePerception:
         """The planner's command for the next interaction (links found so far)."""
         if not self.link_points_W:
             self._use_object_links()
-        return self.analysis.plan(dict(self.link_points_W), len(self.records), times)
+        return self.analysis.plan(
+            dict(self.link_points_W), len(self.records), times, self.push_history
+        )
+
+    @property
+    def push_history(self) -> tuple[PushOutcome, ...]:
+        """The pushes made so far (not those refused) and whether each moved anything."""
+        return tuple(
+            PushOutcome(command=r.command, moved=r.moved)
+            for r in self.records
+            if r.command is not None and r.moved is not None
+        )
 
     def run_interaction(
         self, command: PushCommand | None = None, *, extra_object_points=None
@@ -945,6 +970,7 @@ class InteractivePerception:
             first_label_image=first_labels,
             first_rgb=first_rgb,
             last_rgb=self.rgb(),
+            moved=scene_moved(tracks) if command is not None and phase == "done" else None,
         )
         self.records.append(record)
         return record

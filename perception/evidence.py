@@ -35,6 +35,7 @@ __all__ = [
     "FeatureTracks",
     "KinematicModel",
     "PushCommand",
+    "PushOutcome",
     "Segmentation",
     "as_frozen_array",
 ]
@@ -496,3 +497,23 @@ class PushCommand:
         _set(self, "distance", distance)
         _set(self, "max_force", max_force)
         _set(self, "link", int(self.link))
+
+
+@dataclass(frozen=True, kw_only=True)
+class PushOutcome:
+    """What one push did, as the exploring planners remember it.
+
+    Fields:
+        command: the push that was made.
+        moved: whether the scene moved during it (enough tracked features moved: see
+            :func:`perception.tracking.scene_moved`); a push that moved nothing touched
+            something static there, or nothing.
+    """
+
+    command: PushCommand
+    moved: bool
+
+    def __post_init__(self):
+        if not isinstance(self.command, PushCommand):
+            raise ValueError(f"command: expected a PushCommand, got {type(self.command).__name__}")
+        _set(self, "moved", bool(self.moved))

@@ -37,7 +37,7 @@ import numpy as np
 
 from perception.evidence import FeatureTracks, as_frozen_array
 
-__all__ = ["FeatureTrackerCore", "TrackerConfig", "backproject"]
+__all__ = ["FeatureTrackerCore", "TrackerConfig", "backproject", "moving_features", "scene_moved"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -111,6 +111,44 @@ def backproject(K: np.ndarray, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
     y = (uv[:, 1] - K[1, 2]) / K[1, 1]
     x = (uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
     return np.column_stack([x * z, y * z, z])
+
+
+def moving_features(tracks: FeatureTracks, *, min_px: float = 4.0) -> np.ndarray:
+    """(N,) whether each feature moved: its image position was, in some valid frame,
+    more than ``min_px`` pixels from its first valid position.
+
+    The largest excursion, not the net displacement, so a part that swings back (a
+    door on a spring, a lid that falls shut) counts as moved.
+    """
+    if not np.isfinite(min_px) or min_px <= 0:
+        raise ValueError(f"min_px: expected a positive number of pixels, got {min_px}")
+    n = tracks.num_features
+    if n == 0 or tracks.num_frames == 0:
+        return np.zeros(n, dtype=bool)
+    valid = np.asarray(tracks.valid, dtype=bool)
+    has = valid.any(axis=1)
+    first = np.argmax(valid, axis=1)
+    start = tracks.uv[np.arange(n), first]  # (N, 2); rows without a valid frame unused
+    with np.errstate(invalid="ignore"):
+        d = np.linalg.norm(tracks.uv - start[:, None, :], axis=2)
+    d = np.where(valid, d, 0.0)
+    return has & (d.max(axis=1) > min_px)
+
+
+def scene_moved(
+    tracks: FeatureTracks, *, min_px: float = 4.0, min_features: int = 8, min_fraction=0.02
+) -> bool:
+    """Whether something in view moved: at least ``max(min_features, min_fraction * N)``
+    of the ``N`` tracked features moved more than ``min_px`` pixels
+    (:func:`moving_features`). A few features sliding along an occluding edge (the
+    arm's) are not motion; a body too small for ``min_features`` features could not be
+    segmented anyway (the segmenter drops clusters of fewer than 8 features)."""
+    if int(min_features) < 1:
+        raise ValueError(f"min_features: expected >= 1, got {min_features}")
+    if not 0 <= float(min_fraction) < 1:
+        raise ValueError(f"min_fraction: expected a value in [0, 1), got {min_fraction}")
+    moving = int(np.count_nonzero(moving_features(tracks, min_px=min_px)))
+    return moving >= max(int(min_features), float(min_fraction) * tracks.num_features)
 
 
 def _as_rgb(name: str, image: np.ndarray) -> np.ndarray:

@@ -17,11 +17,19 @@ passing it to ``super().__init__``):
 
 A policy returns None when it has nothing to push (no link with enough points).
 
-The baseline :class:`RandomPlanner` picks uniformly among the six primitives of
+A policy built with ``uses_history=True`` is also given ``history``: the outcomes of the
+pushes made so far (:class:`~perception.evidence.PushOutcome`, from the ``push_history``
+input port), as a fourth argument.
+
+The baseline :class:`RandomPlanner` picks among the six primitives of
 :mod:`planning.push_primitives` on the links found so far (the static body's part on the
-object included: what no push has moved yet is in it). It draws from a generator seeded
-with ``(seed, interaction)``, so the same inputs always give the same command and a run is
-reproducible.
+object included: what no push has moved yet is in it). With no history it picks
+uniformly. With a history it remembers where pushes moved nothing: a push that ends
+against something static (a distractor standing apart, the frame of a cabinet) says that
+part does not move, so the same push there is not made again while another is left, and a
+link such a push landed on is drawn less often (``RandomPlannerConfig.still_weight`` per
+such push). It draws from a generator seeded with ``(seed, interaction)``, so the same
+inputs always give the same command and a run is reproducible.
 """
 
 from __future__ import annotations
@@ -32,9 +40,15 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
+from scipy.spatial import cKDTree
 
-from perception.evidence import KinematicModel, PushCommand
-from planning.push_primitives import ACTIONS, PushPrimitiveConfig, push_primitive
+from perception.evidence import KinematicModel, PushCommand, PushOutcome
+from planning.push_primitives import (
+    ACTIONS,
+    PushPrimitiveConfig,
+    push_primitive,
+    push_primitives,
+)
 
 __all__ = [
     "Policy",
@@ -43,6 +57,7 @@ __all__ = [
     "RandomPlannerConfig",
     "candidate_links",
     "random_push",
+    "repeats_futile_push",
 ]
 
 #: A planner's decision rule (see the module docstring).
@@ -61,6 +76,7 @@ class PlannerSystem(LeafSystem):
         - kinematic_model
         - link_points_W
         - interaction
+        - push_history
         output_ports:
         - command
 
@@ -69,6 +85,9 @@ class PlannerSystem(LeafSystem):
         link_points_W: abstract ``dict[int, numpy.ndarray]``, body id -> (N, 3) world
             points of that link now, metres.
         interaction: abstract ``int``, the index of the interaction to plan.
+        push_history: abstract ``tuple`` of ``PushOutcome``, the pushes made so far and
+            whether each moved anything (default: none); read only by a policy built
+            with ``uses_history=True``.
         command: abstract ``PushCommand`` or None (nothing to push); computed on demand
             and cached until an input changes, so the diagram pulls it once per
             interaction.
@@ -78,25 +97,29 @@ class PlannerSystem(LeafSystem):
 
     Args:
         policy: the decision rule.
+        uses_history: call ``policy(model, link_points_W, interaction, history)``, with
+            the ``push_history`` input's outcomes as a tuple.
 
     Raises:
         ValueError: if ``policy`` is not callable.
     """
 
-    def __init__(self, policy: Policy):
+    def __init__(self, policy: Policy, *, uses_history: bool = False):
         super().__init__()
         if not callable(policy):
             raise ValueError(f"policy: expected a callable, got {type(policy).__name__}")
         self._policy = policy
+        self._uses_history = bool(uses_history)
         self.last_message = ""
         self._model = self.DeclareAbstractInputPort(
             "kinematic_model", AbstractValue.Make(_NO_MODEL)
         )
         self._links = self.DeclareAbstractInputPort("link_points_W", AbstractValue.Make({}))
         self._interaction = self.DeclareAbstractInputPort("interaction", AbstractValue.Make(0))
+        self._history = self.DeclareAbstractInputPort("push_history", AbstractValue.Make(()))
         tickets = {
             self.input_port_ticket(p.get_index())
-            for p in (self._model, self._links, self._interaction)
+            for p in (self._model, self._links, self._interaction, self._history)
         }
         self.DeclareAbstractOutputPort(
             "command",
@@ -112,7 +135,12 @@ class PlannerSystem(LeafSystem):
         if not isinstance(model, KinematicModel):
             model = _NO_MODEL
         try:
-            command = self._policy(model, dict(links), k)
+            if self._uses_history:
+                history = self._history.Eval(context) if self._history.HasValue(context) else ()
+                history = tuple(h for h in history if isinstance(h, PushOutcome))
+                command = self._policy(model, dict(links), k, history)
+            else:
+                command = self._policy(model, dict(links), k)
             self.last_message = "" if command is not None else "no link to push"
         except ValueError as e:
             command = None
@@ -132,12 +160,24 @@ class RandomPlannerConfig:
             link found so far too, and it holds what no push has moved yet (the second
             drawer of a cabinet, the other elevator door): pushing only the bodies seen
             moving would never find those joints.
+        still_weight: with a history, a link is drawn with this weight (relative to 1)
+            for every push that moved nothing and touched it (its contact within
+            ``repeat_radius`` of the link's points): a distractor seen not to move under
+            a push is rarely pushed again, but not never (a cabinet's frame still holds
+            its closed drawers). 1: uniform over links.
+        repeat_radius: a primitive repeats a push that moved nothing when its contact
+            point is within this distance of that push's, m ...
+        repeat_min_cos: ... and its direction within ``arccos`` of this of that push's.
+            Such primitives are left out while the link has another one.
         primitives: the push-primitive parameters (distance, force cap, ...).
     """
 
     seed: int = 0
     min_link_points: int = 6
     movable_only: bool = False
+    still_weight: float = 0.2
+    repeat_radius: float = 0.03
+    repeat_min_cos: float = 0.5
     primitives: PushPrimitiveConfig = PushPrimitiveConfig()
 
     def __post_init__(self):
@@ -145,6 +185,16 @@ class RandomPlannerConfig:
             raise ValueError(f"seed: expected a non-negative integer, got {self.seed}")
         if int(self.min_link_points) < 3:
             raise ValueError(f"min_link_points: expected >= 3, got {self.min_link_points}")
+        if not 0 < float(self.still_weight) <= 1:
+            raise ValueError(f"still_weight: expected a value in (0, 1], got {self.still_weight}")
+        if not np.isfinite(self.repeat_radius) or float(self.repeat_radius) <= 0:
+            raise ValueError(
+                f"repeat_radius: expected a positive distance in m, got {self.repeat_radius}"
+            )
+        if not -1 <= float(self.repeat_min_cos) <= 1:
+            raise ValueError(
+                f"repeat_min_cos: expected a value in [-1, 1], got {self.repeat_min_cos}"
+            )
         if not isinstance(self.primitives, PushPrimitiveConfig):
             raise ValueError(
                 f"primitives: expected a PushPrimitiveConfig, got {type(self.primitives).__name__}"
@@ -184,14 +234,50 @@ def candidate_links(
     return sorted(ids)
 
 
+def repeats_futile_push(
+    command: PushCommand,
+    history,
+    *,
+    radius: float = 0.03,
+    min_cos: float = 0.5,
+) -> bool:
+    """Whether ``command`` repeats a push of ``history`` that moved nothing: its contact
+    point within ``radius`` (m) of that push's and its direction within
+    ``arccos(min_cos)`` of that push's."""
+    p = np.asarray(command.contact_point_W)
+    d = np.asarray(command.direction_W)
+    for h in history:
+        if h.moved:
+            continue
+        q = np.asarray(h.command.contact_point_W)
+        if np.linalg.norm(p - q) <= radius and float(d @ h.command.direction_W) >= min_cos:
+            return True
+    return False
+
+
+def _still_pushes(points: np.ndarray, history, radius: float) -> int:
+    """How many pushes of ``history`` that moved nothing touched these link points."""
+    contacts = [np.asarray(h.command.contact_point_W) for h in history if not h.moved]
+    if not contacts or len(points) == 0:
+        return 0
+    d, _ = cKDTree(points).query(np.asarray(contacts), k=1)
+    return int(np.count_nonzero(d <= radius))
+
+
 def random_push(
     model: KinematicModel,
     link_points_W: Mapping[int, np.ndarray],
     interaction: int,
+    history=(),
     *,
     config: RandomPlannerConfig | None = None,
 ) -> PushCommand | None:
-    """The baseline policy: a uniform (link, primitive) pair, seeded.
+    """The baseline policy: a seeded random (link, primitive) pair.
+
+    With no ``history``, uniform. With one, each link is drawn with weight
+    ``config.still_weight ** n``, ``n`` the pushes that moved nothing and touched it,
+    and of its six primitives those that repeat such a push (:func:`repeats_futile_push`)
+    are left out while another remains; then uniform among the rest.
 
     The other links' points are obstacles for a pull's hook
     (:func:`planning.push_primitives.find_hook`).
@@ -200,6 +286,7 @@ def random_push(
         model: the model so far.
         link_points_W: body id -> (N, 3) world points of each link now, m.
         interaction: the interaction index (part of the seed).
+        history: the :class:`~perception.evidence.PushOutcome` of each push made so far.
         config: the parameters.
 
     Returns:
@@ -207,21 +294,37 @@ def random_push(
 
     Raises:
         ValueError: from :func:`planning.push_primitives.push_primitive` for degenerate
-            points, or a negative ``interaction``.
+            points, a negative ``interaction``, or a history entry that is not a
+            ``PushOutcome``.
     """
     config = config or RandomPlannerConfig()
     if int(interaction) < 0:
         raise ValueError(f"interaction: expected >= 0, got {interaction}")
+    history = tuple(history)
+    for i, h in enumerate(history):
+        if not isinstance(h, PushOutcome):
+            raise ValueError(f"history[{i}]: expected a PushOutcome, got {type(h).__name__}")
     links = candidate_links(
         model, link_points_W, min_points=config.min_link_points, movable_only=config.movable_only
     )
     if not links:
         return None
     rng = np.random.default_rng([int(config.seed), int(interaction)])
-    link = links[int(rng.integers(len(links)))]
-    action = ACTIONS[int(rng.integers(len(ACTIONS)))]
-    points = np.asarray(link_points_W[link], dtype=float)
-    points = points[np.isfinite(points).all(axis=1)]
+    clean = {}
+    for i in links:
+        p = np.asarray(link_points_W[i], dtype=float)
+        clean[i] = p[np.isfinite(p).all(axis=1)]
+    weights = np.array(
+        [
+            float(config.still_weight) ** _still_pushes(clean[i], history, config.repeat_radius)
+            for i in links
+        ]
+    )
+    if np.all(weights == weights[0]):  # uniform: the same draw as with no history
+        link = links[int(rng.integers(len(links)))]
+    else:
+        link = links[int(rng.choice(len(links), p=weights / weights.sum()))]
+    points = clean[link]
     # The other links are obstacles for a pull's hook (an open drawer above a handle).
     others = [
         q
@@ -229,9 +332,21 @@ def random_push(
         if i != link and (q := np.asarray(p, dtype=float)).ndim == 2 and q.shape[1] == 3
     ]
     obstacles = np.vstack(others) if others else None
-    return push_primitive(
-        points, action, link=link, obstacles_W=obstacles, config=config.primitives
-    )
+    if not any(not h.moved for h in history):
+        action = ACTIONS[int(rng.integers(len(ACTIONS)))]
+        return push_primitive(
+            points, action, link=link, obstacles_W=obstacles, config=config.primitives
+        )
+    commands = push_primitives(points, link=link, obstacles_W=obstacles, config=config.primitives)
+    fresh = [
+        c
+        for c in commands
+        if not repeats_futile_push(
+            c, history, radius=config.repeat_radius, min_cos=config.repeat_min_cos
+        )
+    ]
+    pool = fresh or commands
+    return pool[int(rng.integers(len(pool)))]
 
 
 class RandomPlanner(PlannerSystem):
@@ -251,4 +366,6 @@ class RandomPlanner(PlannerSystem):
         if not isinstance(config, RandomPlannerConfig):
             raise ValueError(f"config: expected a RandomPlannerConfig, got {type(config).__name__}")
         self.config = config
-        super().__init__(lambda m, p, k: random_push(m, p, k, config=config))
+        super().__init__(
+            lambda m, p, k, h: random_push(m, p, k, h, config=config), uses_history=True
+        )

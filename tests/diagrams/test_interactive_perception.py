@@ -417,6 +417,11 @@ def test_one_interaction_end_to_end_on_a_small_scene():
     assert rec.first_label_image.shape == (240, 320)
     assert ip.stop_reason.startswith("push budget")
     assert rec.times.simulate > 0 and rec.times.analysis > 0
+    # The push history the planner reads: one push, and whether the scene moved.
+    (outcome,) = ip.push_history
+    assert outcome.command is rec.command and outcome.moved is rec.moved
+    if ip.model.ok and any(not b.static for b in ip.model.bodies):
+        assert rec.moved  # a body was seen moving, so the scene moved
     if ip.model.ok:
         assert ip.link_points_W  # perceived links to aim the next push at
         assert set(ip.link_points_W) >= {int(b) for b in np.unique(rec.labels[rec.labels >= 0])}

@@ -174,3 +174,45 @@ def test_bad_inputs_raise():
         tracker.step(base, t=1.0, mask=np.zeros((10, 10), bool))
     with pytest.raises(ValueError, match="window_size"):
         TrackerConfig(window_size=4)
+
+
+def _tracks(uv, valid):
+    from perception.evidence import FeatureTracks
+
+    n, t = valid.shape
+    uv = np.where(valid[..., None], uv, np.nan)
+    return FeatureTracks(
+        ids=np.arange(n),
+        uv=uv,
+        valid=valid,
+        colors=np.zeros((n, t, 3), dtype=np.uint8),
+        t=np.arange(t, dtype=float),
+        K=np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]),
+        image_size=(640, 480),
+    )
+
+
+def test_scene_moved_counts_features_that_moved_by_more_than_the_threshold():
+    from perception.tracking import moving_features, scene_moved
+
+    n, t = 100, 5
+    uv = np.tile(np.array([100.0, 50.0]), (n, t, 1))
+    valid = np.ones((n, t), dtype=bool)
+    uv[:10, 2, 0] += 6.0  # ten features swing out and back (a spring-loaded part)
+    uv[10:13, :, 1] += np.arange(t) * 3.0  # three slide 12 px (an occluding edge)
+    valid[13:20, 0] = False  # lost in frame 0: their first valid frame is 1
+    uv[13:20, 1:, 0] += 0.5
+    tracks = _tracks(uv, valid)
+    moving = moving_features(tracks, min_px=4.0)
+    assert moving[:13].all() and not moving[13:].any()
+    assert scene_moved(tracks, min_features=8)
+    assert not scene_moved(tracks, min_features=14)
+    assert not scene_moved(tracks, min_features=8, min_fraction=0.2)
+    still = _tracks(np.tile(np.array([5.0, 5.0]), (n, t, 1)), np.ones((n, t), dtype=bool))
+    assert not scene_moved(still)
+    empty = _tracks(np.zeros((0, 3, 2)), np.zeros((0, 3), dtype=bool))
+    assert not scene_moved(empty)
+    with pytest.raises(ValueError, match="min_px"):
+        moving_features(tracks, min_px=0.0)
+    with pytest.raises(ValueError, match="min_fraction"):
+        scene_moved(tracks, min_fraction=1.5)

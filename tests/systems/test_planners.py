@@ -157,3 +157,90 @@ def test_bad_arguments():
         RandomPlanner(config="x")
     with pytest.raises(ValueError, match="interaction"):
         random_push(_model(), _links(), -1)
+
+
+# --- the push history: pushes that moved nothing ----------------------------------------
+
+
+def _futile(link_points, action="push_major", link=0):
+    from perception.evidence import PushOutcome
+    from planning.push_primitives import push_primitive
+
+    return PushOutcome(command=push_primitive(link_points, action, link=link), moved=False)
+
+
+def test_a_link_a_push_did_not_move_is_drawn_less_often():
+    from perception.evidence import PushOutcome
+
+    empty = KinematicModel(bodies=(), joints=(), ok=False)
+    links = _links()
+    config = RandomPlannerConfig(seed=3)
+    history = (_futile(links[0]),)
+    picks = [random_push(empty, links, k, history, config=config).link for k in range(300)]
+    share = picks.count(0) / len(picks)
+    # Weights 0.2 : 1 : 1, so about 0.09 (uniform would be a third).
+    assert 0.03 < share < 0.17
+    assert set(picks) == {0, 1, 2}
+    # A push that moved something is no evidence against its link.
+    moved = (PushOutcome(command=history[0].command, moved=True),)
+    picks = [random_push(empty, links, k, moved, config=config).link for k in range(300)]
+    assert 0.25 < picks.count(0) / len(picks) < 0.42
+
+
+def test_the_same_futile_push_is_not_repeated_while_another_is_left():
+    from systems.planners import repeats_futile_push
+
+    empty = KinematicModel(bodies=(), joints=(), ok=False)
+    links = {0: _box((0.6, 0.0, 0.005))}
+    history = (_futile(links[0], "push_major"),)
+    config = RandomPlannerConfig(seed=5)
+    picks = [random_push(empty, links, k, history, config=config) for k in range(80)]
+    assert not any(repeats_futile_push(c, history, radius=config.repeat_radius) for c in picks)
+    assert "push_major" not in {c.action for c in picks}
+    assert len({c.action for c in picks}) >= 4
+    # Every primitive repeats a futile push: the planner still pushes (uniform).
+    from planning.push_primitives import push_primitives
+
+    everything = tuple(_futile(links[0], a) for a in [c.action for c in push_primitives(links[0])])
+    c = random_push(empty, links, 0, everything, config=config)
+    assert c is not None and c.link == 0
+
+
+def test_repeats_futile_push_needs_the_same_place_and_a_similar_direction():
+    from perception.evidence import PushOutcome
+    from systems.planners import repeats_futile_push
+
+    c = PushCommand(contact_point_W=[0.6, 0.0, 0.02], direction_W=[1, 0, 0], distance=0.05)
+    near = PushCommand(contact_point_W=[0.62, 0.0, 0.02], direction_W=[1, 0.2, 0], distance=0.05)
+    far = PushCommand(contact_point_W=[0.65, 0.0, 0.02], direction_W=[1, 0, 0], distance=0.05)
+    back = PushCommand(contact_point_W=[0.6, 0.0, 0.02], direction_W=[-1, 0, 0], distance=0.05)
+    h = (PushOutcome(command=c, moved=False),)
+    assert repeats_futile_push(near, h)
+    assert not repeats_futile_push(far, h)
+    assert not repeats_futile_push(back, h)
+    assert not repeats_futile_push(near, (PushOutcome(command=c, moved=True),))
+
+
+def test_the_random_planner_reads_the_push_history_port():
+    links = {0: _box((0.6, 0.0, 0.005))}
+    empty = KinematicModel(bodies=(), joints=(), ok=False)
+    planner = RandomPlanner(config=RandomPlannerConfig(seed=5))
+    history = (_futile(links[0], "push_major"),)
+    for k in range(20):
+        ctx = planner.CreateDefaultContext()
+        planner.GetInputPort("kinematic_model").FixValue(ctx, empty)
+        planner.GetInputPort("link_points_W").FixValue(ctx, links)
+        planner.GetInputPort("interaction").FixValue(ctx, k)
+        planner.GetInputPort("push_history").FixValue(ctx, history)
+        assert planner.GetOutputPort("command").Eval(ctx).action != "push_major"
+
+
+def test_bad_history_and_history_config_are_errors():
+    with pytest.raises(ValueError, match=r"history\[0\]: expected a PushOutcome"):
+        random_push(KinematicModel(bodies=(), joints=(), ok=False), _links(), 0, ("x",))
+    with pytest.raises(ValueError, match="still_weight"):
+        RandomPlannerConfig(still_weight=0.0)
+    with pytest.raises(ValueError, match="repeat_radius"):
+        RandomPlannerConfig(repeat_radius=-1.0)
+    with pytest.raises(ValueError, match="repeat_min_cos"):
+        RandomPlannerConfig(repeat_min_cos=2.0)
