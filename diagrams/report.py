@@ -42,6 +42,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+import networkx as nx
 import numpy as np
 
 from perception.evidence import JOINT_TYPES, KinematicModel
@@ -263,13 +264,27 @@ def ground_truth_errors(
         ``unmoved`` names).
     """
     unmoved = set(unmoved)
-    fixed = {b.name for b in truth.bodies if b.fixed_to_world} | unmoved
+    # Bodies welded together in the truth (a rigid joint: a shelf's top on its bottom)
+    # are one body to perception: each stands for its group, named by the group's first.
+    group = nx.Graph()
+    group.add_nodes_from(b.name for b in truth.bodies)
+    group.add_edges_from((g.parent, g.child) for g in truth.joints if g.type == "rigid")
+    canonical = {}
+    for members in nx.connected_components(group):
+        head = sorted(members)[0]
+        canonical.update(dict.fromkeys(members, head))
+    fixed_members = {b.name for b in truth.bodies if b.fixed_to_world} | unmoved
+    fixed = {
+        n for n, head in canonical.items() if head in {canonical.get(m, m) for m in fixed_members}
+    }
+
+    def world_or(name: str) -> str:
+        return "world" if name in fixed or name == "world" else canonical.get(name, name)
 
     def true_name(body_id: int) -> str:
         if body_id == -1:
             return "world"
-        name = body_names.get(int(body_id), "world")
-        return "world" if name in fixed else name
+        return world_or(body_names.get(int(body_id), "world"))
 
     static = {b.id for b in model.bodies if b.static}
     pairs = {}
@@ -282,8 +297,8 @@ def ground_truth_errors(
     for g in truth.joints:
         if g.type == "rigid":
             continue
-        parent = "world" if g.parent in fixed else g.parent
-        child = "world" if g.child in fixed else g.child
+        parent = world_or(g.parent)
+        child = world_or(g.child)
         if parent == child == "world":
             continue  # an unmoved free base's joint to the table
         found = pairs.get(frozenset((parent, child)), [])
@@ -305,9 +320,6 @@ def ground_truth_errors(
                 entry["point_error_m"] = _line_distance(j.point, g.point_W, g.axis_W)
         correct &= entry["type_correct"]
         entries.append(entry)
-
-    def world_or(name: str) -> str:
-        return "world" if name in fixed else name
 
     true_pairs = {
         frozenset((world_or(g.parent), world_or(g.child)))

@@ -26,10 +26,11 @@ The baseline :class:`RandomPlanner` picks among the six primitives of
 object included: what no push has moved yet is in it). With no history it picks
 uniformly. With a history it remembers where pushes moved nothing: a push that ends
 against something static (a distractor standing apart, the frame of a cabinet) says that
-part does not move, so the same push there is not made again while another is left, and a
-link such a push landed on is drawn less often (``RandomPlannerConfig.still_weight`` per
-such push). It draws from a generator seeded with ``(seed, interaction)``, so the same
-inputs always give the same command and a run is reproducible.
+part does not move, so the same push there is not made again while another is left, and,
+until something was seen moving, an object such a push landed on is drawn less often
+(``RandomPlannerConfig.still_weight`` per such push). It draws from a generator seeded
+with ``(seed, interaction)``, so the same inputs always give the same command and a run
+is reproducible.
 """
 
 from __future__ import annotations
@@ -160,11 +161,13 @@ class RandomPlannerConfig:
             link found so far too, and it holds what no push has moved yet (the second
             drawer of a cabinet, the other elevator door): pushing only the bodies seen
             moving would never find those joints.
-        still_weight: with a history, a link is drawn with this weight (relative to 1)
-            for every push that moved nothing and touched it (its contact within
-            ``repeat_radius`` of the link's points): a distractor seen not to move under
-            a push is rarely pushed again, but not never (a cabinet's frame still holds
-            its closed drawers). 1: uniform over links.
+        still_weight: with a history and before anything was seen moving (the links are
+            the separate objects seen in depth), a link is drawn with this weight
+            (relative to 1) for every push that moved nothing and touched it (its contact
+            within ``repeat_radius`` of the link's points): a distractor seen not to move
+            under a push is rarely pushed again, but not never. Once the model has a
+            moving body the static body's link holds the joints not yet found (a closed
+            drawer), so links are drawn uniformly again. 1: uniform over links.
         repeat_radius: a primitive repeats a push that moved nothing when its contact
             point is within this distance of that push's, m ...
         repeat_min_cos: ... and its direction within ``arccos`` of this of that push's.
@@ -274,10 +277,12 @@ def random_push(
 ) -> PushCommand | None:
     """The baseline policy: a seeded random (link, primitive) pair.
 
-    With no ``history``, uniform. With one, each link is drawn with weight
-    ``config.still_weight ** n``, ``n`` the pushes that moved nothing and touched it,
-    and of its six primitives those that repeat such a push (:func:`repeats_futile_push`)
-    are left out while another remains; then uniform among the rest.
+    With no ``history``, uniform. With one, while the model has no moving body (the links
+    are the separate objects seen in depth), each link is drawn with weight
+    ``config.still_weight ** n``, ``n`` the pushes that moved nothing and touched it;
+    afterwards links are drawn uniformly. Of the link's six primitives those that repeat
+    a push that moved nothing (:func:`repeats_futile_push`) are left out while another
+    remains; then uniform among the rest.
 
     The other links' points are obstacles for a pull's hook
     (:func:`planning.push_primitives.find_hook`).
@@ -314,9 +319,17 @@ def random_push(
     for i in links:
         p = np.asarray(link_points_W[i], dtype=float)
         clean[i] = p[np.isfinite(p).all(axis=1)]
+    # Before anything was seen moving the links are the separate objects seen in depth: a
+    # push that moved nothing there found a static object (a distractor). Afterwards the
+    # static body's link holds what no push has moved yet (a closed drawer, the other
+    # door): only the same push is not repeated there.
+    segmented = model.ok and any(not b.static for b in model.bodies)
     weights = np.array(
         [
-            float(config.still_weight) ** _still_pushes(clean[i], history, config.repeat_radius)
+            1.0
+            if segmented
+            else float(config.still_weight)
+            ** _still_pushes(clean[i], history, config.repeat_radius)
             for i in links
         ]
     )

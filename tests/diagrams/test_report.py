@@ -280,3 +280,32 @@ def test_ground_truth_body_names_vote_by_label_image():
     image[:, 25:] = 5  # frame
     record = SimpleNamespace(first_label_image=image, tracks=tracks, labels=np.array([3, 3, 0, 0]))
     assert ground_truth_body_names([record], _truth()) == {3: "leaf", 0: "frame"}
+
+
+def test_bodies_welded_in_the_truth_are_one_body_to_the_score():
+    """A shelf's top is welded to its bottom: features on the top name the bottom's joint."""
+    import dataclasses
+
+    truth = _free_truth()
+    cover = BodyGroundTruth(
+        name="cover", model="laptop", body_index=7, X_WB=np.eye(4), fixed_to_world=False
+    )
+    weld = dataclasses.replace(
+        truth.joints[1], name="weld", type="rigid", drake_type="weld", parent="lid", child="cover"
+    )
+    welded = dataclasses.replace(truth, bodies=(*truth.bodies, cover), joints=(*truth.joints, weld))
+    # The discovered lid's features all lie on the cover: the hinge is still found.
+    model = _model()
+    gt = ground_truth_errors(model, {0: "base", 3: "cover"}, welded, unmoved={"base"})
+    assert gt["structure_correct"]
+    assert {j["name"]: j["found"] for j in gt["joints"]} == {"hinge": True}
+    # Without the weld the cover is a body of its own and the hinge is not found.
+    plain = dataclasses.replace(welded, joints=truth.joints)
+    assert not ground_truth_errors(model, {0: "base", 3: "cover"}, plain, unmoved={"base"})[
+        "structure_correct"
+    ]
+    # A revolute joint between two welded pieces is a joint inside one true body: wrong.
+    inside = ground_truth_errors(
+        _model(static=False), {0: "lid", 3: "cover"}, welded, unmoved={"base"}
+    )
+    assert not inside["structure_correct"]

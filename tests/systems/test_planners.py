@@ -244,3 +244,16 @@ def test_bad_history_and_history_config_are_errors():
         RandomPlannerConfig(repeat_radius=-1.0)
     with pytest.raises(ValueError, match="repeat_min_cos"):
         RandomPlannerConfig(repeat_min_cos=2.0)
+
+
+def test_once_something_moved_a_futile_push_does_not_make_its_link_rarer():
+    """The static body's link still holds the joints not found yet (a closed drawer)."""
+    links = _links()
+    history = (_futile(links[0]),)
+    config = RandomPlannerConfig(seed=3)
+    picks = [random_push(_model(), links, k, history, config=config) for k in range(300)]
+    share = [c.link for c in picks].count(0) / len(picks)
+    assert 0.25 < share < 0.42
+    from systems.planners import repeats_futile_push
+
+    assert not any(repeats_futile_push(c, history) for c in picks)
