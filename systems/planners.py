@@ -23,8 +23,11 @@ input port), as a fourth argument.
 
 The baseline :class:`RandomPlanner` picks among the six primitives of
 :mod:`planning.push_primitives` on the links found so far (the static body's part on the
-object included: what no push has moved yet is in it). With no history it picks
-uniformly. With a history it remembers where pushes moved nothing: a push that ends
+object included: what no push has moved yet is in it). Before anything was seen moving the
+links are the separate objects seen in depth, and it draws them by size (the square root
+of their number of depth points: not the 32-point sliver of a cube's edge as often as the
+box beside it); afterwards it draws the links uniformly, and the primitive uniformly. It
+remembers where pushes moved nothing (the ``push_history`` port): a push that ends
 against something static (a distractor standing apart, the frame of a cabinet) says that
 part does not move, so the same push there is not made again while another is left, and,
 until something was seen moving, an object such a push landed on is drawn less often
@@ -168,6 +171,11 @@ class RandomPlannerConfig:
             under a push is rarely pushed again, but not never. Once the model has a
             moving body the static body's link holds the joints not yet found (a closed
             drawer), so links are drawn uniformly again. 1: uniform over links.
+        size_weighted: before anything was seen moving, draw each object seen in depth
+            with a weight proportional to the square root of its number of depth points
+            (about its size in the image): a box with a flap rather than the 32-point
+            sliver of a picture cube's edge that came apart from the cube in depth, or
+            one of three game tokens. False: uniform over the objects.
         repeat_radius: a primitive repeats a push that moved nothing when its contact
             point is within this distance of that push's, m ...
         repeat_min_cos: ... and its direction within ``arccos`` of this of that push's.
@@ -179,6 +187,7 @@ class RandomPlannerConfig:
     min_link_points: int = 6
     movable_only: bool = False
     still_weight: float = 0.2
+    size_weighted: bool = True
     repeat_radius: float = 0.03
     repeat_min_cos: float = 0.5
     primitives: PushPrimitiveConfig = PushPrimitiveConfig()
@@ -277,12 +286,13 @@ def random_push(
 ) -> PushCommand | None:
     """The baseline policy: a seeded random (link, primitive) pair.
 
-    With no ``history``, uniform. With one, while the model has no moving body (the links
-    are the separate objects seen in depth), each link is drawn with weight
-    ``config.still_weight ** n``, ``n`` the pushes that moved nothing and touched it;
-    afterwards links are drawn uniformly. Of the link's six primitives those that repeat
-    a push that moved nothing (:func:`repeats_futile_push`) are left out while another
-    remains; then uniform among the rest.
+    While the model has no moving body (the links are the separate objects seen in
+    depth), each link is drawn with weight ``sqrt(m) * config.still_weight ** n``, ``m``
+    its number of points (with ``config.size_weighted``) and ``n`` the pushes of
+    ``history`` that moved nothing and touched it; afterwards links are drawn uniformly.
+    Of the link's six primitives those that repeat a push that moved nothing
+    (:func:`repeats_futile_push`) are left out while another remains; then uniform among
+    the rest.
 
     The other links' points are obstacles for a pull's hook
     (:func:`planning.push_primitives.find_hook`).
@@ -324,15 +334,16 @@ def random_push(
     # static body's link holds what no push has moved yet (a closed drawer, the other
     # door): only the same push is not repeated there.
     segmented = model.ok and any(not b.static for b in model.bodies)
-    weights = np.array(
-        [
-            1.0
-            if segmented
-            else float(config.still_weight)
-            ** _still_pushes(clean[i], history, config.repeat_radius)
-            for i in links
-        ]
-    )
+    if segmented:
+        weights = np.ones(len(links))
+    else:
+        weights = np.array(
+            [
+                float(config.still_weight) ** _still_pushes(clean[i], history, config.repeat_radius)
+                * (np.sqrt(len(clean[i])) if config.size_weighted else 1.0)
+                for i in links
+            ]
+        )
     if np.all(weights == weights[0]):  # uniform: the same draw as with no history
         link = links[int(rng.integers(len(links)))]
     else:

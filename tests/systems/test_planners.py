@@ -257,3 +257,17 @@ def test_once_something_moved_a_futile_push_does_not_make_its_link_rarer():
     from systems.planners import repeats_futile_push
 
     assert not any(repeats_futile_push(c, history) for c in picks)
+
+
+def test_before_anything_moved_objects_are_drawn_by_size():
+    empty = KinematicModel(bodies=(), joints=(), ok=False)
+    links = {0: _box((0.6, 0.0, 0.03), n=1600), 1: _box((0.8, 0.1, 0.03), n=100, seed=1)}
+    picks = [random_push(empty, links, k).link for k in range(400)]
+    # sqrt(1600) : sqrt(100) = 4 : 1.
+    assert 0.72 < picks.count(0) / len(picks) < 0.88
+    flat = RandomPlannerConfig(size_weighted=False)
+    picks = [random_push(empty, links, k, config=flat).link for k in range(400)]
+    assert 0.4 < picks.count(0) / len(picks) < 0.6
+    # Once a body was seen moving, links are drawn uniformly whatever their size.
+    picks = [random_push(_model(), links, k).link for k in range(400)]
+    assert 0.4 < picks.count(0) / len(picks) < 0.6
