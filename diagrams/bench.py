@@ -233,6 +233,7 @@ def _explore_and_score(task: ExploreTask, row: dict) -> None:
                 "link": int(r.command.link) if r.command is not None else None,
                 "phase": r.phase,
                 "status": r.status,
+                "moved": r.moved,
                 "features": int(r.tracks.num_features),
                 "frames": int(r.tracks.num_frames),
                 "bodies": len(set(r.labels[r.labels >= 0].tolist())),

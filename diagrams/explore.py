@@ -458,6 +458,7 @@ def _explore(args, scenario, config, obj, out: Path, staging: Path, *, planner=N
                 "link": rec.command.link if rec.command is not None else None,
                 "phase": rec.phase,
                 "status": rec.status,
+                "moved": rec.moved,
                 "sim_time_s": float(rec.sim_time),
                 "num_features": rec.tracks.num_features,
                 "num_frames": rec.tracks.num_frames,

@@ -17,8 +17,9 @@ metres, angles radians unless a key ends in ``_deg``; times are seconds. Top-lev
 * ``joints``: list of ``{"parent", "child", "type", "confidences": {"rigid", "prismatic",
   "revolute", "disconnected"}, "axis": [3] or null, "point": [3] or null,
   "q_range": [min, max]}`` (the observed range, rad or m, relative to the first frame).
-* ``interactions``: list of ``{"index", "action", "link", "phase", "status",
-  "sim_time_s", "num_features", "num_frames", "num_bodies", "times_s": {stage: s}}``.
+* ``interactions``: list of ``{"index", "action", "link", "phase", "status", "moved",
+  "sim_time_s", "num_features", "num_frames", "num_bodies", "times_s": {stage: s}}``
+  (``moved``: whether the push moved anything in view, null when no push was made).
 * ``pushes_used``: how many pushes were made; ``stop_reason``: why the loop stopped.
 * ``stage_times_s``: the summed wall time of each stage; ``wall_time_s``: the whole run.
 * ``ground_truth``: null, or (explore on a simulated object) ``{"bodies": {id: name},

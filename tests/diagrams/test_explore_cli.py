@@ -127,6 +127,8 @@ def test_explore_a_user_model_file_end_to_end(tmp_path, capsys):
     # One push made; commands the controller refused (out of reach) cost no push.
     assert report["pushes_used"] == 1 and len(report["interactions"]) >= 1
     assert report["interactions"][-1]["phase"] in ("done", "rejected")
+    last = report["interactions"][-1]
+    assert last["moved"] in (True, False) if last["phase"] == "done" else last["moved"] is None
     assert report["ground_truth"] is not None
     assert (out / "interaction_01_before.png").is_file()
     assert not (out / "replay.html").exists()
