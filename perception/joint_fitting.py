@@ -61,11 +61,13 @@ configurable in :class:`JointFittingConfig`):
   relative poses (distance from it and position along it constant within the interval):
   per-trajectory circles alone accept any smooth short arc, e.g. a screw-like free motion;
 * a revolute fit needs a relative rotation (90th percentile over the frames) of at least
-  ``min_revolute_angle`` (5 degrees) and above the rotation noise floor: a noisy straight
+  ``min_revolute_angle`` (3 degrees) and above the rotation noise floor: a noisy straight
   or tiny motion is otherwise fitted by a circle of huge radius and would win by accident;
   conversely a prismatic joint allows at most ``max_prismatic_angle`` (3 degrees, or the
   noise floor if larger) of relative rotation (a long, gently curved path otherwise fits
-  the cylinder);
+  the cylinder). The two bounds are equal: with a gap between them (5 degrees had been the
+  revolute bound), a door swung 4 degrees could be neither and came out "disconnected"
+  with confidence 1;
 * the reported revolute axis and the joint coordinates are refined from the relative
   poses (rotation axis of the relative rotations; the point on it by least squares on
   ``(I - R) p = t``); the circle-centre axis of the thesis is kept as ``axis_circles`` /
@@ -150,7 +152,7 @@ class JointFittingConfig:
     revolute_interval: float = 0.03
     weight_by_length: bool = True
     noise_sigmas: float = 2.0
-    min_revolute_angle: float = float(np.deg2rad(5.0))
+    min_revolute_angle: float = float(np.deg2rad(3.0))
     max_prismatic_angle: float = float(np.deg2rad(3.0))
     rigid_significance: float = 2.0
     min_motion: float = 0.003

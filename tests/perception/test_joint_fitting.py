@@ -328,6 +328,27 @@ def test_tiny_arc_never_wins_as_revolute():
         assert fit.raw[2] == 0.0
 
 
+def test_a_door_swung_four_to_six_degrees_is_revolute_not_disconnected():
+    """Between the prismatic gate (3 deg) and the old revolute gate (5 deg) a swing was
+    neither, and came out "disconnected" with confidence 1."""
+    rng = np.random.default_rng(11)
+    frame = np.column_stack(
+        [rng.uniform(-0.2, 0.0, 150), rng.uniform(0.0, 0.2, 150), rng.uniform(0, 0.3, 150)]
+    )
+    door = np.column_stack(
+        [rng.uniform(0.02, 0.15, 150), rng.uniform(-0.01, 0.01, 150), rng.uniform(0, 0.3, 150)]
+    )
+    for degrees in (4.0, 5.0, 6.0):
+        qs = np.linspace(0.0, np.deg2rad(degrees), 80)
+        traj2 = np.stack([door @ rotation([0, 0, 1], q).T for q in qs], axis=1)
+        traj1 = np.repeat(frame[:, None, :], len(qs), axis=1)
+        traj1 = traj1 + rng.normal(0, 0.001, traj1.shape)
+        traj2 = traj2 + rng.normal(0, 0.001, traj2.shape)
+        fit = fit_joint(traj1, traj2)
+        assert fit.type == "revolute", (degrees, fit.message, fit.confidences)
+        assert axis_angle_error_deg(fit.axis, [0, 0, 1]) < 5.0
+
+
 def test_noisy_straight_motion_is_never_revolute():
     rng = np.random.default_rng(10)
     for _ in range(5):
