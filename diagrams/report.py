@@ -16,7 +16,9 @@ metres, angles radians unless a key ends in ``_deg``; times are seconds. Top-lev
   body id it was assigned to, -1 when discarded.
 * ``joints``: list of ``{"parent", "child", "type", "confidences": {"rigid", "prismatic",
   "revolute", "disconnected"}, "axis": [3] or null, "point": [3] or null,
-  "q_range": [min, max]}`` (the observed range, rad or m, relative to the first frame).
+  "q_range": [min, max], "evidence"}`` (the observed range, rad or m, relative to the
+  first frame; ``evidence``: why a joint has its type across interactions, e.g. a free body
+  whose pushes turned it about different pivots, "" otherwise).
 * ``interactions``: list of ``{"index", "action", "link", "phase", "status", "moved",
   "sim_time_s", "num_features", "num_frames", "num_bodies", "times_s": {stage: s}}``
   (``moved``: whether the push moved anything in view, null when no push was made).
@@ -127,6 +129,7 @@ def joints_to_json(model: KinematicModel) -> list[dict]:
                 "axis": _vec(j.axis),
                 "point": _vec(j.point),
                 "q_range": [float(j.q_range[0]), float(j.q_range[1])],
+                "evidence": j.evidence,
             }
         )
     return out

@@ -366,6 +366,9 @@ class DiscoveredJoint:
         q_range: (2,) observed [min, max] of the joint coordinate (radians or
             metres) relative to the first frame.
         q: optional (T,) the joint coordinate in every frame.
+        evidence: why the joint has this type when it is more than one interaction's fit
+            (e.g. "revolute axes of two pushes 40 deg apart": a free body pushed twice
+            turned about different pivots); "" otherwise.
     """
 
     parent: int
@@ -376,6 +379,7 @@ class DiscoveredJoint:
     point: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     q_range: np.ndarray = field(default_factory=lambda: np.zeros(2))
     q: np.ndarray | None = None
+    evidence: str = ""
 
     def __post_init__(self):
         if self.type not in JOINT_TYPES:

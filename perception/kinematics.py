@@ -57,6 +57,14 @@ or prismatic joint of the child found now), and never kept where it would close 
 A "disconnected" joint (a free body: it slid on its own) is kept the same way, also when a
 later push leaves that body still and the new tree makes it the root (a cabinet standing on
 the table is then free in the world, not the world).
+Two pushes can also contradict a joint: a revolute (prismatic) joint of the same child on
+the same parent (or on a static body both times) found again with an axis more than
+``consistency_angle_deg`` from the earlier one, or a revolute axis line more than
+``consistency_offset_m`` from it (metric models), is no joint: a free box or toy engine
+pushed across the table turns about a nearly fixed pivot in each push, which looks
+revolute, but about a different pivot in the next (thesis section 10.4: more pushes show a
+free body is disconnected). The pair becomes "disconnected", with that ``evidence``, and
+stays so: a later push that again looks like a single joint is one more such push.
 Bodies not seen in the new interaction are kept as they were. Re-running on concatenated
 evidence instead would need the same features tracked across interactions, which the
 tracks do not guarantee.
@@ -108,6 +116,10 @@ class KinematicsConfig:
         max_merge_rounds: bound on the merge / re-fit rounds.
         static_parent_window: confidences within this of the best count as ties when
             choosing which static body a moving body's joint is on (the nearest wins).
+        consistency_angle_deg, consistency_offset_m: two interactions' revolute or
+            prismatic fits of the same joint whose axes differ by more than this angle, or
+            (revolute, metric) whose axis lines are farther apart than this, contradict
+            each other: the pair is disconnected (see the module docstring).
     """
 
     joint_fitting: JointFittingConfig = field(default_factory=JointFittingConfig)
@@ -116,6 +128,8 @@ class KinematicsConfig:
     to_world: bool = True
     max_merge_rounds: int = 10
     static_parent_window: float = 0.05
+    consistency_angle_deg: float = 15.0
+    consistency_offset_m: float = 0.04
 
     def __post_init__(self):
         if not isinstance(self.joint_fitting, JointFittingConfig):
@@ -129,6 +143,10 @@ class KinematicsConfig:
             )
         if int(self.max_merge_rounds) < 1:
             raise ValueError(f"max_merge_rounds: expected >= 1, got {self.max_merge_rounds}")
+        for name in ("consistency_angle_deg", "consistency_offset_m"):
+            v = float(getattr(self, name))
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"{name}: expected a positive number, got {v}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -502,12 +520,51 @@ def _body_transform(old: DiscoveredBody, new: DiscoveredBody) -> np.ndarray | No
     return X
 
 
-def merge_kinematic_models(previous: KinematicModel, new: KinematicModel) -> KinematicModel:
+#: The ``evidence`` of a pair made disconnected by two contradicting fits.
+CONTRADICTED = "contradicting fits: "
+
+
+def _contradiction(old, new, X_old_to_new, metric: bool, angle_deg: float, offset: float) -> str:
+    """Why two fits of the same joint type cannot be one joint ("" when they can be).
+
+    ``X_old_to_new`` moves the old fit into the new configuration (None: unknown, only
+    the directions are compared when the parent did not move)."""
+    a_old = np.asarray(old.axis, dtype=float)
+    p_old = np.asarray(old.point, dtype=float)
+    if X_old_to_new is not None:
+        a_old = X_old_to_new[:3, :3] @ a_old
+        if np.all(np.isfinite(p_old)):
+            p_old = _transform_points(X_old_to_new, p_old)
+    a_new = np.asarray(new.axis, dtype=float)
+    if not (np.all(np.isfinite(a_old)) and np.all(np.isfinite(a_new))):
+        return ""
+    cos = abs(float(a_old @ a_new)) / max(np.linalg.norm(a_old) * np.linalg.norm(a_new), 1e-12)
+    angle = float(np.degrees(np.arccos(np.clip(cos, 0.0, 1.0))))
+    if angle > angle_deg:
+        return f"{new.type} axes of two pushes {angle:.0f} deg apart"
+    if new.type == "revolute" and metric and X_old_to_new is not None:
+        d = np.asarray(new.point, dtype=float) - p_old
+        if np.all(np.isfinite(d)):
+            u = a_new / np.linalg.norm(a_new)
+            gap = float(np.linalg.norm(d - (d @ u) * u))
+            if gap > offset:
+                return f"revolute axes of two pushes {gap * 1000:.0f} mm apart"
+    return ""
+
+
+def merge_kinematic_models(
+    previous: KinematicModel,
+    new: KinematicModel,
+    *,
+    consistency_angle_deg: float = 15.0,
+    consistency_offset_m: float = 0.04,
+) -> KinematicModel:
     """Accumulates two interactions' models (the rule is in the module docstring).
 
     Args:
         previous: the model so far.
         new: the model of the latest interaction.
+        consistency_angle_deg, consistency_offset_m: see :class:`KinematicsConfig`.
 
     Returns:
         The combined model, in ``new``'s configuration and frame.
@@ -569,6 +626,38 @@ def merge_kinematic_models(previous: KinematicModel, new: KinematicModel) -> Kin
     for j in new.joints:
         old = prev_by_child.get(j.child)
         same = old is not None and old.parent == j.parent
+        # The same joint: the same parent, or a static parent both times (the static
+        # background may be split differently by another push).
+        comparable = old is not None and (
+            same or (is_static(old.parent) and is_static(j.parent) and j.parent in body_ids)
+        )
+        if j.type in moving and comparable:
+            if old.type == "disconnected" and old.evidence.startswith(CONTRADICTED):
+                # Already contradicted: one more push that looks like a single joint.
+                joints.append(dataclasses.replace(old, parent=j.parent))
+                new_parent[j.child] = j.parent
+                continue
+            if old.type == j.type:
+                why = _contradiction(
+                    old,
+                    j,
+                    parent_motion(old.parent),
+                    new.scale_known and new.frame == "world",
+                    consistency_angle_deg,
+                    consistency_offset_m,
+                )
+                if why:
+                    joints.append(
+                        DiscoveredJoint(
+                            parent=j.parent,
+                            child=j.child,
+                            type="disconnected",
+                            confidences=np.array([0.0, 0.0, 0.0, 1.0]),
+                            evidence=CONTRADICTED + why,
+                        )
+                    )
+                    notes.append(f"body {j.child} is free: {why}")
+                    continue
         if j.type in moving:
             if same and old.type == j.type:
                 shift = 0.0
@@ -677,7 +766,13 @@ def update_kinematic_model(
     Raises:
         ValueError: on arguments of the wrong type.
     """
+    config = config or KinematicsConfig()
     new = estimate_kinematic_structure(new_motions, config=config, feature_ids=feature_ids)
     if previous is None:
         return new
-    return merge_kinematic_models(previous, new)
+    return merge_kinematic_models(
+        previous,
+        new,
+        consistency_angle_deg=config.consistency_angle_deg,
+        consistency_offset_m=config.consistency_offset_m,
+    )

@@ -121,7 +121,12 @@ class KinematicStructureEstimator(LeafSystem):
             model = new
         else:
             try:
-                model = merge_kinematic_models(before, new)
+                model = merge_kinematic_models(
+                    before,
+                    new,
+                    consistency_angle_deg=self._config.consistency_angle_deg,
+                    consistency_offset_m=self._config.consistency_offset_m,
+                )
             except ValueError as e:
                 model = KinematicModel(
                     bodies=before.bodies,

@@ -481,3 +481,67 @@ def test_unexplained_relative_motion_replaces_an_earlier_joint():
         joints=(DiscoveredJoint(parent=0, child=1, type="disconnected", confidences=np.zeros(4)),),
     )
     assert joint_of(merge_kinematic_models(first, no_evidence), 1).type == "prismatic"
+
+
+def _revolute(parent, child, *, axis=(0.0, 0.0, 1.0), point=(0.1, 0.0, 0.0)):
+    return DiscoveredJoint(
+        parent=parent,
+        child=child,
+        type="revolute",
+        confidences=np.array([0.0, 0.0, 0.95, 0.05]),
+        axis=np.asarray(axis, float) / np.linalg.norm(axis),
+        point=np.asarray(point, float),
+        q_range=np.array([0.0, 0.2]),
+    )
+
+
+def _pair_model(joint, *, static_parent=0):
+    return KinematicModel(
+        bodies=(_hand_body(static_parent, static=True), _hand_body(1, offset=0.3)),
+        joints=(joint,),
+        root=static_parent,
+        frame="world",
+    )
+
+
+def test_two_pushes_turning_a_body_about_different_pivots_make_it_free():
+    """A free box pushed across the table turns about a nearly fixed pivot in each push
+    (a revolute fit), but about another pivot in the next: no joint explains both."""
+    from perception.kinematics import CONTRADICTED
+
+    first = _pair_model(_revolute(0, 1, point=(0.10, 0.0, 0.0)))
+    # The same hinge seen again (2 deg, 1 cm off): still one revolute joint.
+    again = _pair_model(_revolute(0, 1, axis=(0.0, 0.035, 1.0), point=(0.11, 0.0, 0.0)))
+    model = merge_kinematic_models(first, again)
+    assert joint_of(model, 1).type == "revolute"
+    # A pivot 12 cm away: disconnected, with the reason.
+    moved = _pair_model(_revolute(0, 1, point=(0.22, 0.0, 0.0)))
+    model = merge_kinematic_models(model, moved)
+    free = joint_of(model, 1)
+    assert free.type == "disconnected" and free.evidence.startswith(CONTRADICTED)
+    assert "mm apart" in free.evidence and "body 1 is free" in model.message
+    # It stays free: a later push that again looks like one hinge is one more such push,
+    # also when the static background got another id (static parent 5).
+    later = _pair_model(_revolute(5, 1, point=(0.1, 0.0, 0.0)), static_parent=5)
+    later = dataclasses.replace(later, bodies=(*later.bodies, _hand_body(0, static=True)))
+    model = merge_kinematic_models(model, later)
+    assert joint_of(model, 1).type == "disconnected" and joint_of(model, 1).parent == 5
+    # Axes 40 degrees apart contradict too (a body that tipped one way, then another).
+    tilted = _pair_model(_revolute(0, 1, axis=(0.0, np.tan(np.radians(40)), 1.0)))
+    assert joint_of(merge_kinematic_models(first, tilted), 1).type == "disconnected"
+    # Thresholds come from the config.
+    loose = merge_kinematic_models(first, moved, consistency_offset_m=0.2)
+    assert joint_of(loose, 1).type == "revolute"
+    with pytest.raises(ValueError, match="consistency_offset_m"):
+        KinematicsConfig(consistency_offset_m=0.0)
+
+
+def test_a_camera_frame_model_compares_only_axis_directions():
+    """Monocular models are up to scale: the axis lines' distance means nothing there."""
+    first = dataclasses.replace(
+        _pair_model(_revolute(0, 1, point=(0.1, 0.0, 0.0))), frame="camera", scale_known=False
+    )
+    moved = dataclasses.replace(
+        _pair_model(_revolute(0, 1, point=(0.4, 0.0, 0.0))), frame="camera", scale_known=False
+    )
+    assert joint_of(merge_kinematic_models(first, moved), 1).type == "revolute"
