@@ -72,6 +72,7 @@ from perception.evidence import (
     PushOutcome,
 )
 from perception.kinematics import KinematicsConfig
+from perception.registration import kabsch
 from perception.segmentation import DEFAULT_PREDICTORS, RGBD_PREDICTORS, SegmentationConfig
 from perception.shape_motion import MODES, ShapeMotionConfig
 from perception.tracking import TrackerConfig, scene_moved
@@ -128,6 +129,11 @@ class ExploreConfig:
         step_s: simulation chunk between checks of the controller, s.
         match_radius_m: a new body's point counts as overlapping an earlier body when
             one of that body's last points is this close, m.
+        carry_radius_m, carry_min_motion_m: a body not seen in an interaction whose last
+            points lie within ``carry_radius_m`` of a body that moved in it by more than
+            ``carry_min_motion_m`` (RMS) may have been carried along (a flap on the box a
+            push slid): the next interaction matches it at either place
+            (:func:`carried_points`), m.
         min_match_fraction: the least fraction of overlapping points for two bodies to be
             the same body across interactions.
         min_height_m: depth points higher than this above the table form the object
@@ -160,6 +166,8 @@ class ExploreConfig:
     settle_s: float = 0.3
     step_s: float = 0.1
     match_radius_m: float = 0.015
+    carry_radius_m: float = 0.03
+    carry_min_motion_m: float = 0.01
     min_match_fraction: float = 0.3
     min_height_m: float = 0.008
     workspace_min_W: tuple[float, float, float] = (0.25, -0.6, -0.01)
@@ -191,6 +199,8 @@ class ExploreConfig:
             "push_timeout_s",
             "step_s",
             "match_radius_m",
+            "carry_radius_m",
+            "carry_min_motion_m",
             "blob_radius_m",
             "dense_link_radius_m",
         ):
@@ -460,6 +470,69 @@ def dense_links(
         mine = dense[owner == body]
         if len(mine) >= int(min_points):
             out[int(body)] = mine
+    return out
+
+
+def carried_points(
+    unseen: dict[int, np.ndarray],
+    start_W: np.ndarray,
+    end_W: np.ndarray,
+    labels: np.ndarray,
+    *,
+    radius: float = 0.03,
+    min_motion: float = 0.01,
+) -> dict[int, np.ndarray]:
+    """Where bodies not seen in an interaction may be now, if a body they touch carried them.
+
+    A body's features can all be hidden (occluded, or too few to segment) in the push that
+    slides the body it rests on: a flap on a box. Its last known points are then stale, and
+    the next interaction would not recognise it. For each such body whose points lie within
+    ``radius`` of the start points of a body that moved (its features' start -> end rigid
+    transform, :func:`perception.registration.kabsch`, moves them by more than
+    ``min_motion`` RMS), both places are kept: its points and the same points moved by that
+    transform (the nearest such body's), so that :func:`match_bodies` finds it at either.
+
+    Args:
+        unseen: body id -> (M, 3) last known world points of the bodies not seen.
+        start_W, end_W: (N, 3) world positions of this interaction's features at their
+            first and last valid frames (NaN rows ignored).
+        labels: (N,) each feature's body id (-1: discarded).
+        radius: how close a body's points must come to a moving body's, m.
+        min_motion: the least RMS motion of a body that can carry another, m.
+
+    Returns:
+        body id -> points at both places (thinned to one per 4 mm voxel), for the unseen
+        bodies that may have been carried.
+    """
+    start_W = np.asarray(start_W, dtype=float)
+    end_W = np.asarray(end_W, dtype=float)
+    labels = np.asarray(labels)
+    ok = np.isfinite(start_W).all(axis=1) & np.isfinite(end_W).all(axis=1)
+    movers = []
+    for b in np.unique(labels[labels >= 0]):
+        rows = ok & (labels == b)
+        if np.count_nonzero(rows) < 6:
+            continue
+        P, Q = start_W[rows], end_W[rows]
+        try:
+            R, t = kabsch(P, Q)
+        except ValueError:
+            continue
+        if float(np.sqrt(np.mean(np.sum((P @ R.T + t - P) ** 2, axis=1)))) < min_motion:
+            continue
+        movers.append((cKDTree(P), R, t))
+    out = {}
+    for i, p in unseen.items():
+        p = np.asarray(p, dtype=float)
+        p = p[np.isfinite(p).all(axis=1)]
+        if not len(p) or not movers:
+            continue
+        gaps = [float(tree.query(p, k=1)[0].min()) for tree, _, _ in movers]
+        k = int(np.argmin(gaps))
+        if gaps[k] <= radius:
+            _, R, t = movers[k]
+            # Thinned: a body unseen for several pushes must not double its points each time.
+            out[int(i)] = voxel_thin(np.vstack([p, p @ R.T + t]), 0.004)
     return out
 
 
@@ -1057,10 +1130,22 @@ class InteractivePerception:
             if b in on_object and pieces:
                 on_object[b] = pieces[0]
         if every:
-            # Bodies not seen in this interaction keep their last known points; the
+            # Bodies not seen in this interaction keep their last known points (and, when
+            # a body they touch moved, where it would have carried them); the
             # pre-segmentation objects (seen in depth) are replaced.
             if self._analysed:
                 kept = {i: p for i, p in self._match_points_W.items() if i not in every}
+                start = _to_world(tracks.X_WC, _first_valid(tracks.xyz, tracks.valid, last=False))
+                kept.update(
+                    carried_points(
+                        kept,
+                        start,
+                        end,
+                        labels,
+                        radius=self.config.carry_radius_m,
+                        min_motion=self.config.carry_min_motion_m,
+                    )
+                )
                 kept_links = {i: p for i, p in self.link_points_W.items() if i not in every}
             else:
                 kept, kept_links = {}, {}

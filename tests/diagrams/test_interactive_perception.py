@@ -426,3 +426,30 @@ def test_one_interaction_end_to_end_on_a_small_scene():
         assert ip.link_points_W  # perceived links to aim the next push at
         assert set(ip.link_points_W) >= {int(b) for b in np.unique(rec.labels[rec.labels >= 0])}
         assert isinstance(ip.plan_next(), PushCommand)
+
+
+def test_a_body_hidden_while_the_body_it_rests_on_slid_is_matched_where_it_was_carried():
+    """A flap on a box: the push that slides the box sees none of the flap's features, so
+    its last known points are stale; the next push must still recognise it."""
+    from diagrams.interactive_perception import carried_points
+
+    rng = np.random.default_rng(0)
+    box = rng.uniform([0.45, -0.05, 0.0], [0.65, 0.1, 0.12], (120, 3))
+    flap = rng.uniform([0.45, 0.1, 0.12], [0.65, 0.12, 0.3], (80, 3))  # on the box's back
+    cube = rng.uniform([0.75, 0.0, 0.0], [0.8, 0.05, 0.05], (40, 3))  # apart, static
+    slide = np.array([0.0, -0.06, 0.0])
+    table = rng.uniform([0.3, -0.3, 0.0], [0.9, 0.3, 0.0], (100, 3))
+    start = np.vstack([box, table])
+    end = np.vstack([box + slide, table])
+    labels = np.array([7] * len(box) + [0] * len(table))
+    out = carried_points({3: flap, 5: cube}, start, end, labels)
+    assert set(out) == {3}  # the cube touches no body that moved
+    # The flap's next sighting, where the box carried it: matched to its old id.
+    seen_now = flap + slide + rng.normal(0, 0.002, flap.shape)
+    assert match_bodies({3: out[3], 5: cube}, {0: seen_now}, next_id=9) == {0: 3}
+    # Without the carried copy it would have been a new body.
+    assert match_bodies({3: flap, 5: cube}, {0: seen_now}, next_id=9) == {0: 9}
+    # A push that barely moved the box carries nothing.
+    assert not carried_points({3: flap}, start, np.vstack([box + 0.002, table]), labels)
+    # Far from every moving body: nothing either.
+    assert not carried_points({3: flap + [0.0, 0.5, 0.0]}, start, end, labels)
