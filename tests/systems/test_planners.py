@@ -235,15 +235,17 @@ def test_the_random_planner_reads_the_push_history_port():
         assert planner.GetOutputPort("command").Eval(ctx).action != "push_major"
 
 
-def test_bad_history_and_history_config_are_errors():
+def test_a_history_entry_that_is_not_an_outcome_is_an_error():
     with pytest.raises(ValueError, match=r"history\[0\]: expected a PushOutcome"):
         random_push(KinematicModel(bodies=(), joints=(), ok=False), _links(), 0, ("x",))
-    with pytest.raises(ValueError, match="still_weight"):
-        RandomPlannerConfig(still_weight=0.0)
-    with pytest.raises(ValueError, match="repeat_radius"):
-        RandomPlannerConfig(repeat_radius=-1.0)
-    with pytest.raises(ValueError, match="repeat_min_cos"):
-        RandomPlannerConfig(repeat_min_cos=2.0)
+
+
+@pytest.mark.parametrize(
+    "field, value", [("still_weight", 0.0), ("repeat_radius", -1.0), ("repeat_min_cos", 2.0)]
+)
+def test_bad_history_config_names_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        RandomPlannerConfig(**{field: value})
 
 
 def test_once_something_moved_a_futile_push_does_not_make_its_link_rarer():
