@@ -332,10 +332,7 @@ def match_bodies(
             earlier id).
 
     Returns:
-        new body index -> id (one-to-one, maximizing the number of new points that
-        overlap their body's earlier points; a pair overlapping by less than
-        ``min_fraction`` of the new body is no match; unmatched bodies get fresh ids in
-        index order).
+        new body index -> id (one-to-one; unmatched bodies get fresh ids in index order).
 
     Raises:
         ValueError: for a non-positive radius or a fraction outside (0, 1].
@@ -364,18 +361,7 @@ def match_bodies(
             score[i, j] = float(np.mean(d <= radius))
     mapping: dict[int, int] = {}
     if score.size:
-        # The assignment maximizes the number of overlapping points, not the sum of
-        # fractions: a small new body lying on part of a large old one must not take the
-        # large one's id from the new body that holds most of it (drawers: the top face's
-        # 93 points took the cabinet's id from its 302-point front).
-        sizes = np.array(
-            [
-                np.count_nonzero(np.isfinite(np.asarray(new[n], float)).all(axis=1))
-                for n in new_keys
-            ],
-            dtype=float,
-        )
-        rows, cols = linear_sum_assignment(-(score * sizes[:, None]))
+        rows, cols = linear_sum_assignment(-score)
         for r, c in zip(rows, cols, strict=True):
             if score[r, c] >= min_fraction:
                 mapping[new_keys[r]] = old_keys[c]

@@ -49,20 +49,6 @@ def test_match_bodies_keeps_ids_of_overlapping_bodies_and_gives_new_ones():
     )
     assert sorted(two.values()) == [0, 1]
     assert match_bodies({}, {3: _cloud((0, 0, 0))}) == {3: 0}
-    # A small new body lying on part of a large old one does not take its id from the
-    # new body that holds most of it (drawers: a cabinet's top face and its front).
-    rng = np.random.default_rng(7)
-    cabinet = rng.uniform([0.45, 0.0, 0.0], [0.75, 0.3, 0.24], (420, 3))
-    drawer = cabinet[:100]  # the drawer moved with the cabinet: its points are among them
-
-    def seen(p):
-        return p + rng.normal(0.0, 0.001, p.shape)
-
-    front, top = seen(cabinet[:300]), seen(cabinet[320:410])
-    # Fractions: the front overlaps the drawer by a third and the cabinet fully, the top
-    # the cabinet only; summed fractions (1.33 against 1.0) gave the front the drawer's id.
-    ids = match_bodies({0: drawer, 1: cabinet}, {0: front, 1: top}, radius=0.015, next_id=2)
-    assert ids == {0: 1, 1: 2}  # the front keeps the cabinet's id; the top is new
     with pytest.raises(ValueError, match="radius"):
         match_bodies({}, {}, radius=0.0)
     with pytest.raises(ValueError, match="min_fraction"):
