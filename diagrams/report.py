@@ -278,9 +278,8 @@ def ground_truth_errors(
         head = sorted(members)[0]
         canonical.update(dict.fromkeys(members, head))
     fixed_members = {b.name for b in truth.bodies if b.fixed_to_world} | unmoved
-    fixed = {
-        n for n, head in canonical.items() if head in {canonical.get(m, m) for m in fixed_members}
-    }
+    fixed_heads = {canonical.get(m, m) for m in fixed_members}
+    fixed = {n for n, head in canonical.items() if head in fixed_heads}
 
     def world_or(name: str) -> str:
         return "world" if name in fixed or name == "world" else canonical.get(name, name)

@@ -527,14 +527,15 @@ CONTRADICTED = "contradicting fits: "
 def _contradiction(old, new, X_old_to_new, metric: bool, angle_deg: float, offset: float) -> str:
     """Why two fits of the same joint type cannot be one joint ("" when they can be).
 
-    ``X_old_to_new`` moves the old fit into the new configuration (None: unknown, only
-    the directions are compared when the parent did not move)."""
-    a_old = np.asarray(old.axis, dtype=float)
+    ``X_old_to_new`` moves the old fit into the new configuration; None (the parent's
+    motion since is unknown) compares nothing: an axis that turned with its parent would
+    look like a contradiction."""
+    if X_old_to_new is None:
+        return ""
+    a_old = X_old_to_new[:3, :3] @ np.asarray(old.axis, dtype=float)
     p_old = np.asarray(old.point, dtype=float)
-    if X_old_to_new is not None:
-        a_old = X_old_to_new[:3, :3] @ a_old
-        if np.all(np.isfinite(p_old)):
-            p_old = _transform_points(X_old_to_new, p_old)
+    if np.all(np.isfinite(p_old)):
+        p_old = _transform_points(X_old_to_new, p_old)
     a_new = np.asarray(new.axis, dtype=float)
     if not (np.all(np.isfinite(a_old)) and np.all(np.isfinite(a_new))):
         return ""
@@ -542,7 +543,7 @@ def _contradiction(old, new, X_old_to_new, metric: bool, angle_deg: float, offse
     angle = float(np.degrees(np.arccos(np.clip(cos, 0.0, 1.0))))
     if angle > angle_deg:
         return f"{new.type} axes of two pushes {angle:.0f} deg apart"
-    if new.type == "revolute" and metric and X_old_to_new is not None:
+    if new.type == "revolute" and metric:
         d = np.asarray(new.point, dtype=float) - p_old
         if np.all(np.isfinite(d)):
             u = a_new / np.linalg.norm(a_new)

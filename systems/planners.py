@@ -141,8 +141,7 @@ class PlannerSystem(LeafSystem):
         try:
             if self._uses_history:
                 history = self._history.Eval(context) if self._history.HasValue(context) else ()
-                history = tuple(h for h in history if isinstance(h, PushOutcome))
-                command = self._policy(model, dict(links), k, history)
+                command = self._policy(model, dict(links), k, tuple(history))
             else:
                 command = self._policy(model, dict(links), k)
             self.last_message = "" if command is not None else "no link to push"

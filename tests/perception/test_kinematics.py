@@ -545,3 +545,23 @@ def test_a_camera_frame_model_compares_only_axis_directions():
         _pair_model(_revolute(0, 1, point=(0.4, 0.0, 0.0))), frame="camera", scale_known=False
     )
     assert joint_of(merge_kinematic_models(first, moved), 1).type == "revolute"
+
+
+def test_fits_on_a_moving_parent_of_unknown_motion_are_not_compared():
+    """The parent moved and no feature of it was seen in both interactions: its motion is
+    unknown, so an axis that turned with it is no contradiction."""
+    free = DiscoveredJoint(parent=0, child=2, type="disconnected", confidences=[0, 0, 0, 1.0])
+    first = KinematicModel(
+        bodies=(_hand_body(0, static=True), _hand_body(2, offset=0.6), _hand_body(1, offset=0.3)),
+        joints=(free, _revolute(2, 1)),
+        root=0,
+        frame="world",
+    )
+    parent_now = dataclasses.replace(_hand_body(2, offset=0.6), feature_ids=np.arange(12) + 900)
+    second = KinematicModel(
+        bodies=(_hand_body(0, static=True), parent_now, _hand_body(1, offset=0.3)),
+        joints=(free, _revolute(2, 1, axis=(0.0, 1.0, 0.2))),
+        root=0,
+        frame="world",
+    )
+    assert joint_of(merge_kinematic_models(first, second), 1).type == "revolute"

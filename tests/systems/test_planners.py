@@ -273,3 +273,16 @@ def test_before_anything_moved_objects_are_drawn_by_size():
     # Once a body was seen moving, links are drawn uniformly whatever their size.
     picks = [random_push(_model(), links, k).link for k in range(400)]
     assert 0.4 < picks.count(0) / len(picks) < 0.6
+
+
+def test_a_bad_history_on_the_port_is_reported_not_dropped():
+    planner = RandomPlanner()
+    ctx = planner.CreateDefaultContext()
+    planner.GetInputPort("kinematic_model").FixValue(
+        ctx, KinematicModel(bodies=(), joints=(), ok=False)
+    )
+    planner.GetInputPort("link_points_W").FixValue(ctx, _links())
+    planner.GetInputPort("interaction").FixValue(ctx, 0)
+    planner.GetInputPort("push_history").FixValue(ctx, ("not an outcome",))
+    assert planner.GetOutputPort("command").Eval(ctx) is None
+    assert "history[0]: expected a PushOutcome" in planner.last_message
