@@ -2,10 +2,10 @@
 
 ``ipm bench explore`` runs ``ipm explore`` (the full interactive-perception loop:
 simulated pushes chosen by the baseline planner, perception, model updates) on catalog
-objects, ``--seeds`` runs per object (seeds 0 .. K-1), on a local process pool by default
-(``--workers``: one process per CPU unless given; 1 = in this process) or on an existing
-Dask cluster when ``--scheduler``
-gives its address (``pip install -e '.[cluster]'``), through :func:`diagrams.parallel.map_tasks`.
+objects, ``--seeds`` runs per object (seeds S .. S+K-1, S from ``--first-seed``, default 0),
+on a local process pool by default (``--workers``: one process per CPU unless given; 1 = in
+this process) or on an existing Dask cluster when ``--scheduler`` gives its address
+(``pip install -e '.[cluster]'``), through :func:`diagrams.parallel.map_tasks`.
 Each run is compared with the simulated object's ground truth (evaluation only: the loop
 itself never reads it).
 
@@ -323,7 +323,8 @@ def summary_markdown(summary: dict) -> str:
         f"- date: {summary['date']}",
         f"- machine: {m['hostname']}, {m['cpu']} ({m['cpu_count']} CPUs), {m['platform']}, "
         f"Python {m['python']}",
-        f"- runs: {len(summary['runs'])} ({o['seeds']} seed(s) per object) on {where}; "
+        f"- runs: {len(summary['runs'])} (seeds {o.get('first_seed', 0)}.."
+        f"{o.get('first_seed', 0) + o['seeds'] - 1} per object) on {where}; "
         f"mode {o['mode']}, camera {o['width']}x{o['height']} at {o['fps']:g} Hz, "
         f"{o['max_features']} features, at most {o['pushes']} pushes, stop after "
         f"{o['stable']} unchanged interactions",
@@ -402,7 +403,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="catalog object names (space- or comma-separated); default: the whole catalog",
     )
-    p.add_argument("--seeds", type=int, default=1, help="runs per object, seeds 0..K-1")
+    p.add_argument(
+        "--seeds", type=int, default=1, help="runs per object, seeds S..S+K-1 (S: --first-seed)"
+    )
+    p.add_argument(
+        "--first-seed",
+        type=int,
+        default=0,
+        help="first seed S (default 0), to split one benchmark over several jobs",
+    )
     p.add_argument(
         "--workers",
         type=int,
@@ -453,6 +462,8 @@ def _check_args(args) -> None:
         v = getattr(args, name)
         if int(v) < 1:
             raise ValueError(f"--{name.replace('_', '-')}: expected >= 1, got {v}")
+    if int(args.first_seed) < 0:
+        raise ValueError(f"--first-seed: expected >= 0, got {args.first_seed}")
     for name in ("fps", "distance", "connect_timeout"):
         v = float(getattr(args, name))
         if not math.isfinite(v) or v <= 0:
@@ -501,11 +512,12 @@ def run(args: argparse.Namespace) -> int:
             ),
         )
         for name in objects
-        for seed in range(int(args.seeds))
+        for seed in range(int(args.first_seed), int(args.first_seed) + int(args.seeds))
     ]
     options = {
         "objects": objects,
         "seeds": int(args.seeds),
+        "first_seed": int(args.first_seed),
         "workers": int(args.workers),
         "scheduler": args.scheduler,
         "mode": args.mode,

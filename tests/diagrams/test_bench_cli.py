@@ -51,6 +51,7 @@ def test_unknown_object(tmp_path, capsys):
         (["--workers", "0"], ["--workers"]),
         (["--workers", "-2"], ["--workers"]),
         (["--seeds", "0"], ["--seeds"]),
+        (["--first-seed", "-1"], ["--first-seed", "-1"]),
         (["--pushes", "0"], ["--pushes"]),
         (["--fps", "nan"], ["--fps"]),
         (["--connect-timeout", "0"], ["--connect-timeout"]),
@@ -167,12 +168,12 @@ def test_summary_aggregates_per_object_and_renders_markdown():
     assert "| push budget of 3 spent | 2.0 (0.0) | 10 | 4.0 |" in text  # wall / simulated
 
 
-def _check_summary(out: Path, objects, seeds, *, scheduler=None):
+def _check_summary(out: Path, objects, seeds: range, *, scheduler=None):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["schema"] == bench.BENCH_SCHEMA and summary["version"] == 1
     assert summary["options"]["scheduler"] == scheduler
     assert [(r["object"], r["seed"]) for r in summary["runs"]] == [
-        (o, s) for o in objects for s in range(seeds)
+        (o, s) for o in objects for s in seeds
     ]
     for r in summary["runs"]:
         assert r["error"] is None, r["error"]
@@ -218,20 +219,19 @@ def test_bench_on_a_dask_local_cluster_on_loopback(tmp_path, capsys):
     printed = capsys.readouterr()
     assert status == 0, printed.err
     assert "scissors seed 0:" in printed.out  # progress per run
-    _check_summary(out, ["scissors"], 1, scheduler=address)
+    _check_summary(out, ["scissors"], range(1), scheduler=address)
 
 
 @pytest.mark.slow
 def test_bench_on_a_local_process_pool(tmp_path, capsys):
     out = tmp_path / "bench"
-    argv = ["explore", "--objects", "scissors", "--seeds", "2", "--workers", "2", *TINY]
-    status = _main([*argv, "--out", str(out)])
+    argv = ["explore", "--objects", "scissors", "--seeds", "2", "--first-seed", "4"]
+    status = _main([*argv, "--workers", "2", *TINY, "--out", str(out)])
     printed = capsys.readouterr()
     assert status == 0, printed.err
-    summary = _check_summary(out, ["scissors"], 2)
-    assert summary["options"]["workers"] == 2
-    # Seeds change the runs (planner's and segmenter's random choices): both are recorded.
-    assert {r["seed"] for r in summary["runs"]} == {0, 1}
+    summary = _check_summary(out, ["scissors"], range(4, 6))
+    assert summary["options"]["workers"] == 2 and summary["options"]["first_seed"] == 4
+    assert "seeds 4..5 per object" in (out / "summary.md").read_text()
 
 
 def test_default_is_a_process_pool_of_one_worker_per_cpu():
