@@ -26,7 +26,7 @@ tracked as well as 30 Hz on the scissors):
    not seen the joint go there).
 4. **Closed loop** (:func:`diagrams.manipulate.run_closed_loop`): plan with the discovered
    model (MPC or reactive), push with the PushController, re-perceive the joint changes from
-   the features tracked during the push (:func:`diagrams.manipulate.observe_change`),
+   the features tracked during the push (:func:`planning.reperception.observe_change`),
    update, re-plan, until every target is reached (in the estimate), the budget is spent or
    the planner says infeasible.
 

@@ -91,6 +91,7 @@ __all__ = [
     "InteractionRecord",
     "InteractivePerception",
     "StageTimes",
+    "add_world_systems",
     "build_analysis_diagram",
     "build_interactive_perception",
     "dense_links",
@@ -1222,6 +1223,45 @@ class InteractivePerception:
         return self.records
 
 
+def add_world_systems(
+    builder: DiagramBuilder, station: Station, config: ExploreConfig
+) -> tuple[FeatureTracker, PushController]:
+    """Adds the station, a feature tracker on its camera and a push controller on its arm.
+
+    Connected: the camera's color, depth and label images to the tracker (the arm's bodies
+    masked), the arm's state to the controller and its torque to the arm. Left for the
+    caller: the controller's ``command`` and ``object_points`` and the tracker's
+    ``interaction`` inputs.
+
+    Returns:
+        ``(tracker, controller)``, named "feature_tracker" and "push_controller".
+    """
+    cam = station.camera
+    arm_labels = [int(b) for b in station.plant.GetBodyIndices(station.arm)]
+    builder.AddSystem(station.diagram)
+    tracker = builder.AddSystem(
+        FeatureTracker(
+            cam.K,
+            period_s=1.0 / cam.fps,
+            config=config.tracker,
+            arm_labels=arm_labels,
+            X_WC=np.asarray(cam.X_WC),
+        )
+    )
+    tracker.set_name("feature_tracker")
+    controller = builder.AddSystem(
+        PushController(station.plant, station.arm, config=config.controller)
+    )
+    controller.set_name("push_controller")
+    sd = station.diagram
+    for image in ("rgb", "depth", "label"):
+        port = "color_image" if image == "rgb" else f"{image}_image"
+        builder.Connect(sd.GetOutputPort(f"{cam.name}.{image}_image"), tracker.GetInputPort(port))
+    builder.Connect(sd.GetOutputPort("arm.state"), controller.GetInputPort("arm.state"))
+    builder.Connect(controller.GetOutputPort("torque"), sd.GetInputPort("arm.torque"))
+    return tracker, controller
+
+
 def build_interactive_perception(
     scenario: Scenario,
     *,
@@ -1247,34 +1287,8 @@ def build_interactive_perception(
     if not isinstance(config, ExploreConfig):
         raise ValueError(f"config: expected an ExploreConfig, got {type(config).__name__}")
     station = MakeStation(scenario, meshcat=meshcat)
-    cam = station.camera
-    arm_labels = [int(b) for b in station.plant.GetBodyIndices(station.arm)]
     builder = DiagramBuilder()
-    builder.AddSystem(station.diagram)
-    tracker = builder.AddSystem(
-        FeatureTracker(
-            cam.K,
-            period_s=1.0 / cam.fps,
-            config=config.tracker,
-            arm_labels=arm_labels,
-            X_WC=np.asarray(cam.X_WC),
-        )
-    )
-    tracker.set_name("feature_tracker")
-    controller = builder.AddSystem(
-        PushController(station.plant, station.arm, config=config.controller)
-    )
-    controller.set_name("push_controller")
-    sd = station.diagram
-    builder.Connect(sd.GetOutputPort(f"{cam.name}.rgb_image"), tracker.GetInputPort("color_image"))
-    builder.Connect(
-        sd.GetOutputPort(f"{cam.name}.depth_image"), tracker.GetInputPort("depth_image")
-    )
-    builder.Connect(
-        sd.GetOutputPort(f"{cam.name}.label_image"), tracker.GetInputPort("label_image")
-    )
-    builder.Connect(sd.GetOutputPort("arm.state"), controller.GetInputPort("arm.state"))
-    builder.Connect(controller.GetOutputPort("torque"), sd.GetInputPort("arm.torque"))
+    tracker, controller = add_world_systems(builder, station, config)
     builder.ExportInput(controller.GetInputPort("command"), "command")
     builder.ExportInput(controller.GetInputPort("object_points"), "object_points")
     builder.ExportInput(tracker.GetInputPort("interaction"), "interaction")

@@ -1,0 +1,195 @@
+"""Manipulation to a target configuration as one Drake diagram, closed on the camera.
+
+The station (arm, table, object, RGB-D camera), the :class:`FeatureTracker`, the
+:class:`PushController`, the :class:`ConfigurationEstimator` (re-perception of the
+discovered model's configuration from the tracks of each push) and the
+:class:`TargetConfigurationPlanner` (the cvxpy MPC) in one diagram:
+
+- the camera's color, depth and label images -> ``feature_tracker`` -> ``tracks`` ->
+  ``configuration_estimator``, whose ``interaction`` output restarts the tracker when an
+  interaction starts and when its push phase begins;
+- ``push_controller``'s ``phase`` -> the estimator (when the push is done it registers the
+  model to the tracks and updates ``q_estimate``); its ``done`` -> the planner;
+- the estimator's ``q_estimate`` -> ``target_configuration_planner`` -> ``command`` -> the
+  controller (and the estimator, which reads the pushed link from it); the estimator's
+  ``object_points`` (the model's link boxes at the estimate) -> the controller's descent
+  clearance; the controller's ``torque`` -> the arm.
+
+A simulator advances it; nothing runs between pushes from Python. This is the same loop as
+:func:`diagrams.manipulate.run_closed_loop` (which ``ipm manipulate`` runs, one
+``run_interaction`` per push, to save overlays per push) with two differences: the contact
+point is not moved back to the first surface the depth points show
+(:func:`planning.target_mpc.first_touch`), and the controller's descent clearance is the
+model's link boxes at the current estimate (the Python loop adds the depth points).
+
+Usage::
+
+    md = build_manipulation_diagram(scenario, model, "joint_0_1=30deg", q0)
+    status = md.run(max_time_s=120.0)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder
+
+from diagrams.interactive_perception import ExploreConfig, add_world_systems
+from diagrams.scenario import Scenario
+from diagrams.station import MakeStation, Station
+from planning.reperception import ReperceptionConfig
+from planning.target_mpc import TargetModel
+from systems.configuration_estimator import ConfigurationEstimator
+from systems.feature_tracker import FeatureTracker
+from systems.push_controller import PushController
+from systems.target_configuration_planner import (
+    PlannerStatus,
+    TargetConfigurationPlanner,
+    TargetPlannerConfig,
+)
+
+__all__ = ["ManipulationDiagram", "build_manipulation_diagram"]
+
+
+@dataclass
+class ManipulationDiagram:
+    """The built diagram and its parts.
+
+    Attributes:
+        diagram: the Diagram (named "manipulation").
+        station: the station it contains.
+        tracker, controller, estimator, planner: its systems.
+        simulator: a Simulator of ``diagram``, initialized.
+    """
+
+    diagram: Diagram
+    station: Station
+    tracker: FeatureTracker
+    controller: PushController
+    estimator: ConfigurationEstimator
+    planner: TargetConfigurationPlanner
+    simulator: Simulator
+
+    @property
+    def context(self):
+        """The simulator's root context."""
+        return self.simulator.get_mutable_context()
+
+    def status(self) -> PlannerStatus:
+        """The planner's status now."""
+        return self.planner.GetOutputPort("status").Eval(
+            self.planner.GetMyContextFromRoot(self.context)
+        )
+
+    def q_estimate(self) -> dict:
+        """The estimator's configuration estimate now."""
+        return self.estimator.GetOutputPort("q_estimate").Eval(
+            self.estimator.GetMyContextFromRoot(self.context)
+        )
+
+    def run(
+        self,
+        max_time_s: float,
+        *,
+        step_s: float = 0.5,
+        on_step: Callable[[ManipulationDiagram], None] | None = None,
+    ) -> PlannerStatus:
+        """Advances the simulation until the planner finishes or ``max_time_s`` (simulated).
+
+        Args:
+            max_time_s: the simulated time limit, s (from the context's time now).
+            step_s: the simulation chunk between checks of the planner's status, s.
+            on_step: called after each chunk (progress, logging).
+
+        Returns:
+            The planner's last status: "reached", "infeasible", "budget spent", or still
+            "waiting"/"moving" when the time limit came first.
+
+        Raises:
+            ValueError: a non-positive time limit or step.
+        """
+        if not max_time_s > 0 or not step_s > 0:
+            raise ValueError(
+                f"max_time_s, step_s: expected positive times in s, got {max_time_s}, {step_s}"
+            )
+        end = self.context.get_time() + float(max_time_s)
+        status = self.status()
+        while self.context.get_time() < end - 1e-9 and status.status in ("waiting", "moving"):
+            self.simulator.AdvanceTo(min(end, self.context.get_time() + step_s))
+            status = self.status()
+            if on_step is not None:
+                on_step(self)
+        return status
+
+
+def build_manipulation_diagram(
+    scenario: Scenario,
+    model: TargetModel,
+    target,
+    q0: Mapping | None = None,
+    *,
+    config: ExploreConfig | None = None,
+    planner_config: TargetPlannerConfig | None = None,
+    reperception: ReperceptionConfig | None = None,
+    meshcat=None,
+) -> ManipulationDiagram:
+    """Builds the one-diagram closed loop (see the module docstring) and its simulator.
+
+    Args:
+        scenario: the station scenario (the object to move, the camera).
+        model: the discovered model (e.g. from
+            :func:`planning.target_mpc.target_model_from_kinematic_model` or
+            :func:`diagrams.manipulate.load_target_model`).
+        target: a target string (``"joint_0_1=90deg"``) or mapping joint name -> value.
+        q0: the configuration estimate at the start (model coordinates; default: joints
+            at 0, floating bodies at the model's pose).
+        config: the tracker's and the controller's parameters (``tracker``,
+            ``controller``).
+        planner_config: the planner's timing, budget and MPC parameters.
+        reperception: the re-perception parameters.
+        meshcat: a Meshcat to visualize into, or None.
+
+    Returns:
+        The :class:`ManipulationDiagram`, its simulator initialized (the first push is
+        planned at time 0).
+
+    Raises:
+        ValueError: a bad scenario, model, target (unknown joint, outside the observed
+            range, bad units) or configuration.
+    """
+    config = config or ExploreConfig()
+    if not isinstance(config, ExploreConfig):
+        raise ValueError(f"config: expected an ExploreConfig, got {type(config).__name__}")
+    planner = TargetConfigurationPlanner(model, target, config=planner_config)
+    planner.set_name("target_configuration_planner")
+    estimator = ConfigurationEstimator(model, q0, config=reperception)
+    estimator.set_name("configuration_estimator")
+    station = MakeStation(scenario, meshcat=meshcat)
+    builder = DiagramBuilder()
+    tracker, controller = add_world_systems(builder, station, config)
+    builder.AddSystem(planner)
+    builder.AddSystem(estimator)
+    connect = builder.Connect
+    connect(tracker.GetOutputPort("tracks"), estimator.GetInputPort("tracks"))
+    connect(controller.GetOutputPort("phase"), estimator.GetInputPort("phase"))
+    connect(planner.GetOutputPort("command"), estimator.GetInputPort("command"))
+    connect(estimator.GetOutputPort("interaction"), tracker.GetInputPort("interaction"))
+    connect(estimator.GetOutputPort("object_points"), controller.GetInputPort("object_points"))
+    connect(estimator.GetOutputPort("q_estimate"), planner.GetInputPort("q_estimate"))
+    connect(controller.GetOutputPort("done"), planner.GetInputPort("done"))
+    connect(planner.GetOutputPort("command"), controller.GetInputPort("command"))
+    diagram = builder.Build()
+    diagram.set_name("manipulation")
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    return ManipulationDiagram(
+        diagram=diagram,
+        station=station,
+        tracker=tracker,
+        controller=controller,
+        estimator=estimator,
+        planner=planner,
+        simulator=simulator,
+    )

@@ -1,0 +1,628 @@
+"""Model-based re-perception: a discovered object's joint changes from tracked features.
+
+After a push, the joint configuration of the discovered model
+(:class:`planning.target_mpc.TargetModel`) is measured from the camera only, by
+registering the model to the features tracked during the push:
+
+- every feature tracked from the first to the last frame of a window is given to the model
+  link whose oriented box (at the configuration estimated before, grown to at least 2 cm
+  half-thickness; the smallest box where several hold it) contains its first 3-D position
+  (from depth, in the world) (:func:`label_features`);
+- a floating link's new pose is the RANSAC Kabsch fit of its features' motion;
+- then, parents before children, each joint's new value is the one whose model motion of
+  the child (the model's forward kinematics, the parent at its new estimate) maps most of
+  the child's features from their first to their last positions within ``inlier_m`` (a
+  grid search and a bounded Brent refinement of the truncated squared error, then least
+  squares over the features that fit). The features that moved are tried first (for a
+  one-joint model, also those no link's box claims: the box of a leaf is off by its axis's
+  error); features of the table or of another link that fall in a link's box do not pull
+  the estimate (:func:`observe_change`).
+
+One interaction is observed over two windows, the approach's tracks and then the push's
+(the tracker restarts when the push phase begins: an approach can brush the object, and
+features the approach lost under the arm are found again) (:func:`observe_interaction`).
+:class:`systems.configuration_estimator.ConfigurationEstimator` runs this inside a diagram;
+:func:`diagrams.manipulate.run_closed_loop` from Python.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+__all__ = [
+    "ReperceptionConfig",
+    "label_features",
+    "observe_change",
+    "observe_interaction",
+    "pushed_body",
+]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReperceptionConfig:
+    """Parameters of the model-based re-perception of the joint configuration.
+
+    Fields:
+        box_inflate_m: a feature belongs to a link when its first 3-D position is inside the
+            link's oriented box grown by this much, m.
+        box_min_half_m: the half widths of a link's box are first raised to at least this,
+            m (see :func:`label_features`).
+        min_features: a link needs at least this many features to be observed.
+        moved_m: a feature moved in the push when its first and last positions are this
+            far apart, m; a joint's change is first sought in the features that moved (see
+            :func:`observe_change`).
+        inlier_m: a feature fits a motion when the motion maps its first position within
+            this distance of its last one, m. The fits maximize the fitting features (a
+            truncated squared error: features of the table or of another link that fall in
+            a link's box, and bad tracks, do not pull the estimate), then refine by least
+            squares over the features that fit.
+        ransac_iterations: 3-point samples tried for the rigid motion of a floating link.
+        seed: seed of those samples (the result is deterministic).
+        window_rad, window_m: the joint change searched, either side of the estimate before
+            the push (revolute rad, prismatic m).
+        grid: the number of grid samples over the window before the Brent refinement.
+        held_fraction, held_mass_ratio: after a push on a link, its floating parent, if at
+            least ``held_mass_ratio`` times heavier (model masses) than the link and what
+            hangs from it, keeps its pose when at least ``held_fraction`` of its features
+            that the link's motion does not explain did not move (within ``inlier_m``).
+        touch_look_ahead_m, touch_margin_m: before each push the contact point moves back
+            along the push to the first surface the depth points show in the fingertip's
+            path (its radius plus ``touch_margin_m``) up to ``touch_look_ahead_m`` before
+            it (:func:`planning.target_mpc.first_touch`); 0 leaves it on the model's box.
+        model_clearance_m: the controller's clearance cloud also gets points this far
+            apart on the model's link boxes at the current estimate
+            (:meth:`planning.target_mpc.TargetModel.surface_points_W`): the camera does not
+            see what the parked arm hides (after a retract in front of a door, the leaf's
+            top edge, which the next approach must rise over); 0: depth points only.
+    """
+
+    box_inflate_m: float = 0.005
+    box_min_half_m: float = 0.02
+    moved_m: float = 0.008
+    min_features: int = 6
+    inlier_m: float = 0.004
+    ransac_iterations: int = 200
+    seed: int = 0
+    window_rad: float = math.radians(60.0)
+    window_m: float = 0.15
+    grid: int = 121
+    held_fraction: float = 0.5
+    held_mass_ratio: float = 2.0
+    touch_look_ahead_m: float = 0.06
+    touch_margin_m: float = 0.003
+    model_clearance_m: float = 0.01
+
+    def __post_init__(self):
+        for name in ("inlier_m", "window_rad", "window_m", "moved_m"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{name}: expected a finite positive value, got {v}")
+        for name in (
+            "box_inflate_m",
+            "box_min_half_m",
+            "touch_look_ahead_m",
+            "touch_margin_m",
+            "model_clearance_m",
+        ):
+            v = float(getattr(self, name))
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"{name}: expected a finite value >= 0 in m, got {v}")
+        if not (math.isfinite(self.held_mass_ratio) and self.held_mass_ratio > 0):
+            raise ValueError(
+                f"held_mass_ratio: expected a positive ratio, got {self.held_mass_ratio}"
+            )
+        if not 0 < self.held_fraction <= 1:
+            raise ValueError(f"held_fraction: expected a share in (0, 1], got {self.held_fraction}")
+        if int(self.min_features) < 3:
+            raise ValueError(f"min_features: expected an integer >= 3, got {self.min_features}")
+        if int(self.ransac_iterations) < 1:
+            raise ValueError(
+                f"ransac_iterations: expected an integer >= 1, got {self.ransac_iterations}"
+            )
+        if int(self.grid) < 3:
+            raise ValueError(f"grid: expected an integer >= 3, got {self.grid}")
+
+
+def label_features(model, q, p_W: np.ndarray, *, inflate: float = 0.005, min_half: float = 0.02):
+    """Gives each 3-D point the model link whose oriented box holds it.
+
+    Args:
+        model: the :class:`~planning.target_mpc.TargetModel`.
+        q: the configuration the boxes are placed at (see ``TargetModel.check_configuration``).
+        p_W: (N, 3) points in the world, m (NaN rows get no link).
+        inflate: the boxes are grown by this much, m.
+        min_half: before that, every half width is raised to at least this, m: a thin
+            plate's box (a door leaf, seen on one face) is as thin as its points, and a
+            centimetre of error in the estimated axis puts the leaf's features beside it.
+
+    Returns:
+        ``(labels, names)``: (N,) int index into ``names`` (-1: in no box), and the link
+        names. A point inside several boxes goes to the link of the smallest of them: a
+        door leaf's or a drawer's features also lie inside the bounding box of the frame
+        around them. Points of another link that fall in a small box are outliers for the
+        robust fits that use the labels.
+
+    Raises:
+        ValueError: a bad configuration or points not of shape (N, 3).
+    """
+    p_W = np.asarray(p_W, dtype=float)
+    if p_W.ndim != 2 or p_W.shape[1] != 3:
+        raise ValueError(f"p_W: expected (N, 3) points, got shape {p_W.shape}")
+    model.set_configuration(q)
+    names = list(model.bodies_with_candidates)
+    volume = np.full((len(p_W), len(names)), np.inf)  # of the smallest box holding a point
+    finite = np.isfinite(p_W).all(axis=1)
+    for k, name in enumerate(names):
+        for R, p, half in model.body_boxes_W(name):
+            grown = np.maximum(np.asarray(half, dtype=float), min_half) + inflate
+            local = (p_W[finite] - p) @ R
+            inside = np.all(np.abs(local) <= grown, axis=1)
+            v = float(np.prod(2.0 * grown))
+            rows = np.flatnonzero(finite)[inside]
+            volume[rows, k] = np.minimum(volume[rows, k], v)
+    labels = np.full(len(p_W), -1, dtype=np.int64)
+    if names:
+        best = np.argmin(volume, axis=1)
+        held = np.isfinite(volume[np.arange(len(p_W)), best])
+        labels[held] = best[held]
+    return labels, names
+
+
+def _robust_rigid(P: np.ndarray, Q: np.ndarray, config: ReperceptionConfig):
+    """RANSAC (3-point Kabsch) fit of ``Q ~ R P + t``, refitted on the features that fit.
+
+    Returns:
+        (4x4 transform, rms error of the fitting features in m, number of them).
+
+    Raises:
+        ValueError: no sample of 3 non-collinear points.
+    """
+    from perception.registration import kabsch
+
+    def fit(mask):
+        R, t = kabsch(P[mask], Q[mask])
+        X = np.eye(4)
+        X[:3, :3], X[:3, 3] = R, t
+        return X, np.linalg.norm(P @ R.T + t - Q, axis=1)
+
+    rng = np.random.default_rng(config.seed)
+    best, best_count = None, -1
+    for _ in range(int(config.ransac_iterations)):
+        sample = np.zeros(len(P), dtype=bool)
+        sample[rng.choice(len(P), 3, replace=False)] = True
+        try:
+            _, err = fit(sample)
+        except ValueError:
+            continue
+        count = int(np.count_nonzero(err <= config.inlier_m))
+        if count > best_count:
+            best, best_count = err <= config.inlier_m, count
+    if best is None:
+        raise ValueError("points: no 3 non-collinear points to fit a rigid motion")
+    mask = best if np.count_nonzero(best) >= 3 else np.ones(len(P), dtype=bool)
+    for _ in range(3):
+        try:
+            X, err = fit(mask)
+        except ValueError:
+            break
+        keep = err <= config.inlier_m
+        if np.count_nonzero(keep) < 3 or np.array_equal(keep, mask):
+            break
+        mask = keep
+    X, err = fit(mask)
+    return X, float(np.sqrt(np.mean(err[mask] ** 2))), int(np.count_nonzero(mask))
+
+
+def _topological_joints(model) -> list[str]:
+    joints = model.joints
+    by_child = {j.child: name for name, j in joints.items()}
+
+    def depth(name, seen=()):
+        parent = joints[name].parent
+        if parent in by_child and by_child[parent] not in seen:
+            return 1 + depth(by_child[parent], (*seen, name))
+        return 0
+
+    return sorted(joints, key=depth)
+
+
+def observe_change(
+    model, q, tracks, config: ReperceptionConfig | None = None, *, pushed: str | None = None
+):
+    """Re-perceives the configuration after a push from the features tracked during it.
+
+    See the module docstring (step 3) for the method. When the push acted on a floating
+    body that is a joint's parent (``pushed``: a light free drawer pushed into its heavy
+    cabinet), that joint is fitted the other way round: the child held still in the world
+    and the parent's features carried by the joint's motion (the parent's few features,
+    half hidden by the fingertip, gave a poor free-body fit that said the drawer had not
+    moved).
+
+    Args:
+        model: the discovered :class:`~planning.target_mpc.TargetModel`.
+        q: the configuration estimate before the push (joint name -> rad or m; floating
+            body name -> (4, 4) ``X_WB``; missing joints count as 0).
+        tracks: the push's ``FeatureTracks`` with ``xyz`` (camera frame, from depth) and
+            ``X_WC``.
+        config: the re-perception parameters.
+        pushed: the name of the body the push acted on, if known.
+
+    Returns:
+        ``(q_after, details, labels)``: the new estimate (joints and floating bodies not
+        observed keep their value); per joint or floating body a dict ``{observed, features,
+        inliers, rms_m}`` (and ``moved_features`` when the features that moved decided);
+        (N,) the link index (into ``model.bodies_with_candidates``) each
+        track was given, -1 for none.
+
+    Raises:
+        ValueError: tracks without depth or camera pose, or a bad configuration.
+    """
+    config = config or ReperceptionConfig()
+    if tracks.xyz is None or tracks.X_WC is None:
+        raise ValueError("tracks: expected 3-D positions (xyz, from depth) and X_WC")
+    q_before = dict(model.check_configuration(q))
+    for name in model.joints:
+        q_before.setdefault(name, 0.0)
+    model.set_configuration(q_before)
+    for name in model.floating_bodies:
+        if name not in q_before:
+            q_before[name] = model.body_pose_W(name).GetAsMatrix4()
+    labels_all = np.full(tracks.num_features, -1, dtype=np.int64)
+    details: dict[str, dict] = {}
+    q_after = dict(q_before)
+    if tracks.num_frames < 2 or tracks.num_features == 0:
+        for name in [*model.floating_bodies, *model.joints]:
+            details[name] = {"observed": False, "features": 0, "inliers": 0, "rms_m": None}
+        return q_after, details, labels_all
+    X_WC = np.asarray(tracks.X_WC, dtype=float)
+    xyz0, xyz1 = tracks.xyz[:, 0], tracks.xyz[:, -1]
+    both = (
+        tracks.valid[:, 0]
+        & tracks.valid[:, -1]
+        & np.isfinite(xyz0).all(axis=1)
+        & np.isfinite(xyz1).all(axis=1)
+    )
+    rows = np.flatnonzero(both)
+    p0 = xyz0[rows] @ X_WC[:3, :3].T + X_WC[:3, 3]
+    p1 = xyz1[rows] @ X_WC[:3, :3].T + X_WC[:3, 3]
+    labels, names = label_features(
+        model, q_before, p0, inflate=config.box_inflate_m, min_half=config.box_min_half_m
+    )
+    labels_all[rows] = labels
+    index = {n: k for k, n in enumerate(names)}
+
+    def features_of(body):
+        k = index.get(body)
+        return np.flatnonzero(labels == k) if k is not None else np.zeros(0, dtype=np.int64)
+
+    # A heavy free parent (a cabinet) stays put when its light child (a drawer) is pushed;
+    # two free links of like mass (scissor blades) both move.
+    pushed_parents = {
+        info.parent
+        for info in model.joints.values()
+        if info.child == pushed
+        and info.parent in model.floating_bodies
+        and model.body_mass(info.parent) >= config.held_mass_ratio * model.subtree_mass(pushed)
+    }
+    for body in model.floating_bodies:
+        sel = features_of(body)
+        if len(sel) < config.min_features:
+            details[body] = {"observed": False, "features": int(len(sel)), "inliers": 0}
+            details[body]["rms_m"] = None
+            continue
+        if body in pushed_parents:
+            # The push acted on this body's child: held still for now, checked once the
+            # child's motion is known (below).
+            continue
+        try:
+            T, rms, n = _robust_rigid(p0[sel], p1[sel], config)
+        except ValueError:
+            details[body] = {"observed": False, "features": int(len(sel)), "inliers": 0}
+            details[body]["rms_m"] = None
+            continue
+        q_after[body] = T @ np.asarray(q_before[body], dtype=float)
+        details[body] = {"observed": True, "features": int(len(sel)), "inliers": n, "rms_m": rms}
+    # Features that moved in the push and that no joint's child or floating body claims
+    # by its box: a leaf whose box is off by the estimated axis's error leaves its features
+    # in the frame's (larger) box or in none.
+    children = {model.joints[n].child for n in model.joints}
+    claimed = np.zeros(len(rows), dtype=bool)
+    for body in children | set(model.floating_bodies):
+        claimed[features_of(body)] = True
+    for name in _topological_joints(model):
+        info = model.joints[name]
+        sel = features_of(info.child)
+        record = {"observed": False, "features": int(len(sel)), "inliers": 0, "rms_m": None}
+        details[name] = record
+        if pushed is not None and pushed == info.parent and pushed in model.floating_bodies:
+            own = features_of(info.parent)
+            fit = None
+            if len(own) >= config.min_features:
+                fit = _fit_parent_change(model, name, q_before, p0[own], p1[own], config)
+            if fit is not None and fit[2] >= config.min_features:
+                value, rms, n, X_WP = fit
+                q_after[name] = value
+                q_after[info.parent] = X_WP
+                record.update(
+                    observed=True, inliers=int(n), rms_m=rms, features=int(len(own)), side="parent"
+                )
+                details[info.parent] = {
+                    "observed": True,
+                    "features": int(len(own)),
+                    "inliers": int(n),
+                    "rms_m": rms,
+                    "by_joint": name,
+                }
+                continue
+        # "Moved" is relative to the parent: a feature that went where the parent's new
+        # estimate carries it did not move the joint (a free drawer pushed into its still
+        # cabinet: the drawer's top, inside the cabinet's box, moved with the drawer, and
+        # the cabinet's still features are what moved relative to it).
+        moved = _moved_from_parent(model, info.parent, q_before, q_after, p0, p1, config)
+        # Only for a model with one joint: with several, an unclaimed feature could be any
+        # child's and would pull the first joint searched.
+        if len(model.joints) == 1:
+            spare = np.flatnonzero(moved & ~claimed)
+        else:
+            spare = np.zeros(0, int)
+        # First the features that moved (the child's own in its box, and the unclaimed
+        # ones): when enough of them fit one joint change, the joint moved and the still
+        # features in the child's box are the background's.
+        fit = None
+        cand = np.union1d(sel[moved[sel]], spare)
+        if len(cand) >= config.min_features:
+            fit = _fit_joint_change(model, name, q_before, q_after, p0[cand], p1[cand], config)
+            if fit is not None and fit[2] < config.min_features:
+                fit = None
+            elif fit is not None:
+                record.update(moved_features=int(len(cand)))
+        if fit is None and len(sel) >= config.min_features:
+            fit = _fit_joint_change(model, name, q_before, q_after, p0[sel], p1[sel], config)
+            if fit is not None and fit[2] < config.min_features:
+                # No joint change explains enough of them: the joint is not observed (a
+                # change fitted to one feature out of 33 read -22 degrees for -0.3).
+                record.update(inliers=int(fit[2]))
+                fit = None
+        if fit is None:
+            continue
+        value, rms, n = fit
+        q_after[name] = value
+        record.update(observed=True, inliers=int(n), rms_m=rms)
+    for body in pushed_parents & set(model.floating_bodies):
+        sel = (features_of(body), features_of(pushed))
+        _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, sel, details, config)
+    model.set_configuration(q_before)
+    return q_after, details, labels_all
+
+
+def _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, features, details, config):
+    """A pushed child's floating parent, held still so far: its features that the child's
+    new pose explains are the child's (the drawer's top, outside the drawer's box but
+    inside the free cabinet's: seen only once the drawer came out); if most of the others
+    did not move it stays where it was, else its pose is fitted to them and the child's
+    joint refitted. ``features``: the rows of the parent's and the child's features. Updates
+    ``q_after`` and ``details`` in place."""
+    sel, child = features
+    record = {"observed": False, "features": int(len(sel)), "inliers": 0, "rms_m": None}
+    details[body] = record
+    if len(sel) < config.min_features:
+        return
+    model.set_configuration(q_before)
+    X0 = model.body_pose_W(pushed).GetAsMatrix4()
+    model.set_configuration(q_after)
+    X1 = model.body_pose_W(pushed).GetAsMatrix4()
+    T = X1 @ np.linalg.inv(X0)
+    carried = p0[sel] @ T[:3, :3].T + T[:3, 3]
+    rest = sel[np.linalg.norm(carried - p1[sel], axis=1) > config.inlier_m]
+    still = np.linalg.norm(p1[rest] - p0[rest], axis=1) <= config.inlier_m
+    if len(rest) < config.min_features or np.count_nonzero(still) >= config.held_fraction * len(
+        rest
+    ):
+        record.update(observed=True, inliers=int(np.count_nonzero(still)), held=True)
+        return
+    try:
+        T_body, rms, n = _robust_rigid(p0[rest], p1[rest], config)
+    except ValueError:
+        return
+    q_after[body] = T_body @ np.asarray(q_before[body], dtype=float)
+    record.update(observed=True, features=int(len(rest)), inliers=n, rms_m=rms)
+    for name, info in model.joints.items():
+        if info.parent == body and info.child == pushed:
+            mine = np.union1d(child, np.setdiff1d(sel, rest))  # with those in the parent's box
+            fit = _fit_joint_change(model, name, q_before, q_after, p0[mine], p1[mine], config)
+            if fit is not None and fit[2] >= config.min_features:
+                q_after[name] = fit[0]
+
+
+def _moved_from_parent(model, parent, q_before, q_after, p0, p1, config) -> np.ndarray:
+    """(N,) True where a feature's last position is more than ``moved_m`` from where the
+    parent's motion (its pose at ``q_after`` against ``q_before``, the world for a
+    parent that is not a model body) carries its first position."""
+    try:
+        model.set_configuration(q_before)
+        X0 = model.body_pose_W(parent).GetAsMatrix4()
+        model.set_configuration(q_after)
+        X1 = model.body_pose_W(parent).GetAsMatrix4()
+    except (RuntimeError, ValueError):  # the world: no motion
+        X0 = X1 = np.eye(4)
+    finally:
+        model.set_configuration(q_before)
+    T = X1 @ np.linalg.inv(X0)
+    carried = p0 @ T[:3, :3].T + T[:3, 3]
+    return np.linalg.norm(p1 - carried, axis=1) > config.moved_m
+
+
+def _fit_parent_change(model, name, q_before, p0, p1, config):
+    """The joint value after a push on the joint's floating parent, the child held still.
+
+    The parent's pose at a trial value ``v`` is the child's pose before the push times the
+    inverse of the child's pose in the parent at ``v``; the parent's features are carried
+    there from their first positions. Search as in :func:`_fit_joint_change`.
+
+    Returns:
+        ``(value, rms_m, inliers, X_WP)`` (the parent's new 4x4 pose), or None with fewer
+        than 3 features.
+    """
+    if len(p0) < 3:
+        return None
+    info = model.joints[name]
+    model.set_configuration(q_before)
+    X_WC0 = model.body_pose_W(info.child).GetAsMatrix4()
+    X_WP0 = model.body_pose_W(info.parent).GetAsMatrix4()
+    P = p0 @ np.linalg.inv(X_WP0)[:3, :3].T + np.linalg.inv(X_WP0)[:3, 3]  # parent frame
+
+    def parent_pose(value):
+        model.set_configuration({**q_before, name: value})
+        X_WP = model.body_pose_W(info.parent).GetAsMatrix4()
+        X_PC = np.linalg.inv(X_WP) @ model.body_pose_W(info.child).GetAsMatrix4()
+        return X_WC0 @ np.linalg.inv(X_PC)
+
+    def errors(value):
+        X = parent_pose(value)
+        return np.linalg.norm(P @ X[:3, :3].T + X[:3, 3] - p1, axis=1)
+
+    result = _best_value(errors, float(q_before[name]), info.type, config)
+    model.set_configuration(q_before)
+    value = result[0]
+    X_WP = parent_pose(value)
+    model.set_configuration(q_before)
+    return (*result, X_WP)
+
+
+def _fit_joint_change(model, name, q_before, q_after, p0, p1, config):
+    """The joint value after the push that carries most features from ``p0`` to ``p1``.
+
+    The child's points are taken in its frame before the push (``q_before``), moved by the
+    model's forward kinematics with the parents at their new estimates (``q_after``) and the
+    joint at a trial value: a grid over the search window, a bounded Brent refinement of
+    the truncated squared error, then least squares over the features that fit.
+
+    Returns:
+        ``(value, rms_m, inliers)``, or None with fewer than 3 features.
+    """
+    if len(p0) < 3:
+        return None
+    info = model.joints[name]
+    model.set_configuration(q_before)
+    X_old_inv = model.body_pose_W(info.child).inverse().GetAsMatrix4()
+    P = p0 @ X_old_inv[:3, :3].T + X_old_inv[:3, 3]  # in the child's old frame
+    Q = p1
+    base = dict(q_after)
+
+    def errors(value):
+        model.set_configuration({**base, name: value})
+        X = model.body_pose_W(info.child).GetAsMatrix4()
+        return np.linalg.norm(P @ X[:3, :3].T + X[:3, 3] - Q, axis=1)
+
+    return _best_value(errors, float(q_before[name]), info.type, config)
+
+
+def _best_value(errors, q0: float, joint_type: str, config):
+    """The joint value within the search window around ``q0`` that brings most features
+    within ``inlier_m`` (``errors(value)`` gives each feature's distance): a grid, a bounded
+    Brent refinement of the truncated squared error, then least squares over the inliers.
+
+    Returns:
+        ``(value, rms_m, inliers)``.
+    """
+    window = config.window_rad if joint_type == "revolute" else config.window_m
+    c2 = config.inlier_m**2
+    grid = np.linspace(q0 - window, q0 + window, int(config.grid))
+    step = grid[1] - grid[0]
+
+    def truncated(v):
+        return float(np.sum(np.minimum(errors(v) ** 2, c2)))
+
+    costs = [truncated(v) for v in grid]
+    k = int(np.argmin(costs))
+    res = minimize_scalar(
+        truncated,
+        bounds=(grid[k] - step, grid[k] + step),
+        method="bounded",
+        options={"xatol": 1e-7},
+    )
+    value = float(res.x) if res.fun <= costs[k] else float(grid[k])
+    mask = errors(value) <= config.inlier_m
+    for _ in range(3):
+        if np.count_nonzero(mask) < 3:
+            break
+
+        def squared(v, mask=mask):
+            return float(np.mean(errors(v)[mask] ** 2))
+
+        res = minimize_scalar(
+            squared,
+            bounds=(value - step, value + step),
+            method="bounded",
+            options={"xatol": 1e-7},
+        )
+        value = float(res.x)
+        keep = errors(value) <= config.inlier_m
+        if np.array_equal(keep, mask):
+            break
+        mask = keep
+    err = errors(value)[mask] if np.any(mask) else errors(value)
+    return value, float(np.sqrt(np.mean(err**2))), int(np.count_nonzero(mask))
+
+
+def observe_interaction(
+    model,
+    q,
+    approach_tracks,
+    push_tracks,
+    config: ReperceptionConfig | None = None,
+    *,
+    pushed: str | None = None,
+):
+    """Re-perceives the configuration after one interaction: approach window, then push.
+
+    The joint change of the whole interaction is the approach window's (an arm reaching
+    behind a cabinet can brush it before the push phase) plus the push window's, which
+    starts afresh. A window with fewer than two frames or no features is skipped, and a
+    window that does not see a joint leaves it as it was.
+
+    Args:
+        model: the discovered :class:`~planning.target_mpc.TargetModel`.
+        q: the configuration estimate before the interaction.
+        approach_tracks: the ``FeatureTracks`` from the interaction's start to its push
+            phase, or None.
+        push_tracks: the ``FeatureTracks`` from the push phase to the end.
+        config: the re-perception parameters.
+        pushed: the name of the model body the push acted on, if known.
+
+    Returns:
+        ``(q_after, details, labels)`` as :func:`observe_change` for the push window; a
+        joint the approach window changed has ``approach_change`` (rad or m) in its details.
+
+    Raises:
+        ValueError: tracks without depth or camera pose, or a bad configuration.
+    """
+    config = config or ReperceptionConfig()
+    q_mid, approach = dict(q), {}
+    if (
+        approach_tracks is not None
+        and approach_tracks.num_frames >= 2
+        and approach_tracks.num_features > 0
+    ):
+        q_mid, approach, _ = observe_change(model, q, approach_tracks, config)
+    q_after, details, labels = observe_change(model, q_mid, push_tracks, config, pushed=pushed)
+    for name, d in approach.items():
+        if d.get("observed") and name in details:
+            before, mid = q.get(name), q_mid[name]
+            if before is not None and np.ndim(mid) == 0 and np.ndim(before) == 0:
+                details[name]["approach_change"] = float(mid) - float(before)
+    return q_after, details, labels
+
+
+def pushed_body(model, link: int) -> str | None:
+    """The model body a push command's ``link`` id names, or None.
+
+    The discovered model's links are named ``body_<id>`` after the perceived body ids that
+    push commands carry; a model whose links are named otherwise has none.
+    """
+    named = [b for b in model.bodies_with_candidates if model.body_id(b) >= 0]
+    return next((b for b in named if model.body_id(b) == int(link)), None)
