@@ -6,7 +6,10 @@ feature tracker, push controller) and the analysis chain (segmenter, shape and m
 kinematic structure, model builder, planner slot) - and ``diagram.dot``, both in one
 picture with the interaction loop's hand-overs drawn as dashed edges (the tracks fixed
 on the analysis diagram once per push, the body motions relabelled by
-``match_bodies``, the links' world points, the next push command). Each is rendered to
+``match_bodies``, the links' world points, the next push command); and
+``manipulation.dot``, the one-diagram manipulation loop of
+:mod:`diagrams.manipulation_diagram` (station, tracker, controller, configuration
+estimator, target-configuration planner). Each is rendered to
 SVG with Graphviz's ``dot`` when it is installed (``apt-get install graphviz``).
 Nothing else needs it: tests and CI never call ``dot``.
 
@@ -14,7 +17,8 @@ Regenerate the committed pictures with::
 
     .venv/bin/python -m diagrams.picture --out docs
 
-(``docs/diagram.dot|svg``, ``docs/world.dot|svg``, ``docs/analysis.dot|svg``).
+(``docs/diagram.dot|svg``, ``docs/world.dot|svg``, ``docs/analysis.dot|svg``,
+``docs/manipulation.dot|svg``).
 """
 
 from __future__ import annotations
@@ -76,7 +80,26 @@ def diagram_dot_strings(*, max_depth: int = 1) -> dict[str, str]:
         "world": world,
         "analysis": analysis,
         "diagram": combined_dot({"world": world, "analysis": analysis}, loop),
+        "manipulation": _manipulation_dot(scenario, int(max_depth)),
     }
+
+
+def _manipulation_dot(scenario, max_depth: int) -> str:
+    """The one-diagram manipulation loop (:mod:`diagrams.manipulation_diagram`), with the
+    scissors' catalog model standing in for a discovered one."""
+    import tempfile
+
+    from diagrams.manipulate import load_target_model
+    from diagrams.manipulation_diagram import build_manipulation_diagram
+    from diagrams.objects import get_object
+
+    (_, text), *_ = get_object("scissors").model_texts()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "scissors.sdf"
+        path.write_text(text)
+        model = load_target_model(path)
+    md = build_manipulation_diagram(scenario, model, "scissors_pivot=-10deg")
+    return md.diagram.GetGraphvizString(max_depth=max_depth)
 
 
 def _body_and_id(dot: str) -> tuple[str, str]:

@@ -44,3 +44,16 @@ def test_committed_picture_shows_every_system():
     ):
         assert f"name={name}" in dot, name
     assert (DOCS / "diagram.svg").read_text().lstrip().startswith("<?xml")
+
+
+def test_committed_manipulation_picture_shows_the_closed_loop():
+    dot = (DOCS / "manipulation.dot").read_text()
+    for name in (
+        "station",
+        "feature_tracker",
+        "push_controller",
+        "configuration_estimator",
+        "target_configuration_planner",
+    ):
+        assert f"name={name}" in dot, name
+    assert (DOCS / "manipulation.svg").read_text().lstrip().startswith("<?xml")
