@@ -28,7 +28,11 @@ tracked as well as 30 Hz on the scissors):
    model (MPC or reactive), push with the PushController, re-perceive the joint changes from
    the features tracked during the push (:func:`planning.reperception.observe_change`),
    update, re-plan, until every target is reached (in the estimate), the budget is spent or
-   the planner says infeasible.
+   the planner says infeasible. Planner ``diagram`` (not in the default list): the same
+   MPC as a ``TargetConfigurationPlanner`` inside one diagram with the
+   ``ConfigurationEstimator`` (:mod:`diagrams.manipulation_diagram`), in a second station
+   of the same scenario started from the explored plant's state; the Python loop's
+   contact shift to the first surface the depth points show is not made there.
 
 Scored against the truth: success (final TRUE error <= 2 degrees or 5 mm on every task
 joint), the final true error (of the worst joint), pushes used, wall time, and the largest
@@ -120,6 +124,8 @@ TASKS: dict[str, Task] = {
 }
 
 PLANNERS = ("mpc", "reactive")
+#: Also accepted by ``--planners``: the MPC inside one Drake diagram closed on the camera.
+ALL_PLANNERS = (*PLANNERS, "diagram")
 
 
 def _kind(task: str) -> str:
@@ -317,6 +323,10 @@ def run_trial(
                 flush=True,
             )
 
+    if planner == "diagram":
+        return _diagram_trial(
+            ip, model, q0, target, budget, mpc, true_in_model, done, margin, verbose, kind
+        )
     try:
         result, pushes = run_closed_loop(
             ip,
@@ -336,6 +346,61 @@ def run_trial(
             info = model.joints[name]
             over = max(over, v - (info.upper + margin), (info.lower - margin) - v)
     return done(result.reason, result.message, pushes=len(pushes), overshoot=max(over, 0.0))
+
+
+def _diagram_trial(ip, model, q0, target, budget, mpc, true_in_model, done, margin, verbose, kind):
+    """The manipulation of one trial in one diagram (planner ``diagram``).
+
+    ``true_in_model`` reads the truth from ``ip``'s plant: the trial's truth is read here
+    from the diagram's plant instead, through the same alignment (``q0``, signs).
+    """
+    from diagrams.manipulation_diagram import build_manipulation_diagram
+    from systems.target_configuration_planner import TargetPlannerConfig
+
+    src = ip.station.plant
+    state = src.GetPositionsAndVelocities(src.GetMyContextFromRoot(ip.context))
+    md = build_manipulation_diagram(
+        ip.station.scenario,
+        model,
+        target,
+        q0,
+        config=ip.config,
+        planner_config=TargetPlannerConfig(budget=budget, mpc=mpc),
+        plant_state=state,
+    )
+    # The trial's truth functions read ip's plant context: point them at the diagram's.
+    dst_context = md.station.plant.GetMyMutableContextFromRoot(md.context)
+    trace, seen = [], [0]
+
+    def on_step(md_):
+        x = md.station.plant.GetPositionsAndVelocities(dst_context)
+        src.SetPositionsAndVelocities(src.GetMyMutableContextFromRoot(ip.context), x)
+        est_ctx = md.estimator.GetMyContextFromRoot(md.context)
+        obs = md.estimator.GetOutputPort("observation").Eval(est_ctx)
+        if obs is None or obs.interaction == seen[0]:
+            return
+        seen[0] = obs.interaction
+        trace.append(true_in_model())
+        if verbose:
+            parts = [
+                f"{n} observed {_fmt(obs.q_after[n] - obs.q_before[n], kind)}, true "
+                f"{_fmt(trace[-1][n] - (trace[-2][n] if len(trace) > 1 else q0[n]), kind)}"
+                for n in target
+            ]
+            print(
+                f"    push {obs.interaction}: {obs.status} {obs.message}; " + "; ".join(parts),
+                flush=True,
+            )
+
+    status = md.run(40.0 * (budget + 1), on_step=on_step)
+    on_step(md)
+    over = 0.0
+    for values in trace:
+        for name, v in values.items():
+            info = model.joints[name]
+            over = max(over, v - (info.upper + margin), (info.lower - margin) - v)
+    outcome = status.status if status.status not in ("waiting", "moving") else "time out"
+    return done(outcome, status.message, pushes=status.pushes, overshoot=max(over, 0.0))
 
 
 def _fmt(value, kind):
@@ -415,6 +480,8 @@ def main(argv=None) -> int:
     if unknown:
         parser.error(f"--tasks: unknown {unknown}; known: {list(TASKS)}")
     planners = [p for p in args.planners.split(",") if p]
+    if not planners or any(p not in ALL_PLANNERS for p in planners):
+        parser.error(f"--planners: expected names from {list(ALL_PLANNERS)}, got {planners}")
     start = time.perf_counter()
     trials = []
     failed = {}

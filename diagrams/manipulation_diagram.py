@@ -33,6 +33,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
+import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
@@ -133,6 +134,7 @@ def build_manipulation_diagram(
     config: ExploreConfig | None = None,
     planner_config: TargetPlannerConfig | None = None,
     reperception: ReperceptionConfig | None = None,
+    plant_state=None,
     meshcat=None,
 ) -> ManipulationDiagram:
     """Builds the one-diagram closed loop (see the module docstring) and its simulator.
@@ -149,6 +151,9 @@ def build_manipulation_diagram(
             ``controller``).
         planner_config: the planner's timing, budget and MPC parameters.
         reperception: the re-perception parameters.
+        plant_state: the plant's positions and velocities to start from (the plant's
+            order, e.g. ``plant.GetPositionsAndVelocities(context)`` of a station built
+            from the same scenario, where the object was explored); None: the scenario's.
         meshcat: a Meshcat to visualize into, or None.
 
     Returns:
@@ -183,6 +188,16 @@ def build_manipulation_diagram(
     diagram = builder.Build()
     diagram.set_name("manipulation")
     simulator = Simulator(diagram)
+    if plant_state is not None:
+        plant = station.plant
+        x = np.asarray(plant_state, dtype=float).reshape(-1)
+        n = plant.num_positions() + plant.num_velocities()
+        if x.shape != (n,) or not np.all(np.isfinite(x)):
+            raise ValueError(
+                f"plant_state: expected {n} finite positions and velocities, got shape {x.shape}"
+            )
+        plant_context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+        plant.SetPositionsAndVelocities(plant_context, x)
     simulator.Initialize()
     return ManipulationDiagram(
         diagram=diagram,
