@@ -189,6 +189,16 @@ def test_the_one_diagram_loop_is_wired_and_steps(tmp_path):
     assert md.q_estimate()["scissors_pivot"] == 0.0
     with pytest.raises(ValueError, match="max_time_s"):
         md.run(0.0)
+    # A plant state to start from: the explored scene's, of the plant's size.
+    plant = md.station.plant
+    x = plant.GetPositionsAndVelocities(plant.GetMyContextFromRoot(md.context))
+    again = build_manipulation_diagram(scenario, model, "scissors_pivot=-12deg", plant_state=x)
+    y = again.station.plant.GetPositionsAndVelocities(
+        again.station.plant.GetMyContextFromRoot(again.context)
+    )
+    np.testing.assert_allclose(y, x)
+    with pytest.raises(ValueError, match="plant_state: expected"):
+        build_manipulation_diagram(scenario, model, "scissors_pivot=-12deg", plant_state=x[:3])
 
 
 @pytest.mark.slow
