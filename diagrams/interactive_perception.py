@@ -937,12 +937,16 @@ class InteractivePerception:
 
     @property
     def push_history(self) -> tuple[PushOutcome, ...]:
-        """The pushes made so far (not those refused) and whether each moved anything."""
-        return tuple(
-            PushOutcome(command=r.command, moved=r.moved)
-            for r in self.records
-            if r.command is not None and r.moved is not None
-        )
+        """The pushes asked for so far: whether each moved anything, or was refused."""
+        out = []
+        for r in self.records:
+            if r.command is None:
+                continue
+            if r.phase == "rejected":
+                out.append(PushOutcome(command=r.command, moved=False, refused=True))
+            elif r.moved is not None:
+                out.append(PushOutcome(command=r.command, moved=r.moved))
+        return tuple(out)
 
     def run_interaction(
         self, command: PushCommand | None = None, *, extra_object_points=None

@@ -508,16 +508,23 @@ class PushOutcome:
     """What one push did, as the exploring planners remember it.
 
     Fields:
-        command: the push that was made.
+        command: the push that was made (or asked for, when refused).
         moved: whether the scene moved during it (enough tracked features moved: see
             :func:`perception.tracking.scene_moved`); a push that moved nothing touched
             something static there, or nothing.
+        refused: the controller refused the command (out of reach, a path below the
+            table): nothing was pushed, and the same push would be refused again.
+            ``moved`` is then False.
     """
 
     command: PushCommand
     moved: bool
+    refused: bool = False
 
     def __post_init__(self):
         if not isinstance(self.command, PushCommand):
             raise ValueError(f"command: expected a PushCommand, got {type(self.command).__name__}")
         _set(self, "moved", bool(self.moved))
+        _set(self, "refused", bool(self.refused))
+        if self.refused and self.moved:
+            raise ValueError("moved: a refused command moved nothing, got moved=True")

@@ -31,7 +31,9 @@ remembers where pushes moved nothing (the ``push_history`` port): a push that en
 against something static (a distractor standing apart, the frame of a cabinet) says that
 part does not move, so the same push there is not made again while another is left, and,
 until something was seen moving, an object such a push landed on is drawn less often
-(``RandomPlannerConfig.still_weight`` per such push). It draws from a generator seeded
+(``RandomPlannerConfig.still_weight`` per such push). A command the controller refused
+(out of reach) counts the same, and a link with no push left that repeats none of those
+is not drawn while another link has one. It draws from a generator seeded
 with ``(seed, interaction)``, so the same inputs always give the same command and a run
 is reproducible.
 """
@@ -289,9 +291,11 @@ def random_push(
     depth), each link is drawn with weight ``sqrt(m) * config.still_weight ** n``, ``m``
     its number of points (with ``config.size_weighted``) and ``n`` the pushes of
     ``history`` that moved nothing and touched it; afterwards links are drawn uniformly.
-    Of the link's six primitives those that repeat a push that moved nothing
-    (:func:`repeats_futile_push`) are left out while another remains; then uniform among
-    the rest.
+    Of the link's six primitives those that repeat a push that moved nothing or that the
+    controller refused (:func:`repeats_futile_push`) are left out while another remains;
+    then uniform among the rest. A link all of whose primitives repeat such a push is not
+    drawn while another link has one left (a cupboard whose far side is out of reach got
+    ten refused commands in a row before).
 
     The other links' points are obstacles for a pull's hook
     (:func:`planning.push_primitives.find_hook`).
@@ -343,31 +347,60 @@ def random_push(
                 for i in links
             ]
         )
-    if np.all(weights == weights[0]):  # uniform: the same draw as with no history
+
+    def obstacles_for(link):
+        # The other links are obstacles for a pull's hook (an open drawer above a handle).
+        others = [
+            q
+            for i, p in link_points_W.items()
+            if i != link and (q := np.asarray(p, dtype=float)).ndim == 2 and q.shape[1] == 3
+        ]
+        return np.vstack(others) if others else None
+
+    if not any(not h.moved for h in history):
+        if np.all(weights == weights[0]):  # uniform: the same draw as with no history
+            link = links[int(rng.integers(len(links)))]
+        else:
+            link = links[int(rng.choice(len(links), p=weights / weights.sum()))]
+        action = ACTIONS[int(rng.integers(len(ACTIONS)))]
+        return push_primitive(
+            clean[link],
+            action,
+            link=link,
+            obstacles_W=obstacles_for(link),
+            config=config.primitives,
+        )
+    # Of each link's primitives, those that repeat a push that moved nothing or was refused
+    # are left out; a link with none left is not drawn while another link has some.
+    pools, errors = {}, {}
+    for i in links:
+        try:
+            commands = push_primitives(
+                clean[i], link=i, obstacles_W=obstacles_for(i), config=config.primitives
+            )
+        except ValueError as e:  # degenerate points: this link cannot be pushed
+            pools[i], errors[i] = ([], []), e
+            continue
+        fresh = [
+            c
+            for c in commands
+            if not repeats_futile_push(
+                c, history, radius=config.repeat_radius, min_cos=config.repeat_min_cos
+            )
+        ]
+        pools[i] = (fresh, commands)
+    open_links = np.array([bool(pools[i][0]) for i in links])
+    usable = np.array([i not in errors for i in links])
+    for keep in (open_links, usable):
+        if keep.any() and not keep.all():
+            weights = np.where(keep, weights, 0.0)
+    if np.all(weights == weights[0]):
         link = links[int(rng.integers(len(links)))]
     else:
         link = links[int(rng.choice(len(links), p=weights / weights.sum()))]
-    points = clean[link]
-    # The other links are obstacles for a pull's hook (an open drawer above a handle).
-    others = [
-        q
-        for i, p in link_points_W.items()
-        if i != link and (q := np.asarray(p, dtype=float)).ndim == 2 and q.shape[1] == 3
-    ]
-    obstacles = np.vstack(others) if others else None
-    if not any(not h.moved for h in history):
-        action = ACTIONS[int(rng.integers(len(ACTIONS)))]
-        return push_primitive(
-            points, action, link=link, obstacles_W=obstacles, config=config.primitives
-        )
-    commands = push_primitives(points, link=link, obstacles_W=obstacles, config=config.primitives)
-    fresh = [
-        c
-        for c in commands
-        if not repeats_futile_push(
-            c, history, radius=config.repeat_radius, min_cos=config.repeat_min_cos
-        )
-    ]
+    if link in errors:  # every link's points are degenerate
+        raise errors[link]
+    fresh, commands = pools[link]
     pool = fresh or commands
     return pool[int(rng.integers(len(pool)))]
 

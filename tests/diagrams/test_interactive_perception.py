@@ -453,3 +453,19 @@ def test_a_body_hidden_while_the_body_it_rests_on_slid_is_matched_where_it_was_c
     assert not carried_points({3: flap}, start, np.vstack([box + 0.002, table]), labels)
     # Far from every moving body: nothing either.
     assert not carried_points({3: flap + [0.0, 0.5, 0.0]}, start, end, labels)
+
+
+def test_the_push_history_holds_refused_commands_and_skips_empty_interactions():
+    from types import SimpleNamespace
+
+    from diagrams.interactive_perception import InteractivePerception
+
+    c = PushCommand(contact_point_W=[0.6, 0.0, 0.02], direction_W=[1, 0, 0], distance=0.05)
+    records = [
+        SimpleNamespace(command=c, phase="done", moved=True),
+        SimpleNamespace(command=c, phase="rejected", moved=None),
+        SimpleNamespace(command=None, phase="idle", moved=None),
+        SimpleNamespace(command=c, phase="done", moved=False),
+    ]
+    history = InteractivePerception.push_history.fget(SimpleNamespace(records=records))
+    assert [(h.moved, h.refused) for h in history] == [(True, False), (False, True), (False, False)]

@@ -286,3 +286,41 @@ def test_a_bad_history_on_the_port_is_reported_not_dropped():
     planner.GetInputPort("push_history").FixValue(ctx, ("not an outcome",))
     assert planner.GetOutputPort("command").Eval(ctx) is None
     assert "history[0]: expected a PushOutcome" in planner.last_message
+
+
+def test_a_link_whose_every_primitive_was_refused_is_not_drawn_while_another_is_left():
+    """Cupboard seed 1: the controller refused ten commands on an out-of-reach link in a
+    row, and the run ended on refusals after six pushes."""
+    from perception.evidence import PushOutcome
+    from planning.push_primitives import push_primitives
+
+    links = _links()
+    refused = tuple(
+        PushOutcome(command=c, moved=False, refused=True) for c in push_primitives(links[2], link=2)
+    )
+    config = RandomPlannerConfig(seed=7)
+    for model in (_model(), KinematicModel(bodies=(), joints=(), ok=False)):
+        picks = [random_push(model, links, k, refused, config=config) for k in range(60)]
+        assert {c.link for c in picks} == {0, 1}
+    # One primitive of link 2 refused: the link is still drawn, with the others.
+    some = refused[:1]
+    picks = [random_push(_model(), links, k, some, config=config) for k in range(60)]
+    on_two = {c.action for c in picks if c.link == 2}
+    assert on_two and refused[0].command.action not in on_two
+    # Every primitive of every link refused: the planner still pushes (uniform).
+    everything = refused + tuple(
+        PushOutcome(command=c, moved=False, refused=True)
+        for i in (0, 1)
+        for c in push_primitives(links[i], link=i)
+    )
+    assert random_push(_model(), links, 0, everything, config=config) is not None
+
+
+def test_a_refused_outcome_moved_nothing():
+    from perception.evidence import PushOutcome
+
+    c = PushCommand(contact_point_W=[0.6, 0.0, 0.02], direction_W=[1, 0, 0], distance=0.05)
+    assert PushOutcome(command=c, moved=False, refused=True).refused
+    assert not PushOutcome(command=c, moved=True).refused
+    with pytest.raises(ValueError, match="refused command moved nothing"):
+        PushOutcome(command=c, moved=True, refused=True)
