@@ -56,6 +56,14 @@ class TrackerConfig:
         fb_threshold_px: forward-backward error above which a feature is lost, pixels.
         mask_dilation_px: the ignore mask is grown by this many pixels, so that
             features right at its edge are not used either.
+        detect_margin_px: features are detected at least this much farther from the
+            (grown) mask: an LK window (``window_size``) that straddles the arm's edge
+            follows the arm as it moves away. Measured on the refrigerator, explore seed
+            0, push 3 (benchmarks/tracking.py): nine features on the closed door, detected
+            5-14 px from the arm at the push's start, were dragged 8.5 px (18 mm) upward by
+            the retract, with the truth still, and formed a spurious moving body; with 12 px
+            none is (about a fifth fewer features in a push window, where the arm stands
+            in front of the object). 0: detect up to the grown mask.
         min_eig_threshold: OpenCV's minimum eigenvalue threshold for LK.
         anchor_max_px: drift correction against the first image (see the module
             docstring): the largest correction accepted, pixels; 0 disables it
@@ -72,6 +80,7 @@ class TrackerConfig:
     epsilon: float = 0.01
     fb_threshold_px: float = 1.0
     mask_dilation_px: int = 3
+    detect_margin_px: int = 12
     min_eig_threshold: float = 1e-4
     anchor_max_px: float = 2.0
 
@@ -90,6 +99,8 @@ class TrackerConfig:
             )
         if self.pyramid_levels < 0 or self.mask_dilation_px < 0:
             raise ValueError("pyramid_levels, mask_dilation_px: expected >= 0")
+        if int(self.detect_margin_px) < 0:
+            raise ValueError(f"detect_margin_px: expected >= 0, got {self.detect_margin_px}")
 
 
 def backproject(K: np.ndarray, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
@@ -308,7 +319,14 @@ class FeatureTrackerCore:
         d = self._check_depth(depth, shape)
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         c = self._config
-        detect_mask = None if m is None else (~m).astype(np.uint8) * 255
+        detect_mask = None
+        if m is not None:
+            r = int(c.detect_margin_px)
+            keep_off = m
+            if r > 0 and m.any():
+                disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+                keep_off = cv2.dilate(m.astype(np.uint8), disk).astype(bool)
+            detect_mask = (~keep_off).astype(np.uint8) * 255
         corners = cv2.goodFeaturesToTrack(
             gray,
             maxCorners=c.max_features,

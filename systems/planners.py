@@ -26,16 +26,17 @@ The baseline :class:`RandomPlanner` picks among the six primitives of
 object included: what no push has moved yet is in it). Before anything was seen moving the
 links are the separate objects seen in depth, and it draws them by size (the square root
 of their number of depth points: not the 32-point sliver of a cube's edge as often as the
-box beside it); afterwards it draws the links uniformly, and the primitive uniformly. It
+box beside it); afterwards it draws the links alike (but see below), the primitive uniformly. It
 remembers where pushes moved nothing (the ``push_history`` port): a push that ends
 against something static (a distractor standing apart, the frame of a cabinet) says that
 part does not move, so the same push there is not made again while another is left, and,
 until something was seen moving, an object such a push landed on is drawn less often
-(``RandomPlannerConfig.still_weight`` per such push). A command the controller refused
-(out of reach) counts the same, and a link with no push left that repeats none of those
-is not drawn while another link has one. It draws from a generator seeded
-with ``(seed, interaction)``, so the same inputs always give the same command and a run
-is reproducible.
+(``RandomPlannerConfig.still_weight`` per such push; afterwards, when the static body's
+part may still hold a closed drawer, gentler: ``segmented_still_weight``). A command the
+controller refused (out of reach) counts the same, and a link with no push left that
+repeats none of those is not drawn while another link has one. It draws from a generator
+seeded with ``(seed, interaction)``, so the same inputs always give the same command and a
+run is reproducible.
 """
 
 from __future__ import annotations
@@ -169,9 +170,11 @@ class RandomPlannerConfig:
             the separate objects seen in depth), a link is drawn with this weight
             (relative to 1) for every push that moved nothing and touched it (its contact
             within ``repeat_radius`` of the link's points): a distractor seen not to move
-            under a push is rarely pushed again, but not never. Once the model has a
-            moving body the static body's link holds the joints not yet found (a closed
-            drawer), so links are drawn uniformly again. 1: uniform over links.
+            under a push is rarely pushed again, but not never. 1: uniform over links.
+        segmented_still_weight: the same once the model has a moving body, gentler: the
+            static body's link then holds the joints not yet found (a closed drawer), but
+            a link that resisted pushes is less likely to move (box_with_flap seed 1: six
+            of ten pushes went to two links that never moved). 1: uniform over links.
         size_weighted: before anything was seen moving, draw each object seen in depth
             with a weight proportional to the square root of its number of depth points
             (about its size in the image): a box with a flap rather than the 32-point
@@ -188,6 +191,7 @@ class RandomPlannerConfig:
     min_link_points: int = 6
     movable_only: bool = False
     still_weight: float = 0.2
+    segmented_still_weight: float = 0.5
     size_weighted: bool = True
     repeat_radius: float = 0.03
     repeat_min_cos: float = 0.5
@@ -198,8 +202,10 @@ class RandomPlannerConfig:
             raise ValueError(f"seed: expected a non-negative integer, got {self.seed}")
         if int(self.min_link_points) < 3:
             raise ValueError(f"min_link_points: expected >= 3, got {self.min_link_points}")
-        if not 0 < float(self.still_weight) <= 1:
-            raise ValueError(f"still_weight: expected a value in (0, 1], got {self.still_weight}")
+        for name in ("still_weight", "segmented_still_weight"):
+            v = float(getattr(self, name))
+            if not 0 < v <= 1:
+                raise ValueError(f"{name}: expected a value in (0, 1], got {v}")
         if not np.isfinite(self.repeat_radius) or float(self.repeat_radius) <= 0:
             raise ValueError(
                 f"repeat_radius: expected a positive distance in m, got {self.repeat_radius}"
@@ -290,7 +296,8 @@ def random_push(
     While the model has no moving body (the links are the separate objects seen in
     depth), each link is drawn with weight ``sqrt(m) * config.still_weight ** n``, ``m``
     its number of points (with ``config.size_weighted``) and ``n`` the pushes of
-    ``history`` that moved nothing and touched it; afterwards links are drawn uniformly.
+    ``history`` that moved nothing and touched it; afterwards with weight
+    ``config.segmented_still_weight ** n``.
     Of the link's six primitives those that repeat a push that moved nothing or that the
     controller refused (:func:`repeats_futile_push`) are left out while another remains;
     then uniform among the rest. A link all of whose primitives repeat such a push is not
@@ -335,10 +342,13 @@ def random_push(
     # Before anything was seen moving the links are the separate objects seen in depth: a
     # push that moved nothing there found a static object (a distractor). Afterwards the
     # static body's link holds what no push has moved yet (a closed drawer, the other
-    # door): only the same push is not repeated there.
+    # door): a push that moved nothing counts less against its link.
     segmented = model.ok and any(not b.static for b in model.bodies)
     if segmented:
-        weights = np.ones(len(links))
+        w = float(config.segmented_still_weight)
+        weights = np.array(
+            [w ** _still_pushes(clean[i], history, config.repeat_radius) for i in links]
+        )
     else:
         weights = np.array(
             [

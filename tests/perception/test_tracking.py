@@ -118,11 +118,11 @@ def test_mask_blocks_detection_and_drops_entering_features():
     base = _texture(3)
     mask = np.zeros((H, W), bool)
     mask[:, :160] = True
-    tracker = FeatureTrackerCore(K, config=TrackerConfig(mask_dilation_px=0))
+    tracker = FeatureTrackerCore(K, config=TrackerConfig(mask_dilation_px=0, detect_margin_px=0))
     tracker.start(base, mask=mask)
     tr = tracker.tracks()
     assert tr.num_features > 10
-    assert np.all(tr.uv[:, 0, 0] >= 160)
+    assert np.all(tr.uv[:, 0, 0] >= 160) and np.any(tr.uv[:, 0, 0] < 165)
     # The arm moves in: everything left of u = 185 is now masked.
     mask2 = np.zeros((H, W), bool)
     mask2[:, :185] = True
@@ -131,6 +131,30 @@ def test_mask_blocks_detection_and_drops_entering_features():
     inside = tr.uv[:, 0, 0] < 184
     assert inside.any() and not tr.valid[inside, 1].any()
     assert tr.valid[tr.uv[:, 0, 0] > 186, 1].all()
+
+
+def test_features_are_detected_a_margin_away_from_the_mask():
+    """An LK window straddling the arm's edge follows the arm: detect features at least
+    ``detect_margin_px`` beyond the grown mask (a disk around every masked pixel)."""
+    base = _texture(3)
+    mask = np.zeros((H, W), bool)
+    mask[100:140, 150:170] = True  # the fingertip in front of the patch
+    tracker = FeatureTrackerCore(K, config=TrackerConfig(mask_dilation_px=2, detect_margin_px=12))
+    tracker.start(base, mask=mask)
+    uv = tracker.tracks().uv[:, 0]
+    assert len(uv) > 20
+    du = np.maximum(np.maximum(150 - uv[:, 0], uv[:, 0] - 169), 0)
+    dv = np.maximum(np.maximum(100 - uv[:, 1], uv[:, 1] - 139), 0)
+    assert np.hypot(du, dv).min() >= 2 + 12 - 1
+    # Without the margin features are found right beside the grown mask.
+    plain = FeatureTrackerCore(K, config=TrackerConfig(mask_dilation_px=2, detect_margin_px=0))
+    plain.start(base, mask=mask)
+    uv = plain.tracks().uv[:, 0]
+    du = np.maximum(np.maximum(150 - uv[:, 0], uv[:, 0] - 169), 0)
+    dv = np.maximum(np.maximum(100 - uv[:, 1], uv[:, 1] - 139), 0)
+    assert np.hypot(du, dv).min() < 8
+    with pytest.raises(ValueError, match="detect_margin_px"):
+        TrackerConfig(detect_margin_px=-1)
 
 
 def test_depth_sampling_gives_camera_frame_points():

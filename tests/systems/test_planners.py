@@ -241,21 +241,31 @@ def test_a_history_entry_that_is_not_an_outcome_is_an_error():
 
 
 @pytest.mark.parametrize(
-    "field, value", [("still_weight", 0.0), ("repeat_radius", -1.0), ("repeat_min_cos", 2.0)]
+    "field, value",
+    [
+        ("still_weight", 0.0),
+        ("segmented_still_weight", 1.5),
+        ("repeat_radius", -1.0),
+        ("repeat_min_cos", 2.0),
+    ],
 )
 def test_bad_history_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         RandomPlannerConfig(**{field: value})
 
 
-def test_once_something_moved_a_futile_push_does_not_make_its_link_rarer():
-    """The static body's link still holds the joints not found yet (a closed drawer)."""
+def test_once_something_moved_a_futile_push_makes_its_link_a_little_rarer():
+    """The static body's link still holds the joints not found yet (a closed drawer): a
+    futile push there weighs 0.5, not 0.2."""
     links = _links()
     history = (_futile(links[0]),)
     config = RandomPlannerConfig(seed=3)
     picks = [random_push(_model(), links, k, history, config=config) for k in range(300)]
     share = [c.link for c in picks].count(0) / len(picks)
-    assert 0.25 < share < 0.42
+    assert 0.13 < share < 0.28  # weights 0.5 : 1 : 1, so 0.2
+    uniform = RandomPlannerConfig(seed=3, segmented_still_weight=1.0)
+    picks = [random_push(_model(), links, k, history, config=uniform) for k in range(300)]
+    assert 0.25 < [c.link for c in picks].count(0) / len(picks) < 0.42
     from systems.planners import repeats_futile_push
 
     assert not any(repeats_futile_push(c, history) for c in picks)
