@@ -221,7 +221,10 @@ class ConfigurationEstimator(LeafSystem):
 
     def _next_state(self, s: _State, context) -> _State:
         t = context.get_time()
-        phase = Phase(int(round(float(self._phase.Eval(context)[0]))))
+        try:
+            phase = Phase(int(round(float(self._phase.Eval(context)[0]))))
+        except ValueError:  # not a controller phase (a miswired input): nothing to act on
+            return s
         if s.window == "idle":
             if phase not in _ACTIVE:
                 return s

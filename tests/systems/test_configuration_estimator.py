@@ -127,6 +127,10 @@ def test_a_refused_command_and_unusable_tracks_keep_the_estimate(door):
     assert rig.out("q_estimate")["joint_0_1"] == 0.2
     rig.step(Phase.APPROACH, None).step(Phase.DONE, "not tracks")
     assert rig.out("observation").status == "failed"
+    # A value that is no controller phase is ignored.
+    rig.step(42.0, None)
+    state = rig.dut.get_state(rig.context)
+    assert state.window == "idle" and state.count == 3
 
 
 def test_the_command_names_the_pushed_body(door):
