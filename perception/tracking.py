@@ -58,12 +58,14 @@ class TrackerConfig:
             features right at its edge are not used either.
         detect_margin_px: features are detected at least this much farther from the
             (grown) mask: an LK window (``window_size``) that straddles the arm's edge
-            follows the arm as it moves away. Measured on the refrigerator, explore seed
-            0, push 3 (benchmarks/tracking.py): nine features on the closed door, detected
-            5-14 px from the arm at the push's start, were dragged 8.5 px (18 mm) upward by
-            the retract, with the truth still, and formed a spurious moving body; with 12 px
-            none is (about a fifth fewer features in a push window, where the arm stands
-            in front of the object). 0: detect up to the grown mask.
+            follows the arm as it moves away. Measured (benchmarks/tracking.py,
+            benchmarks/results/tracking.md): on the refrigerator, explore seed 0, push 3,
+            nine features on the closed door, detected 5-14 px from the fingertip at the
+            push's start, were dragged 8.5 px (18 mm) upward by the retract, the truth
+            still, and formed a spurious moving body; with 12 px none is. But 12 px also
+            takes the features of a thin link next to the fingertip: the scissors task
+            (seed 0) then saw 11 features on the pushed blade instead of 47 and failed
+            where it reached before. Off (0) by default.
         min_eig_threshold: OpenCV's minimum eigenvalue threshold for LK.
         anchor_max_px: drift correction against the first image (see the module
             docstring): the largest correction accepted, pixels; 0 disables it
@@ -80,7 +82,7 @@ class TrackerConfig:
     epsilon: float = 0.01
     fb_threshold_px: float = 1.0
     mask_dilation_px: int = 3
-    detect_margin_px: int = 12
+    detect_margin_px: int = 0
     min_eig_threshold: float = 1e-4
     anchor_max_px: float = 2.0
 
