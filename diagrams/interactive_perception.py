@@ -949,7 +949,11 @@ class InteractivePerception:
         return tuple(out)
 
     def run_interaction(
-        self, command: PushCommand | None = None, *, extra_object_points=None
+        self,
+        command: PushCommand | None = None,
+        *,
+        extra_object_points=None,
+        times: StageTimes | None = None,
     ) -> InteractionRecord:
         """Runs one interaction: plan (unless given), push, analyse, accumulate.
 
@@ -958,13 +962,15 @@ class InteractivePerception:
             extra_object_points: (M, 3) world points added to the controller's clearance
                 cloud (:meth:`clearance_points`) for this push, e.g. a discovered model's
                 links where the camera cannot see them; None: none.
+            times: the interaction's stage times so far (e.g. the planning that chose
+                ``command``), added to; None: fresh.
 
         Returns:
             The :class:`InteractionRecord` (also appended to ``records``).
         """
         cfg = self.config
         k = len(self.records)
-        times = StageTimes()
+        times = times if times is not None else StageTimes()
         if command is None:
             command = self.plan_next(times)
         world_in = self.world.GetInputPort
@@ -1210,11 +1216,12 @@ class InteractivePerception:
             if self.rejected_count >= cfg.max_rejected:
                 self.stop_reason = f"{cfg.max_rejected} commands refused by the controller"
                 break
-            command = self.plan_next()
+            times = StageTimes()
+            command = self.plan_next(times)
             if command is None:
                 self.stop_reason = f"nothing to push ({self.analysis.planner.last_message})"
                 break
-            record = self.run_interaction(command)
+            record = self.run_interaction(command, times=times)
             if on_interaction is not None:
                 on_interaction(record)
             if self._explored():

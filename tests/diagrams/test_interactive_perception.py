@@ -417,6 +417,7 @@ def test_one_interaction_end_to_end_on_a_small_scene():
     assert rec.first_label_image.shape == (240, 320)
     assert ip.stop_reason.startswith("push budget")
     assert rec.times.simulate > 0 and rec.times.analysis > 0
+    assert rec.times.planning > 0  # the loop's planning of the push counts in its times
     # The push history the planner reads: one push, and whether the scene moved.
     (outcome,) = ip.push_history
     assert outcome.command is rec.command and outcome.moved is rec.moved
