@@ -238,7 +238,7 @@ def _scripted_loop(phases, **config):
     ip.plan_next = lambda times=None: "push"
     script = iter(phases)
 
-    def run_interaction(command):
+    def run_interaction(command, times=None):
         rec = _Rec(len(ip.records), next(script))
         ip.records.append(rec)
         return rec
