@@ -30,30 +30,36 @@ def test_combined_dot_rejects_bad_parts_and_ports():
         combined_dot({"a": A}, [(("a", "sideways", 0), ("a", "in", 0), "x")])
 
 
-def test_committed_picture_shows_every_system():
-    dot = (DOCS / "diagram.dot").read_text()
-    for name in (
-        "station",
-        "feature_tracker",
-        "push_controller",
-        "rigid_body_segmenter",
-        "shape_motion_estimator",
-        "kinematic_structure_estimator",
-        "object_model_builder",
-        "planner",
-    ):
+@pytest.mark.parametrize(
+    ("picture", "systems"),
+    [
+        (
+            "diagram",
+            (
+                "station",
+                "feature_tracker",
+                "push_controller",
+                "rigid_body_segmenter",
+                "shape_motion_estimator",
+                "kinematic_structure_estimator",
+                "object_model_builder",
+                "planner",
+            ),
+        ),
+        (
+            "manipulation",
+            (
+                "station",
+                "feature_tracker",
+                "push_controller",
+                "configuration_estimator",
+                "target_configuration_planner",
+            ),
+        ),
+    ],
+)
+def test_committed_picture_shows_every_system(picture, systems):
+    dot = (DOCS / f"{picture}.dot").read_text()
+    for name in systems:
         assert f"name={name}" in dot, name
-    assert (DOCS / "diagram.svg").read_text().lstrip().startswith("<?xml")
-
-
-def test_committed_manipulation_picture_shows_the_closed_loop():
-    dot = (DOCS / "manipulation.dot").read_text()
-    for name in (
-        "station",
-        "feature_tracker",
-        "push_controller",
-        "configuration_estimator",
-        "target_configuration_planner",
-    ):
-        assert f"name={name}" in dot, name
-    assert (DOCS / "manipulation.svg").read_text().lstrip().startswith("<?xml")
+    assert (DOCS / f"{picture}.svg").read_text().lstrip().startswith("<?xml")
