@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import sys
 import time
@@ -455,6 +456,13 @@ def summary(trials: list[Trial]) -> str:
     )
 
 
+def _append(path: Path | None, trial: Trial) -> None:
+    """Appends ``trial`` to the ``--jsonl`` file (nothing when None)."""
+    if path is not None:
+        with path.open("a") as f:
+            f.write(json.dumps(dataclasses.asdict(trial)) + "\n")
+
+
 def main(argv=None) -> int:
     """Runs the benchmark (see the module docstring); returns 0."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -474,7 +482,32 @@ def main(argv=None) -> int:
         help="start no new trial after this many minutes",
     )
     parser.add_argument("--verbose", action="store_true", help="a line per push")
+    parser.add_argument(
+        "--jsonl",
+        type=Path,
+        default=None,
+        help="append each finished trial to this file as one JSON line (runs split over "
+        "processes are merged with --summarize)",
+    )
+    parser.add_argument(
+        "--summarize",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="JSONL",
+        help="run nothing: print the table of the trials in these --jsonl files",
+    )
     args = parser.parse_args(argv)
+    if args.summarize is not None:
+        trials = []
+        for path in args.summarize:
+            try:
+                lines = path.read_text().splitlines()
+            except OSError as e:
+                parser.error(f"--summarize: cannot read {str(path)!r}: {e.strerror}")
+            trials += [Trial(**json.loads(line)) for line in lines if line.strip()]
+        print(summary(trials))
+        return 0
     tasks = [t for t in args.tasks.split(",") if t]
     unknown = [t for t in tasks if t not in TASKS]
     if unknown:
@@ -496,6 +529,7 @@ def main(argv=None) -> int:
                     # same way before its first push; not simulated again.
                     t = dataclasses.replace(known, planner=planner)
                     trials.append(t)
+                    _append(args.jsonl, t)
                     print(f"{task} seed {seed} {planner}: {t.outcome} (same discovery)")
                     continue
                 try:
@@ -525,6 +559,7 @@ def main(argv=None) -> int:
                         message=repr(e)[:200],
                     )
                 trials.append(t)
+                _append(args.jsonl, t)
                 if t.outcome in ("no model", "outside range"):
                     failed[(task, seed)] = t
                 print(
