@@ -368,6 +368,7 @@ def _diagram_trial(ip, model, q0, target, budget, mpc, true_in_model, done, marg
         config=ip.config,
         planner_config=TargetPlannerConfig(budget=budget, mpc=mpc),
         plant_state=state,
+        known_points=ip.clearance_points(),
     )
     # The trial's truth functions read ip's plant context: point them at the diagram's.
     dst_context = md.station.plant.GetMyMutableContextFromRoot(md.context)

@@ -64,6 +64,7 @@ from scipy.spatial import cKDTree
 
 from diagrams.scenario import Scenario
 from diagrams.station import MakeStation, Station
+from perception.depth_cloud import depth_points_W, fill_hidden, in_workspace, voxel_thin
 from perception.evidence import (
     BodyMotions,
     FeatureTracks,
@@ -558,31 +559,6 @@ def _first_valid(xyz: np.ndarray, valid: np.ndarray, last: bool) -> np.ndarray:
     return out
 
 
-def voxel_thin(points_W, voxel: float) -> np.ndarray:
-    """One point per occupied voxel (the first one found in it), in input order.
-
-    Args:
-        points_W: (N, 3) finite points, m.
-        voxel: the voxel edge, m (> 0).
-
-    Returns:
-        (M, 3) points, M <= N.
-
-    Raises:
-        ValueError: bad points or voxel size.
-    """
-    points = np.asarray(points_W, dtype=float).reshape(-1, 3)
-    if not np.all(np.isfinite(points)):
-        raise ValueError("points_W: expected finite (N, 3) points")
-    if not (np.isfinite(voxel) and voxel > 0):
-        raise ValueError(f"voxel: expected a positive size in m, got {voxel}")
-    if len(points) == 0:
-        return points
-    keys = np.floor(points / voxel).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
-    return points[np.sort(first)]
-
-
 def _to_world(X_WC: np.ndarray, p_C: np.ndarray) -> np.ndarray:
     return p_C @ X_WC[:3, :3].T + X_WC[:3, 3]
 
@@ -836,15 +812,7 @@ class InteractivePerception:
     def _back_project(self, depth: np.ndarray) -> np.ndarray:
         """World points of the finite positive pixels of ``depth`` in the workspace."""
         cam = self.station.camera
-        h, w = depth.shape
-        v, u = np.mgrid[0:h, 0:w]
-        with np.errstate(invalid="ignore"):
-            ok = np.isfinite(depth) & (depth > 0)
-        z = depth[ok]
-        K = cam.K
-        x = (u[ok] - K[0, 2]) / K[0, 0] * z
-        y = (v[ok] - K[1, 2]) / K[1, 1] * z
-        p_W = _to_world(np.asarray(cam.X_WC), np.stack([x, y, z], axis=1))
+        p_W = depth_points_W(depth, cam.K, np.asarray(cam.X_WC))
         return p_W[self._in_workspace(p_W)]
 
     def clearance_points(self) -> np.ndarray | None:
@@ -861,10 +829,7 @@ class InteractivePerception:
         if self.config.clearance_voxel_m <= 0:
             return None
         depth, arm = self._depth_and_arm()
-        if self._seen_depth is None or self._seen_depth.shape != depth.shape:
-            self._seen_depth = np.full(depth.shape, np.nan)
-        self._seen_depth[~arm] = depth[~arm]
-        filled = np.where(arm, self._seen_depth, depth)
+        filled, self._seen_depth = fill_hidden(depth, arm, self._seen_depth)
         points = [self._back_project(filled), self._last_feature_points_W()]
         return voxel_thin(np.concatenate(points), self.config.clearance_voxel_m)
 
@@ -882,16 +847,8 @@ class InteractivePerception:
 
     def _in_workspace(self, p_W: np.ndarray) -> np.ndarray:
         """(N,) whether each world point is above the table inside the workspace box."""
-        lo = np.asarray(self.config.workspace_min_W)
-        hi = np.asarray(self.config.workspace_max_W)
-        finite = np.isfinite(p_W).all(axis=1)
-        with np.errstate(invalid="ignore"):
-            return (
-                finite
-                & (p_W[:, 2] > self.config.min_height_m)
-                & np.all(p_W >= lo, axis=1)
-                & np.all(p_W <= hi, axis=1)
-            )
+        c = self.config
+        return in_workspace(p_W, c.workspace_min_W, c.workspace_max_W, c.min_height_m)
 
     def object_links(self) -> dict[int, np.ndarray]:
         """The objects seen in depth now, as links: id -> (M, 3) world points.

@@ -12,15 +12,23 @@ discovered model's configuration from the tracks of each push) and the
   model to the tracks and updates ``q_estimate``); its ``done`` -> the planner;
 - the estimator's ``q_estimate`` -> ``target_configuration_planner`` -> ``command`` -> the
   controller (and the estimator, which reads the pushed link from it); the estimator's
-  ``object_points`` (the model's link boxes at the estimate) -> the controller's descent
-  clearance; the controller's ``torque`` -> the arm.
+  ``object_points`` (the model's link boxes at the estimate) and the camera's depth and
+  label images -> ``clearance_cloud`` (:class:`systems.clearance_cloud.ClearanceCloud`:
+  the depth points above the table, the arm's pixels filled with the depth last seen
+  there) -> the controller's ``object_points`` (its approach clears them); the
+  controller's ``torque`` -> the arm;
+- the clearance cloud's ``depth_points`` -> the planner's ``scene_points``: each planned
+  contact point moves back to the first surface the camera shows along the push
+  (:func:`planning.target_mpc.first_touch`; a drawer's handle stands out of its box).
 
-A simulator advances it; nothing runs between pushes from Python. This is the same loop as
-:func:`diagrams.manipulate.run_closed_loop` (which ``ipm manipulate`` runs, one
-``run_interaction`` per push, to save overlays per push) with two differences: the contact
-point is not moved back to the first surface the depth points show
-(:func:`planning.target_mpc.first_touch`), and the controller's descent clearance is the
-model's link boxes at the current estimate (the Python loop adds the depth points).
+A simulator advances it; nothing runs between pushes from Python. This is the same loop
+as :func:`diagrams.manipulate.run_closed_loop` (which ``ipm manipulate`` runs, one
+``run_interaction`` per push, to save overlays per push) with one difference: the
+approach clears the depth points seen now (and where the arm hides them, those seen
+last) but not, as the Python loop's also does, the points where the last push's features
+were last seen (``known_points`` may give it such points at the start: the office
+door's seed 0 in ``benchmarks/tasks.py``, where the arm parked after the discovery push
+hides the leaf's top edge).
 
 Usage::
 
@@ -30,6 +38,7 @@ Usage::
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -42,6 +51,7 @@ from diagrams.scenario import Scenario
 from diagrams.station import MakeStation, Station
 from planning.reperception import ReperceptionConfig
 from planning.target_mpc import TargetModel
+from systems.clearance_cloud import ClearanceCloud
 from systems.configuration_estimator import ConfigurationEstimator
 from systems.feature_tracker import FeatureTracker
 from systems.push_controller import PushController
@@ -62,6 +72,8 @@ class ManipulationDiagram:
         diagram: the Diagram (named "manipulation").
         station: the station it contains.
         tracker, controller, estimator, planner: its systems.
+        clearance: the ``ClearanceCloud`` (None when ``config.clearance_voxel_m`` is 0:
+            the controller then clears only the model's link boxes).
         simulator: a Simulator of ``diagram``, initialized.
     """
 
@@ -72,6 +84,7 @@ class ManipulationDiagram:
     estimator: ConfigurationEstimator
     planner: TargetConfigurationPlanner
     simulator: Simulator
+    clearance: ClearanceCloud | None = None
 
     @property
     def context(self):
@@ -135,6 +148,7 @@ def build_manipulation_diagram(
     planner_config: TargetPlannerConfig | None = None,
     reperception: ReperceptionConfig | None = None,
     plant_state=None,
+    known_points=None,
     meshcat=None,
 ) -> ManipulationDiagram:
     """Builds the one-diagram closed loop (see the module docstring) and its simulator.
@@ -154,6 +168,10 @@ def build_manipulation_diagram(
         plant_state: the plant's positions and velocities to start from (the plant's
             order, e.g. ``plant.GetPositionsAndVelocities(context)`` of a station built
             from the same scenario, where the object was explored); None: the scenario's.
+        known_points: (K, 3) world points of the objects seen before (e.g. the explored
+            scene's, :meth:`InteractivePerception.clearance_points`): the approach clears
+            them too. The arm, parked where the last push left it, hides part of the scene
+            from the camera when the diagram starts.
         meshcat: a Meshcat to visualize into, or None.
 
     Returns:
@@ -167,6 +185,14 @@ def build_manipulation_diagram(
     config = config or ExploreConfig()
     if not isinstance(config, ExploreConfig):
         raise ValueError(f"config: expected an ExploreConfig, got {type(config).__name__}")
+    rep = reperception or ReperceptionConfig()
+    # The first-touch correction as in the Python loop: the fingertip's radius plus the
+    # re-perception's margin, up to its look-ahead (0 there: off here too).
+    planner_config = dataclasses.replace(
+        planner_config or TargetPlannerConfig(),
+        touch_radius_m=config.controller.fingertip_radius + rep.touch_margin_m,
+        touch_look_ahead_m=rep.touch_look_ahead_m if config.clearance_voxel_m > 0 else 0.0,
+    )
     planner = TargetConfigurationPlanner(model, target, config=planner_config)
     planner.set_name("target_configuration_planner")
     estimator = ConfigurationEstimator(model, q0, config=reperception)
@@ -181,7 +207,33 @@ def build_manipulation_diagram(
     connect(controller.GetOutputPort("phase"), estimator.GetInputPort("phase"))
     connect(planner.GetOutputPort("command"), estimator.GetInputPort("command"))
     connect(estimator.GetOutputPort("interaction"), tracker.GetInputPort("interaction"))
-    connect(estimator.GetOutputPort("object_points"), controller.GetInputPort("object_points"))
+    clearance = None
+    if config.clearance_voxel_m > 0:
+        cam = station.camera
+        clearance = builder.AddSystem(
+            ClearanceCloud(
+                cam.K,
+                np.asarray(cam.X_WC),
+                arm_labels=[int(b) for b in station.plant.GetBodyIndices(station.arm)],
+                workspace_min_W=config.workspace_min_W,
+                workspace_max_W=config.workspace_max_W,
+                min_height_m=config.min_height_m,
+                voxel_m=config.clearance_voxel_m,
+                known_points=known_points,
+            )
+        )
+        clearance.set_name("clearance_cloud")
+        sd = station.diagram
+        for image in ("depth", "label"):
+            connect(
+                sd.GetOutputPort(f"{cam.name}.{image}_image"),
+                clearance.GetInputPort(f"{image}_image"),
+            )
+        connect(estimator.GetOutputPort("object_points"), clearance.GetInputPort("extra_points"))
+        connect(clearance.GetOutputPort("points"), controller.GetInputPort("object_points"))
+        connect(clearance.GetOutputPort("depth_points"), planner.GetInputPort("scene_points"))
+    else:
+        connect(estimator.GetOutputPort("object_points"), controller.GetInputPort("object_points"))
     connect(estimator.GetOutputPort("q_estimate"), planner.GetInputPort("q_estimate"))
     connect(controller.GetOutputPort("done"), planner.GetInputPort("done"))
     connect(planner.GetOutputPort("command"), controller.GetInputPort("command"))
@@ -207,4 +259,5 @@ def build_manipulation_diagram(
         estimator=estimator,
         planner=planner,
         simulator=simulator,
+        clearance=clearance,
     )

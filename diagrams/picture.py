@@ -9,7 +9,7 @@ on the analysis diagram once per push, the body motions relabelled by
 ``match_bodies``, the links' world points, the next push command); and
 ``manipulation.dot``, the one-diagram manipulation loop of
 :mod:`diagrams.manipulation_diagram` (station, tracker, controller, configuration
-estimator, target-configuration planner). Each is rendered to
+estimator, clearance cloud, target-configuration planner). Each is rendered to
 SVG with Graphviz's ``dot`` when it is installed (``apt-get install graphviz``).
 Nothing else needs it: tests and CI never call ``dot``.
 

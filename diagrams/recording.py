@@ -450,7 +450,7 @@ class Recording:
             body_poses=self.body_poses,
             joint_q=self.joint_q,
         )
-        for name in ("xyz", "first_image", "X_WC"):
+        for name in ("xyz", "first_image", "X_WC", "arm_distance_px"):
             if getattr(tr, name) is not None:
                 arrays[name] = getattr(tr, name)
         tmp = path.with_suffix(".tmp.npz")
@@ -495,6 +495,7 @@ class Recording:
                 xyz=a.get("xyz"),
                 first_image=a.get("first_image"),
                 X_WC=a.get("X_WC"),
+                arm_distance_px=a.get("arm_distance_px"),
             )
             return cls(
                 object_name=meta["object_name"],

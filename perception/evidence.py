@@ -124,6 +124,12 @@ class FeatureTracks:
             depth), NaN where unknown.
         first_image: optional (height, width, 3) uint8 RGB image of the first frame.
         X_WC: optional (4, 4) pose of the camera in the world (a static camera).
+        arm_distance_px: optional (N,) float: the feature's least distance in pixels to
+            the robot arm seen in the image (the tracker's mask) over the frames where it
+            was valid; ``inf`` where the arm never showed. None when no arm mask was
+            given. A feature beside the arm can be dragged along the arm's edge by the
+            LK window as the arm moves (:func:`perception.segmentation.segment_rigid_bodies`
+            drops a body made only of such features).
     """
 
     ids: np.ndarray
@@ -136,6 +142,7 @@ class FeatureTracks:
     xyz: np.ndarray | None = None
     first_image: np.ndarray | None = None
     X_WC: np.ndarray | None = None
+    arm_distance_px: np.ndarray | None = None
 
     def __post_init__(self):
         ids = as_frozen_array("ids", self.ids, dtype=np.int64, shape=(None,))
@@ -183,6 +190,17 @@ class FeatureTracks:
             X_WC = as_frozen_array("X_WC", self.X_WC, shape=(4, 4), finite=True)
             _check_rigid_transforms("X_WC", X_WC)
             _set(self, "X_WC", X_WC)
+        if self.arm_distance_px is not None:
+            try:
+                dist = np.array(self.arm_distance_px, dtype=np.float64, copy=True)
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"arm_distance_px: cannot convert to floats: {e}") from e
+            if dist.shape != (n,):
+                raise ValueError(f"arm_distance_px: expected shape ({n},), got {dist.shape}")
+            if np.any(np.isnan(dist)) or np.any(dist < 0):
+                raise ValueError("arm_distance_px: expected distances >= 0 (inf: never near)")
+            dist.setflags(write=False)
+            _set(self, "arm_distance_px", dist)
 
     @property
     def num_features(self) -> int:
@@ -202,6 +220,7 @@ class FeatureTracks:
             valid=self.valid[rows],
             colors=self.colors[rows],
             xyz=None if self.xyz is None else self.xyz[rows],
+            arm_distance_px=None if self.arm_distance_px is None else self.arm_distance_px[rows],
         )
 
 

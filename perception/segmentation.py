@@ -67,6 +67,7 @@ __all__ = [
     "DEPTH_PREDICTORS",
     "RGBD_PREDICTORS",
     "adjusted_rand_index",
+    "drop_arm_dragged",
     "Predictor",
     "SegmentationConfig",
     "edge_weights",
@@ -148,6 +149,15 @@ class SegmentationConfig:
             body with lagging tracks never matches: the drop removed a pushed
             shelf's 75-feature piece before the merge could join it (0.60 of its
             features kept), and every piece of a slid pair of scissors.
+        arm_margin_px: with the tracks' ``arm_distance_px`` (the tracker's distance of
+            each feature to the arm's pixels), a body other than the largest whose
+            features all but ``1 - arm_share`` came within this many pixels of the arm
+            is discarded (:func:`drop_arm_dragged`): features beside the fingertip that
+            the arm's retract dragged along its edge move rigidly together and pass every
+            other test (benchmarks/results/tracking.md: nine such features, 4-14 px from
+            the arm, made the refrigerator's door two bodies). A pushed link keeps
+            features farther from the fingertip. 0 disables.
+        arm_share: see ``arm_margin_px``, in (0, 1].
     """
 
     min_cluster_size: int = 8
@@ -163,6 +173,8 @@ class SegmentationConfig:
     rigid_merge_relative: float = 0.1
     depth_jump_m: float = 0.01
     sparse_drop_with_merge: bool = False
+    arm_margin_px: float = 16.0
+    arm_share: float = 0.9
 
     def __post_init__(self):
         if int(self.min_cluster_size) < 1:
@@ -179,7 +191,7 @@ class SegmentationConfig:
         value = float(self.rigid_merge_threshold_m)
         if not np.isfinite(value) or value <= 0:
             raise ValueError(f"rigid_merge_threshold_m: expected a finite value > 0, got {value}")
-        for name in ("rigid_merge_relative", "depth_jump_m"):
+        for name in ("rigid_merge_relative", "depth_jump_m", "arm_margin_px"):
             value = float(getattr(self, name))
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0, got {value}")
@@ -188,6 +200,8 @@ class SegmentationConfig:
                 "rigid_merge_reassign_passes: expected >= 0, got "
                 f"{self.rigid_merge_reassign_passes}"
             )
+        if not 0.0 < float(self.arm_share) <= 1.0:
+            raise ValueError(f"arm_share: expected a value in (0, 1], got {self.arm_share}")
         if not 0.0 < float(self.rigid_merge_share) <= 1.0:
             raise ValueError(
                 f"rigid_merge_share: expected a value in (0, 1], got {self.rigid_merge_share}"
@@ -373,20 +387,71 @@ def segment_rigid_bodies(
             reassign_passes=int(config.rigid_merge_reassign_passes),
             relative=float(config.rigid_merge_relative),
         )
+    dragged = 0
+    if sub.arm_distance_px is not None and float(config.arm_margin_px) > 0:
+        before = int(sub_labels.max()) + 1 if sub_labels.size else 0
+        sub_labels = drop_arm_dragged(
+            sub_labels,
+            sub.arm_distance_px,
+            margin_px=float(config.arm_margin_px),
+            share=float(config.arm_share),
+        )
+        dragged = before - (int(sub_labels.max()) + 1 if sub_labels.size else 0)
     labels[usable] = sub_labels
     num_bodies = int(sub_labels.max()) + 1 if sub_labels.size else 0
     kept = int(np.count_nonzero(labels >= 0))
+    note = f" ({dragged} dropped: only features beside the arm)" if dragged else ""
     return Segmentation(
         feature_ids=tracks.ids,
         labels=labels,
         num_bodies=num_bodies,
         ok=num_bodies > 0,
         message=(
-            f"{num_bodies} bodies from {kept} of {tracks.num_features} features"
+            f"{num_bodies} bodies from {kept} of {tracks.num_features} features{note}"
             if num_bodies > 0
             else f"no cluster of at least {min_size} features among {usable.size}"
         ),
     )
+
+
+def drop_arm_dragged(
+    labels: np.ndarray, arm_distance_px: np.ndarray, *, margin_px: float, share: float
+) -> np.ndarray:
+    """Discards the bodies made (almost) only of features that came close to the arm.
+
+    Args:
+        labels: (N,) int body per feature (-1: discarded).
+        arm_distance_px: (N,) each feature's least distance to the arm's pixels.
+        margin_px: a feature within this distance was beside the arm (> 0).
+        share: a body is discarded when at least this share of its features was beside
+            the arm, in (0, 1]. The largest body (the static scene, ordinarily) is kept.
+
+    Returns:
+        The labels with those bodies' features -1, the rest renumbered 0.. largest first.
+
+    Raises:
+        ValueError: mismatched lengths or bad parameters.
+    """
+    labels = np.asarray(labels, dtype=np.int64)
+    dist = np.asarray(arm_distance_px, dtype=float)
+    if dist.shape != labels.shape:
+        raise ValueError(
+            f"arm_distance_px: expected shape {labels.shape} like labels, got {dist.shape}"
+        )
+    if not (np.isfinite(margin_px) and margin_px > 0):
+        raise ValueError(f"margin_px: expected a positive distance, got {margin_px}")
+    if not 0.0 < share <= 1.0:
+        raise ValueError(f"share: expected a value in (0, 1], got {share}")
+    bodies = [b for b in np.unique(labels) if b >= 0]
+    if len(bodies) < 2:
+        return labels.copy()
+    largest = max(bodies, key=lambda b: (np.count_nonzero(labels == b), -b))
+    out = labels.copy()
+    for b in bodies:
+        rows = labels == b
+        if b != largest and np.mean(dist[rows] < margin_px) >= share:
+            out[rows] = -1
+    return out if np.array_equal(out, labels) else _renumber(out)
 
 
 def _renumber(labels: np.ndarray) -> np.ndarray:

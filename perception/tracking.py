@@ -22,6 +22,12 @@ check fails and the frame-to-frame estimate stands.
 A boolean mask (True = pixels to ignore, e.g. the robot arm seen in the label
 image) keeps detection off those pixels, and a feature that enters the mask
 during tracking is lost, since the arm's motion is no evidence about the object.
+The tracker also records, per feature, its least distance to the (ungrown) mask over
+the frames where it was valid (``FeatureTracks.arm_distance_px``, by
+``cv2.distanceTransform``): the pyramid's coarse levels see far past the LK window, and
+features up to about 15 px from the fingertip were measured dragged along the arm's edge
+by a retract (benchmarks/results/tracking.md); the segmentation drops a body made only
+of such features.
 
 Per feature and frame the tracker records the image position ``(u, v)``, the
 RGB colour under it and, given a depth image and the intrinsics ``K``, the
@@ -224,6 +230,7 @@ class FeatureTrackerCore:
             for name in ("_uv", "_valid", "_colors", "_xyz", "_t"):
                 setattr(other, name, list(getattr(self, name)))
             other._pts = self._pts.copy()
+            other._arm_distance = self._arm_distance.copy()
             other._alive = self._alive.copy()
         return other
 
@@ -238,12 +245,19 @@ class FeatureTrackerCore:
         return rgb
 
     def _check_mask(self, mask: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray | None:
+        """The mask grown by ``mask_dilation_px``; notes the distance to the raw mask."""
+        self._mask_distance = None
         if mask is None:
             return None
         m = np.asarray(mask)
         if m.shape != shape:
             raise ValueError(f"mask: expected shape {shape}, got {m.shape}")
         m = m.astype(bool)
+        self._any_mask = True
+        if m.any():
+            self._mask_distance = cv2.distanceTransform(
+                (~m).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+            )
         d = self._config.mask_dilation_px
         if d > 0 and m.any():
             kernel = np.ones((2 * d + 1, 2 * d + 1), np.uint8)
@@ -281,6 +295,9 @@ class FeatureTrackerCore:
             colors[alive] = rgb[ij[:, 1], ij[:, 0]]
             if depth is not None:
                 xyz[alive] = backproject(self._K, pts[alive], depth[ij[:, 1], ij[:, 0]])
+            if self._mask_distance is not None:
+                near = self._mask_distance[ij[:, 1], ij[:, 0]].astype(np.float64)
+                self._arm_distance[alive] = np.minimum(self._arm_distance[alive], near)
         valid = alive.copy()
         for a in (uv, valid, colors, xyz):
             a.setflags(write=False)
@@ -317,6 +334,7 @@ class FeatureTrackerCore:
         self._started = False
         rgb = self._check("image", image)
         shape = rgb.shape[:2]
+        self._any_mask = False
         m = self._check_mask(mask, shape)
         d = self._check_depth(depth, shape)
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
@@ -349,6 +367,7 @@ class FeatureTrackerCore:
         self._anchor_pts = pts.copy()
         self._uv, self._valid, self._colors, self._xyz, self._t = [], [], [], [], []
         self._any_depth = False
+        self._arm_distance = np.full(pts.shape[0], np.inf)
         self._first_image = rgb.copy()
         self._first_image.setflags(write=False)
         self._started = True
@@ -480,4 +499,5 @@ class FeatureTrackerCore:
             xyz=stack(self._xyz, (3,)) if self._any_depth else None,
             first_image=self._first_image,
             X_WC=self._X_WC,
+            arm_distance_px=self._arm_distance.copy() if self._any_mask else None,
         )

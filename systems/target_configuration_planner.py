@@ -15,6 +15,7 @@ budget is spent or the target is infeasible, and then outputs None. All the math
     - q_estimate
     - done
     - model (optional)
+    - scene_points (optional)
     output_ports:
     - command
     - status
@@ -37,6 +38,7 @@ from planning.target_mpc import (
     TargetModel,
     TargetMpcConfig,
     check_target,
+    first_touch,
     plan_push,
     update_after_push,
 )
@@ -57,6 +59,12 @@ class TargetPlannerConfig:
             ignores leaves ``done`` True; its update period is 0.01 s).
         budget: the most pushes to make.
         mpc: the MPC parameters.
+        touch_radius_m, touch_look_ahead_m: with ``scene_points`` connected, each planned
+            contact point moves back along the push to the first surface those points
+            show within ``touch_radius_m`` of the push line, up to ``touch_look_ahead_m``
+            before it (:func:`planning.target_mpc.first_touch`: a handle standing out of
+            the link's box would otherwise make the push that much longer); 0 look-ahead
+            leaves it on the model's box.
     """
 
     update_period: float = 0.05
@@ -64,8 +72,18 @@ class TargetPlannerConfig:
     min_wait: float = 0.2
     budget: int = 20
     mpc: TargetMpcConfig = field(default_factory=TargetMpcConfig)
+    touch_radius_m: float = 0.018
+    touch_look_ahead_m: float = 0.06
 
     def __post_init__(self):
+        if not (math.isfinite(self.touch_radius_m) and self.touch_radius_m > 0):
+            raise ValueError(
+                f"touch_radius_m: expected a positive distance in m, got {self.touch_radius_m}"
+            )
+        if not (math.isfinite(self.touch_look_ahead_m) and self.touch_look_ahead_m >= 0):
+            raise ValueError(
+                f"touch_look_ahead_m: expected a distance >= 0 in m, got {self.touch_look_ahead_m}"
+            )
         for name in ("update_period", "replan_delay", "min_wait"):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0 or (name == "update_period" and v == 0):
@@ -131,6 +149,9 @@ class TargetConfigurationPlanner(LeafSystem):
         done (input, abstract bool): the push controller's ``done``.
         model (input, abstract, optional): a revised :class:`TargetModel` (None or
             unconnected: the one given to the constructor).
+        scene_points (input, abstract, optional): (N, 3) world points of the surfaces the
+            camera shows (e.g. ``ClearanceCloud``'s ``depth_points``), for the first-touch
+            correction of the contact point (see :class:`TargetPlannerConfig`).
         command (output, abstract): the :class:`PushCommand` to execute, or None (nothing
             to do: waiting, or finished).
         status (output, abstract): a :class:`PlannerStatus`.
@@ -163,6 +184,9 @@ class TargetConfigurationPlanner(LeafSystem):
         self._q_port = self.DeclareAbstractInputPort("q_estimate", AbstractValue.Make(object()))
         self._done_port = self.DeclareAbstractInputPort("done", AbstractValue.Make(False))
         self._model_port = self.DeclareAbstractInputPort("model", AbstractValue.Make(object()))
+        self._scene_port = self.DeclareAbstractInputPort(
+            "scene_points", AbstractValue.Make(object())
+        )
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(_State()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.update_period, 0.0, self._update)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
@@ -231,6 +255,26 @@ class TargetConfigurationPlanner(LeafSystem):
             return None, f"no estimate yet for the target joints {missing}"
         return q, ""
 
+    def _touched(self, plan: PushPlan, context) -> PushPlan:
+        """The plan with its contact point moved to the first surface the scene shows."""
+        c = self._config
+        if c.touch_look_ahead_m <= 0 or plan.command is None:
+            return plan
+        if not self._scene_port.HasValue(context):
+            return plan
+        points = self._scene_port.Eval(context)
+        if points is None:
+            return plan
+        try:
+            points = np.asarray(points, dtype=float).reshape(-1, 3)
+        except (TypeError, ValueError):
+            return plan  # unusable evidence: the model's contact point stands
+        points = points[np.isfinite(points).all(axis=1)]
+        command = first_touch(
+            plan.command, points, radius=c.touch_radius_m, look_ahead=c.touch_look_ahead_m
+        )
+        return dataclasses.replace(plan, command=command)
+
     def _done(self, context) -> bool:
         return bool(self._done_port.Eval(context)) if self._done_port.HasValue(context) else False
 
@@ -282,6 +326,8 @@ class TargetConfigurationPlanner(LeafSystem):
         )
         if plan.status != "moving":
             return _State(phase="finished", mpc=mpc, plan=plan, status=status)
+        plan = self._touched(plan, context)
+        status = dataclasses.replace(status, plan=plan)
         return _State(
             phase="executing", mpc=mpc, plan=plan, t_issue=t, seen_busy=False, status=status
         )

@@ -53,6 +53,7 @@ def test_combined_dot_rejects_bad_parts_and_ports():
                 "feature_tracker",
                 "push_controller",
                 "configuration_estimator",
+                "clearance_cloud",
                 "target_configuration_planner",
             ),
         ),

@@ -38,6 +38,11 @@ def test_tracks_are_frozen_copies():
         tracks.uv[0, 0, 0] = 1.0
     assert tracks.colors.shape == (2, 3, 3)
     assert tracks.subset(np.array([1])).num_features == 1
+    near = _tracks(n=2, uv=uv, arm_distance_px=[3.0, np.inf])
+    with pytest.raises(ValueError):
+        near.arm_distance_px[0] = 1.0
+    np.testing.assert_array_equal(near.subset(np.array([1])).arm_distance_px, [np.inf])
+    assert tracks.subset(np.array([1])).arm_distance_px is None
 
 
 @pytest.mark.parametrize(
@@ -50,6 +55,9 @@ def test_tracks_are_frozen_copies():
         (dict(K=np.zeros((3, 3))), "K: focal lengths must be positive"),
         (dict(image_size=(640, 0)), "image_size"),
         (dict(first_image=np.zeros((10, 10, 3), np.uint8)), "first_image: expected shape"),
+        (dict(arm_distance_px=np.zeros(3)), r"arm_distance_px: expected shape \(4,\)"),
+        (dict(arm_distance_px=[1.0, -1.0, 0.0, 2.0]), "arm_distance_px: expected distances"),
+        (dict(arm_distance_px=[1.0, np.nan, 0.0, 2.0]), "arm_distance_px: expected distances"),
     ],
 )
 def test_tracks_reject_bad_fields(overrides, message):

@@ -13,6 +13,7 @@ from perception.segmentation import (
     RGBD_PREDICTORS,
     SegmentationConfig,
     adjusted_rand_index,
+    drop_arm_dragged,
     edge_weights,
     merge_rigid_clusters,
     segment_rigid_bodies,
@@ -365,6 +366,58 @@ def test_rgbd_predictors_recover_three_bodies_with_bad_and_lost_features():
     seq = _sequence(7, with_xyz=True)
     seg = segment_rigid_bodies(seq.tracks, predictors=RGBD_PREDICTORS)
     _check_recovered(seq, seg, min_ari=0.9)
+
+
+def test_a_body_of_features_beside_the_arm_is_dropped():
+    """Features the arm's retract dragged along its edge move rigidly together: a body
+    whose features (all but ``1 - arm_share``) were within ``arm_margin_px`` of the arm is
+    discarded; a body with features farther off (a pushed link) is kept."""
+    seq = _sequence(7, with_xyz=True)
+    truth = seq.labels
+    assert _body_count(seq.tracks) == 3
+    near = np.full(seq.tracks.num_features, np.inf)
+    near[truth == 2] = 5.0  # every feature of box b came within 5 px of the arm
+    near[truth == 0] = 3.0  # a few static ones too
+    seg = segment_rigid_bodies(
+        dataclasses.replace(seq.tracks, arm_distance_px=near), predictors=RGBD_PREDICTORS
+    )
+    assert seg.num_bodies == 2, seg.message
+    assert "beside the arm" in seg.message
+    assert np.mean(seg.labels[truth == 2] == -1) > 0.9
+    assert np.mean(seg.labels[truth == 1] >= 0) > 0.9
+    # Off (0), or a body with more than 1 - arm_share of its features farther away: kept.
+    off = SegmentationConfig(arm_margin_px=0.0)
+    tracks = dataclasses.replace(seq.tracks, arm_distance_px=near)
+    assert _body_count(tracks, off) == 3
+    rows = np.flatnonzero(truth == 2)
+    near[rows[: len(rows) // 5]] = 40.0
+    assert _body_count(dataclasses.replace(seq.tracks, arm_distance_px=near)) == 3
+
+
+def _body_count(tracks, config=None):
+    return segment_rigid_bodies(tracks, predictors=RGBD_PREDICTORS, config=config).num_bodies
+
+
+def test_drop_arm_dragged_keeps_the_largest_body_and_renumbers():
+    labels = np.array([0] * 6 + [1] * 4 + [2] * 3 + [-1])
+    dist = np.array([1.0] * 6 + [2.0, 2.0, 2.0, 30.0] + [1.0] * 3 + [0.0])
+    # Body 0 (largest) is beside the arm but kept; body 2 goes; body 1 has 3/4 near.
+    out = drop_arm_dragged(labels, dist, margin_px=16.0, share=0.9)
+    np.testing.assert_array_equal(out, [0] * 6 + [1] * 4 + [-1] * 4)
+    out = drop_arm_dragged(labels, dist, margin_px=16.0, share=0.75)
+    np.testing.assert_array_equal(out, [0] * 6 + [-1] * 8)
+    untouched = drop_arm_dragged(labels, np.full(14, np.inf), margin_px=16.0, share=0.9)
+    np.testing.assert_array_equal(untouched, labels)
+    with pytest.raises(ValueError, match="arm_distance_px: expected shape"):
+        drop_arm_dragged(labels, dist[:3], margin_px=16.0, share=0.9)
+    with pytest.raises(ValueError, match="margin_px"):
+        drop_arm_dragged(labels, dist, margin_px=0.0, share=0.9)
+    with pytest.raises(ValueError, match="share"):
+        drop_arm_dragged(labels, dist, margin_px=16.0, share=0.0)
+    with pytest.raises(ValueError, match="arm_share"):
+        SegmentationConfig(arm_share=1.5)
+    with pytest.raises(ValueError, match="arm_margin_px"):
+        SegmentationConfig(arm_margin_px=-1.0)
 
 
 def _door_sequence(seed):

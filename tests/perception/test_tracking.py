@@ -157,6 +157,43 @@ def test_features_are_detected_a_margin_away_from_the_mask():
         TrackerConfig(detect_margin_px=-1)
 
 
+def test_arm_distance_is_the_least_distance_to_the_mask_over_the_valid_frames():
+    """Each feature's least distance to the (ungrown) mask's pixels over its valid frames;
+    None without any mask, inf for a feature the arm never came near."""
+    base = _texture(3)
+    tracker = FeatureTrackerCore(K, config=TrackerConfig(mask_dilation_px=2))
+    tracker.start(base)
+    tracker.step(base, t=1.0)
+    assert tracker.tracks().arm_distance_px is None
+    mask = np.zeros((H, W), bool)
+    mask[100:140, 150:170] = True  # the fingertip in front of the patch
+    tracker.start(base, mask=mask)
+    uv0 = tracker.tracks().uv[:, 0]
+
+    def box_distance(uv, u0, u1, v0, v1):
+        du = np.maximum(np.maximum(u0 - uv[:, 0], uv[:, 0] - u1), 0)
+        dv = np.maximum(np.maximum(v0 - uv[:, 1], uv[:, 1] - v1), 0)
+        return np.hypot(du, dv)
+
+    d0 = box_distance(np.rint(uv0), 150, 169, 100, 139)
+    np.testing.assert_allclose(tracker.tracks().arm_distance_px, d0, atol=1.0)
+    # The fingertip moves 30 px right: the least distance over both frames; then the arm
+    # leaves the image: no change.
+    mask2 = np.zeros((H, W), bool)
+    mask2[100:140, 180:200] = True
+    tracker.step(base, t=1.0, mask=mask2)
+    tracker.step(base, t=2.0, mask=np.zeros((H, W), bool))
+    tr = tracker.tracks()
+    d1 = box_distance(np.rint(uv0), 180, 199, 100, 139)
+    alive = tr.valid[:, 1]
+    assert alive.sum() > 20
+    np.testing.assert_allclose(tr.arm_distance_px[alive], np.minimum(d0, d1)[alive], atol=1.0)
+    assert np.all(tr.arm_distance_px >= 0)
+    # Never a mask with arm pixels: every distance is inf.
+    tracker.start(base, mask=np.zeros((H, W), bool))
+    assert np.all(np.isinf(tracker.tracks().arm_distance_px))
+
+
 def test_depth_sampling_gives_camera_frame_points():
     base = _texture(4)
     depth = np.full((H, W), 0.8, np.float32)

@@ -182,6 +182,18 @@ def test_the_one_diagram_loop_is_wired_and_steps(tmp_path):
     dot = md.diagram.GetGraphvizString(max_depth=1)
     for name in ("feature_tracker", "push_controller", "configuration_estimator"):
         assert name in dot
+    # The controller clears the depth points above the table and the model's link boxes.
+    assert md.clearance is not None and "clearance_cloud" in dot
+    ctx = md.controller.GetMyContextFromRoot(md.context)
+    cleared = md.controller.GetInputPort("object_points").Eval(ctx)
+    boxes = md.estimator.GetOutputPort("object_points").Eval(
+        md.estimator.GetMyContextFromRoot(md.context)
+    )
+    # (Flat 8 mm scissors at 64x48 show no depth pixel above the 8 mm floor of the cloud;
+    # tests/systems/test_clearance_cloud.py checks the depth part.)
+    assert len(cleared) >= len(boxes) > 0
+    np.testing.assert_allclose(cleared[len(cleared) - len(boxes) :], boxes)
+    assert np.all(cleared[: len(cleared) - len(boxes), 2] > 0.008)
     assert md.status().status == "moving" and md.status().pushes == 1
     status = md.run(0.3, step_s=0.1)
     assert status.status == "moving"

@@ -52,6 +52,7 @@ def test_ports_and_target(door):
         "q_estimate",
         "done",
         "model",
+        "scene_points",
     ]
     assert [dut.get_output_port(i).get_name() for i in range(dut.num_output_ports())] == [
         "command",
@@ -117,6 +118,34 @@ def test_one_push_per_interaction_and_replanning(door):
     assert command is None
     assert status.status == "reached" and status.pushes == 2
     assert dut.get_state(context).phase == "finished"
+
+
+def test_scene_points_move_the_contact_to_the_first_surface(door):
+    """A surface standing 3 cm in front of the model's contact point (a handle), seen in
+    the scene points, is where the push starts; farther than the look-ahead, or nothing
+    on the input, and the contact point stays."""
+    dut, simulator, context = _setup(door, touch_radius_m=0.018, touch_look_ahead_m=0.06)
+    dut.GetInputPort("q_estimate").FixValue(context, {"hinge": 0.0})
+    dut.GetInputPort("done").FixValue(context, False)
+    simulator.Initialize()
+    plain = _outputs(dut, context)[0]
+    c, d = plain.contact_point_W, plain.direction_W
+    handle = c - 0.03 * d + np.array([[0, 0, 0], [0.002, 0, 0], [0, 0.002, 0], [0, 0, 0.002]])
+    for points, shift in ((handle, 0.03), (c - 0.09 * d + 0 * handle, 0.0), (None, 0.0)):
+        dut, simulator, context = _setup(door, touch_radius_m=0.018, touch_look_ahead_m=0.06)
+        dut.GetInputPort("q_estimate").FixValue(context, {"hinge": 0.0})
+        dut.GetInputPort("done").FixValue(context, False)
+        dut.GetInputPort("scene_points").FixValue(context, points)
+        simulator.Initialize()
+        command, status = _outputs(dut, context)
+        moved = float((c - command.contact_point_W) @ d)
+        assert moved == pytest.approx(shift, abs=0.0025), points
+        np.testing.assert_allclose(command.direction_W, d)
+        assert _same(status.plan.command, command)
+    with pytest.raises(ValueError, match="touch_radius_m"):
+        TargetPlannerConfig(touch_radius_m=0.0)
+    with pytest.raises(ValueError, match="touch_look_ahead_m"):
+        TargetPlannerConfig(touch_look_ahead_m=-0.1)
 
 
 def test_vector_estimate_and_budget(door):
