@@ -150,14 +150,17 @@ class SegmentationConfig:
             shelf's 75-feature piece before the merge could join it (0.60 of its
             features kept), and every piece of a slid pair of scissors.
         arm_margin_px: with the tracks' ``arm_distance_px`` (the tracker's distance of
-            each feature to the arm's pixels), a body other than the largest whose
-            features all but ``1 - arm_share`` came within this many pixels of the arm
-            is discarded (:func:`drop_arm_dragged`): features beside the fingertip that
-            the arm's retract dragged along its edge move rigidly together and pass every
-            other test (benchmarks/results/tracking.md: nine such features, 4-14 px from
-            the arm, made the refrigerator's door two bodies). A pushed link keeps
-            features farther from the fingertip. 0 disables.
+            each feature to the arm's pixels), a body other than the largest, of at most
+            ``arm_max_features`` features, whose features all but ``1 - arm_share`` came
+            within this many pixels of the arm is discarded (:func:`drop_arm_dragged`):
+            features beside the fingertip that the arm's retract dragged along its edge
+            move rigidly together and pass every other test (benchmarks/results/
+            tracking.md: such features, 4-14 px from the arm, made a 12-feature body and
+            the refrigerator's door two bodies). A pushed link keeps features farther from
+            the fingertip (the scissors' blades: 11-21 % of them within 16 px) and has
+            more features (the catalog's links show at least 100). 0 disables.
         arm_share: see ``arm_margin_px``, in (0, 1].
+        arm_max_features: see ``arm_margin_px`` (>= 1).
     """
 
     min_cluster_size: int = 8
@@ -175,6 +178,7 @@ class SegmentationConfig:
     sparse_drop_with_merge: bool = False
     arm_margin_px: float = 16.0
     arm_share: float = 0.9
+    arm_max_features: int = 40
 
     def __post_init__(self):
         if int(self.min_cluster_size) < 1:
@@ -200,6 +204,8 @@ class SegmentationConfig:
                 "rigid_merge_reassign_passes: expected >= 0, got "
                 f"{self.rigid_merge_reassign_passes}"
             )
+        if int(self.arm_max_features) < 1:
+            raise ValueError(f"arm_max_features: expected >= 1, got {self.arm_max_features}")
         if not 0.0 < float(self.arm_share) <= 1.0:
             raise ValueError(f"arm_share: expected a value in (0, 1], got {self.arm_share}")
         if not 0.0 < float(self.rigid_merge_share) <= 1.0:
@@ -395,6 +401,7 @@ def segment_rigid_bodies(
             sub.arm_distance_px,
             margin_px=float(config.arm_margin_px),
             share=float(config.arm_share),
+            max_features=int(config.arm_max_features),
         )
         dragged = before - (int(sub_labels.max()) + 1 if sub_labels.size else 0)
     labels[usable] = sub_labels
@@ -415,9 +422,14 @@ def segment_rigid_bodies(
 
 
 def drop_arm_dragged(
-    labels: np.ndarray, arm_distance_px: np.ndarray, *, margin_px: float, share: float
+    labels: np.ndarray,
+    arm_distance_px: np.ndarray,
+    *,
+    margin_px: float,
+    share: float,
+    max_features: int | None = None,
 ) -> np.ndarray:
-    """Discards the bodies made (almost) only of features that came close to the arm.
+    """Discards the small bodies made (almost) only of features that came close to the arm.
 
     Args:
         labels: (N,) int body per feature (-1: discarded).
@@ -425,6 +437,7 @@ def drop_arm_dragged(
         margin_px: a feature within this distance was beside the arm (> 0).
         share: a body is discarded when at least this share of its features was beside
             the arm, in (0, 1]. The largest body (the static scene, ordinarily) is kept.
+        max_features: only bodies of at most this many features are discarded (None: any).
 
     Returns:
         The labels with those bodies' features -1, the rest renumbered 0.. largest first.
@@ -442,6 +455,9 @@ def drop_arm_dragged(
         raise ValueError(f"margin_px: expected a positive distance, got {margin_px}")
     if not 0.0 < share <= 1.0:
         raise ValueError(f"share: expected a value in (0, 1], got {share}")
+    if max_features is not None and int(max_features) < 1:
+        raise ValueError(f"max_features: expected >= 1 or None, got {max_features}")
+    limit = np.inf if max_features is None else int(max_features)
     bodies = [b for b in np.unique(labels) if b >= 0]
     if len(bodies) < 2:
         return labels.copy()
@@ -449,7 +465,8 @@ def drop_arm_dragged(
     out = labels.copy()
     for b in bodies:
         rows = labels == b
-        if b != largest and np.mean(dist[rows] < margin_px) >= share:
+        small = np.count_nonzero(rows) <= limit
+        if b != largest and small and np.mean(dist[rows] < margin_px) >= share:
             out[rows] = -1
     return out if np.array_equal(out, labels) else _renumber(out)
 

@@ -378,20 +378,21 @@ def test_a_body_of_features_beside_the_arm_is_dropped():
     near = np.full(seq.tracks.num_features, np.inf)
     near[truth == 2] = 5.0  # every feature of box b came within 5 px of the arm
     near[truth == 0] = 3.0  # a few static ones too
-    seg = segment_rigid_bodies(
-        dataclasses.replace(seq.tracks, arm_distance_px=near), predictors=RGBD_PREDICTORS
-    )
+    tracks = dataclasses.replace(seq.tracks, arm_distance_px=near)
+    # Box b has about 70 features: more than a dragged cluster (arm_max_features, 40).
+    assert _body_count(tracks) == 3
+    small = SegmentationConfig(arm_max_features=100)
+    seg = segment_rigid_bodies(tracks, predictors=RGBD_PREDICTORS, config=small)
     assert seg.num_bodies == 2, seg.message
     assert "beside the arm" in seg.message
     assert np.mean(seg.labels[truth == 2] == -1) > 0.9
     assert np.mean(seg.labels[truth == 1] >= 0) > 0.9
     # Off (0), or a body with more than 1 - arm_share of its features farther away: kept.
-    off = SegmentationConfig(arm_margin_px=0.0)
-    tracks = dataclasses.replace(seq.tracks, arm_distance_px=near)
+    off = SegmentationConfig(arm_margin_px=0.0, arm_max_features=100)
     assert _body_count(tracks, off) == 3
     rows = np.flatnonzero(truth == 2)
     near[rows[: len(rows) // 5]] = 40.0
-    assert _body_count(dataclasses.replace(seq.tracks, arm_distance_px=near)) == 3
+    assert _body_count(dataclasses.replace(seq.tracks, arm_distance_px=near), small) == 3
 
 
 def _body_count(tracks, config=None):
@@ -406,6 +407,13 @@ def test_drop_arm_dragged_keeps_the_largest_body_and_renumbers():
     np.testing.assert_array_equal(out, [0] * 6 + [1] * 4 + [-1] * 4)
     out = drop_arm_dragged(labels, dist, margin_px=16.0, share=0.75)
     np.testing.assert_array_equal(out, [0] * 6 + [-1] * 8)
+    # Only bodies of at most max_features go: body 1 (4 features) stays with 3.
+    out = drop_arm_dragged(labels, dist, margin_px=16.0, share=0.75, max_features=3)
+    np.testing.assert_array_equal(out, [0] * 6 + [1] * 4 + [-1] * 4)
+    with pytest.raises(ValueError, match="max_features"):
+        drop_arm_dragged(labels, dist, margin_px=16.0, share=0.9, max_features=0)
+    with pytest.raises(ValueError, match="arm_max_features"):
+        SegmentationConfig(arm_max_features=0)
     untouched = drop_arm_dragged(labels, np.full(14, np.inf), margin_px=16.0, share=0.9)
     np.testing.assert_array_equal(untouched, labels)
     with pytest.raises(ValueError, match="arm_distance_px: expected shape"):
