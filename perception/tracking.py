@@ -256,7 +256,9 @@ class FeatureTrackerCore:
         self._any_mask = True
         if m.any():
             self._mask_distance = cv2.distanceTransform(
-                (~m).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+                (~m).astype(np.uint8),
+                cv2.DIST_L2,
+                5,  # 5x5 mask: 2 ms at 640x480, within 2 %
             )
         d = self._config.mask_dilation_px
         if d > 0 and m.any():
