@@ -41,6 +41,10 @@ or mm; should be 0).
 
     .venv/bin/python benchmarks/tasks.py --tasks office_door,laptop --seeds 10 --verbose
 
+With ``--jsonl FILE`` each finished trial is appended to FILE as one JSON line; runs split
+over processes (e.g. one per core, each with its own ``--tasks``) are merged into one table
+with ``--summarize FILE ...``, which runs nothing.
+
 Prints one line per trial and the table; never passes or fails on time. Timings depend on
 the machine's load.
 """

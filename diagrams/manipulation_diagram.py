@@ -163,7 +163,10 @@ def build_manipulation_diagram(
             at 0, floating bodies at the model's pose).
         config: the tracker's and the controller's parameters (``tracker``,
             ``controller``).
-        planner_config: the planner's timing, budget and MPC parameters.
+        planner_config: the planner's timing, budget and MPC parameters. Its
+            ``touch_radius_m`` and ``touch_look_ahead_m`` are replaced, as the Python loop
+            sets them: the fingertip's radius plus ``reperception.touch_margin_m``, and
+            ``reperception.touch_look_ahead_m`` (0 without the clearance cloud).
         reperception: the re-perception parameters.
         plant_state: the plant's positions and velocities to start from (the plant's
             order, e.g. ``plant.GetPositionsAndVelocities(context)`` of a station built

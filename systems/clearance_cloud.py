@@ -128,7 +128,9 @@ class ClearanceCloud(LeafSystem):
         self.DeclareAbstractOutputPort(
             "points", lambda: AbstractValue.Make(np.zeros((0, 3))), self._calc
         )
-        self.DeclareAbstractOutputPort(
+        # Cached like every output: ``points`` reads it, so the back-projection of a
+        # planned push's depth image runs once for the controller and the planner.
+        self._depth_out = self.DeclareAbstractOutputPort(
             "depth_points",
             lambda: AbstractValue.Make(np.zeros((0, 3))),
             lambda c, o: o.set_value(self._depth_points(c)),
@@ -167,7 +169,7 @@ class ClearanceCloud(LeafSystem):
         return voxel_thin(p_W[in_workspace(p_W, self._lo, self._hi, self._min_height)], self._voxel)
 
     def _calc(self, context, output) -> None:
-        parts = [self._depth_points(context), self._known]
+        parts = [self._depth_out.Eval(context), self._known]
         if self._extra.HasValue(context):
             extra = self._extra.Eval(context)
             if extra is not None:

@@ -90,14 +90,11 @@ def test_the_system_outputs_the_block_and_the_extra_points_and_remembers_what_th
     arm_labels = labels.copy()
     arm_labels[:, 20:44] = ARM
     cloud.GetInputPort("extra_points").FixValue(context, None)
+    # The periodic update (at 0 and 0.5 s) remembers the block before the arm comes.
+    Simulator(cloud, context).AdvanceTo(0.6)
     fresh = cloud.CreateDefaultContext()
-    for c, (d, lab) in ((context, (arm_depth, arm_labels)), (fresh, (arm_depth, arm_labels))):
-        if c is context:
-            # The periodic update (at 0 and 0.5 s) remembers the block first.
-            simulator = Simulator(cloud, context)
-            simulator.AdvanceTo(0.6)
-        depth_image, label_image = _images(d, lab)
-        c.SetTime(1.0)
+    for c in (context, fresh):
+        depth_image, label_image = _images(arm_depth, arm_labels)
         cloud.GetInputPort("depth_image").FixValue(c, depth_image)
         cloud.GetInputPort("label_image").FixValue(c, label_image)
     # Remembered: the block is still there; never seen without the arm: nothing.
