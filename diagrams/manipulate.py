@@ -234,7 +234,7 @@ class _Loop:
     def estimate(self) -> dict:
         return dict(self.q)
 
-    def execute(self, command) -> None:
+    def execute(self, command) -> dict:
         from planning.target_mpc import first_touch
 
         wall0 = time.perf_counter()
@@ -275,6 +275,7 @@ class _Loop:
         self.q = q_after
         if self.on_push is not None:
             self.on_push(log)
+        return details
 
 
 def run_closed_loop(

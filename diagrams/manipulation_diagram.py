@@ -10,8 +10,9 @@ discovered model's configuration from the tracks of each push) and the
   interaction starts and when its push phase begins;
 - ``push_controller``'s ``phase`` -> the estimator (when the push is done it registers the
   model to the tracks and updates ``q_estimate``); its ``done`` -> the planner;
-- the estimator's ``q_estimate`` -> ``target_configuration_planner`` -> ``command`` -> the
-  controller (and the estimator, which reads the pushed link from it); the estimator's
+- the estimator's ``q_estimate`` (and ``observation``: was the pushed joint
+  re-perceived) -> ``target_configuration_planner`` -> ``command`` -> the controller
+  (and the estimator, which reads the pushed link from it); the estimator's
   ``object_points`` (the model's link boxes at the estimate) and the camera's depth and
   label images -> ``clearance_cloud`` (:class:`systems.clearance_cloud.ClearanceCloud`:
   the depth points above the table, the arm's pixels filled with the depth last seen
@@ -238,6 +239,7 @@ def build_manipulation_diagram(
     else:
         connect(estimator.GetOutputPort("object_points"), controller.GetInputPort("object_points"))
     connect(estimator.GetOutputPort("q_estimate"), planner.GetInputPort("q_estimate"))
+    connect(estimator.GetOutputPort("observation"), planner.GetInputPort("observation"))
     connect(controller.GetOutputPort("done"), planner.GetInputPort("done"))
     connect(planner.GetOutputPort("command"), controller.GetInputPort("command"))
     diagram = builder.Build()

@@ -38,6 +38,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
@@ -132,7 +133,14 @@ def joint_name(parent: int, child: int) -> str:
 
 
 def body_box(points, *, min_box_size: float = 0.01) -> BoxGeometry:
-    """The oriented bounding box of ``points`` along their principal axes.
+    """The oriented bounding box of ``points``: normal to their least principal axis, and
+    in that plane the rectangle of least area around them (OpenCV's rotating calipers,
+    ``cv2.minAreaRect``), its longer side first.
+
+    The principal axes alone tilt the box on a link seen unevenly (a scissor blade half
+    hidden under the other: 3 degrees, and a face 10 mm outside the blade at its end, where
+    the planner pushes it); the least-area rectangle lies along the straight edges that the
+    features line. The box's z axis is the least principal axis (a flat link's normal).
 
     Args:
         points: (M, 3) finite points, M >= 1, metres.
@@ -160,6 +168,15 @@ def body_box(points, *, min_box_size: float = 0.01) -> BoxGeometry:
     if np.linalg.det(R) < 0:
         R[:, 2] = -R[:, 2]
     local = (P - mean) @ R
+    if P.shape[0] >= 3:
+        corners = cv2.boxPoints(cv2.minAreaRect(local[:, :2].astype(np.float32)))
+        edges = np.diff(corners[:3].astype(float), axis=0)
+        lengths = np.linalg.norm(edges, axis=1)
+        if lengths.max() > 1e-9:
+            u = edges[int(np.argmax(lengths))] / lengths.max()
+            turn = np.array([[u[0], -u[1]], [u[1], u[0]]])  # in-plane axes (u, u turned 90)
+            R[:, :2] = R[:, :2] @ turn
+            local = (P - mean) @ R
     lo, hi = local.min(axis=0), local.max(axis=0)
     size = np.maximum(hi - lo, min_box_size)
     X = np.eye(4)

@@ -47,8 +47,16 @@ How one push is chosen (all in the world frame ``W``, metres and radians):
    ``eta = 1`` is one observation of ``eta``; :func:`update_after_push` keeps a recursive
    mean with a floor on the gain (it follows a slowly changing efficiency, e.g. the
    sub-linear rotation of a door pushed along a straight line). A push that moved the joint
-   less than ``stall_fraction`` of the prediction counts as a stall; ``max_stalls`` stalls
-   in a row make the joint "infeasible" (blocked, or the force cap is too low).
+   less than ``stall_fraction`` of the prediction is a stall, and what else the push did
+   says why: when the pushed tool moved (a floating body of the model) the push
+   engaged and that side of the joint is inefficient (its efficiency is updated and the
+   next push tries the joint's other side); when nothing moved the fingertip most likely
+   stopped short of the real surface (a model box a few millimetres off a thin blade's
+   edge), so the push's travel past the modelled surface is known to be free and the next
+   push on that side adds it (``slack``, up to ``max_slack``; the efficiency is not
+   updated, and the range constraint counts only the push beyond it); when the joint was
+   not re-perceived nothing is learned. ``max_stalls`` stalls in a row make the joint
+   "infeasible" (blocked, or the force cap is too low).
 
 A configuration estimate maps joint names to values and, for a model whose base link floats
 (a tool lying free on the table), may also give that body's pose ``X_WB`` (4x4), so that
@@ -132,6 +140,11 @@ class TargetMpcConfig:
         stall_fraction: a push moving the joint less than this share of the prediction
             (with ``eta = 1``) is a stall.
         max_stalls: this many stalls in a row make the joint infeasible.
+        max_slack: the most a side's pushes are extended by the travel that stalls with
+            nothing moving showed free (``MpcState.slack``), m.
+        still_m, still_deg: in a stall, a floating body that moved less than this (m; deg
+            of rotation) counts as still (with all of them still, the push did not
+            engage).
         sample_spacing: spacing of the contact candidates on the link faces, m.
         plane_keep_fraction: the push direction is projected into the table plane when the
             horizontal part keeps at least this share of the point velocity.
@@ -183,7 +196,10 @@ class TargetMpcConfig:
     efficiency_uncertainty: float = 1.0
     efficiency_min_gain: float = 0.3
     stall_fraction: float = 0.15
-    max_stalls: int = 2
+    max_stalls: int = 3
+    max_slack: float = 0.02
+    still_m: float = 0.003
+    still_deg: float = 1.0
     sample_spacing: float = 0.01
     plane_keep_fraction: float = 0.7
     face_alignment: float = 0.5
@@ -236,6 +252,9 @@ class TargetMpcConfig:
             "effort_weight",
             "efficiency_uncertainty",
             "stall_fraction",
+            "max_slack",
+            "still_m",
+            "still_deg",
             "pre_push_offset",
             "min_reach",
             "min_contact_height",
@@ -247,6 +266,11 @@ class TargetMpcConfig:
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: expected a finite value >= 0, got {v}")
+        if self.max_slack > self.max_push_distance - self.min_push_distance:
+            raise ValueError(
+                f"max_slack: expected <= max_push_distance - min_push_distance "
+                f"({self.max_push_distance - self.min_push_distance:g}), got {self.max_slack}"
+            )
         if self.min_push_distance > self.max_push_distance:
             raise ValueError(
                 f"min_push_distance: expected <= max_push_distance ({self.max_push_distance}), "
@@ -1232,7 +1256,11 @@ class MpcState:
         observations: joint name -> number of efficiency observations.
         stalls: joint name -> consecutive pushes that did (almost) not move the joint.
         other_side: joint name -> True to push the side of the joint that
-            ``parent_push_mass_ratio`` does not choose (toggled by every stall).
+            ``parent_push_mass_ratio`` does not choose (toggled by a stall in which the
+            tool moved, or one that could not extend the push further).
+        slack: efficiency key (see ``PushPlan.efficiency_key``) -> the travel past the
+            modelled surface that stalls with nothing moving showed free, m: the next
+            pushes on that side are that much longer.
         pushes: pushes made so far.
     """
 
@@ -1240,6 +1268,7 @@ class MpcState:
     observations: dict = field(default_factory=dict)
     stalls: dict = field(default_factory=dict)
     other_side: dict = field(default_factory=dict)
+    slack: dict = field(default_factory=dict)
     pushes: int = 0
 
 
@@ -1257,7 +1286,10 @@ class PushPlan:
         errors: joint name -> target minus estimate, rad or m.
         q_predicted: the joint's predicted value after the push (nominal efficiency).
         q_pessimistic: the joint's value after the push with the pessimistic efficiency.
-        unit_motion: the predicted joint motion of the push with efficiency 1, rad or m.
+        unit_motion: the predicted joint motion of the push with efficiency 1, rad or m
+            (of the push beyond ``slack``).
+        slack: the part of the push distance added for the travel earlier stalls showed
+            free (``MpcState.slack``), m; the command's distance includes it.
         horizon_d: the QP's push distances over the horizon, m.
         horizon_q: the QP's predicted joint values over the horizon (first = q).
         contact: the contact choice.
@@ -1277,6 +1309,7 @@ class PushPlan:
     q_predicted: float = float("nan")
     q_pessimistic: float = float("nan")
     unit_motion: float = 0.0
+    slack: float = 0.0
     horizon_d: tuple = ()
     horizon_q: tuple = ()
     contact: ContactChoice | None = None
@@ -1451,6 +1484,10 @@ def plan_push(
         # The push the QP wants is too short to execute; make the shortest one if even the
         # pessimistic prediction stays in range, otherwise the range blocks the motion.
         distance = config.min_push_distance
+    # Travel that earlier pushes on this side showed free (nothing moved) comes first;
+    # the joint moves only with the push beyond it, and the arm reaches max_push_distance.
+    slack = min(float(state.slack.get(key, 0.0)), config.max_slack)
+    distance = min(distance, config.max_push_distance - slack)
     q_pess = q[joint] + sign * eta_p * distance / contact.gain
     if (sign > 0 and q_pess > upper + 1e-9) or (sign < 0 and q_pess < lower - 1e-9):
         return PushPlan(
@@ -1468,16 +1505,17 @@ def plan_push(
     command = PushCommand(
         contact_point_W=contact.contact_point_W,
         direction_W=contact.direction_W,
-        distance=distance,
+        distance=distance + slack,
         max_force=config.max_force,
         link=model.body_id(contact.body),
         action="target_mpc",
     )
     unit = sign * distance / contact.gain
+    extra = f" + {slack * 1000:.1f} mm free travel" if slack > 0 else ""
     return PushPlan(
         status="moving",
         message=(
-            f"push {joint!r} {distance * 1000:.1f} mm at {contact.body!r} "
+            f"push {joint!r} {distance * 1000:.1f} mm{extra} at {contact.body!r} "
             f"(gain {contact.gain:.3f}, efficiency {eta:.2f}); errors: "
             f"{_report_errors(model, errors)}"
         ),
@@ -1486,6 +1524,7 @@ def plan_push(
         q_predicted=q[joint] + eta * unit,
         q_pessimistic=q_pess,
         unit_motion=unit,
+        slack=slack,
         horizon_d=tuple(float(x) for x in d),
         horizon_q=tuple(float(x) for x in qs),
         contact=contact,
@@ -1500,18 +1539,29 @@ def update_after_push(
     plan: PushPlan,
     q_observed: Mapping[str, float],
     config: TargetMpcConfig | None = None,
+    *,
+    observed: bool | None = None,
 ) -> MpcState:
-    """Updates the efficiency estimate and stall count from a push's observed outcome.
+    """Updates the efficiency estimate, stall count and slack from a push's outcome.
 
     One observation ``eta_obs = (q_after - q_before) / unit_motion`` (clipped to
     ``efficiency_bounds``) enters a recursive mean ``eta += k (eta_obs - eta)`` with
-    ``k = max(1 / (n + 1), efficiency_min_gain)``.
+    ``k = max(1 / (n + 1), efficiency_min_gain)``. A stall (``eta_obs < stall_fraction``)
+    is read by what else moved (see the module docstring, step 4): the tool moved (a
+    floating body beyond ``still_m`` / ``still_deg``): an efficiency observation, and the
+    other side next; nothing moved: no
+    efficiency observation, the push's travel past the modelled surface (its distance
+    less ``min_push_distance``, where the controller may stop short) becomes the side's
+    slack, and the other side is tried once the slack cannot grow; the joint not
+    re-perceived (``observed`` False): only the stall is counted.
 
     Args:
         state: the state before the push.
         plan: the plan that was executed (status "moving").
         q_observed: the configuration estimate after the push.
         config: the planner parameters.
+        observed: whether the pushed joint was re-perceived after the push (None: the
+            estimate is taken as observed).
 
     Returns:
         The new state (``pushes`` counted up; unchanged otherwise when the plan made no push).
@@ -1533,21 +1583,53 @@ def update_after_push(
     eta = float(state.efficiency.get(key, config.initial_efficiency))
     stalls = dict(state.stalls)
     other_side = dict(state.other_side)
-    if ratio < config.stall_fraction:
-        stalls[joint] = stalls.get(joint, 0) + 1
-        other_side[joint] = not other_side.get(joint, False)
-    else:
+    slack = dict(state.slack)
+    learn = True
+    if ratio >= config.stall_fraction:
         stalls[joint] = 0
-    k = max(1.0 / (n + 1), config.efficiency_min_gain)
-    eta = eta + k * (float(np.clip(ratio, lo, hi)) - eta)
+    else:
+        stalls[joint] = stalls.get(joint, 0) + 1
+        if observed is False:
+            learn = False
+        elif _tool_moved(plan, q_observed, config):
+            other_side[joint] = not other_side.get(joint, False)
+        else:
+            learn = False
+            distance = plan.command.distance if plan.command is not None else plan.slack
+            free = min(config.max_slack, distance - config.min_push_distance)
+            if free > plan.slack + 1e-9:
+                slack[key] = free
+            else:  # this side cannot be pushed farther: try the other
+                other_side[joint] = not other_side.get(joint, False)
+    efficiency, observations = dict(state.efficiency), dict(state.observations)
+    if learn:
+        k = max(1.0 / (n + 1), config.efficiency_min_gain)
+        efficiency[key] = eta + k * (float(np.clip(ratio, lo, hi)) - eta)
+        observations[key] = n + 1
     return replace(
         state,
-        efficiency={**state.efficiency, key: eta},
-        observations={**state.observations, key: n + 1},
+        efficiency=efficiency,
+        observations=observations,
         stalls=stalls,
         other_side=other_side,
+        slack=slack,
         pushes=state.pushes + 1,
     )
+
+
+def _tool_moved(plan: PushPlan, q_observed: Mapping, config: TargetMpcConfig) -> bool:
+    """True when a push that did not move its joint moved a floating body of the object
+    (farther than ``config.still_m`` or turned more than ``config.still_deg``)."""
+    for name, before in plan.q.items():
+        if np.ndim(before) != 2 or name not in q_observed:
+            continue
+        A, B = np.asarray(before, dtype=float), np.asarray(q_observed[name], dtype=float)
+        if np.linalg.norm(B[:3, 3] - A[:3, 3]) > config.still_m:
+            return True
+        cos = (np.trace(A[:3, :3].T @ B[:3, :3]) - 1.0) / 2.0
+        if math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0)))) > config.still_deg:
+            return True
+    return False
 
 
 def reactive_plan(
@@ -1676,6 +1758,15 @@ def _estimate(estimate_q, model):
     return dict(out), model
 
 
+def _was_observed(outcome, joint: str) -> bool | None:
+    """What ``execute`` said about the re-perception of ``joint`` (None: nothing)."""
+    if isinstance(outcome, bool):
+        return outcome
+    if isinstance(outcome, Mapping) and isinstance(outcome.get(joint), Mapping):
+        return bool(outcome[joint].get("observed", False))
+    return None
+
+
 def _run_loop(model, estimate_q, execute, target, budget, config, planner) -> ManipulationResult:
     if int(budget) != budget or budget < 0:
         raise ValueError(f"budget: expected an integer number of pushes >= 0, got {budget}")
@@ -1688,10 +1779,12 @@ def _run_loop(model, estimate_q, execute, target, budget, config, planner) -> Ma
         plan = planner(model, q, target, state, config, budget_left=int(budget) - len(history))
         if plan.status != "moving":
             break
-        execute(plan.command)
+        outcome = execute(plan.command)
         q_after, model = _estimate(estimate_q, model)
         _check_q(model, q_after, target)
-        state = update_after_push(state, plan, q_after, config)
+        state = update_after_push(
+            state, plan, q_after, config, observed=_was_observed(outcome, plan.joint)
+        )
         history.append(
             PushRecord(
                 plan=plan,
@@ -1728,7 +1821,11 @@ def manipulate(
         model_plant: the discovered model (a :class:`TargetModel` around its plant).
         estimate_q: re-perceives and returns the joint configuration estimate (joint name ->
             rad or m), or ``(estimate, revised_model)`` when perception revised the model.
-        execute: carries out one :class:`PushCommand` (returns when the push is over).
+        execute: carries out one :class:`PushCommand` (returns when the push is over);
+            it may return whether the pushed joint was re-perceived, as a bool or as
+            :func:`planning.reperception.observe_change`'s details (joint name -> dict with
+            ``observed``): a push not re-perceived counts as a stall and teaches nothing
+            else (see :func:`update_after_push`).
         target: a target string or mapping (see :func:`check_target`).
         budget: the most pushes to make.
         config: the planner parameters.

@@ -16,6 +16,7 @@ budget is spent or the target is infeasible, and then outputs None. All the math
     - done
     - model (optional)
     - scene_points (optional)
+    - observation (optional)
     output_ports:
     - command
     - status
@@ -152,6 +153,12 @@ class TargetConfigurationPlanner(LeafSystem):
         scene_points (input, abstract, optional): (N, 3) world points of the surfaces the
             camera shows (e.g. ``ClearanceCloud``'s ``depth_points``), for the first-touch
             correction of the contact point (see :class:`TargetPlannerConfig`).
+        observation (input, abstract, optional): the re-perception of the last push (the
+            ``ConfigurationEstimator``'s ``observation``: ``t``, ``status``, ``details``);
+            a push whose joint it says was not re-perceived teaches the planner nothing but
+            the stall (:func:`planning.target_mpc.update_after_push`), and so does one
+            with no observation newer than the push; unconnected, every estimate counts
+            as observed.
         command (output, abstract): the :class:`PushCommand` to execute, or None (nothing
             to do: waiting, or finished).
         status (output, abstract): a :class:`PlannerStatus`.
@@ -186,6 +193,9 @@ class TargetConfigurationPlanner(LeafSystem):
         self._model_port = self.DeclareAbstractInputPort("model", AbstractValue.Make(object()))
         self._scene_port = self.DeclareAbstractInputPort(
             "scene_points", AbstractValue.Make(object())
+        )
+        self._observation_port = self.DeclareAbstractInputPort(
+            "observation", AbstractValue.Make(object())
         )
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(_State()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.update_period, 0.0, self._update)
@@ -275,6 +285,20 @@ class TargetConfigurationPlanner(LeafSystem):
         )
         return dataclasses.replace(plan, command=command)
 
+    def _observed(self, s: _State, context) -> bool | None:
+        """Whether the last push's joint was re-perceived (None: the input is unconnected)."""
+        if not self._observation_port.HasValue(context) or s.plan is None:
+            return None
+        obs = self._observation_port.Eval(context)
+        t = getattr(obs, "t", None)
+        if t is None or not t >= s.t_issue:  # None, or the observation of an earlier push
+            return False
+        if getattr(obs, "status", "observed") != "observed":
+            return False
+        details = getattr(obs, "details", None) or {}
+        record = details.get(s.plan.joint)
+        return bool(record.get("observed", False)) if isinstance(record, Mapping) else False
+
     def _done(self, context) -> bool:
         return bool(self._done_port.Eval(context)) if self._done_port.HasValue(context) else False
 
@@ -312,7 +336,9 @@ class TargetConfigurationPlanner(LeafSystem):
             return self._waiting(s, why)
         mpc = s.mpc
         if s.phase == "settling" and s.plan is not None:
-            mpc = update_after_push(mpc, s.plan, q, c.mpc)
+            mpc = update_after_push(
+                mpc, s.plan, q, c.mpc, observed=self._observed(s, context)
+            )
         try:
             plan = plan_push(model, q, self._target, mpc, c.mpc, budget_left=c.budget - mpc.pushes)
         except ValueError as e:  # e.g. a revised model whose range excludes the target

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform
@@ -64,6 +66,30 @@ def test_box_inertia_is_physical():
     assert flat.size.min() == pytest.approx(0.01)
     with pytest.raises(ValueError, match="points: expected shape"):
         body_box(np.zeros((0, 3)))
+
+
+def test_body_box_lies_along_the_edges_of_a_link_seen_unevenly():
+    """A 38 x 11 cm blade turned 20 degrees, its middle hidden under another blade (an 11 cm
+    strip across it at 95 degrees) and few features on one half of one end: the box lies
+    along its edges (where the principal axes tilt it by degrees) and inside it."""
+    rng = np.random.default_rng(3)
+    yaw = math.radians(20.0)
+    R = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+    local = np.c_[rng.uniform(-0.19, 0.19, 4000), rng.uniform(-0.055, 0.055, 4000)]
+    keep = rng.uniform(size=4000) < np.where((local[:, 0] > 0) & (local[:, 1] < 0), 0.15, 1.0)
+    strip = np.abs(local @ [math.cos(math.radians(5)), math.sin(math.radians(5))]) < 0.055
+    local = local[keep & ~strip][:300]
+    pts = np.c_[local @ R.T + [0.6, 0.0], rng.uniform(0.0, 0.008, len(local))]
+    box = body_box(pts)
+    axis = box.X_MB[:3, 0]
+    assert abs(math.degrees(math.atan2(axis[1], axis[0])) % 180.0 - 20.0) < 0.5
+    corners = np.array([[x, y, 0] for x in (-0.5, 0.5) for y in (-0.5, 0.5)]) * box.size
+    inside = ((corners @ box.X_MB[:3, :3].T + box.X_MB[:3, 3])[:, :2] - [0.6, 0.0]) @ R
+    assert np.all(np.abs(inside) <= [0.19 + 1e-3, 0.055 + 1e-3])
+    # The principal axes alone tilt it (what the box was before).
+    centred = pts - pts.mean(axis=0)
+    pca = np.linalg.svd(centred, full_matrices=False)[2][0]
+    assert abs(math.degrees(math.atan2(pca[1], pca[0])) % 180.0 - 20.0) > 3.0
 
 
 def test_convex_hull_obj_faces_point_outwards():

@@ -426,16 +426,22 @@ def test_after_a_stall_the_other_side_of_a_free_joint_is_pushed():
     c, _ = select_contact(door_model(), {"hinge": 0.3}, "hinge", 1, other_side=True)
     assert c.body == "body_1"
 
+    even.set_configuration({"slide": 0.15})
+    X = even.body_pose_W("body_0").GetAsMatrix4()
+
     def run(moves_on):
-        q, state, bodies = 0.15, MpcState(), []
+        q, X_WB, state, bodies = 0.15, X.copy(), MpcState(), []
         for _ in range(6):
-            plan = plan_push(even, {"slide": q}, {"slide": 0.05}, state, config)
+            plan = plan_push(even, {"slide": q, "body_0": X_WB}, {"slide": 0.05}, state, config)
             if plan.status != "moving":
                 return plan, bodies, state
             bodies.append(plan.contact.body)
+            X_WB = X_WB.copy()
             if plan.contact.body in moves_on:
                 q += plan.unit_motion
-            state = update_after_push(state, plan, {"slide": q}, config)
+            else:  # the whole tool slid 2 cm along the push
+                X_WB[:3, 3] += 0.02 * plan.command.direction_W
+            state = update_after_push(state, plan, {"slide": q, "body_0": X_WB}, config)
         return plan, bodies, state
 
     plan, bodies, state = run({"body_0"})
@@ -443,8 +449,50 @@ def test_after_a_stall_the_other_side_of_a_free_joint_is_pushed():
     assert bodies[0] == "body_1" and set(bodies[1:]) == {"body_0"}  # it keeps to it
     assert state.efficiency["slide via body_0"] == pytest.approx(1.0)
     assert state.efficiency["slide"] < 0.2  # the stalled side's estimate is its own
+    assert not state.slack  # the pushes engaged: no free travel
     plan, bodies, _ = run(set())
-    assert plan.status == "infeasible" and bodies == ["body_1", "body_0"]
+    assert plan.status == "infeasible" and bodies == ["body_1", "body_0", "body_1"]
+
+
+def test_a_push_that_moved_nothing_is_extended_by_its_free_travel(door):
+    """A push that stopped short of the real surface (a model box a few mm off a thin
+    blade's edge) moved nothing: the next push on that side adds the travel it showed free,
+    the efficiency estimate stays, and the range constraint counts only the push beyond
+    it. Without re-perception nothing is learned; max_stalls misses give up."""
+    config = TargetMpcConfig()
+    state = MpcState()
+    plan = plan_push(door, {"hinge": 0.3}, "hinge=10deg", state, config)
+    assert plan.status == "moving" and plan.slack == 0.0
+    d0 = plan.command.distance
+    missed = update_after_push(state, plan, {"hinge": 0.3}, config)
+    assert missed.stalls["hinge"] == 1 and missed.pushes == 1
+    assert missed.efficiency == {} and missed.observations == {}  # no efficiency evidence
+    assert missed.slack["hinge"] == pytest.approx(min(config.max_slack, d0 - 0.005))
+    assert not missed.other_side.get("hinge", False)  # the same side, farther
+    again = plan_push(door, {"hinge": 0.3}, "hinge=10deg", missed, config)
+    assert again.contact.body == plan.contact.body
+    assert again.slack == pytest.approx(missed.slack["hinge"])
+    assert again.command.distance == pytest.approx(
+        again.slack + again.unit_motion * -1 * again.contact.gain
+    )
+    assert again.q_pessimistic == pytest.approx(plan.q_pessimistic)  # beyond the slack
+    assert "free travel" in again.message
+    # The joint moves on the second push: the estimate is of the push beyond the slack.
+    moved = update_after_push(missed, again, {"hinge": 0.3 + 0.5 * again.unit_motion}, config)
+    assert moved.stalls["hinge"] == 0 and moved.efficiency["hinge"] == pytest.approx(0.5)
+    assert moved.slack["hinge"] == missed.slack["hinge"]  # the face is still that far
+    # Not re-perceived: a stall, nothing else.
+    blind = update_after_push(state, plan, {"hinge": 0.3}, config, observed=False)
+    assert blind.stalls["hinge"] == 1 and not blind.slack and blind.efficiency == {}
+    # Misses in a row: the slack grows to max_slack, then the joint is given up.
+    q, s = 0.3, MpcState()
+    for _ in range(config.max_stalls):
+        p = plan_push(door, {"hinge": q}, "hinge=10deg", s, config)
+        assert p.status == "moving"
+        s = update_after_push(s, p, {"hinge": q}, config)
+    assert s.slack["hinge"] == pytest.approx(config.max_slack)
+    last = plan_push(door, {"hinge": q}, "hinge=10deg", s, config)
+    assert last.status == "infeasible" and "did not move" in last.message
 
 
 def test_a_blocked_joint_is_reported_infeasible(door):

@@ -1,6 +1,7 @@
 """System tests of the TargetConfigurationPlanner: fixed inputs, stepped in time."""
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -53,6 +54,7 @@ def test_ports_and_target(door):
         "done",
         "model",
         "scene_points",
+        "observation",
     ]
     assert [dut.get_output_port(i).get_name() for i in range(dut.num_output_ports())] == [
         "command",
@@ -118,6 +120,41 @@ def test_one_push_per_interaction_and_replanning(door):
     assert command is None
     assert status.status == "reached" and status.pushes == 2
     assert dut.get_state(context).phase == "finished"
+
+
+def test_observation_says_whether_a_stall_teaches_anything(door):
+    """A push after which the joint did not move: with the estimator's observation saying
+    the joint was re-perceived (nothing moved), the next push on that side is extended by
+    the travel it showed free; saying it was not (too few features), failing, or older
+    than the push, only the stall counts; unconnected, the estimate counts as observed."""
+
+    def second_push(observation):
+        dut, simulator, context = _setup(door, replan_delay=0.5, min_wait=0.2)
+        dut.GetInputPort("q_estimate").FixValue(context, {"hinge": 0.0})
+        done = dut.GetInputPort("done")
+        done.FixValue(context, False)
+        simulator.Initialize()
+        first = _outputs(dut, context)[0]
+        simulator.AdvanceTo(1.0)
+        if observation is not None:
+            dut.GetInputPort("observation").FixValue(context, observation)
+        done.FixValue(context, True)
+        simulator.AdvanceTo(1.7)
+        command, status = _outputs(dut, context)
+        return first, command, dut.get_state(context).mpc
+
+    def obs(t, observed, status="observed"):
+        details = {"hinge": {"observed": observed, "features": 40 if observed else 2}}
+        return SimpleNamespace(t=t, status=status, details=details)
+
+    first, command, mpc = second_push(obs(1.0, True))
+    assert mpc.stalls["hinge"] == 1 and mpc.slack["hinge"] > 0
+    assert command.distance > first.distance and mpc.efficiency == {}
+    for observation in (obs(1.0, False), obs(1.0, True, status="failed"), obs(-1.0, True)):
+        _, command, mpc = second_push(observation)
+        assert mpc.stalls["hinge"] == 1 and not mpc.slack and mpc.efficiency == {}
+    _, command, mpc = second_push(None)
+    assert mpc.stalls["hinge"] == 1 and mpc.slack["hinge"] > 0
 
 
 def test_scene_points_move_the_contact_to_the_first_surface(door):
