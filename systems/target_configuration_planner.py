@@ -336,9 +336,7 @@ class TargetConfigurationPlanner(LeafSystem):
             return self._waiting(s, why)
         mpc = s.mpc
         if s.phase == "settling" and s.plan is not None:
-            mpc = update_after_push(
-                mpc, s.plan, q, c.mpc, observed=self._observed(s, context)
-            )
+            mpc = update_after_push(mpc, s.plan, q, c.mpc, observed=self._observed(s, context))
         try:
             plan = plan_push(model, q, self._target, mpc, c.mpc, budget_left=c.budget - mpc.pushes)
         except ValueError as e:  # e.g. a revised model whose range excludes the target
