@@ -69,6 +69,13 @@ class ReperceptionConfig:
             least ``held_mass_ratio`` times heavier (model masses) than the link and what
             hangs from it, keeps its pose when at least ``held_fraction`` of its features
             that the link's motion does not explain did not move (within ``inlier_m``).
+        rigid_share: when the model's joint motion fits fewer than this share of the
+            features that one rigid motion of the moved link fits (RANSAC Kabsch), the
+            model's axis is off the real one (a pivot a few mm away: rotating about it
+            misplaces the features by more than ``inlier_m``), and the joint change is
+            read from that rigid motion instead: its rotation about the joint's axis
+            direction (revolute) or its translation along it (prismatic), relative to
+            the parent's motion.
         touch_look_ahead_m, touch_margin_m: before each push the contact point moves back
             along the push to the first surface the depth points show in the fingertip's
             path (its radius plus ``touch_margin_m``) up to ``touch_look_ahead_m`` before
@@ -92,6 +99,7 @@ class ReperceptionConfig:
     grid: int = 121
     held_fraction: float = 0.5
     held_mass_ratio: float = 2.0
+    rigid_share: float = 0.6
     touch_look_ahead_m: float = 0.06
     touch_margin_m: float = 0.003
     model_clearance_m: float = 0.01
@@ -115,6 +123,8 @@ class ReperceptionConfig:
             raise ValueError(
                 f"held_mass_ratio: expected a positive ratio, got {self.held_mass_ratio}"
             )
+        if not 0 < self.rigid_share <= 1:
+            raise ValueError(f"rigid_share: expected a share in (0, 1], got {self.rigid_share}")
         if not 0 < self.held_fraction <= 1:
             raise ValueError(f"held_fraction: expected a share in (0, 1], got {self.held_fraction}")
         if int(self.min_features) < 3:
@@ -341,14 +351,25 @@ def observe_change(
         if pushed is not None and pushed == info.parent and pushed in model.floating_bodies:
             own = features_of(info.parent)
             fit = None
+            how = "joint"
             if len(own) >= config.min_features:
                 fit = _fit_parent_change(model, name, q_before, p0[own], p1[own], config)
+                rigid = _rigid_joint_change(
+                    model, name, q_before, q_before, p0[own], p1[own], config, moved="parent"
+                )
+                if rigid is not None and (fit is None or fit[2] < config.rigid_share * rigid[2]):
+                    fit, how = rigid, "rigid"
             if fit is not None and fit[2] >= config.min_features:
                 value, rms, n, X_WP = fit
                 q_after[name] = value
                 q_after[info.parent] = X_WP
                 record.update(
-                    observed=True, inliers=int(n), rms_m=rms, features=int(len(own)), side="parent"
+                    observed=True,
+                    inliers=int(n),
+                    rms_m=rms,
+                    features=int(len(own)),
+                    side="parent",
+                    fit=how,
                 )
                 details[info.parent] = {
                     "observed": True,
@@ -373,25 +394,36 @@ def observe_change(
         # ones): when enough of them fit one joint change, the joint moved and the still
         # features in the child's box are the background's.
         fit = None
+        used = sel
         cand = np.union1d(sel[moved[sel]], spare)
         if len(cand) >= config.min_features:
             fit = _fit_joint_change(model, name, q_before, q_after, p0[cand], p1[cand], config)
             if fit is not None and fit[2] < config.min_features:
                 fit = None
             elif fit is not None:
+                used = cand
                 record.update(moved_features=int(len(cand)))
         if fit is None and len(sel) >= config.min_features:
             fit = _fit_joint_change(model, name, q_before, q_after, p0[sel], p1[sel], config)
-            if fit is not None and fit[2] < config.min_features:
-                # No joint change explains enough of them: the joint is not observed (a
-                # change fitted to one feature out of 33 read -22 degrees for -0.3).
-                record.update(inliers=int(fit[2]))
-                fit = None
+        how = "joint"
+        if len(used) >= config.min_features:
+            # One rigid motion of the same features fitting many more of them than the
+            # model's joint motion: the model's axis is off the real one.
+            rigid = _rigid_joint_change(
+                model, name, q_before, q_after, p0[used], p1[used], config, moved="child"
+            )
+            if rigid is not None and (fit is None or fit[2] < config.rigid_share * rigid[2]):
+                fit, how = rigid[:3], "rigid"
+        if fit is not None and fit[2] < config.min_features:
+            # No joint change explains enough of them: the joint is not observed (a
+            # change fitted to one feature out of 33 read -22 degrees for -0.3).
+            record.update(inliers=int(fit[2]))
+            fit = None
         if fit is None:
             continue
         value, rms, n = fit
         q_after[name] = value
-        record.update(observed=True, inliers=int(n), rms_m=rms)
+        record.update(observed=True, inliers=int(n), rms_m=rms, fit=how)
     for body in pushed_parents & set(model.floating_bodies):
         sel = (features_of(body), features_of(pushed))
         _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, sel, details, config)
@@ -454,6 +486,71 @@ def _moved_from_parent(model, parent, q_before, q_after, p0, p1, config) -> np.n
     T = X1 @ np.linalg.inv(X0)
     carried = p0 @ T[:3, :3].T + T[:3, 3]
     return np.linalg.norm(p1 - carried, axis=1) > config.moved_m
+
+
+def _joint_motion_W(model, name, q) -> np.ndarray:
+    """The joint's unit motion in the world at ``q``: the rotation vector (revolute, rad
+    per rad) or translation (prismatic, m per m) of its child per unit of the joint."""
+    from scipy.spatial.transform import Rotation
+
+    h = 1e-4
+    model.set_configuration(q)
+    X0 = model.body_pose_W(model.joints[name].child).GetAsMatrix4()
+    model.set_configuration({**q, name: float(q[name]) + h})
+    X1 = model.body_pose_W(model.joints[name].child).GetAsMatrix4()
+    model.set_configuration(q)
+    D = X1 @ np.linalg.inv(X0)
+    if model.joints[name].type == "revolute":
+        return Rotation.from_matrix(D[:3, :3]).as_rotvec() / h
+    return D[:3, 3] / h
+
+
+def _rigid_joint_change(model, name, q_before, q_after, p0, p1, config, *, moved: str):
+    """The joint value from one rigid motion of the features of the link that moved.
+
+    ``moved="child"``: the features are the child's, the parent moves as ``q_after`` says
+    (the world: not at all); ``moved="parent"``: they are the parent's and the child held
+    still. The child's motion relative to the parent's, ``M = T_parent^-1 T_child``, gives
+    the change: its rotation vector along the joint's axis (revolute) or its translation
+    along it at the features' centroid (prismatic); the pivot's position does not enter.
+
+    Returns:
+        ``(value, rms_m, inliers, X_WP)`` (the parent's new 4x4 pose), or None with fewer
+        than ``config.min_features`` features or no non-collinear sample.
+    """
+    from scipy.spatial.transform import Rotation
+
+    if len(p0) < config.min_features:
+        return None
+    try:
+        T, rms, n = _robust_rigid(p0, p1, config)
+    except ValueError:
+        return None
+    info = model.joints[name]
+    model.set_configuration(q_before)
+    try:
+        X_WP0 = model.body_pose_W(info.parent).GetAsMatrix4()
+        model.set_configuration(q_after)
+        X_WP1 = model.body_pose_W(info.parent).GetAsMatrix4()
+    except (RuntimeError, ValueError):  # the world
+        X_WP0 = X_WP1 = np.eye(4)
+    if moved == "parent":
+        T_parent, T_child, X_WP = T, np.eye(4), T @ X_WP0
+    else:
+        T_parent, T_child, X_WP = X_WP1 @ np.linalg.inv(X_WP0), T, X_WP1
+    M = np.linalg.inv(T_parent) @ T_child
+    unit = _joint_motion_W(model, name, q_before)
+    norm = float(np.linalg.norm(unit))
+    if norm < 1e-9:
+        return None
+    axis = unit / norm
+    if info.type == "revolute":
+        change = float(Rotation.from_matrix(M[:3, :3]).as_rotvec() @ axis) / norm
+    else:  # the displacement of the features' centroid (a small rotation's lever out)
+        c = p0.mean(axis=0)
+        change = float((M[:3, :3] @ c + M[:3, 3] - c) @ axis) / norm
+    model.set_configuration(q_before)
+    return float(q_before[name]) + change, rms, n, X_WP
 
 
 def _fit_parent_change(model, name, q_before, p0, p1, config):

@@ -295,6 +295,25 @@ def test_revolute_change_from_tracks_with_noise_and_outliers(door, change_deg):
     assert d["inliers"] >= 30 if change_deg else d["inliers"] >= 54
     assert d["rms_m"] < 0.003
     assert np.all(labels[60:] == -1)
+    assert d["fit"] == "joint"  # the model's hinge is the real one: its motion decides
+
+
+def test_a_hinge_off_the_real_pivot_reads_the_change_from_the_rigid_motion(door):
+    """The leaf really turns 15 degrees about a pivot 2.5 cm from the model's hinge: turned
+    about the model's hinge, its far features land centimetres off, and few fit; one rigid
+    motion fits them all, and its rotation about the hinge's axis is the change."""
+    rng = np.random.default_rng(4)
+    q0, change = 0.4, math.radians(-15.0)
+    p0 = _leaf_points(rng, 60, q0)
+    p1 = _rotz(p0, np.array([0.52, 0.185, 0.0]), change) + rng.normal(0, 0.0007, p0.shape)
+    q1, details, _ = observe_change(door, {"joint_0_1": q0}, _tracks(p0, p1, _camera()))
+    d = details["joint_0_1"]
+    assert d["observed"] and d["fit"] == "rigid" and d["inliers"] >= 55
+    assert q1["joint_0_1"] - q0 == pytest.approx(change, abs=math.radians(0.2))
+    joint_only, _, _ = observe_change(
+        door, {"joint_0_1": q0}, _tracks(p0, p1, _camera()), ReperceptionConfig(rigid_share=1e-9)
+    )
+    assert abs(joint_only["joint_0_1"] - q0 - change) > math.radians(0.5)  # what it was
 
 
 def test_closed_loop_adds_the_approach_and_the_push_changes(door):
