@@ -158,7 +158,13 @@ class SegmentationConfig:
             tracking.md: such features, 4-14 px from the arm, made a 12-feature body and
             the refrigerator's door two bodies). A pushed link keeps features farther from
             the fingertip (the scissors' blades: 11-21 % of them within 16 px) and has
-            more features (the catalog's links show at least 100). 0 disables.
+            more features (the catalog's links show at least 100) -- except where the arm
+            hides it: the office door's leaf at benchmarks/tasks.py seed 3 showed 16
+            features, all within 16 px of the arm (median 5.4 px), and with at most 40
+            it was dropped and the hinge lost. The size is the only measure found so far
+            that tells the two apart (12 against 16 features); a test of the kinematics
+            (a dragged cluster has no joint to any body) would be the better rule. 0
+            disables.
         arm_share: see ``arm_margin_px``, in (0, 1].
         arm_max_features: see ``arm_margin_px`` (>= 1).
     """
@@ -178,7 +184,7 @@ class SegmentationConfig:
     sparse_drop_with_merge: bool = False
     arm_margin_px: float = 16.0
     arm_share: float = 0.9
-    arm_max_features: int = 40
+    arm_max_features: int = 14
 
     def __post_init__(self):
         if int(self.min_cluster_size) < 1:

@@ -379,7 +379,7 @@ def test_a_body_of_features_beside_the_arm_is_dropped():
     near[truth == 2] = 5.0  # every feature of box b came within 5 px of the arm
     near[truth == 0] = 3.0  # a few static ones too
     tracks = dataclasses.replace(seq.tracks, arm_distance_px=near)
-    # Box b has about 70 features: more than a dragged cluster (arm_max_features, 40).
+    # Box b has about 70 features: more than a dragged cluster (arm_max_features, 14).
     assert _body_count(tracks) == 3
     small = SegmentationConfig(arm_max_features=100)
     seg = segment_rigid_bodies(tracks, predictors=RGBD_PREDICTORS, config=small)
