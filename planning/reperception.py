@@ -28,7 +28,7 @@ features the approach lost under the arm are found again) (:func:`observe_intera
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -435,9 +435,10 @@ def _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, features,
     """A pushed child's floating parent, held still so far: its features that the child's
     new pose explains are the child's (the drawer's top, outside the drawer's box but
     inside the free cabinet's: seen only once the drawer came out); if most of the others
-    did not move it stays where it was, else its pose is fitted to them and the child's
-    joint refitted. ``features``: the rows of the parent's and the child's features. Updates
-    ``q_after`` and ``details`` in place."""
+    did not move (within ``inlier_m``) it is held, moved only by the slip a rigid fit of
+    those at half ``inlier_m`` finds (where there are enough), else its pose is fitted to
+    them; either way the child's joint is then refitted. ``features``: the rows of the
+    parent's and the child's features. Updates ``q_after`` and ``details`` in place."""
     sel, child = features
     record = {"observed": False, "features": int(len(sel)), "inliers": 0, "rms_m": None}
     details[body] = record
@@ -455,13 +456,30 @@ def _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, features,
         rest
     ):
         record.update(observed=True, inliers=int(np.count_nonzero(still)), held=True)
-        return
-    try:
-        T_body, rms, n = _robust_rigid(p0[rest], p1[rest], config)
-    except ValueError:
-        return
+        calm = rest[still]
+        if len(calm) < 2 * config.min_features:
+            return
+        # Held, but not necessarily still: a cabinet slid 2 mm back under each push of its
+        # drawer, within inlier_m, and the drawer's change read 2 mm too much each time.
+        # The rigid fit of its still features (at half the inlier distance) gives that slip.
+        try:
+            T_body, rms, n = _robust_rigid(
+                p0[calm], p1[calm], replace(config, inlier_m=config.inlier_m / 2)
+            )
+        except ValueError:
+            return
+        if n < 2 * config.min_features:
+            return
+        centre = p0[calm].mean(axis=0)
+        slip = float(np.linalg.norm(T_body[:3, :3] @ centre + T_body[:3, 3] - centre))
+        record.update(slip_m=slip)
+    else:
+        try:
+            T_body, rms, n = _robust_rigid(p0[rest], p1[rest], config)
+        except ValueError:
+            return
+        record.update(observed=True, features=int(len(rest)), inliers=n, rms_m=rms)
     q_after[body] = T_body @ np.asarray(q_before[body], dtype=float)
-    record.update(observed=True, features=int(len(rest)), inliers=n, rms_m=rms)
     for name, info in model.joints.items():
         if info.parent == body and info.child == pushed:
             mine = np.union1d(child, np.setdiff1d(sel, rest))  # with those in the parent's box

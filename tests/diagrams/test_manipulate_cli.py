@@ -574,6 +574,28 @@ def test_the_free_parent_of_a_pushed_child_is_held_still_unless_its_features_mov
     assert q2["joint_0_1"] == pytest.approx(-0.01, abs=0.001)
 
 
+def test_a_held_parent_that_slipped_within_the_inlier_distance_is_moved_by_its_slip(tmp_path):
+    """The drawer pushed 2 cm in, its free cabinet slid 2 mm back with it (within the
+    4 mm inlier distance: the cabinet counts as held): the slide closed 18 mm, not 20; the
+    rigid fit of the cabinet's still features finds the slip. A cabinet that did not slip
+    stays where it was."""
+    model = load_target_model(_write(tmp_path, HEAVY_PARENT_SDF))
+    rng = np.random.default_rng(7)
+    front = np.stack([np.full(20, 0.44), rng.uniform(-0.1, 0.1, 20), rng.uniform(0.02, 0.1, 20)], 1)
+    cabinet = np.stack(
+        [rng.uniform(0.8, 0.95, 40), rng.uniform(-0.14, 0.14, 40), rng.uniform(0.1, 0.2, 40)], 1
+    )
+    push, slip = np.array([0.02, 0.0, 0.0]), np.array([0.002, 0.0, 0.0])
+    p0 = np.concatenate([front, cabinet])
+    q0 = {"joint_0_1": 0.0, "body_0": np.eye(4)}
+    for moved, closed in ((slip, 0.018), (np.zeros(3), 0.02)):
+        p1 = np.concatenate([front + push, cabinet + moved]) + rng.normal(0, 0.0003, p0.shape)
+        q1, details, _ = observe_change(model, q0, _tracks(p0, p1, _camera()), pushed="body_1")
+        assert details["body_0"]["held"]
+        assert details["body_0"]["slip_m"] == pytest.approx(np.linalg.norm(moved), abs=3e-4)
+        assert q1["joint_0_1"] == pytest.approx(-closed, abs=5e-4)
+
+
 def test_true_joint_alignment_counts_bodies_welded_to_the_world_as_the_world(tmp_path):
     """Evaluation: a model slide from the cupboard's right door (parent) to a static link
     whose features are mostly on the welded left door (child) is the true cupboard_slide
