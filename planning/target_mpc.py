@@ -63,7 +63,8 @@ A configuration estimate maps joint names to values and, for a model whose base 
 the contact points follow the object as it slides.
 
 Plan statuses: "moving" (a command is given), "reached" (all target joints within
-tolerance), "infeasible" (with why: no reachable contact, stalled, range), "budget spent".
+``aim_fraction`` of their tolerance, or within it when no push can be made), "infeasible"
+(with why: no reachable contact, stalled, range), "budget spent".
 
 :func:`reactive_push` is the baseline without model prediction: the same contact choice, a
 push distance proportional to the joint error with a fixed gain, no range prediction.
@@ -140,6 +141,12 @@ class TargetMpcConfig:
         stall_fraction: a push moving the joint less than this share of the prediction
             (with ``eta = 1``) is a stall.
         max_stalls: this many stalls in a row make the joint infeasible.
+        aim_fraction: the loop pushes on while a joint's estimated error exceeds this
+            share of its tolerance, and a joint within the tolerance but not this close
+            counts as reached only when no push can be made (budget spent, stalled, no
+            contact, the range): re-perceiving the last push errs by 0.2-0.5 deg, and a
+            door the estimate stopped at 1.99 deg was 2.16 deg off (benchmarks/tasks.py
+            office_door seed 9). 1 stops at the tolerance's edge.
         max_slack: the most a side's pushes are extended by the travel that stalls with
             nothing moving showed free (``MpcState.slack``), m.
         still_m, still_deg: in a stall, a floating body that moved less than this (m; deg
@@ -197,6 +204,7 @@ class TargetMpcConfig:
     efficiency_min_gain: float = 0.3
     stall_fraction: float = 0.15
     max_stalls: int = 3
+    aim_fraction: float = 0.5
     max_slack: float = 0.02
     still_m: float = 0.003
     still_deg: float = 1.0
@@ -285,6 +293,8 @@ class TargetMpcConfig:
             raise ValueError(
                 f"efficiency_min_gain: expected a value in (0, 1], got {self.efficiency_min_gain}"
             )
+        if not 0 < self.aim_fraction <= 1:
+            raise ValueError(f"aim_fraction: expected a share in (0, 1], got {self.aim_fraction}")
         for name in ("plane_keep_fraction", "face_alignment"):
             v = float(getattr(self, name))
             if not 0 <= v <= 1:
@@ -1378,7 +1388,7 @@ def _choose_joint(model, q, target, state, config):
     """Returns (status, message, joint) of the plan's first step (no joint when done)."""
     errors = _errors(q, target)
     scaled = {n: abs(e) / config.tolerance(model.joints[n].type) for n, e in errors.items()}
-    pending = [n for n in target if scaled[n] > 1.0]
+    pending = [n for n in target if scaled[n] > config.aim_fraction]
     if not pending:
         return "reached", "all target joints are within tolerance", None
     for n in pending:
@@ -1399,6 +1409,21 @@ def _report_errors(model, errors) -> str:
 def _pessimistic(eta: float, n: int, config: TargetMpcConfig) -> float:
     factor = 1.0 + config.efficiency_uncertainty / math.sqrt(n + 1)
     return max(eta, min(eta * factor, config.efficiency_bounds[1] * factor))
+
+
+def _settled(plan: PushPlan, model: TargetModel, config: TargetMpcConfig) -> PushPlan:
+    """A plan that makes no push while every target joint is within its tolerance (if not
+    within ``aim_fraction`` of it) is "reached", its reason kept in the message."""
+    if plan.status not in ("infeasible", "budget spent") or not plan.errors:
+        return plan
+    if any(abs(e) > config.tolerance(model.joints[n].type) for n, e in plan.errors.items()):
+        return plan
+    return replace(
+        plan,
+        status="reached",
+        message=f"all target joints are within tolerance (no further push: {plan.message})",
+        command=None,
+    )
 
 
 def plan_push(
@@ -1423,13 +1448,20 @@ def plan_push(
         budget_left: pushes still allowed (None: unlimited); 0 gives "budget spent".
 
     Returns:
-        The :class:`PushPlan`.
+        The :class:`PushPlan`: "reached" once every target joint is within
+        ``config.aim_fraction`` of its tolerance, or within the tolerance when no push can
+        be made.
 
     Raises:
         ValueError: an invalid target (see :func:`check_target`) or estimate.
     """
     config = config or TargetMpcConfig()
-    state = state or MpcState()
+    return _settled(
+        _plan_push(model, q, target, state or MpcState(), config, budget_left), model, config
+    )
+
+
+def _plan_push(model, q, target, state, config, budget_left) -> PushPlan:
     target = check_target(model, target)
     q = _check_q(model, q, target)
     errors = _errors(q, target)
@@ -1646,9 +1678,13 @@ def reactive_plan(
     ``reactive_gain_m_per_m``) times the joint error, clipped to the push limits; no
     efficiency estimate, no range constraint.
 
-    Args and Raises: as :func:`plan_push`.
+    Args, Returns and Raises: as :func:`plan_push`.
     """
     config = config or TargetMpcConfig()
+    return _settled(_reactive_plan(model, q, target, config, budget_left), model, config)
+
+
+def _reactive_plan(model, q, target, config, budget_left) -> PushPlan:
     target = check_target(model, target)
     q = _check_q(model, q, target)
     errors = _errors(q, target)

@@ -25,6 +25,7 @@ from planning.target_mpc import (
     check_target,
     manipulate,
     plan_push,
+    reactive_plan,
     reactive_push,
     select_contact,
     solve_push_distances,
@@ -305,10 +306,11 @@ def test_known_model_converges_in_the_expected_number_of_pushes(door, drawer):
     target = math.radians(60.0)
     result = manipulate(door, estimate, execute, {"hinge": target}, budget=20, config=config)
     assert result.reached and result.reason == "reached"
-    # Linear model, efficiency 1: full pushes until the error is within the tolerance.
-    tol = math.radians(config.tolerance_deg)
-    assert result.num_pushes == math.ceil((target - tol) * gain / config.max_push_distance)
-    assert abs(result.errors["hinge"]) <= tol
+    # Linear model, efficiency 1: full pushes until the error is within aim_fraction of
+    # the tolerance.
+    aim = config.aim_fraction * math.radians(config.tolerance_deg)
+    assert result.num_pushes == math.ceil((target - aim) * gain / config.max_push_distance)
+    assert abs(result.errors["hinge"]) <= aim
     # Drawer closing 12 cm -> 2 cm with efficiency 1: exactly two 50 mm pushes.
     real = SimulatedDrawer(0.12, 1.0, np.random.default_rng(0), noise=0.0)
     result = manipulate(drawer, real.estimate, real.execute, "slide=2cm", config=config)
@@ -452,6 +454,30 @@ def test_after_a_stall_the_other_side_of_a_free_joint_is_pushed():
     assert not state.slack  # the pushes engaged: no free travel
     plan, bodies, _ = run(set())
     assert plan.status == "infeasible" and bodies == ["body_1", "body_0", "body_1"]
+
+
+def test_it_aims_inside_the_tolerance_and_settles_within_it(door):
+    """1.5 deg off (inside the 2 deg tolerance, outside half of it): one more push; with
+    no push left to make (budget, stalls) that is "reached"; 0.8 deg off: reached; 2.5
+    deg off with the budget spent: "budget spent"."""
+    config = TargetMpcConfig()
+    target = {"hinge": math.radians(30.0)}
+    near = {"hinge": math.radians(28.5)}
+    assert plan_push(door, near, target, config=config).status == "moving"
+    spent = plan_push(door, near, target, config=config, budget_left=0)
+    assert spent.status == "reached" and "budget" in spent.message and spent.command is None
+    stalled = MpcState(stalls={"hinge": config.max_stalls})
+    assert plan_push(door, near, target, stalled, config).status == "reached"
+    assert reactive_plan(door, near, target, config, budget_left=0).status == "reached"
+    assert plan_push(door, {"hinge": math.radians(29.2)}, target, config=config).status == (
+        "reached"
+    )
+    far = {"hinge": math.radians(27.5)}
+    assert plan_push(door, far, target, config=config, budget_left=0).status == "budget spent"
+    edge = TargetMpcConfig(aim_fraction=1.0)  # the old stop, at the tolerance's edge
+    assert plan_push(door, near, target, config=edge).status == "reached"
+    with pytest.raises(ValueError, match="aim_fraction"):
+        TargetMpcConfig(aim_fraction=0.0)
 
 
 def test_a_push_that_moved_nothing_is_extended_by_its_free_travel(door):
