@@ -1516,6 +1516,22 @@ def _plan_push(model, q, target, state, config, budget_left) -> PushPlan:
         # The push the QP wants is too short to execute; make the shortest one if even the
         # pessimistic prediction stays in range, otherwise the range blocks the motion.
         distance = config.min_push_distance
+        far = target[joint] + sign * tol
+        q_short = q[joint] + sign * eta_p * distance / contact.gain
+        if abs(errors[joint]) <= tol and sign * (q_short - far) > 0:
+            # Already within the tolerance (not within aim_fraction of it): the shortest
+            # push could pass the target by more than it (a door pushed from 1.99 deg off
+            # turned 4.7 deg): no push (reached, see _settled).
+            return PushPlan(
+                status="infeasible",
+                message=(
+                    f"the shortest push ({config.min_push_distance * 1000:.0f} mm) could "
+                    f"take {joint!r} more than the tolerance past its target"
+                ),
+                joint=joint,
+                contact=contact,
+                **base,
+            )
     # Travel that earlier pushes on this side showed free (nothing moved) comes first;
     # the joint moves only with the push beyond it, and the arm reaches max_push_distance.
     slack = min(float(state.slack.get(key, 0.0)), config.max_slack)

@@ -474,6 +474,12 @@ def test_it_aims_inside_the_tolerance_and_settles_within_it(door):
     )
     far = {"hinge": math.radians(27.5)}
     assert plan_push(door, far, target, config=config, budget_left=0).status == "budget spent"
+    # Within the tolerance, a push whose shortest length could pass the target by more
+    # than the tolerance is not made (a door pushed from 1.99 deg off turned 4.7 deg).
+    coarse = TargetMpcConfig(min_push_distance=0.03)
+    settled = plan_push(door, near, target, config=coarse)
+    assert settled.status == "reached" and "shortest push" in settled.message
+    assert plan_push(door, far, target, config=coarse).status == "moving"  # outside: pushed
     edge = TargetMpcConfig(aim_fraction=1.0)  # the old stop, at the tolerance's edge
     assert plan_push(door, near, target, config=edge).status == "reached"
     with pytest.raises(ValueError, match="aim_fraction"):
