@@ -143,8 +143,9 @@ class TargetMpcConfig:
         max_stalls: this many stalls in a row make the joint infeasible.
         aim_fraction: the loop pushes on while a joint's estimated error exceeds this
             share of its tolerance, and a joint within the tolerance but not this close
-            counts as reached only when no push can be made (budget spent, stalled, no
-            contact, the range): re-perceiving the last push errs by 0.2-0.5 deg, and a
+            counts as reached only when no push can be made (budget spent, one stall there,
+            no contact, the range, a shortest push that could pass the target by more than
+            the tolerance): re-perceiving the last push errs by 0.2-0.5 deg, and a
             door the estimate stopped at 1.99 deg was 2.16 deg off (benchmarks/tasks.py
             office_door seed 9). 1 stops at the tolerance's edge.
         max_slack: the most a side's pushes are extended by the travel that stalls with
@@ -1392,7 +1393,9 @@ def _choose_joint(model, q, target, state, config):
     if not pending:
         return "reached", "all target joints are within tolerance", None
     for n in pending:
-        if state.stalls.get(n, 0) >= config.max_stalls:
+        # Within the tolerance already, one push that did not move it is enough.
+        limit = 1 if scaled[n] <= 1.0 else config.max_stalls
+        if state.stalls.get(n, 0) >= limit:
             return (
                 "infeasible",
                 f"joint {n!r} did not move in {state.stalls[n]} pushes in a row with a "

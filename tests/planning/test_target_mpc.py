@@ -466,7 +466,7 @@ def test_it_aims_inside_the_tolerance_and_settles_within_it(door):
     assert plan_push(door, near, target, config=config).status == "moving"
     spent = plan_push(door, near, target, config=config, budget_left=0)
     assert spent.status == "reached" and "budget" in spent.message and spent.command is None
-    stalled = MpcState(stalls={"hinge": config.max_stalls})
+    stalled = MpcState(stalls={"hinge": 1})  # within the tolerance one stall is enough
     assert plan_push(door, near, target, stalled, config).status == "reached"
     assert reactive_plan(door, near, target, config, budget_left=0).status == "reached"
     assert plan_push(door, {"hinge": math.radians(29.2)}, target, config=config).status == (
