@@ -32,6 +32,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import minimize_scalar
+from scipy.spatial.transform import Rotation
 
 __all__ = [
     "ReperceptionConfig",
@@ -509,8 +510,6 @@ def _moved_from_parent(model, parent, q_before, q_after, p0, p1, config) -> np.n
 def _joint_motion_W(model, name, q) -> np.ndarray:
     """The joint's unit motion in the world at ``q``: the rotation vector (revolute, rad
     per rad) or translation (prismatic, m per m) of its child per unit of the joint."""
-    from scipy.spatial.transform import Rotation
-
     h = 1e-4
     model.set_configuration(q)
     X0 = model.body_pose_W(model.joints[name].child).GetAsMatrix4()
@@ -536,8 +535,6 @@ def _rigid_joint_change(model, name, q_before, q_after, p0, p1, config, *, moved
         ``(value, rms_m, inliers, X_WP)`` (the parent's new 4x4 pose), or None with fewer
         than ``config.min_features`` features or no non-collinear sample.
     """
-    from scipy.spatial.transform import Rotation
-
     if len(p0) < config.min_features:
         return None
     try:

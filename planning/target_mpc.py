@@ -84,6 +84,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
+from scipy.spatial.transform import Rotation
 
 from perception.evidence import KinematicModel, PushCommand
 from perception.object_model import ObjectModelConfig, joint_name, link_name, object_model_sdf
@@ -1677,8 +1678,8 @@ def _tool_moved(plan: PushPlan, q_observed: Mapping, config: TargetMpcConfig) ->
         A, B = np.asarray(before, dtype=float), np.asarray(q_observed[name], dtype=float)
         if np.linalg.norm(B[:3, 3] - A[:3, 3]) > config.still_m:
             return True
-        cos = (np.trace(A[:3, :3].T @ B[:3, :3]) - 1.0) / 2.0
-        if math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0)))) > config.still_deg:
+        turn = Rotation.from_matrix(A[:3, :3].T @ B[:3, :3]).magnitude()
+        if math.degrees(float(turn)) > config.still_deg:
             return True
     return False
 
