@@ -92,11 +92,10 @@ class Task:
 
 
 #: The tasks. The crossing tools' joint is the angle between the links less the catalog
-#: opening (scissors 45 deg, shears and pliers 40 deg), the stapler's less its 15 deg
-#: opening. The initial ranges are such that the discovery push (toward the farther joint
-#: limit) can show the joint at the target: a discovered model only knows the range it has
-#: seen; the stapler's arm (its hinge holds by friction) starts 80-85 degrees up, so that
-#: the discovery push closes it past the 75-degree target. The cupboard's slide is
+#: opening (scissors 45 deg, shears and pliers 40 deg), the stapler's (on its side, as the
+#: thesis's) less its 15 deg opening. The initial ranges are such that the discovery push
+#: (toward the farther joint limit) can show the joint at the target: a discovered model
+#: only knows the range it has seen. The cupboard's slide is
 #: lengthened from the catalog's 15 cm to 17.5 cm (its door then slides over the whole
 #: left door) so that "slid by 15 cm" is inside the range the discovery push shows rather
 #: than the end stop it pushes the door against. The planar
@@ -105,7 +104,7 @@ TASKS: dict[str, Task] = {
     "scissors": Task("scissors", (TaskJoint("scissors_pivot", math.radians(45.0), (0.26, 0.52)),)),
     "shears": Task("shears", (TaskJoint("shears_pivot", math.radians(50.0), (0.35, 0.61)),)),
     "pliers": Task("pliers", (TaskJoint("pliers_pivot", math.radians(50.0), (0.35, 0.61)),)),
-    "stapler": Task("stapler", (TaskJoint("stapler_hinge", math.radians(75.0), (1.40, 1.48)),)),
+    "stapler": Task("stapler", (TaskJoint("stapler_hinge", math.radians(75.0), (0.79, 1.05)),)),
     "drawers": Task("drawers", (TaskJoint("drawer_top_slide", 0.10, (0.0, 0.03)),)),
     "office_door": Task(
         "office_door", (TaskJoint("door_hinge", math.radians(45.0), (0.26, 0.61)),)

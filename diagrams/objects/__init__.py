@@ -9,7 +9,8 @@ catalog name from :func:`object_names` or a user ``.sdf``/``.urdf`` path);
 Objects (sizes and joints in each factory's docstring):
 
 * planar tools lying flat (``planar.py``): scissors, shears, pliers (a vertical
-  revolute joint each), stapler (a horizontal hinge with a torsion spring),
+  revolute joint each), stapler (on its side: a vertical hinge at one end),
+  stapler_upright (a horizontal hinge with a torsion spring),
   wooden_toy (R-P-R), planar_chain (any "R"/"P" string, e.g. ``spec="RRPR"``;
   its ``name`` is ``chain_<spec>``) and the thesis's chains chain_PRPRPRP,
   chain_RPRPRPR, chain_RRRRRRRR, chain_RRPRPRRPR;

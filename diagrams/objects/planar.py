@@ -27,6 +27,7 @@ __all__ = [
     "scissors",
     "shears",
     "stapler",
+    "stapler_upright",
     "wooden_toy",
 ]
 
@@ -230,6 +231,95 @@ def pliers(
 def stapler(
     *,
     length: float = 0.30,
+    width: float = 0.065,
+    height: float = 0.04,
+    gap: float = 0.002,
+    opening: float = math.radians(15),
+    base_mass: float = 0.3,
+    arm_mass: float = 0.15,
+    x: float = 0.6,
+    y: float = 0.0,
+    yaw: float = 0.0,
+) -> CatalogObject:
+    """Stapler lying on its side, as the thesis's planar tools (its Figure 6.10).
+
+    The base and the top arm lie side by side on the table, hinged at their back
+    end (model x = -length/2) about a vertical axis on the seam between them; the
+    arm (on the model's +y side) swings open in the table's plane, away from the
+    base. Both bodies are free on the table. q = 0 at ``opening``; q = -opening
+    closes the arm against the base, q = pi - opening folds it right back.
+    :func:`stapler_upright` is the same tool standing on its base, its hinge
+    horizontal.
+
+    Args:
+        length: the base's length, metres (the arm is 95 % of it).
+        width: each body's width on the table, metres (a stapler's height, scaled
+            so that each body's top face carries enough texture).
+        height: each body's height above the table, metres.
+        gap: the gap between the closed arm and the base, metres.
+        opening: the initial angle between the arm and the base, radians (q = 0).
+        base_mass, arm_mass: kg.
+        x, y, yaw: the default pose on the table (m, m, rad).
+    """
+    _positive(length=length, width=width, height=height, gap=gap)
+    _positive(base_mass=base_mass, arm_mass=arm_mass)
+    if not 0 <= opening < math.pi / 2:
+        raise ValueError(f"opening: expected radians in [0, pi/2), got {opening}")
+    params = dict(locals())
+    hinge = np.array([-length / 2, 0.0, 0.0])
+
+    def build(model_name: str, X_WO: RigidTransform):
+        base = LinkSpec(
+            name="stapler_base",
+            mass=base_mass,
+            parts=(
+                Box(
+                    size=(length, width, height),
+                    X_LG=pose((0, -(gap / 2 + width / 2), height / 2)),
+                    texture="gray",
+                ),
+            ),
+        )
+        # The arm frame sits at the hinge, turned open by `opening` about +z.
+        arm = LinkSpec(
+            name="stapler_arm",
+            X_OL=RigidTransform(RotationMatrix.MakeZRotation(opening), hinge),
+            mass=arm_mass,
+            parts=(
+                Box(
+                    size=(0.95 * length, width, height),
+                    X_LG=pose((0.475 * length, gap / 2 + width / 2, height / 2)),
+                    texture="pink",
+                ),
+            ),
+        )
+        joint = JointSpec(
+            name="stapler_hinge",
+            type="revolute",
+            parent=base.name,
+            child=arm.name,
+            X_OJ=RigidTransform(hinge + [0.0, 0.0, height]),
+            axis_O=(0, 0, 1),
+            lower=-opening,
+            upper=math.pi - opening,
+            damping=0.02,
+        )
+        text = model_sdf(model_name=model_name, X_WO=X_WO, links=[base, arm], joints=[joint])
+        return [(model_name, text)]
+
+    return CatalogObject(
+        name="stapler",
+        default_pose=_default_pose(x, y, yaw),
+        params=params,
+        description="stapler on its side, scaled to 30 x 6.5 cm; one vertical revolute hinge",
+        builder=build,
+    )
+
+
+@register("stapler_upright")
+def stapler_upright(
+    *,
+    length: float = 0.30,
     width: float = 0.08,
     base_height: float = 0.025,
     arm_height: float = 0.03,
@@ -242,7 +332,7 @@ def stapler(
     y: float = 0.0,
     yaw: float = 0.0,
 ) -> CatalogObject:
-    """Stapler: a base and a top arm hinged at the back; the arm opens upward.
+    """Stapler standing on its base, the top arm hinged at the back; the arm opens upward.
 
     The hinge axis is horizontal, across the stapler (model -y), at the back end
     (model x = -length/2) on top of the base; q > 0 lifts the arm.
@@ -331,7 +421,7 @@ def stapler(
         return [(model_name, text)]
 
     return CatalogObject(
-        name="stapler",
+        name="stapler_upright",
         default_pose=_default_pose(x, y, yaw),
         params=params,
         description="stapler scaled to 30 x 8 cm; one horizontal revolute hinge (opens upward)",

@@ -56,6 +56,7 @@ EXPECTED_JOINTS = {
     "shears": {"revolute": 1, "disconnected": 1},
     "pliers": {"revolute": 1, "disconnected": 1},
     "stapler": {"revolute": 1, "disconnected": 1},
+    "stapler_upright": {"revolute": 1, "disconnected": 1},
     "wooden_toy": {"revolute": 2, "prismatic": 1, "disconnected": 1},
     "planar_chain": {"prismatic": 4, "revolute": 3, "disconnected": 1},
     "chain_PRPRPRP": {"prismatic": 4, "revolute": 3, "disconnected": 1},

@@ -119,8 +119,8 @@ def test_bad_joints_are_refused():
     [
         # Without friction a screen at 70 degrees falls closed within half a second.
         ("laptop", "laptop_hinge", 70.0),
-        # ... and a stapler's arm opened 50 degrees springs back to its rest.
-        ("stapler", "stapler_hinge", 50.0),
+        # ... and an upright stapler's arm opened 50 degrees springs back to its rest.
+        ("stapler_upright", "stapler_hinge", 50.0),
     ],
 )
 def test_station_joints_with_friction_stay_where_they_are_left(name, joint, value_deg):
