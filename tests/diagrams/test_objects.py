@@ -145,6 +145,26 @@ def test_ground_truth_structure(name, loaded):
         assert p_WC[0] > 0.2
 
 
+@pytest.mark.parametrize("name, axis_z", [("stapler", 1.0), ("stapler_upright", 0.0)])
+def test_stapler_opens_in_the_table_plane_or_upward(name, axis_z, loaded):
+    """The stapler lies on its side like the thesis's planar tools (a vertical hinge at
+    its back end, the arm beside the base); the upright one opens upward."""
+    obj, _, plant, _, instances, context = loaded(name)
+    gt = obj.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
+    hinge = gt.joint("stapler_hinge")
+    assert abs(hinge.axis_W[2]) == pytest.approx(axis_z, abs=1e-9)
+    assert hinge.q == 0.0 and hinge.lower == pytest.approx(-math.radians(15))
+    base, arm = gt.body("stapler_base"), gt.body("stapler_arm")
+    assert not base.fixed_to_world and not arm.fixed_to_world
+    # The hinge is at the back end (model x = -length/2).
+    assert hinge.point_W[0] == pytest.approx(obj.default_pose.translation()[0] - 0.15)
+    if axis_z:
+        # Both bodies stand on the table, side by side, and the arm is opened 15 degrees.
+        assert base.X_WB[2, 3] == pytest.approx(0.0) and arm.X_WB[2, 3] == pytest.approx(0.0)
+        yaw = math.degrees(math.atan2(arm.X_WB[1, 0], arm.X_WB[0, 0]))
+        assert yaw == pytest.approx(15.0)
+
+
 def _set_position(plant, context, joint, value):
     q = plant.GetPositions(context)
     q[joint.position_start()] = value
