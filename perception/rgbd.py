@@ -113,6 +113,13 @@ class RgbdConfig:
         min_inlier_ratio: a feature that is an inlier in fewer than this share of
             the frames where it is seen is dropped from the body.
         max_depth: positions farther than this from the camera are ignored, metres.
+        depth_jump_m: each feature's 3-D track ends where its depth jumps along the
+            viewing ray by more than this in one frame (a moving body covered it:
+            :func:`drop_depth_jumps`, as the segmentation does); 0 keeps every depth.
+            Without it, the cupboard's frame features that the sliding door covered
+            (176 of 237 by the push's end, tasks seed 1) went on with the door in 3-D
+            and pulled the static frame's pose 2 cm off for ten frames, so the frame
+            counted as moving and the model hung the cabinet from the door.
     """
 
     min_features: int = 6
@@ -123,6 +130,7 @@ class RgbdConfig:
     refine_threshold: float = 0.006
     min_inlier_ratio: float = 0.6
     max_depth: float = 10.0
+    depth_jump_m: float = 0.01
 
     def __post_init__(self):
         if int(self.min_features) < 3:
@@ -143,6 +151,10 @@ class RgbdConfig:
             )
         if not 0.0 <= self.min_inlier_ratio <= 1.0:
             raise ValueError(f"min_inlier_ratio: expected in [0, 1], got {self.min_inlier_ratio}")
+        if not (np.isfinite(self.depth_jump_m) and self.depth_jump_m >= 0):
+            raise ValueError(
+                f"depth_jump_m: expected a distance >= 0 in m (0: off), got {self.depth_jump_m}"
+            )
 
 
 def _failed(body: int, rows: np.ndarray, num_t: int, message: str) -> BodyMotion:

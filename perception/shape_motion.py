@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from perception.evidence import BodyMotion, BodyMotions, FeatureTracks, Segmentation
-from perception.rgbd import RgbdConfig, estimate_rgbd_motion
+from perception.rgbd import RgbdConfig, drop_depth_jumps, estimate_rgbd_motion
 from perception.sfm import MonocularConfig, estimate_monocular_motion, refine_one_dof
 
 __all__ = ["MODES", "ShapeMotionConfig", "estimate_shape_and_motion"]
@@ -112,6 +112,8 @@ def estimate_shape_and_motion(
             "(use mode='monocular' for image-only tracks)"
         )
     rows_all = _rows_of(tracks, segmentation)
+    if mode == "rgbd" and config.rgbd.depth_jump_m > 0:
+        tracks = drop_depth_jumps(tracks, max_step_m=float(config.rgbd.depth_jump_m))
     rng = np.random.default_rng(config.seed)
     num_t = tracks.num_frames
     bodies: list[BodyMotion] = []

@@ -127,6 +127,9 @@ def test_rgbd_validation():
         )
     with pytest.raises(ValueError, match="inlier_threshold"):
         RgbdConfig(inlier_threshold=0.0)
+    with pytest.raises(ValueError, match="depth_jump_m"):
+        RgbdConfig(depth_jump_m=-0.01)
+    assert RgbdConfig(depth_jump_m=0.0).depth_jump_m == 0.0  # 0: off
 
 
 def _door_tracks(seed):

@@ -129,3 +129,38 @@ def test_malformed_input_raises(door):
     with pytest.raises(ValueError, match="config"):
         estimate_shape_and_motion(door.tracks, seg, config={"seed": 1})
     assert isinstance(ShapeMotionConfig().seed, int)
+
+
+def test_rgbd_features_a_moving_body_covers_do_not_drag_their_body(door):
+    """Most of the frame's features are covered at frame 20 by a body sliding in front:
+    their depth jumps 2 cm towards the camera and their 3-D points then slide with it
+    (LK holds the image position, as on the cupboard's frame under its sliding door).
+    Their 3-D tracks end at the jump, so the frame's pose stays right."""
+    tracks = door.tracks
+    xyz = np.array(tracks.xyz)
+    frame = np.flatnonzero(door.labels == 0)
+    covered = frame[: int(0.7 * len(frame))]
+    ray = xyz[covered, 20:] / np.linalg.norm(xyz[covered, 20:], axis=-1, keepdims=True)
+    slide = np.arange(xyz.shape[1] - 20)[None, :, None] * np.array([0.004, 0.0, 0.0])
+    xyz[covered, 20:] = xyz[covered, 20:] - 0.02 * ray + slide
+    jumped = dataclasses.replace(tracks, xyz=xyz)
+    truth = door.body_poses_C[0] @ np.linalg.inv(door.body_poses_C[0][0])
+
+    p0 = door.points_C[frame, 0]
+
+    def point_error(config):
+        """The largest RMS error (m), over the frames, of the frame's points moved by its
+        estimated pose against their true positions."""
+        out = estimate_shape_and_motion(jumped, _segmentation(door), mode="rgbd", config=config)
+        poses = out.bodies[0].poses
+
+        def moved(X):
+            return np.einsum("tij,mj->tmi", X[:, :3, :3], p0) + X[:, None, :3, 3]
+
+        err = np.linalg.norm(moved(poses) - moved(truth), axis=2)
+        return np.nanmax(np.sqrt(np.mean(err**2, axis=1)))
+
+    assert point_error(ShapeMotionConfig()) < 0.002
+    # Without the rule the covered majority drags the frame's pose away.
+    off = ShapeMotionConfig(rgbd=dataclasses.replace(ShapeMotionConfig().rgbd, depth_jump_m=0.0))
+    assert point_error(off) > 0.01
