@@ -7,7 +7,11 @@ registration problem per frame (thesis section 9.2.1), and the scale is known.
 Depth measurements are unreliable at depth discontinuities: a feature on the
 silhouette of a body can take the depth of the background in some frames, and a
 tracker can drift onto another surface. Such features break the rigidity of
-the body, so they are found the same way the body is: per frame, a robust
+the body, so they are found the same way the body is (and, before that, a feature
+whose depth jumps onto a body that covers it loses its 3-D track from the jump on,
+:func:`drop_depth_jumps`, applied by :func:`perception.shape_motion.estimate_shape_and_motion`
+with ``RgbdConfig.depth_jump_m``: RANSAC cannot reject covered features once they
+outnumber the rest, as a sliding door's do on the frame behind it): per frame, a robust
 registration (RANSAC over triples, :func:`perception.registration.robust_kabsch`)
 of the body's structure to the observed points marks the features that do not
 move with the majority as outliers in that frame. A feature that is an outlier
