@@ -22,7 +22,6 @@ from diagrams.objects.sdf_builder import Box, JointSpec, LinkSpec, model_sdf, po
 
 __all__ = [
     "THESIS_CHAINS",
-    "WELDED_CHAIN_CLEARANCE",
     "planar_chain",
     "pliers",
     "scissors",
@@ -650,17 +649,6 @@ def _chain_links_and_joints(
 
 _CHAIN_TEXTURES = ("red", "blue", "green", "orange", "purple", "cyan", "yellow", "pink", "wood")
 
-#: How far a chain whose first link is welded to the world stands above the table, m.
-#: Its links are then carried by their joints alone (a chain mounted at one end), as an
-#: ideal planar chain on a frictionless table with damped joints. On the table, the welded
-#: first link and the exact joints make the chain a rigid cantilever that cannot lift, and
-#: SAP's convex friction (its "gliding", which lifts a sliding body) then turns into normal
-#: force instead: measured (chain "RR", tasks seed 0), a 10 N push on link_1 pressed link_2
-#: (0.05 kg) onto the table with 25 N, 9.8 N of friction held it, and joint_0 turned 4
-#: degrees of the 30 aimed for; 1 mm above the table the same push turned it 34 degrees at
-#: 0.6 N, with joint_1 still.
-WELDED_CHAIN_CLEARANCE = 0.001
-
 
 @register("planar_chain")
 def planar_chain(
@@ -690,8 +678,7 @@ def planar_chain(
         link_length, link_width, thickness: each link's size, metres.
         max_turn: the largest bend the layout uses at a revolute joint, radians.
         mass: each link's mass, kg.
-        first_fixed: weld the first link to the world instead of leaving it free; the
-            chain then stands :data:`WELDED_CHAIN_CLEARANCE` above the table.
+        first_fixed: weld the first link to the world instead of leaving it free.
         x, y: the model origin (the first link's back end) in the world,
             metres; the layout keeps the chain in view and in reach from there.
         yaw: the model's rotation about z, radians.
@@ -718,8 +705,6 @@ def planar_chain(
     x0, y0 = x, y
 
     def build(model_name: str, X_WO: RigidTransform):
-        if first_fixed:
-            X_WO = X_WO @ RigidTransform([0.0, 0.0, WELDED_CHAIN_CLEARANCE])
         links, joints = _chain_links_and_joints(spec, **arguments)
         return [
             (model_name, model_sdf(model_name=model_name, X_WO=X_WO, links=links, joints=joints))

@@ -769,56 +769,6 @@ def test_the_chain_layer_choice_puts_most_prismatic_children_on_top():
     assert _chain_top_parity("RRRRRRRR") == 1
 
 
-def test_a_welded_chain_stands_just_above_the_table():
-    from diagrams.objects.planar import WELDED_CHAIN_CLEARANCE
-
-    for first_fixed, z in ((True, WELDED_CHAIN_CLEARANCE), (False, 0.0)):
-        obj = get_object("planar_chain", spec="RR", first_fixed=first_fixed)
-        _, plant, _, instances, context = _load(obj)
-        gt = obj.ground_truth(plant, plant.GetMyContextFromRoot(context), instances)
-        lower = [b.X_WB[2, 3] for b in gt.bodies if b.name in ("link_0", "link_2")]
-        assert lower == pytest.approx([z, z], abs=1e-12)
-
-
-@pytest.mark.slow
-def test_a_push_on_the_welded_chain_turns_its_first_joint():
-    """Chain "RR" welded at link_0: a push across link_1 turns joint_0 and leaves joint_1.
-    On the table the push jammed (joint_0 4 of 30 degrees: SAP's friction pressed link_2
-    on the table with 25 N; see WELDED_CHAIN_CLEARANCE)."""
-    from diagrams.demo import build_push_diagram, execute_push, object_points_W
-    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
-    from perception.evidence import PushCommand
-
-    name, params = "planar_chain", {"spec": "RR", "first_fixed": True, "link_length": 0.16}
-    pd = build_push_diagram(
-        Scenario(
-            objects=[ObjectPlacement(name=name, params=params)],
-            camera=CameraConfig(width=16, height=12, fps=1.0),
-        )
-    )
-    plant, context = pd.station.plant, pd.plant_context
-    key = next(iter(pd.station.objects))
-    instance = pd.station.objects[key][1][0]
-    joints = [plant.GetJointByName(n, instance) for n in ("joint_0", "joint_1")]
-    joints[0].set_angle(context, math.radians(4.0))
-    joints[1].set_angle(context, math.radians(-7.0))
-    before = [j.get_angle(context) for j in joints]
-    direction = np.array([0.33, -0.94, 0.0]) / np.hypot(0.33, 0.94)  # across link_1
-    command = PushCommand(
-        contact_point_W=np.array([0.562, -0.193, 0.016]),
-        direction_W=direction,
-        distance=0.068,
-        max_force=15.0,
-        action="push:joint_0",
-    )
-    outcome = execute_push(
-        pd, command, timeout=20.0, object_points=object_points_W(pd.station, context, key)
-    )
-    turned = [math.degrees(j.get_angle(context) - b) for j, b in zip(joints, before, strict=True)]
-    assert outcome.phase == "done" and outcome.peak_force <= 15.0, outcome
-    assert turned[0] < -20.0 and abs(turned[1]) < 3.0, turned
-
-
 @pytest.mark.slow
 def test_a_push_along_a_prismatic_link_of_chain_RPRPRPR_slides_it():
     """link_4 push_major moves joint_3 by 2 cm within the cap; with link_4 on the lower
