@@ -99,7 +99,8 @@ class Task:
 #: lengthened from the catalog's 15 cm to 17.5 cm (its door then slides over the whole
 #: left door) so that "slid by 15 cm" is inside the range the discovery push shows rather
 #: than the end stop it pushes the door against. The planar
-#: chain is "RR" with its first link welded: two revolute joints, both given a target.
+#: chain is "RR" with a 2 kg first link that holds its end on the table (welded, the chain
+#: jams: see ``planar_chain``'s ``first_fixed``): two revolute joints, both given a target.
 TASKS: dict[str, Task] = {
     "scissors": Task("scissors", (TaskJoint("scissors_pivot", math.radians(45.0), (0.26, 0.52)),)),
     "shears": Task("shears", (TaskJoint("shears_pivot", math.radians(50.0), (0.35, 0.61)),)),
@@ -123,7 +124,7 @@ TASKS: dict[str, Task] = {
             TaskJoint("joint_0", None, (math.radians(-15.0), math.radians(15.0))),
             TaskJoint("joint_1", None, (math.radians(-15.0), math.radians(15.0))),
         ),
-        params={"spec": "RR", "first_fixed": True, "link_length": 0.16},
+        params={"spec": "RR", "first_mass": 2.0, "link_length": 0.16},
     ),
 }
 

@@ -567,6 +567,7 @@ def _chain_links_and_joints(
     textures: tuple[str, ...],
     prefix: str,
     start_W: tuple[float, float] = (0.32, -0.28),
+    first_mass: float | None = None,
 ) -> tuple[list[LinkSpec], list[JointSpec]]:
     """The links and joints of a chain laid out by :func:`_chain_layout`.
 
@@ -603,7 +604,7 @@ def _chain_links_and_joints(
             LinkSpec(
                 name=f"{prefix}link_{i}",
                 X_OL=RigidTransform(RotationMatrix.MakeZRotation(h), [p[0], p[1], z]),
-                mass=mass,
+                mass=first_mass if i == 0 and first_mass is not None else mass,
                 parts=tuple(parts),
                 welded_to_world=first_fixed and i == 0,
             )
@@ -660,6 +661,7 @@ def planar_chain(
     max_turn: float = math.radians(90),
     mass: float = 0.05,
     first_fixed: bool = False,
+    first_mass: float | None = None,
     x: float = 0.32,
     y: float = -0.28,
     yaw: float = 0.0,
@@ -678,7 +680,15 @@ def planar_chain(
         link_length, link_width, thickness: each link's size, metres.
         max_turn: the largest bend the layout uses at a revolute joint, radians.
         mass: each link's mass, kg.
-        first_fixed: weld the first link to the world instead of leaving it free.
+        first_fixed: weld the first link to the world instead of leaving it free. The
+            welded chain jams on the table: with the exact joints it is a rigid
+            cantilever that cannot lift, and SAP's convex friction (its "gliding", which
+            lifts a sliding body) turns into normal force instead (measured, "RR": a 10 N
+            push on link_1 pressed link_2, 0.05 kg, on the table with 25 N, and joint_0
+            turned 4 of 30 degrees). ``first_mass`` holds the end down by friction instead.
+        first_mass: the first link's mass, kg (None: ``mass``). A heavy first link
+            holds the chain's end on the table by its friction, as a clamp would ("RR"
+            with 2 kg: the same push turned joint_0 32 degrees at 3.4 N).
         x, y: the model origin (the first link's back end) in the world,
             metres; the layout keeps the chain in view and in reach from there.
         yaw: the model's rotation about z, radians.
@@ -690,6 +700,8 @@ def planar_chain(
         raise ValueError(f"spec: expected 1 to 12 letters R or P, got {spec!r}")
     _positive(link_length=link_length, link_width=link_width, thickness=thickness, mass=mass)
     _positive(max_turn=max_turn)
+    if first_mass is not None:
+        _positive(first_mass=first_mass)
     params = dict(locals())
     arguments = dict(
         link_length=link_length,
@@ -698,6 +710,7 @@ def planar_chain(
         max_turn=max_turn,
         mass=mass,
         first_fixed=first_fixed,
+        first_mass=first_mass,
         textures=_CHAIN_TEXTURES,
         prefix="",
         start_W=(x, y),

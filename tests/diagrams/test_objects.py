@@ -769,6 +769,58 @@ def test_the_chain_layer_choice_puts_most_prismatic_children_on_top():
     assert _chain_top_parity("RRRRRRRR") == 1
 
 
+def test_a_chain_can_have_a_heavy_first_link():
+    obj = get_object("planar_chain", spec="RR", first_mass=2.0)
+    _, plant, _, instances, _ = _load(obj)
+    masses = [plant.GetBodyByName(f"link_{i}", instances[0]).default_mass() for i in range(3)]
+    assert masses == pytest.approx([2.0, 0.05, 0.05])
+    with pytest.raises(ValueError, match="first_mass"):
+        get_object("planar_chain", spec="RR", first_mass=0.0)
+
+
+@pytest.mark.slow
+def test_a_push_across_link_1_of_a_chain_held_by_its_heavy_first_link_turns_joint_0():
+    """Chain "RR", link_0 of 2 kg: a push across link_1 turns joint_0 by most of the
+    aimed 30 degrees while link_0 stays. With link_0 welded instead, the same push turned
+    joint_0 4 degrees (the jam the ``first_fixed`` docstring describes)."""
+    from diagrams.demo import build_push_diagram, execute_push, object_points_W
+    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
+    from perception.evidence import PushCommand
+
+    params = {"spec": "RR", "first_mass": 2.0, "link_length": 0.16}
+    pd = build_push_diagram(
+        Scenario(
+            objects=[ObjectPlacement(name="planar_chain", params=params)],
+            camera=CameraConfig(width=16, height=12, fps=1.0),
+        )
+    )
+    plant, context = pd.station.plant, pd.plant_context
+    key = next(iter(pd.station.objects))
+    instance = pd.station.objects[key][1][0]
+    joints = [plant.GetJointByName(n, instance) for n in ("joint_0", "joint_1")]
+    joints[0].set_angle(context, math.radians(4.0))
+    joints[1].set_angle(context, math.radians(-7.0))
+    before = [j.get_angle(context) for j in joints]
+    link_0 = plant.GetBodyByName("link_0", instance)
+    p0 = plant.EvalBodyPoseInWorld(context, link_0).translation()
+    direction = np.array([0.33, -0.94, 0.0]) / np.hypot(0.33, 0.94)  # across link_1
+    command = PushCommand(
+        contact_point_W=np.array([0.562, -0.193, 0.016]),
+        direction_W=direction,
+        distance=0.068,
+        max_force=15.0,
+        action="push:joint_0",
+    )
+    outcome = execute_push(
+        pd, command, timeout=20.0, object_points=object_points_W(pd.station, context, key)
+    )
+    turned = [math.degrees(j.get_angle(context) - b) for j, b in zip(joints, before, strict=True)]
+    moved = np.linalg.norm(plant.EvalBodyPoseInWorld(context, link_0).translation() - p0)
+    assert outcome.phase == "done" and outcome.peak_force <= 15.0, outcome
+    assert turned[0] < -20.0, turned
+    assert moved < 0.003, moved
+
+
 @pytest.mark.slow
 def test_a_push_along_a_prismatic_link_of_chain_RPRPRPR_slides_it():
     """link_4 push_major moves joint_3 by 2 cm within the cap; with link_4 on the lower
