@@ -9,8 +9,9 @@ silhouette of a body can take the depth of the background in some frames, and a
 tracker can drift onto another surface. Such features break the rigidity of
 the body, so they are found the same way the body is (and, before that, a feature
 whose depth jumps onto a body that covers it loses its 3-D track from the jump on,
-:func:`drop_depth_jumps`, applied by :func:`perception.shape_motion.estimate_shape_and_motion`
-with ``RgbdConfig.depth_jump_m``: RANSAC cannot reject covered features once they
+:func:`drop_body_depth_jumps`, applied by
+:func:`perception.shape_motion.estimate_shape_and_motion` with
+``RgbdConfig.depth_jump_m``: RANSAC cannot reject covered features once they
 outnumber the rest, as a sliding door's do on the frame behind it): per frame, a robust
 registration (RANSAC over triples, :func:`perception.registration.robust_kabsch`)
 of the body's structure to the observed points marks the features that do not
@@ -41,7 +42,7 @@ import numpy as np
 from perception.evidence import BodyMotion, FeatureTracks
 from perception.registration import _solve, robust_kabsch, to_transform
 
-__all__ = ["RgbdConfig", "drop_depth_jumps", "estimate_rgbd_motion"]
+__all__ = ["RgbdConfig", "drop_body_depth_jumps", "drop_depth_jumps", "estimate_rgbd_motion"]
 
 
 def drop_depth_jumps(
@@ -99,6 +100,60 @@ def drop_depth_jumps(
     return dataclasses.replace(tracks, xyz=xyz.astype(tracks.xyz.dtype, copy=False))
 
 
+def drop_body_depth_jumps(
+    xyz, valid, *, max_step_m: float = 0.01, ratio: float = 2.0, min_features: int = 3
+) -> np.ndarray:
+    """One body's 3-D tracks with each feature's depth forgotten from the frame its depth
+    jumps along the viewing ray *relative to the body*.
+
+    As :func:`drop_depth_jumps`, but the step tested is a feature's step between two
+    consecutive frames less the body's median step in those frames, so that a body that
+    moves fast towards the camera (a drawer pulled out 2 cm a frame) is not taken for
+    covered, while a feature that a moving body covers (its depth jumps onto the occluder)
+    still is, as long as a body's features are covered a few at a time (a door's edge
+    sweeping over a frame). Frames with fewer than ``min_features`` steps compare with 0.
+
+    Args:
+        xyz: (M, T, 3) the body's feature positions in the camera frame, m, NaN unknown.
+        valid: (M, T) True where the feature was tracked.
+        max_step_m, ratio: as in :func:`drop_depth_jumps`.
+        min_features: fewest steps in a frame for the body's median step.
+
+    Returns:
+        (M, T, 3) a copy of ``xyz`` with NaN from each feature's first jump on.
+
+    Raises:
+        ValueError: bad shapes or a parameter that is not a finite positive value.
+    """
+    for name, value in (("max_step_m", max_step_m), ("ratio", ratio)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name}: expected a finite value > 0, got {value}")
+    xyz = np.array(xyz, dtype=np.float64)
+    valid = np.asarray(valid, dtype=bool)
+    if xyz.ndim != 3 or xyz.shape[2] != 3 or valid.shape != xyz.shape[:2]:
+        raise ValueError(
+            f"xyz, valid: expected (M, T, 3) and (M, T), got {xyz.shape}, {valid.shape}"
+        )
+    if xyz.shape[1] < 2:
+        return xyz
+    known = valid & np.all(np.isfinite(xyz), axis=2)
+    both = known[:, :-1] & known[:, 1:]
+    step = np.where(both[..., None], xyz[:, 1:] - xyz[:, :-1], 0.0)
+    body = np.zeros((xyz.shape[1] - 1, 3))
+    enough = both.sum(axis=0) >= int(min_features)
+    for t in np.flatnonzero(enough):
+        body[t] = np.median(step[both[:, t], t], axis=0)
+    rel = step - body[None]
+    p = np.where(both[..., None], xyz[:, :-1], 1.0)
+    ray = p / np.maximum(np.linalg.norm(p, axis=2, keepdims=True), 1e-12)
+    along = np.sum(rel * ray, axis=2)
+    across = np.linalg.norm(rel - along[..., None] * ray, axis=2)
+    jump = both & (np.abs(along) > max_step_m) & (np.abs(along) > ratio * across)
+    for i in np.flatnonzero(jump.any(axis=1)):
+        xyz[i, int(np.argmax(jump[i])) + 1 :] = np.nan
+    return xyz
+
+
 @dataclass(frozen=True, kw_only=True)
 class RgbdConfig:
     """Parameters of the RGB-D shape-and-motion estimate.
@@ -118,12 +173,14 @@ class RgbdConfig:
             the frames where it is seen is dropped from the body.
         max_depth: positions farther than this from the camera are ignored, metres.
         depth_jump_m: each feature's 3-D track ends where its depth jumps along the
-            viewing ray by more than this in one frame (a moving body covered it:
-            :func:`drop_depth_jumps`, as the segmentation does); 0 keeps every depth.
+            viewing ray by more than this in one frame relative to its body (a moving
+            body covered it: :func:`drop_body_depth_jumps`); 0 keeps every depth.
             Without it, the cupboard's frame features that the sliding door covered
             (176 of 237 by the push's end, tasks seed 1) went on with the door in 3-D
             and pulled the static frame's pose 2 cm off for ten frames, so the frame
-            counted as moving and the model hung the cabinet from the door.
+            counted as moving and the model hung the cabinet from the door. Relative to
+            the body: the plain test (:func:`drop_depth_jumps`) also cut a pulled
+            drawer's features (2 cm a frame towards the camera).
     """
 
     min_features: int = 6

@@ -6,7 +6,8 @@ in one of two modes:
 
 * ``"rgbd"``: the tracks carry metric 3-D positions from depth; each body's pose
   per frame is a robust registration (:mod:`perception.rgbd`), scale known; a
-  feature's 3-D track ends where its depth jumps (a moving body covered it).
+  feature's 3-D track ends where its depth jumps relative to its body (a moving body
+  covered it).
 * ``"monocular"``: the thesis's method from image positions alone: key frames,
   bundle adjustment and an extended Kalman filter (:mod:`perception.sfm`), up to
   an unknown scale per body (each body's structure has mean depth 1). When a body is
@@ -28,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from perception.evidence import BodyMotion, BodyMotions, FeatureTracks, Segmentation
-from perception.rgbd import RgbdConfig, drop_depth_jumps, estimate_rgbd_motion
+from perception.rgbd import RgbdConfig, drop_body_depth_jumps, estimate_rgbd_motion
 from perception.sfm import MonocularConfig, estimate_monocular_motion, refine_one_dof
 
 __all__ = ["MODES", "ShapeMotionConfig", "estimate_shape_and_motion"]
@@ -113,8 +114,6 @@ def estimate_shape_and_motion(
             "(use mode='monocular' for image-only tracks)"
         )
     rows_all = _rows_of(tracks, segmentation)
-    if mode == "rgbd" and config.rgbd.depth_jump_m > 0:
-        tracks = drop_depth_jumps(tracks, max_step_m=float(config.rgbd.depth_jump_m))
     rng = np.random.default_rng(config.seed)
     num_t = tracks.num_frames
     bodies: list[BodyMotion] = []
@@ -134,8 +133,13 @@ def estimate_shape_and_motion(
             )
             continue
         if mode == "rgbd":
+            xyz = tracks.xyz[rows]
+            if config.rgbd.depth_jump_m > 0:
+                xyz = drop_body_depth_jumps(
+                    xyz, tracks.valid[rows], max_step_m=float(config.rgbd.depth_jump_m)
+                )
             motion = estimate_rgbd_motion(
-                tracks.xyz[rows],
+                xyz,
                 tracks.valid[rows],
                 body=b,
                 feature_rows=rows,

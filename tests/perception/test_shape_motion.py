@@ -132,17 +132,20 @@ def test_malformed_input_raises(door):
 
 
 def test_rgbd_features_a_moving_body_covers_do_not_drag_their_body(door):
-    """Most of the frame's features are covered at frame 20 by a body sliding in front:
-    their depth jumps 2 cm towards the camera and their 3-D points then slide with it
-    (LK holds the image position, as on the cupboard's frame under its sliding door).
-    Their 3-D tracks end at the jump, so the frame's pose stays right."""
+    """Most of the frame's features are covered, a few a frame over frames 20-25, by a
+    body sliding in front: each one's depth jumps 2 cm towards the camera and its 3-D point
+    then slides with the occluder (LK holds the image position, as on the cupboard's frame
+    under its sliding door). Their 3-D tracks end at the jump, so the frame's pose stays
+    right."""
     tracks = door.tracks
     xyz = np.array(tracks.xyz)
     frame = np.flatnonzero(door.labels == 0)
     covered = frame[: int(0.7 * len(frame))]
-    ray = xyz[covered, 20:] / np.linalg.norm(xyz[covered, 20:], axis=-1, keepdims=True)
-    slide = np.arange(xyz.shape[1] - 20)[None, :, None] * np.array([0.004, 0.0, 0.0])
-    xyz[covered, 20:] = xyz[covered, 20:] - 0.02 * ray + slide
+    for k, i in enumerate(covered):
+        t0 = 20 + (6 * k) // len(covered)
+        ray = xyz[i, t0:] / np.linalg.norm(xyz[i, t0:], axis=-1, keepdims=True)
+        slide = np.arange(t0 - 20, xyz.shape[1] - 20)[:, None] * np.array([0.002, 0.0, 0.0])
+        xyz[i, t0:] = xyz[i, t0:] - 0.02 * ray + slide
     jumped = dataclasses.replace(tracks, xyz=xyz)
     truth = door.body_poses_C[0] @ np.linalg.inv(door.body_poses_C[0][0])
 
@@ -164,3 +167,24 @@ def test_rgbd_features_a_moving_body_covers_do_not_drag_their_body(door):
     # Without the rule the covered majority drags the frame's pose away.
     off = ShapeMotionConfig(rgbd=dataclasses.replace(ShapeMotionConfig().rgbd, depth_jump_m=0.0))
     assert point_error(off) > 0.01
+
+
+def test_rgbd_a_body_moving_fast_towards_the_camera_keeps_its_depth():
+    """A whole body stepping 2 cm a frame along the viewing rays (a drawer pulled out fast)
+    is not "covered": the jump test is relative to the body's own step."""
+    from perception.rgbd import drop_body_depth_jumps
+
+    rng = np.random.default_rng(3)
+    p0 = rng.uniform([-0.1, -0.1, 0.9], [0.1, 0.1, 1.0], size=(30, 3))
+    t = np.arange(12)
+    xyz = p0[:, None, :] - 0.02 * t[None, :, None] * np.array([0.0, 0.0, 1.0])
+    valid = np.ones(xyz.shape[:2], dtype=bool)
+    kept = drop_body_depth_jumps(xyz, valid)
+    assert np.all(np.isfinite(kept))
+    # A feature whose depth jumps 3 cm on its own (covered) is cut from the jump on.
+    xyz[4, 6:, 2] -= 0.03
+    cut = drop_body_depth_jumps(xyz, valid)
+    assert np.all(np.isnan(cut[4, 6:])) and np.all(np.isfinite(cut[4, :6]))
+    assert np.all(np.isfinite(np.delete(cut, 4, axis=0)))
+    with pytest.raises(ValueError, match="max_step_m"):
+        drop_body_depth_jumps(xyz, valid, max_step_m=0.0)
