@@ -10,8 +10,8 @@ tracker can drift onto another surface. Such features break the rigidity of
 the body, so they are found the same way the body is (and, before that, a feature
 whose depth jumps onto a body that covers it loses its 3-D track from the jump on,
 :func:`drop_body_depth_jumps`, applied by
-:func:`perception.shape_motion.estimate_shape_and_motion` with
-``RgbdConfig.depth_jump_m``: RANSAC cannot reject covered features once they
+:func:`perception.shape_motion.estimate_shape_and_motion` when
+``RgbdConfig.depth_jump_m`` is set: RANSAC cannot reject covered features once they
 outnumber the rest, as a sliding door's do on the frame behind it): per frame, a robust
 registration (RANSAC over triples, :func:`perception.registration.robust_kabsch`)
 of the body's structure to the observed points marks the features that do not
@@ -174,7 +174,12 @@ class RgbdConfig:
         max_depth: positions farther than this from the camera are ignored, metres.
         depth_jump_m: each feature's 3-D track ends where its depth jumps along the
             viewing ray by more than this in one frame relative to its body (a moving
-            body covered it: :func:`drop_body_depth_jumps`); 0 keeps every depth.
+            body covered it: :func:`drop_body_depth_jumps`); 0 (the default) keeps every
+            depth. Off by default, measured (benchmarks/results/tasks.md, session 10): at
+            1 cm the cupboard task went from 2/7 to 6/7 on the seeds re-run, but the
+            drawers task got worse (0/3 with the plain test, 0/4 with this relative one,
+            against 1/10 without; its pushes then missed the drawer) and the office door
+            and pliers lost one seed each, for causes not yet traced.
             Without it, the cupboard's frame features that the sliding door covered
             (176 of 237 by the push's end, tasks seed 1) went on with the door in 3-D
             and pulled the static frame's pose 2 cm off for ten frames, so the frame
@@ -191,7 +196,7 @@ class RgbdConfig:
     refine_threshold: float = 0.006
     min_inlier_ratio: float = 0.6
     max_depth: float = 10.0
-    depth_jump_m: float = 0.01
+    depth_jump_m: float = 0.0
 
     def __post_init__(self):
         if int(self.min_features) < 3:
