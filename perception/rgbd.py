@@ -45,6 +45,21 @@ from perception.registration import _solve, robust_kabsch, to_transform
 __all__ = ["RgbdConfig", "drop_body_depth_jumps", "drop_depth_jumps", "estimate_rgbd_motion"]
 
 
+def _check_jump_parameters(max_step_m: float, ratio: float) -> None:
+    for name, value in (("max_step_m", max_step_m), ("ratio", ratio)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name}: expected a finite value > 0, got {value}")
+
+
+def _ray_jumps(step: np.ndarray, p: np.ndarray, max_step_m: float, ratio: float) -> np.ndarray:
+    """True where a step (..., 3) from the point p (..., 3) is a jump along the viewing ray:
+    its component along the ray exceeds ``max_step_m`` and ``ratio`` times the rest."""
+    ray = p / np.maximum(np.linalg.norm(p, axis=-1, keepdims=True), 1e-12)
+    along = np.sum(step * ray, axis=-1)
+    across = np.linalg.norm(step - along[..., None] * ray, axis=-1)
+    return (np.abs(along) > max_step_m) & (np.abs(along) > ratio * across)
+
+
 def drop_depth_jumps(
     tracks: FeatureTracks, *, max_step_m: float = 0.01, ratio: float = 2.0
 ) -> FeatureTracks:
@@ -76,9 +91,7 @@ def drop_depth_jumps(
     Raises:
         ValueError: if a parameter is not a finite positive value.
     """
-    for name, value in (("max_step_m", max_step_m), ("ratio", ratio)):
-        if not (np.isfinite(value) and value > 0):
-            raise ValueError(f"{name}: expected a finite value > 0, got {value}")
+    _check_jump_parameters(max_step_m, ratio)
     if tracks.xyz is None:
         return tracks
     xyz = np.array(tracks.xyz, dtype=np.float64)
@@ -87,11 +100,7 @@ def drop_depth_jumps(
     for i in np.flatnonzero(known.sum(axis=1) >= 2):
         frames = np.flatnonzero(known[i])
         p = xyz[i, frames]
-        step = np.diff(p, axis=0)
-        ray = p[:-1] / np.maximum(np.linalg.norm(p[:-1], axis=1, keepdims=True), 1e-12)
-        along = np.sum(step * ray, axis=1)
-        across = np.linalg.norm(step - along[:, None] * ray, axis=1)
-        jump = np.flatnonzero((np.abs(along) > max_step_m) & (np.abs(along) > ratio * across))
+        jump = np.flatnonzero(_ray_jumps(np.diff(p, axis=0), p[:-1], max_step_m, ratio))
         if jump.size:
             xyz[i, frames[jump[0] + 1] :] = np.nan
             changed = True
@@ -125,9 +134,7 @@ def drop_body_depth_jumps(
     Raises:
         ValueError: bad shapes or a parameter that is not a finite positive value.
     """
-    for name, value in (("max_step_m", max_step_m), ("ratio", ratio)):
-        if not (np.isfinite(value) and value > 0):
-            raise ValueError(f"{name}: expected a finite value > 0, got {value}")
+    _check_jump_parameters(max_step_m, ratio)
     xyz = np.array(xyz, dtype=np.float64)
     valid = np.asarray(valid, dtype=bool)
     if xyz.ndim != 3 or xyz.shape[2] != 3 or valid.shape != xyz.shape[:2]:
@@ -143,12 +150,8 @@ def drop_body_depth_jumps(
     enough = both.sum(axis=0) >= int(min_features)
     for t in np.flatnonzero(enough):
         body[t] = np.median(step[both[:, t], t], axis=0)
-    rel = step - body[None]
     p = np.where(both[..., None], xyz[:, :-1], 1.0)
-    ray = p / np.maximum(np.linalg.norm(p, axis=2, keepdims=True), 1e-12)
-    along = np.sum(rel * ray, axis=2)
-    across = np.linalg.norm(rel - along[..., None] * ray, axis=2)
-    jump = both & (np.abs(along) > max_step_m) & (np.abs(along) > ratio * across)
+    jump = both & _ray_jumps(step - body[None], p, max_step_m, ratio)
     for i in np.flatnonzero(jump.any(axis=1)):
         xyz[i, int(np.argmax(jump[i])) + 1 :] = np.nan
     return xyz
@@ -175,17 +178,17 @@ class RgbdConfig:
         depth_jump_m: each feature's 3-D track ends where its depth jumps along the
             viewing ray by more than this in one frame relative to its body (a moving
             body covered it: :func:`drop_body_depth_jumps`); 0 (the default) keeps every
-            depth. Off by default, measured (benchmarks/results/tasks.md, session 10): at
-            1 cm the cupboard task went from 2/7 to 6/7 on the seeds re-run, but the
-            drawers task got worse (0/3 with the plain test, 0/4 with this relative one,
-            against 1/10 without; its pushes then missed the drawer) and the office door
-            and pliers lost one seed each, for causes not yet traced.
-            Without it, the cupboard's frame features that the sliding door covered
-            (176 of 237 by the push's end, tasks seed 1) went on with the door in 3-D
-            and pulled the static frame's pose 2 cm off for ten frames, so the frame
-            counted as moving and the model hung the cabinet from the door. Relative to
-            the body: the plain test (:func:`drop_depth_jumps`) also cut a pulled
-            drawer's features (2 cm a frame towards the camera).
+            depth. Why it exists: without it, the cupboard's frame features that the
+            sliding door covered (176 of 237 by the push's end, tasks seed 1) went on
+            with the door in 3-D and pulled the static frame's pose 2 cm off for ten
+            frames, so the frame counted as moving and the model hung the cabinet from
+            the door. Relative to the body because the plain test
+            (:func:`drop_depth_jumps`) also cut a pulled drawer's features (2 cm a frame
+            towards the camera). Why it is off by default, measured
+            (benchmarks/results/tasks.md, session 10): at 1 cm the cupboard task went
+            from 5/10 to 8/10, but the drawers task got worse (0/3 with the plain test,
+            0/4 with this relative one, against 1/10 without; its pushes then missed the
+            drawer) and the office door and pliers lost one seed each, causes not traced.
     """
 
     min_features: int = 6

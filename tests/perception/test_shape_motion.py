@@ -148,7 +148,6 @@ def test_rgbd_features_a_moving_body_covers_do_not_drag_their_body(door):
         xyz[i, t0:] = xyz[i, t0:] - 0.02 * ray + slide
     jumped = dataclasses.replace(tracks, xyz=xyz)
     truth = door.body_poses_C[0] @ np.linalg.inv(door.body_poses_C[0][0])
-
     p0 = door.points_C[frame, 0]
 
     def point_error(config):
