@@ -1017,6 +1017,7 @@ def drawers(
     x: float = 0.6,
     y: float = 0.2,
     glide_friction: float | None = None,
+    slide_friction: float | None = 1.0,
 ) -> CatalogObject:
     """A set of two drawers in a cabinet that is itself free on the table.
 
@@ -1041,17 +1042,28 @@ def drawers(
     at 7.2 N. A softer cabinet is no cure: at 1e5 Pa it tilts on its own compliance
     under the drawers' weight until they slide out by themselves.
 
+    Like real drawers on wooden runners, each slide holds its drawer by dry friction
+    (``slide_friction``; Drake's joints have none: the station adds
+    :class:`systems.joint_friction.JointStiction`). With the joints' viscous damping
+    alone the drawers crept open by themselves at 0.4-0.5 mm/s (measured in the drawers
+    task: 3.7 mm during one push's approach), so a push re-perceived exactly still left
+    the drawer millimetres off by the time the next one was planned.
+
     Args:
         width, depth, height: the cabinet, metres.
         frame_mass, drawer_mass: kg.
         x, y: the cabinet centre on the table, metres.
         glide_friction: the cabinet box's friction coefficient (static and dynamic), or
             None for the catalog's.
+        slide_friction: each drawer slide's dry friction limit, N (about a 0.3 kg drawer's
+            weight times a wooden runner's 0.3), or None for none (viscous damping only).
     """
     _check_sizes(width=width, depth=depth, height=height)
     _check_sizes(frame_mass=frame_mass, drawer_mass=drawer_mass)
     if glide_friction is not None:
         _check_sizes(glide_friction=glide_friction)
+    if slide_friction is not None:
+        _check_sizes(slide_friction=slide_friction)
     params = dict(locals())
     plinth = 0.02
     drawer_h = (height - plinth - 0.03) / 2
@@ -1123,4 +1135,7 @@ def drawers(
             f"drawer_{name}_handle": (f"drawer_{name}", _hook_point(drawer_handle))
             for name in ("bottom", "top")
         },
+        joint_friction={}
+        if slide_friction is None
+        else {f"drawer_{name}_slide": slide_friction for name in ("bottom", "top")},
     )

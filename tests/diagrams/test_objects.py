@@ -829,3 +829,35 @@ def test_a_push_along_a_prismatic_link_of_chain_RPRPRPR_slides_it():
     unit, moved = outcome.displacements["chain_RPRPRPR"]["joint_3"]
     assert unit == "mm" and abs(moved) >= 20.0, outcome.displacements
     assert outcome.peak_force <= 1.1 * command.max_force, outcome.peak_force
+
+
+def test_the_drawers_hold_their_openings_by_the_friction_of_their_slides():
+    """A drawer left open stays open: with viscous damping alone (``slide_friction=None``)
+    both drawers crept out by themselves, 3.4 mm in 10 s (the cabinet's compliance tilts
+    it by 0.007 deg)."""
+    from diagrams.demo import build_push_diagram
+    from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
+
+    def opening_after(seconds, slide_friction):
+        pd = build_push_diagram(
+            Scenario(
+                objects=[
+                    ObjectPlacement(name="drawers", params={"slide_friction": slide_friction})
+                ],
+                camera=CameraConfig(width=16, height=12, fps=1.0),
+            )
+        )
+        plant, context = pd.station.plant, pd.plant_context
+        top = plant.GetJointByName("drawer_top_slide")
+        bottom = plant.GetJointByName("drawer_bottom_slide")
+        top.set_translation(context, 0.12)
+        pd.simulator.Initialize()
+        pd.simulator.AdvanceTo(seconds)
+        return top.get_translation(context) - 0.12, bottom.get_translation(context)
+
+    held = opening_after(4.0, 1.0)
+    crept = opening_after(4.0, None)
+    assert max(abs(v) for v in held) < 1e-4, held
+    assert min(crept) > 5e-4, crept
+    with pytest.raises(ValueError, match="slide_friction"):
+        get_object("drawers", slide_friction=-1.0)
