@@ -9,7 +9,8 @@ tracked as well as 30 Hz on the scissors):
 1. The object is placed at its catalog pose (with the task's parameters) and each of the
    task's joints set to a random initial value (seeded; scripted setup through the plant,
    evaluation only).
-2. **Discovery**: one scripted push per task joint, aimed with the ground truth (as the
+2. **Discovery**: one scripted push per task joint (skipped for a joint that the earlier
+   pushes already moved 10 degrees or 2 cm), aimed with the ground truth (as the
    recordings are, :func:`diagrams.recording.aim_push`), is observed by the full perception
    chain (tracking, segmentation, rgbd shape and motion, kinematics;
    :meth:`InteractivePerception.run_interaction`); the model is the perceived
@@ -71,9 +72,9 @@ from benchmarks.common import format_table  # noqa: E402
 
 @dataclass(frozen=True)
 class TaskJoint:
-    """One joint of a task: the true joint, its true target (None: its initial value), the
-    range its initial value is drawn from, and the discovery push that shows it (rad or
-    m)."""
+    """One joint of a task: the true joint, its true target (None: midway between its
+    initial value and its value after the discovery pushes), the range its initial value
+    is drawn from, and the discovery push that shows it (rad or m)."""
 
     joint: str
     target: float | None
@@ -100,7 +101,8 @@ class Task:
 #: left door) so that "slid by 15 cm" is inside the range the discovery push shows rather
 #: than the end stop it pushes the door against. The planar
 #: chain is "RR" with a 2 kg first link that holds its end on the table (welded, the chain
-#: jams: see ``planar_chain``'s ``first_fixed``): two revolute joints, both given a target.
+#: jams: see ``planar_chain``'s ``first_fixed``): two revolute joints, both given a target
+#: midway along their discovery motion.
 TASKS: dict[str, Task] = {
     "scissors": Task("scissors", (TaskJoint("scissors_pivot", math.radians(45.0), (0.26, 0.52)),)),
     "shears": Task("shears", (TaskJoint("shears_pivot", math.radians(50.0), (0.35, 0.61)),)),
@@ -131,6 +133,14 @@ TASKS: dict[str, Task] = {
 PLANNERS = ("mpc", "reactive")
 #: Also accepted by ``--planners``: the MPC inside one Drake diagram closed on the camera.
 ALL_PLANNERS = (*PLANNERS, "diagram")
+
+
+def _shown(kind: str) -> float:
+    """How far a joint must have moved in the discovery pushes so far to skip its own
+    (rad or m): the planar chain's first push, across link 1, also bends its second joint
+    10-35 degrees, and a second push then turned the first joint 5 degrees more while the
+    segmentation held link 1 with the still link 0 (session 10), so the model lost those 5."""
+    return math.radians(10.0) if kind == "revolute" else 0.02
 
 
 def _kind(task: str) -> str:
@@ -247,11 +257,16 @@ def run_trial(
     adapter = SimpleNamespace(
         station=ip.station, plant_context=plant.GetMyContextFromRoot(ip.context)
     )
-    for tj in spec.joints:  # one scripted discovery push per joint
+    for tj in spec.joints:  # one scripted discovery push per joint not yet seen moving
+        if abs(float(truth().joint(tj.joint).q) - q_init[tj.joint]) >= _shown(kind):
+            continue
         command, _, _ = aim_push(
             adapter, key, tj.joint, distance=tj.distance, max_turn_deg=tj.turn_deg
         )
         ip.run_interaction(command)
+    for tj in spec.joints:
+        if tj.target is None:  # midway along the joint's discovery motion
+            targets_true[tj.joint] = 0.5 * (q_init[tj.joint] + float(truth().joint(tj.joint).q))
     if not ip.model.ok:
         return done("no model", ip.model.message)
     try:
