@@ -239,15 +239,20 @@ class _Loop:
 
         wall0 = time.perf_counter()
         cloud = self.ip.clearance_points()
-        if cloud is not None and self.config.touch_look_ahead_m > 0:
+        if (
+            cloud is not None
+            and max(self.config.touch_look_ahead_m, self.config.touch_look_forward_m) > 0
+        ):
             # The push distance counts from where the fingertip first touches: a handle
-            # standing out of the link's box would otherwise make the push that much longer.
+            # standing out of the link's box would otherwise make the push that much longer
+            # (and a face behind the box's, that much shorter).
             tip = self.ip.config.controller.fingertip_radius
             command = first_touch(
                 command,
                 cloud,
                 radius=tip + self.config.touch_margin_m,
                 look_ahead=self.config.touch_look_ahead_m,
+                look_forward=self.config.touch_look_forward_m,
             )
         model_points = None
         if self.config.model_clearance_m > 0:

@@ -81,6 +81,9 @@ class ReperceptionConfig:
             along the push to the first surface the depth points show in the fingertip's
             path (its radius plus ``touch_margin_m``) up to ``touch_look_ahead_m`` before
             it (:func:`planning.target_mpc.first_touch`); 0 leaves it on the model's box.
+        touch_look_forward_m: ... and when no surface is there, forward along the push to
+            the first one up to this far beyond it (the drawers task: a push planned above
+            a drawer's handle, 4.5 cm in front of the real face, stalled three times).
         model_clearance_m: the controller's clearance cloud also gets points this far
             apart on the model's link boxes at the current estimate
             (:meth:`planning.target_mpc.TargetModel.surface_points_W`): the camera does not
@@ -102,6 +105,7 @@ class ReperceptionConfig:
     held_mass_ratio: float = 2.0
     rigid_share: float = 0.6
     touch_look_ahead_m: float = 0.06
+    touch_look_forward_m: float = 0.06
     touch_margin_m: float = 0.003
     model_clearance_m: float = 0.01
 
@@ -114,6 +118,7 @@ class ReperceptionConfig:
             "box_inflate_m",
             "box_min_half_m",
             "touch_look_ahead_m",
+            "touch_look_forward_m",
             "touch_margin_m",
             "model_clearance_m",
         ):

@@ -1096,6 +1096,7 @@ def first_touch(
     radius: float,
     look_ahead: float,
     min_points: int = 3,
+    look_forward: float = 0.0,
 ) -> PushCommand:
     """The command with its contact point moved back along the push to the first surface
     the fingertip would touch, seen in a point cloud (e.g. the depth points above the table).
@@ -1106,7 +1107,11 @@ def first_touch(
     within ``radius`` of the push line (the fingertip's swept cylinder) that lie between
     ``look_ahead`` before the contact point and the contact point give the first touch:
     the ``min_points``-th nearest of them along the push (a stray depth pixel does not
-    count). With fewer such points the command is returned unchanged.
+    count). With fewer such points the command is returned unchanged, or, with
+    ``look_forward``, moved *along* the push to the first surface up to that far beyond
+    the contact point: the box face can stand in front of the real one (a drawer's box
+    reaches out to its handle, and a push planned above the handle then spent its whole
+    distance in the air, three pushes in a row).
 
     Args:
         command: the planned push.
@@ -1116,9 +1121,12 @@ def first_touch(
             pre-push gap: a surface nearer the fingertip than that would be inside the
             pre-push pose).
         min_points: how many points make a surface.
+        look_forward: how far beyond the planned contact to look when nothing is before
+            it, m (>= 0; 0: never forward).
 
     Returns:
-        The command, its contact point moved by at most ``look_ahead`` against the push.
+        The command, its contact point moved by at most ``look_ahead`` against the push
+        or ``look_forward`` along it.
 
     Raises:
         ValueError: bad points or parameters.
@@ -1129,6 +1137,8 @@ def first_touch(
         raise ValueError(f"radius: expected a positive distance in m, got {radius}")
     if not (math.isfinite(look_ahead) and look_ahead >= 0):
         raise ValueError(f"look_ahead: expected a distance >= 0 in m, got {look_ahead}")
+    if not (math.isfinite(look_forward) and look_forward >= 0):
+        raise ValueError(f"look_forward: expected a distance >= 0 in m, got {look_forward}")
     if int(min_points) != min_points or min_points < 1:
         raise ValueError(f"min_points: expected an integer >= 1, got {min_points}")
     points = np.asarray(points_W, dtype=float).reshape(-1, 3) if np.size(points_W) else None
@@ -1143,7 +1153,9 @@ def first_touch(
     off = np.linalg.norm(rel - t[:, None] * d, axis=1)
     near = (off <= radius) & (t >= -look_ahead) & (t <= 0.0)
     if np.count_nonzero(near) < min_points:
-        return command
+        near = (off <= radius) & (t > 0.0) & (t <= look_forward)
+        if np.count_nonzero(near) < min_points:
+            return command
     first = float(np.sort(t[near])[int(min_points) - 1])
     return replace(command, contact_point_W=c + first * d)
 

@@ -889,6 +889,19 @@ def test_first_touch_moves_the_contact_back_to_a_handle_in_the_fingertips_path()
     assert first_touch(command, np.zeros((0, 3)), radius=0.018, look_ahead=0.04) is command
     # The handle beyond the look-ahead is not searched.
     assert first_touch(command, handle, radius=0.018, look_ahead=0.02) is command
+    # Planned 4 cm in front of the face (above the handle, the box reached out to it):
+    # forward to the face when asked, and only up to ``look_forward``.
+    early = dataclasses.replace(command, contact_point_W=np.array([0.6, -0.12, 0.21]))
+    ahead = first_touch(early, face, radius=0.018, look_ahead=0.04, look_forward=0.06)
+    assert ahead.contact_point_W == pytest.approx([0.6, -0.08, 0.21], abs=1e-9)
+    assert first_touch(early, face, radius=0.018, look_ahead=0.04, look_forward=0.03) is early
+    assert first_touch(early, face, radius=0.018, look_ahead=0.04) is early
+    # Something before the contact wins over a surface beyond it.
+    assert first_touch(
+        command, cloud, radius=0.018, look_ahead=0.04, look_forward=0.06
+    ).contact_point_W == pytest.approx([0.6, -0.105, 0.18], abs=1e-9)
+    with pytest.raises(ValueError, match="look_forward"):
+        first_touch(command, cloud, radius=0.018, look_ahead=0.04, look_forward=-0.01)
     with pytest.raises(ValueError, match="radius"):
         first_touch(command, cloud, radius=0.0, look_ahead=0.04)
     with pytest.raises(ValueError, match="points_W"):
