@@ -15,13 +15,14 @@
    *smallest* id of its pieces, its points are the union - and the pairs are fitted again,
    until no rigid pair is left (:attr:`StructureEstimate.merged` lists the pieces);
 5. the kinematic tree is the maximum spanning tree (networkx) over the pairs whose type is
-   not "disconnected", weighted by the winning confidence; it is rooted at the root (or,
-   in a component without it, at its hub: the body with most joints, then the largest),
-   and every tree edge is fitted again parent -> child so that axes, points and ``q`` are
-   the child's motion relative to the parent. For the tree all static bodies are one
-   group (they are all fixed); a moving body attached to that group hangs from the
-   static body with the best relation to it, and on a near-tie (within 0.05) from the one
-   it touches;
+   not "disconnected", weighted by the winning confidence less up to
+   ``static_parent_window`` when the pair's bodies are apart (``touch_distance_m``); it
+   is rooted at the root (or, in a component without it, at its hub: the body with most
+   joints, then the largest), and every tree edge is fitted again parent -> child so that
+   axes, points and ``q`` are the child's motion relative to the parent. For the tree
+   all static bodies are one group (they are all fixed); a moving body attached to that
+   group hangs from the static body with the best relation to it, and on a near-tie
+   (within 0.05) from the one it touches;
 6. a component that is not connected to the root is a free body (group): its top body
    carries a "disconnected" joint to the root (with the pair's confidences, or all zeros
    when that pair had too little evidence for a fit); a static body other than the root carries a
@@ -116,6 +117,14 @@ class KinematicsConfig:
         max_merge_rounds: bound on the merge / re-fit rounds.
         static_parent_window: confidences within this of the best count as ties when
             choosing which static body a moving body's joint is on (the nearest wins).
+        touch_distance_m: in the kinematic tree a pair of bodies whose points come no
+            closer than twice this (first frame, metres) loses ``static_parent_window`` of
+            its weight, pro rata from this distance on (sparse features leave touching
+            bodies' points up to a few cm apart: the elevator's frame and doors 0.9-3.2
+            cm): a joint joins bodies in contact, so on a near-tie the touching pair wins
+            (a planar chain bent at both joints: the end links, 12.6 cm apart, fitted a
+            joint as well as the adjacent links did, and the tree hung the last link from
+            the first). 0: off.
         consistency_angle_deg, consistency_offset_m: two interactions' revolute or
             prismatic fits of the same joint whose axes differ by more than this angle, or
             (revolute, metric) whose axis lines are farther apart than this, contradict
@@ -128,6 +137,7 @@ class KinematicsConfig:
     to_world: bool = True
     max_merge_rounds: int = 10
     static_parent_window: float = 0.05
+    touch_distance_m: float = 0.05
     consistency_angle_deg: float = 15.0
     consistency_offset_m: float = 0.04
 
@@ -147,6 +157,10 @@ class KinematicsConfig:
             v = float(getattr(self, name))
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: expected a positive number, got {v}")
+        if not (np.isfinite(self.touch_distance_m) and self.touch_distance_m >= 0):
+            raise ValueError(
+                f"touch_distance_m: expected a distance >= 0 (0: off), got {self.touch_distance_m}"
+            )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -353,7 +367,10 @@ def analyze_kinematic_structure(
             continue
         a = root if i in static else i
         b = root if j in static else j
-        w = float(f.confidences.max())
+        gap = _gap(_first_points(trajs[i]), _first_points(trajs[j]))
+        touch = config.touch_distance_m
+        far = float(np.clip(gap / touch - 1.0, 0.0, 1.0)) if touch > 0 else 0.0
+        w = float(f.confidences.max()) - config.static_parent_window * far
         if not graph.has_edge(a, b) or graph[a][b]["weight"] < w:
             graph.add_edge(a, b, weight=w)
     tree = nx.maximum_spanning_tree(graph, weight="weight")

@@ -565,3 +565,62 @@ def test_fits_on_a_moving_parent_of_unknown_motion_are_not_compared():
         frame="world",
     )
     assert joint_of(merge_kinematic_models(first, second), 1).type == "revolute"
+
+
+def _bent_chain(rng, num_frames=60, length=0.16):
+    """Three flat links in a row on the table (0 still), hinged about z: link 1 turns
+    -34 deg about the first joint while link 2, lagging, bends 31 deg back about the
+    second, so that the end links' relative motion is only a small turn and a shift."""
+    s = smooth(num_frames)
+    z = np.array([0.0, 0.0, 1.0])
+    origin = np.array([0.5, 0.0, 0.0])
+
+    def link(x0):
+        n = 80
+        return (
+            np.c_[rng.uniform(x0, x0 + length, n), rng.uniform(-0.04, 0.04, n), np.full(n, 0.01)]
+            + origin
+        )
+
+    pts = {0: link(-length), 1: link(0.0), 2: link(length)}
+    p0, p1 = origin, origin + [length, 0.0, 0.0]
+    turn0 = np.radians(-34.0) * s
+    turn1 = np.radians(31.0) * np.clip(1.2 * s - 0.1, 0.0, 1.0)
+    X = {0: np.tile(np.eye(4), (num_frames, 1, 1))}
+    X[1] = np.array([transform(rotation(z, a), p0 - rotation(z, a) @ p0) for a in turn0])
+    X[2] = np.array(
+        [X[1][t] @ transform(rotation(z, b), p1 - rotation(z, b) @ p1) for t, b in enumerate(turn1)]
+    )
+    bodies = []
+    for b in (0, 1, 2):
+        traj = np.einsum("tij,mj->mti", X[b][:, :3, :3], pts[b]) + X[b][:, :3, 3][None]
+        noisy = traj + rng.normal(0.0, 0.001, traj.shape)
+        bodies.append(
+            BodyMotion(
+                body=b,
+                feature_rows=np.arange(len(pts[b])) + 1000 * b,
+                points=noisy[:, 0],
+                poses=body_poses(noisy),
+                scale_known=True,
+            )
+        )
+    return BodyMotions(
+        bodies=tuple(bodies), t=np.arange(num_frames) / 30.0, mode="rgbd", X_WC=np.eye(4)
+    )
+
+
+def test_a_chain_bent_at_both_joints_hangs_each_link_from_the_one_it_touches():
+    """The end links' relative motion fits a joint with full confidence too (measured:
+    prismatic 1.0 here, revolute 1.0 on the planar chain task's seed 1); without the
+    touch rule the tree hung link 2 from link 0 and the second joint read 5.6 of 31 deg."""
+    motions = _bent_chain(np.random.default_rng(0))
+    model = estimate_kinematic_structure(motions)
+    edges = {(j.parent, j.child): j for j in model.joints}
+    assert set(edges) == {(0, 1), (1, 2)}, edges
+    assert edges[(0, 1)].type == edges[(1, 2)].type == "revolute"
+    np.testing.assert_allclose(np.degrees(edges[(1, 2)].q_range), [0.0, 31.0], atol=1.0)
+    np.testing.assert_allclose(edges[(1, 2)].point[:2], [0.66, 0.0], atol=0.005)
+    off = estimate_kinematic_structure(motions, config=KinematicsConfig(touch_distance_m=0.0))
+    assert {(j.parent, j.child) for j in off.joints} != {(0, 1), (1, 2)}
+    with pytest.raises(ValueError, match="touch_distance_m"):
+        KinematicsConfig(touch_distance_m=-0.01)
