@@ -31,7 +31,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.optimize import minimize_scalar
+from scipy.optimize import least_squares, minimize_scalar
 from scipy.spatial.transform import Rotation
 
 __all__ = [
@@ -84,6 +84,8 @@ class ReperceptionConfig:
         touch_look_forward_m: ... and when no surface is there, forward along the push to
             the first one up to this far beyond it (the drawers task: a push planned above
             a drawer's handle, 4.5 cm in front of the real face, stalled three times).
+        serial_refit: refit observed joints in series together, to all their children's
+            features (see :func:`_refine_serial_joints`); False: one by one only.
         model_clearance_m: the controller's clearance cloud also gets points this far
             apart on the model's link boxes at the current estimate
             (:meth:`planning.target_mpc.TargetModel.surface_points_W`): the camera does not
@@ -106,6 +108,7 @@ class ReperceptionConfig:
     rigid_share: float = 0.6
     touch_look_ahead_m: float = 0.06
     touch_look_forward_m: float = 0.06
+    serial_refit: bool = True
     touch_margin_m: float = 0.003
     model_clearance_m: float = 0.01
 
@@ -433,8 +436,72 @@ def observe_change(
     for body in pushed_parents & set(model.floating_bodies):
         sel = (features_of(body), features_of(pushed))
         _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, sel, details, config)
+    _refine_serial_joints(model, q_before, q_after, p0, p1, features_of, details, config)
     model.set_configuration(q_before)
     return q_after, details, labels_all
+
+
+def _refine_serial_joints(model, q_before, q_after, p0, p1, features_of, details, config):
+    """Refits the observed joints and the joints they hang from together, to all their
+    children's features at once (a chain: a joint whose parent is another's child).
+
+    Fitted one by one, from the root out, a link whose features the arm hides (the
+    pushed link of a chain, 8-10 features left) gives its joint a change a degree or two
+    off, and its child's joint, fitted relative to that, inherits the error (planar
+    chain task: -7.84 deg read for -9.44, and +1.50 for -1.82 on the next joint), or
+    too few of them fit any change and the next joint takes the whole turn. The last
+    child's features fix both: its motion is one rigid motion that the joint values
+    together must make (a joint not observed on its own is observed through them).
+    Robust least squares (``soft_l1`` at ``inlier_m``) from the one-by-one values; kept
+    when it brings at least as many features within ``inlier_m``.
+    Updates ``q_after`` and ``details`` (``fit="serial"``) in place.
+    """
+    if not config.serial_refit:
+        return
+    by_child = {info.child: n for n, info in model.joints.items()}
+    chosen = set()
+    for name in model.joints:
+        if not details.get(name, {}).get("observed"):
+            continue
+        while name is not None and name not in chosen:  # the joint and its ancestors
+            chosen.add(name)
+            name = by_child.get(model.joints[name].parent)
+    observed = [n for n in model.joints if n in chosen]
+    children = {model.joints[n].child for n in observed}
+    if not any(model.joints[n].parent in children for n in observed):
+        return  # no two in series (side by side, each is fitted to its own link)
+    model.set_configuration(q_before)
+    bodies = []
+    for name in observed:
+        child = model.joints[name].child
+        sel = features_of(child)
+        if len(sel) == 0:
+            continue
+        X_inv = model.body_pose_W(child).inverse().GetAsMatrix4()
+        bodies.append((child, p0[sel] @ X_inv[:3, :3].T + X_inv[:3, 3], p1[sel]))
+    if not bodies:
+        return
+
+    def distances(x):
+        model.set_configuration({**q_after, **dict(zip(observed, x, strict=True))})
+        out = []
+        for child, P, Q in bodies:
+            X = model.body_pose_W(child).GetAsMatrix4()
+            out.append(P @ X[:3, :3].T + X[:3, 3] - Q)
+        return np.concatenate(out)
+
+    x0 = np.array([float(q_after[n]) for n in observed])
+    before = int(np.count_nonzero(np.linalg.norm(distances(x0), axis=1) <= config.inlier_m))
+    result = least_squares(
+        lambda x: distances(x).ravel(), x0, loss="soft_l1", f_scale=config.inlier_m
+    )
+    err = np.linalg.norm(distances(result.x), axis=1)
+    after = int(np.count_nonzero(err <= config.inlier_m))
+    if not (result.success and np.all(np.isfinite(result.x)) and after >= before):
+        return
+    for name, value in zip(observed, result.x, strict=True):
+        q_after[name] = float(value)
+        details[name].update(observed=True, fit="serial", serial_inliers=after)
 
 
 def _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, features, details, config):

@@ -668,3 +668,57 @@ def test_closed_loop_in_the_station_on_scissors(tmp_path, capsys):
     if status == 0:
         assert report["reached"]
         assert abs(report["error_estimated"]["scissors_pivot"]) <= math.radians(2.0)
+
+
+CHAIN_SDF = """<?xml version="1.0"?>
+<sdf version="1.9"><model name="chain">
+  <link name="body_0">
+    <collision name="link_0"><pose>0.42 0 0.005 0 0 0</pose>
+      <geometry><box><size>0.16 0.1 0.01</size></box></geometry></collision>
+  </link>
+  <joint name="fix" type="fixed"><parent>world</parent><child>body_0</child></joint>
+  <link name="body_1">
+    <inertial><mass>0.05</mass></inertial>
+    <collision name="link_1"><pose>0.58 0 0.015 0 0 0</pose>
+      <geometry><box><size>0.16 0.1 0.01</size></box></geometry></collision>
+  </link>
+  <joint name="joint_0_1" type="revolute"><parent>body_0</parent><child>body_1</child>
+    <pose relative_to="body_1">0.5 0 0 0 0 0</pose>
+    <axis><xyz>0 0 1</xyz><limit><lower>-1.7</lower><upper>1.7</upper></limit></axis>
+  </joint>
+  <link name="body_2">
+    <inertial><mass>0.05</mass></inertial>
+    <collision name="link_2"><pose>0.74 0 0.005 0 0 0</pose>
+      <geometry><box><size>0.16 0.1 0.01</size></box></geometry></collision>
+  </link>
+  <joint name="joint_1_2" type="revolute"><parent>body_1</parent><child>body_2</child>
+    <pose relative_to="body_2">0.66 0 0 0 0 0</pose>
+    <axis><xyz>0 0 1</xyz><limit><lower>-1.7</lower><upper>1.7</upper></limit></axis>
+  </joint>
+</model></sdf>
+"""
+
+
+def test_joints_in_series_are_refit_together_to_all_their_links_features(tmp_path):
+    """A chain whose pushed middle link the arm hides (8 noisy features left) and whose
+    last link is seen well: fitted one by one, too few of the middle link's features fit
+    a change, so the first joint is not observed and the second takes the whole turn
+    (-11 deg); fitted together, the last link's motion fixes both."""
+    chain = load_target_model(_write(tmp_path, CHAIN_SDF))
+    rng = np.random.default_rng(4)
+
+    a0, a1 = np.array([0.5, 0.0, 0.0]), np.array([0.66, 0.0, 0.0])
+    turn0, turn1 = math.radians(-9.0), math.radians(-2.0)
+    p0_1 = np.c_[rng.uniform(0.51, 0.65, 8), rng.uniform(-0.045, 0.045, 8), np.full(8, 0.02)]
+    p0_2 = np.c_[rng.uniform(0.67, 0.81, 60), rng.uniform(-0.045, 0.045, 60), np.full(60, 0.01)]
+    p1_1 = _rotz(p0_1, a0, turn0) + rng.normal(0.0, 0.003, p0_1.shape)
+    p1_2 = _rotz(_rotz(p0_2, a1, turn1), a0, turn0) + rng.normal(0.0, 0.0005, p0_2.shape)
+    tracks = _tracks(np.concatenate([p0_1, p0_2]), np.concatenate([p1_1, p1_2]), _camera())
+    q = {"joint_0_1": 0.0, "joint_1_2": 0.0}
+    together, details, _ = observe_change(chain, q, tracks)
+    alone, _, _ = observe_change(chain, q, tracks, ReperceptionConfig(serial_refit=False))
+    assert details["joint_1_2"]["fit"] == "serial" and details["joint_0_1"]["observed"]
+    for name, true in (("joint_0_1", turn0), ("joint_1_2", turn1)):
+        assert together[name] == pytest.approx(true, abs=math.radians(0.1)), name
+    errors = [abs(alone[n] - t) for n, t in (("joint_0_1", turn0), ("joint_1_2", turn1))]
+    assert max(errors) > math.radians(0.3), np.degrees(errors)
