@@ -34,6 +34,8 @@ import numpy as np
 from scipy.optimize import least_squares, minimize_scalar
 from scipy.spatial.transform import Rotation
 
+from perception.rgbd import drop_depth_jumps
+
 __all__ = [
     "ReperceptionConfig",
     "label_features",
@@ -84,6 +86,13 @@ class ReperceptionConfig:
         touch_look_forward_m: ... and when no surface is there, forward along the push to
             the first one up to this far beyond it (the drawers task: a push planned above
             a drawer's handle, 4.5 cm in front of the real face, stalled three times).
+        depth_jump_m: a feature's 3-D track ends where its depth jumps along the viewing
+            ray by more than this in one frame (:func:`perception.rgbd.drop_depth_jumps`):
+            a link that comes toward the camera covers what lies behind it, and LK keeps
+            the covered features' image positions while their depth becomes the
+            occluder's (the drawers task: a drawer pulled out covered the lower drawer's
+            front, whose features then "moved" 17 cm, and the cabinet's pose with them);
+            0: off. Pushes move links a few mm a frame.
         serial_refit: refit observed joints in series together, to all their children's
             features (see :func:`_refine_serial_joints`); False: one by one only.
         model_clearance_m: the controller's clearance cloud also gets points this far
@@ -109,6 +118,7 @@ class ReperceptionConfig:
     touch_look_ahead_m: float = 0.06
     touch_look_forward_m: float = 0.06
     serial_refit: bool = True
+    depth_jump_m: float = 0.01
     touch_margin_m: float = 0.003
     model_clearance_m: float = 0.01
 
@@ -123,6 +133,7 @@ class ReperceptionConfig:
             "touch_look_ahead_m",
             "touch_look_forward_m",
             "touch_margin_m",
+            "depth_jump_m",
             "model_clearance_m",
         ):
             v = float(getattr(self, name))
@@ -195,7 +206,8 @@ def _robust_rigid(P: np.ndarray, Q: np.ndarray, config: ReperceptionConfig):
     """RANSAC (3-point Kabsch) fit of ``Q ~ R P + t``, refitted on the features that fit.
 
     Returns:
-        (4x4 transform, rms error of the fitting features in m, number of them).
+        (4x4 transform, rms error of the fitting features in m, number of features
+        within ``inlier_m`` of it).
 
     Raises:
         ValueError: no sample of 3 non-collinear points.
@@ -233,7 +245,10 @@ def _robust_rigid(P: np.ndarray, Q: np.ndarray, config: ReperceptionConfig):
             break
         mask = keep
     X, err = fit(mask)
-    return X, float(np.sqrt(np.mean(err[mask] ** 2))), int(np.count_nonzero(mask))
+    # The features within inlier_m of the fit (not the mask: with fewer than 3 that fit
+    # any sample, the fit falls back to all of them, and all scattered features counted).
+    inliers = int(np.count_nonzero(err <= config.inlier_m))
+    return X, float(np.sqrt(np.mean(err[mask] ** 2))), inliers
 
 
 def _topological_joints(model) -> list[str]:
@@ -297,6 +312,8 @@ def observe_change(
         for name in [*model.floating_bodies, *model.joints]:
             details[name] = {"observed": False, "features": 0, "inliers": 0, "rms_m": None}
         return q_after, details, labels_all
+    if config.depth_jump_m > 0:
+        tracks = drop_depth_jumps(tracks, max_step_m=config.depth_jump_m)
     X_WC = np.asarray(tracks.X_WC, dtype=float)
     xyz0, xyz1 = tracks.xyz[:, 0], tracks.xyz[:, -1]
     both = (

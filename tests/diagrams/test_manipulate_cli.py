@@ -2,6 +2,7 @@
 model-based re-perception on synthetic tracks, and a short closed loop in the station (slow).
 """
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -290,7 +291,8 @@ def test_revolute_change_from_tracks_with_noise_and_outliers(door, change_deg):
     )
     assert q1["joint_0_1"] - q0 == pytest.approx(change, abs=math.radians(0.3))
     d = details["joint_0_1"]
-    assert d["observed"] and d["features"] == 60
+    # (A bad feature whose error lies mostly along the viewing ray is a depth jump: left out.)
+    assert d["observed"] and 54 <= d["features"] <= 60
     # With motion, the features that moved decide (those beside the hinge move < 8 mm).
     assert d["inliers"] >= 30 if change_deg else d["inliers"] >= 54
     assert d["rms_m"] < 0.003
@@ -722,3 +724,34 @@ def test_joints_in_series_are_refit_together_to_all_their_links_features(tmp_pat
         assert together[name] == pytest.approx(true, abs=math.radians(0.1)), name
     errors = [abs(alone[n] - t) for n, t in (("joint_0_1", turn0), ("joint_1_2", turn1))]
     assert max(errors) > math.radians(0.3), np.degrees(errors)
+
+
+def test_features_covered_by_a_link_that_comes_toward_the_camera_are_left_out(tmp_path):
+    """A floating post whose features are mostly covered in the push by something coming
+    toward the camera: LK keeps their image positions, their depth jumps onto the
+    occluder (8 cm nearer, all alike: one rigid-looking motion of most features). The
+    jump ends their 3-D tracks, so the post is fitted to the uncovered ones and stays."""
+    model = load_target_model(_door_file(tmp_path, fix=""))
+    rng = np.random.default_rng(6)
+    post = np.stack(
+        [rng.uniform(0.491, 0.509, 20), rng.choice([0.191, 0.209], 20), rng.uniform(0.01, 0.2, 20)],
+        1,
+    )
+    X_WC = _camera()
+    tracks = _tracks(post, post + rng.normal(0.0, 0.0005, post.shape), X_WC)
+    covered = np.arange(14)
+    xyz = tracks.xyz.copy()
+    xyz[covered, 1:] *= 1.0 - 0.08 / np.linalg.norm(xyz[covered, 1:], axis=-1, keepdims=True)
+    tracks = dataclasses.replace(tracks, xyz=xyz)
+    q0 = {"joint_0_1": 0.3, "body_0": np.eye(4)}
+    config = ReperceptionConfig(min_features=6)
+    q1, details, _ = observe_change(model, q0, tracks, config)
+    assert details["body_0"]["observed"] and details["body_0"]["features"] == 6
+
+    def shift(X):  # how far the post's points move under the fitted pose change
+        X = np.asarray(X)
+        return np.abs(post @ X[:3, :3].T + X[:3, 3] - post).max()
+
+    assert shift(q1["body_0"]) < 0.002
+    fooled, _, _ = observe_change(model, q0, tracks, dataclasses.replace(config, depth_jump_m=0))
+    assert shift(fooled["body_0"]) > 0.05
