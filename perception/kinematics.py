@@ -16,10 +16,11 @@
    until no rigid pair is left (:attr:`StructureEstimate.merged` lists the pieces);
 5. the kinematic tree is the maximum spanning tree (networkx) over the pairs whose type is
    not "disconnected", weighted by the winning confidence less up to
-   ``static_parent_window`` when the pair's bodies are apart (``touch_distance_m``); it
-   is rooted at the root (or, in a component without it, at its hub: the body with most
-   joints, then the largest), and every tree edge is fitted again parent -> child so that
-   axes, points and ``q`` are the child's motion relative to the parent. For the tree
+   ``static_parent_window`` when the pair's bodies, or its hinge and its bodies, are apart
+   (``touch_distance_m``); it is rooted at the root (or, in a component without it, at
+   its hub: the body with most joints, then the largest), and every tree edge is fitted
+   again parent -> child so that axes, points and ``q`` are the child's motion relative
+   to the parent. For the tree
    all static bodies are one group (they are all fixed); a moving body attached to that
    group hangs from the static body with the best relation to it, and on a near-tie
    (within 0.05) from the one it touches;
@@ -118,13 +119,16 @@ class KinematicsConfig:
         static_parent_window: confidences within this of the best count as ties when
             choosing which static body a moving body's joint is on (the nearest wins).
         touch_distance_m: in the kinematic tree a pair of bodies whose points come no
-            closer than twice this (first frame, metres) loses ``static_parent_window`` of
-            its weight, pro rata from this distance on (sparse features leave touching
+            closer than twice this (first frame, metres), or whose revolute axis passes
+            no closer than that to their points, loses ``static_parent_window`` of its
+            weight, pro rata from this distance on (sparse features leave touching
             bodies' points up to a few cm apart: the elevator's frame and doors 0.9-3.2
             cm): a joint joins bodies in contact, so on a near-tie the touching pair wins
-            (a planar chain bent at both joints: the end links, 12.6 cm apart, fitted a
-            joint as well as the adjacent links did, and the tree hung the last link from
-            the first). 0: off.
+            (a planar chain bent at both joints: the end links' relative motion, a small
+            turn and a shift, fitted a revolute joint as well as the adjacent links did,
+            about an axis 0.12-0.37 m from both, and the tree hung the last link from the
+            first; a few features mislabelled across the links bring the point sets
+            themselves within 1 cm). 0: off.
         consistency_angle_deg, consistency_offset_m: two interactions' revolute or
             prismatic fits of the same joint whose axes differ by more than this angle, or
             (revolute, metric) whose axis lines are farther apart than this, contradict
@@ -222,6 +226,29 @@ def _gap(a: np.ndarray, b: np.ndarray) -> float:
     if len(a) == 0 or len(b) == 0:
         return float("inf")
     return float(cKDTree(a).query(b, k=1)[0].min())
+
+
+def _tree_weight(fit, points_i: np.ndarray, points_j: np.ndarray, config) -> float:
+    """A pair's weight in the kinematic tree: its winning confidence, less up to
+    ``static_parent_window`` when the bodies' points, or a revolute axis and the points,
+    are apart (``touch_distance_m``: none below it, all of it at twice it)."""
+    gap = _gap(points_i, points_j)
+    point, axis = np.asarray(fit.point), np.asarray(fit.axis)
+    if fit.type == "revolute" and np.all(np.isfinite(point)) and np.all(np.isfinite(axis)):
+        # A hinge is where the bodies are: its axis passes through or beside them.
+        gap = max(gap, _line_gap(np.concatenate([points_i, points_j]), point, axis))
+    touch = config.touch_distance_m
+    far = float(np.clip(gap / touch - 1.0, 0.0, 1.0)) if touch > 0 else 0.0
+    return float(np.max(fit.confidences)) - config.static_parent_window * far
+
+
+def _line_gap(points: np.ndarray, point: np.ndarray, axis: np.ndarray) -> float:
+    """Smallest distance from ``points`` to the line through ``point`` along ``axis``."""
+    if len(points) == 0:
+        return float("inf")
+    a = axis / np.linalg.norm(axis)
+    rel = points - point
+    return float(np.linalg.norm(rel - np.outer(rel @ a, a), axis=1).min())
 
 
 def _transform_points(X: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -367,10 +394,7 @@ def analyze_kinematic_structure(
             continue
         a = root if i in static else i
         b = root if j in static else j
-        gap = _gap(_first_points(trajs[i]), _first_points(trajs[j]))
-        touch = config.touch_distance_m
-        far = float(np.clip(gap / touch - 1.0, 0.0, 1.0)) if touch > 0 else 0.0
-        w = float(f.confidences.max()) - config.static_parent_window * far
+        w = _tree_weight(f, _first_points(trajs[i]), _first_points(trajs[j]), config)
         if not graph.has_edge(a, b) or graph[a][b]["weight"] < w:
             graph.add_edge(a, b, weight=w)
     tree = nx.maximum_spanning_tree(graph, weight="weight")

@@ -624,3 +624,38 @@ def test_a_chain_bent_at_both_joints_hangs_each_link_from_the_one_it_touches():
     assert {(j.parent, j.child) for j in off.joints} != {(0, 1), (1, 2)}
     with pytest.raises(ValueError, match="touch_distance_m"):
         KinematicsConfig(touch_distance_m=-0.01)
+
+
+def test_a_pair_apart_or_hinged_far_from_its_bodies_weighs_less_in_the_tree():
+    """Planar chain task, seeds 1 and 5: the end links' relative motion fitted a revolute
+    joint (confidence 1.0) about an axis 0.12-0.37 m from both, while a few mislabelled
+    features put their point sets within 1 cm of each other."""
+    from types import SimpleNamespace
+
+    from perception.kinematics import _tree_weight
+
+    config = KinematicsConfig()
+    rng = np.random.default_rng(0)
+    a = np.c_[rng.uniform(0.32, 0.48, 50), rng.uniform(-0.05, 0.05, 50), np.zeros(50)]
+    b = a + [0.17, 0.0, 0.0]  # touching (1 cm apart)
+    c = a + [0.40, 0.0, 0.0]  # 24 cm apart
+    z = np.array([0.0, 0.0, 1.0])
+    hinge = SimpleNamespace(
+        type="revolute", confidences=np.array([0, 0, 1.0, 0]), point=np.array([0.49, 0, 0]), axis=z
+    )
+    far = SimpleNamespace(
+        type="revolute",
+        confidences=np.array([0, 0, 1.0, 0]),
+        point=np.array([0.2, -0.35, 0]),
+        axis=z,
+    )
+    slide = SimpleNamespace(
+        type="prismatic", confidences=np.array([0, 1.0, 0, 0]), point=np.full(3, np.nan), axis=z
+    )
+    assert _tree_weight(hinge, a, b, config) == pytest.approx(1.0)
+    assert _tree_weight(slide, a, b, config) == pytest.approx(1.0)
+    assert _tree_weight(far, a, b, config) == pytest.approx(1.0 - config.static_parent_window)
+    assert _tree_weight(slide, a, c, config) == pytest.approx(1.0 - config.static_parent_window)
+    # Off: the confidence alone.
+    off = KinematicsConfig(touch_distance_m=0.0)
+    assert _tree_weight(far, a, c, off) == pytest.approx(1.0)
