@@ -10,7 +10,7 @@ tracked as well as 30 Hz on the scissors):
    task's joints set to a random initial value (seeded; scripted setup through the plant,
    evaluation only).
 2. **Discovery**: one scripted push per task joint (skipped for a joint that the earlier
-   pushes already moved 10 degrees or 2 cm), aimed with the ground truth (as the
+   pushes already moved 10 degrees or 2 cm and the model has), aimed with the ground truth (as the
    recordings are, :func:`diagrams.recording.aim_push`), is observed by the full perception
    chain (tracking, segmentation, rgbd shape and motion, kinematics;
    :meth:`InteractivePerception.run_interaction`); the model is the perceived
@@ -136,10 +136,11 @@ ALL_PLANNERS = (*PLANNERS, "diagram")
 
 
 def _shown(kind: str) -> float:
-    """How far a joint must have moved in the discovery pushes so far to skip its own
-    (rad or m): the planar chain's first push, across link 1, also bends its second joint
-    10-35 degrees, and a second push then turned the first joint 5 degrees more while the
-    segmentation held link 1 with the still link 0 (session 10), so the model lost those 5."""
+    """How far a joint must have moved in the discovery pushes so far, with a model joint
+    for it, to skip its own push (rad or m): the planar chain's first push, across link 1,
+    also bends its second joint 10-35 degrees, and a second push then turned the first
+    joint 5 degrees more while the segmentation held link 1 with the still link 0
+    (session 10), so the model lost those 5."""
     return math.radians(10.0) if kind == "revolute" else 0.02
 
 
@@ -257,8 +258,30 @@ def run_trial(
     adapter = SimpleNamespace(
         station=ip.station, plant_context=plant.GetMyContextFromRoot(ip.context)
     )
+
+    def aligned():
+        """(planning model, its configuration estimate, model joint -> (true joint, sign),
+        model link -> true body) of the model perceived so far; ValueError when there is
+        none. Evaluation only."""
+        if not ip.model.ok:
+            raise ValueError(ip.model.message)
+        model = target_model_from_kinematic_model(ip.model)
+        q0 = initial_estimate(ip.model, model, ip.records[-1].tracks)
+        ids = ground_truth_body_names(ip.records, truth())
+        links = {f"body_{i}": name for i, name in ids.items()}
+        return model, q0, true_joint_alignment(model, q0, links, truth()), links
+
+    def perceived():
+        """The true joints the model has a joint for (the scripted discovery skips a push
+        the model does not need)."""
+        try:
+            return {true for true, _ in aligned()[2].values()}
+        except ValueError:
+            return set()
+
     for tj in spec.joints:  # one scripted discovery push per joint not yet seen moving
-        if abs(float(truth().joint(tj.joint).q) - q_init[tj.joint]) >= _shown(kind):
+        moved = abs(float(truth().joint(tj.joint).q) - q_init[tj.joint]) >= _shown(kind)
+        if moved and ip.records and tj.joint in perceived():
             continue
         command, _, _ = aim_push(
             adapter, key, tj.joint, distance=tj.distance, max_turn_deg=tj.turn_deg
@@ -267,17 +290,11 @@ def run_trial(
     for tj in spec.joints:
         if tj.target is None:  # midway along the joint's discovery motion
             targets_true[tj.joint] = 0.5 * (q_init[tj.joint] + float(truth().joint(tj.joint).q))
-    if not ip.model.ok:
-        return done("no model", ip.model.message)
+    t_start = truth()
     try:
-        model = target_model_from_kinematic_model(ip.model)
+        model, q0, align, link_truth = aligned()
     except ValueError as e:
         return done("no model", str(e))
-    q0 = initial_estimate(ip.model, model, ip.records[-1].tracks)
-    ids = ground_truth_body_names(ip.records, truth())
-    link_truth = {f"body_{i}": name for i, name in ids.items()}
-    t_start = truth()
-    align = true_joint_alignment(model, q0, link_truth, t_start)
     mine = {}  # true joint -> (model joint, sign)
     for name, (true_name, sign) in align.items():
         if true_name in targets_true and true_name not in mine:
