@@ -40,7 +40,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from perception.evidence import DiscoveredBody, KinematicModel
 
@@ -51,6 +52,7 @@ __all__ = [
     "body_box",
     "box_inertia",
     "convex_hull_obj",
+    "main_points",
     "forward_kinematics",
     "joint_transform",
     "link_name",
@@ -72,6 +74,13 @@ class ObjectModelConfig:
         revolute_margin: radians added on each side of the observed revolute range.
         prismatic_margin: metres added on each side of the observed prismatic range.
         convex_hull_meshes: write the convex hull as the visual (files only).
+        stray_share, stray_spacing: the geometry (box and hull) leaves out small groups of
+            a body's points, together at most ``stray_share`` of them, that lie apart from
+            the rest: farther than ``stray_spacing`` times the body's median spacing
+            (nearest-neighbour distance) from every other point (:func:`main_points`).
+            Features mislabelled onto a body lie on its neighbour (planar chain task: 4 of
+            a link's 99, on the next link, stretched its 16 cm box to 24 cm, and the
+            planner pushed the air beyond its end three times). ``stray_share`` 0: off.
     """
 
     density: float = 500.0
@@ -79,6 +88,8 @@ class ObjectModelConfig:
     revolute_margin: float = 0.1
     prismatic_margin: float = 0.01
     convex_hull_meshes: bool = True
+    stray_share: float = 0.1
+    stray_spacing: float = 3.0
 
     def __post_init__(self):
         for name in ("density", "min_box_size"):
@@ -89,6 +100,10 @@ class ObjectModelConfig:
             v = getattr(self, name)
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name}: expected a non-negative value, got {v}")
+        if not (np.isfinite(self.stray_share) and 0 <= self.stray_share < 0.5):
+            raise ValueError(f"stray_share: expected a share in [0, 0.5), got {self.stray_share}")
+        if not (np.isfinite(self.stray_spacing) and self.stray_spacing > 0):
+            raise ValueError(f"stray_spacing: expected a positive factor, got {self.stray_spacing}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -183,6 +198,40 @@ def body_box(points, *, min_box_size: float = 0.01) -> BoxGeometry:
     X[:3, :3] = R
     X[:3, 3] = mean + R @ ((lo + hi) / 2.0)
     return BoxGeometry(X_MB=X, size=size)
+
+
+def main_points(points, *, share: float = 0.1, spacing: float = 3.0) -> np.ndarray:
+    """``points`` without the small groups that lie apart from the rest.
+
+    The points are linked when closer than ``spacing`` times their median nearest-neighbour
+    distance (scipy's ``cKDTree`` and ``connected_components``); the groups so linked are
+    dropped, smallest first, while together they are at most ``share`` of the points.
+
+    Args:
+        points: (M, 3) finite points.
+        share: the largest share of the points left out, in [0, 0.5) (0: none).
+        spacing: the linking distance in median spacings, > 0.
+
+    Returns:
+        (K, 3) the points kept (all of them with fewer than 4, or no small group).
+    """
+    P = np.asarray(points, dtype=float)
+    if share <= 0 or len(P) < 4:
+        return P
+    tree = cKDTree(P)
+    nearest = tree.query(P, k=2)[0][:, 1]
+    link = spacing * float(np.median(nearest))
+    if not link > 0:
+        return P
+    _, group = connected_components(tree.sparse_distance_matrix(tree, link), directed=False)
+    sizes = np.bincount(group)
+    drop, left = [], int(share * len(P))
+    for g in np.argsort(sizes, kind="stable"):
+        if sizes[g] > left or sizes[g] == sizes.max():
+            break
+        drop.append(g)
+        left -= sizes[g]
+    return P[~np.isin(group, drop)] if drop else P
 
 
 def box_inertia(size, density: float) -> tuple[float, np.ndarray]:
@@ -364,7 +413,8 @@ def object_model_sdf(
 
 
 def _link_text(body: DiscoveredBody, config: ObjectModelConfig, mesh_uri: str | None):
-    box = body_box(body.points, min_box_size=config.min_box_size)
+    points = main_points(body.points, share=config.stray_share, spacing=config.stray_spacing)
+    box = body_box(points, min_box_size=config.min_box_size)
     mass, moments = box_inertia(box.size, config.density)
     pose = _pose_text(box.X_MB)
     size = _vec(box.size)
@@ -451,7 +501,9 @@ def write_object_model(
     uris = {}
     if config.convex_hull_meshes:
         for body in model.bodies:
-            obj = convex_hull_obj(body.points)
+            obj = convex_hull_obj(
+                main_points(body.points, share=config.stray_share, spacing=config.stray_spacing)
+            )
             if obj is None:
                 continue
             mesh = folder / f"{name}_{link_name(body.id)}.obj"

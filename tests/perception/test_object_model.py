@@ -92,6 +92,28 @@ def test_body_box_lies_along_the_edges_of_a_link_seen_unevenly():
     assert abs(math.degrees(math.atan2(pca[1], pca[0])) % 180.0 - 20.0) > 3.0
 
 
+def test_the_geometry_leaves_out_a_few_points_apart_from_the_body():
+    """A 16 x 10 cm link with 95 features and 4 mislabelled ones on the next link, 6-8 cm
+    beyond its end (planar chain task): the box is the link's, not 24 cm long."""
+    from perception.object_model import ObjectModelConfig, main_points
+
+    rng = np.random.default_rng(7)
+    link = np.c_[rng.uniform(0.0, 0.16, 95), rng.uniform(-0.05, 0.05, 95), np.zeros(95)]
+    stray = np.c_[rng.uniform(0.22, 0.24, 4), rng.uniform(-0.02, 0.02, 4), np.zeros(4)]
+    pts = np.concatenate([link, stray])
+    kept = main_points(pts)
+    assert len(kept) == 95 and kept[:, 0].max() <= 0.16
+    assert body_box(kept).size[0] == pytest.approx(0.16, abs=0.01)
+    assert body_box(pts).size[0] > 0.22  # what it was
+    # A body in two halves of like size, or share 0, keeps everything.
+    halves = np.concatenate([link, link + [0.5, 0.0, 0.0]])
+    assert len(main_points(halves)) == 190
+    assert len(main_points(pts, share=0.0)) == 99
+    for bad in ({"stray_share": 0.5}, {"stray_spacing": 0.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            ObjectModelConfig(**bad)
+
+
 def test_convex_hull_obj_faces_point_outwards():
     rng = np.random.default_rng(2)
     pts = rng.normal(size=(60, 3))
