@@ -906,3 +906,58 @@ def test_first_touch_moves_the_contact_back_to_a_handle_in_the_fingertips_path()
         first_touch(command, cloud, radius=0.0, look_ahead=0.04)
     with pytest.raises(ValueError, match="points_W"):
         first_touch(command, [[np.nan, 0, 0]], radius=0.018, look_ahead=0.04)
+
+
+def test_pushes_that_drag_the_other_joint_are_aimed_at_their_share_of_the_motion():
+    """Two joints whose pushes move each other back (planar chain task, seed 7: a push on
+    link 1 turned joint 0 by -7.5 deg and joint 1 by +3.6, one on link 2 joint 1 by -5.4
+    and joint 0 by +3.3; here more, -0.8 both ways): learned from the first pushes,
+    each push aims at its part of ``C u = target - q`` and the pair settles in a few
+    pushes; aimed at the targets alone, each push undoes much of the last one."""
+    from perception.evidence import PushCommand
+    from planning.target_mpc import MpcState, PushPlan, _decoupled_aim, update_after_push
+
+    drag = {"a": {"b": -0.8}, "b": {"a": -0.8}}
+    target = {"a": 0.30, "b": 0.10}
+    tol = math.radians(2.0)
+
+    def run(learn):
+        q, state = {"a": 0.0, "b": 0.0}, MpcState()
+        for pushes in range(1, 13):
+            errors = {n: target[n] - q[n] for n in q}
+            joint = max(errors, key=lambda n: abs(errors[n]))
+            aim = _decoupled_aim(q, target, state, joint) if learn else target[joint]
+            moved = 0.9 * (aim - q[joint])  # the push falls 10 % short
+            after = dict(q)
+            after[joint] += moved
+            for other, c in drag[joint].items():
+                after[other] += c * moved
+            plan = PushPlan(
+                status="moving",
+                message="",
+                joint=joint,
+                q=dict(q),
+                target=dict(target),
+                errors=errors,
+                unit_motion=aim - q[joint],
+                command=PushCommand(
+                    contact_point_W=np.zeros(3),
+                    direction_W=np.array([1.0, 0.0, 0.0]),
+                    distance=0.03,
+                    max_force=15.0,
+                ),
+            )
+            state = update_after_push(state, plan, after)
+            q = after
+            if all(abs(target[n] - q[n]) <= tol for n in q):
+                return pushes, state
+        return None, state
+
+    learned, state = run(True)
+    assert state.coupling["a"]["b"] == pytest.approx(-0.8)
+    assert state.coupling["b"]["a"] == pytest.approx(-0.8)
+    plain, _ = run(False)
+    assert learned is not None and learned <= 4 and plain is None, (learned, plain)
+    # One target joint, or nothing learned: the target itself.
+    assert _decoupled_aim({"a": 0.0}, {"a": 0.3}, state, "a") == pytest.approx(0.3)
+    assert _decoupled_aim({"a": 0.0, "b": 0.0}, target, MpcState(), "b") == pytest.approx(0.1)
