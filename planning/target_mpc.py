@@ -11,11 +11,7 @@ How one push is chosen (all in the world frame ``W``, metres and radians):
 
 1. **Which joint.** Of the target joints not yet within tolerance, the one with the largest
    error in units of its tolerance (2 degrees / 5 mm by default). Several joints are served
-   one push at a time. A push on one joint also moves the others (a chain's links drag
-   each other); how much, per unit of the pushed joint's motion, is learned from the
-   pushes (``MpcState.coupling``), and each push aims its joint at its share of the
-   motions that together, each with its observed drag, reach every target
-   (``C u = target - q``); with one target joint, or nothing learned yet, at the target.
+   one push at a time; the coupling of a push on one joint into the others is not modelled.
 2. **Where and which way.** Candidate contact points are sampled on the faces of the
    oriented bounding boxes of the collision geometry of the joint's child link, a
    fingertip radius away from the face edges (or on given link points, with side normals
@@ -1289,11 +1285,6 @@ class MpcState:
         slack: efficiency key (see ``PushPlan.efficiency_key``) -> the travel past the
             modelled surface that stalls with nothing moving showed free, m: the next
             pushes on that side are that much longer.
-        coupling: pushed joint -> {other target joint: its change per unit change of the
-            pushed one}, a recursive mean over the pushes that moved the pushed joint (a
-            chain's links drag each other: a push on the middle link bent the next joint
-            by a third of the turn it gave its own).
-        coupling_observations: pushed joint -> pushes in that mean.
         pushes: pushes made so far.
     """
 
@@ -1302,8 +1293,6 @@ class MpcState:
     stalls: dict = field(default_factory=dict)
     other_side: dict = field(default_factory=dict)
     slack: dict = field(default_factory=dict)
-    coupling: dict = field(default_factory=dict)
-    coupling_observations: dict = field(default_factory=dict)
     pushes: int = 0
 
 
@@ -1429,28 +1418,6 @@ def _choose_joint(model, q, target, state, config):
     return "moving", "", max(pending, key=lambda n: scaled[n])
 
 
-def _decoupled_aim(q, target, state, joint) -> float:
-    """Where the push on ``joint`` should take it: its target, or with several target
-    joints whose pushes were seen to move each other (``MpcState.coupling``), its part
-    ``u_j`` of the motions ``u`` that the pushes on each joint must make so that together,
-    each dragging the others as observed (``C u = target - q``, ``C_kj`` joint k's change
-    per unit of joint j's in a push on j), they reach every target. Ill-conditioned (the
-    pushes cannot be told apart): the target."""
-    names = list(target)
-    if len(names) < 2 or not any(state.coupling.get(n) for n in names):
-        return float(target[joint])
-    C = np.eye(len(names))
-    for j, nj in enumerate(names):
-        for k, nk in enumerate(names):
-            if k != j:
-                C[k, j] = float(state.coupling.get(nj, {}).get(nk, 0.0))
-    if np.linalg.cond(C) > 10.0:
-        return float(target[joint])
-    e = np.array([float(target[n]) - float(q[n]) for n in names])
-    u = np.linalg.solve(C, e)
-    return float(q[joint]) + float(u[names.index(joint)])
-
-
 def _report_errors(model, errors) -> str:
     return ", ".join(f"{n} {format_target(e, model.joints[n].type)}" for n, e in errors.items())
 
@@ -1525,8 +1492,7 @@ def _plan_push(model, q, target, state, config, budget_left) -> PushPlan:
             **base,
         )
     info = model.joints[joint]
-    aim = _decoupled_aim(q, target, state, joint)
-    sign = 1 if aim - q[joint] > 0 else -1
+    sign = 1 if errors[joint] > 0 else -1
     other = bool(state.other_side.get(joint, False))
     contact, why = select_contact(model, q, joint, sign, config, other_side=other)
     if contact is None and other:  # e.g. the parent's face toward the push is out of reach
@@ -1544,7 +1510,7 @@ def _plan_push(model, q, target, state, config, budget_left) -> PushPlan:
     tol = config.tolerance(info.type)
     d, qs, solver_status = solve_push_distances(
         q[joint],
-        aim,
+        target[joint],
         gain=contact.gain,
         efficiency=eta,
         pessimistic_efficiency=eta_p,
@@ -1704,22 +1670,6 @@ def update_after_push(
         k = max(1.0 / (n + 1), config.efficiency_min_gain)
         efficiency[key] = eta + k * (float(np.clip(ratio, lo, hi)) - eta)
         observations[key] = n + 1
-    coupling = {j: dict(c) for j, c in state.coupling.items()}
-    coupling_n = dict(state.coupling_observations)
-    if learn and stalls[joint] == 0 and observed is not False:
-        # How much the push moved the other target joints per unit of this one's motion.
-        mine = coupling.setdefault(joint, {})
-        seen = int(coupling_n.get(joint, 0))
-        for other in plan.target:
-            if other == joint or other not in q_observed or other not in plan.q:
-                continue
-            change = float(q_observed[other]) - float(plan.q[other])
-            if not math.isfinite(change):
-                continue
-            c = float(np.clip(change / moved, -1.0, 1.0))
-            g = max(1.0 / (seen + 1), config.efficiency_min_gain)
-            mine[other] = mine.get(other, 0.0) + g * (c - mine.get(other, 0.0))
-        coupling_n[joint] = seen + 1
     return replace(
         state,
         efficiency=efficiency,
@@ -1727,8 +1677,6 @@ def update_after_push(
         stalls=stalls,
         other_side=other_side,
         slack=slack,
-        coupling=coupling,
-        coupling_observations=coupling_n,
         pushes=state.pushes + 1,
     )
 
