@@ -234,6 +234,13 @@ class _Loop:
     def estimate(self) -> dict:
         return dict(self.q)
 
+    def _slides(self, command) -> bool:
+        """Whether the push moves a prismatic joint's child (see ``touch_look_forward_m``)."""
+        body = pushed_body(self.model, command.link)
+        return any(
+            info.child == body and info.type == "prismatic" for info in self.model.joints.values()
+        )
+
     def execute(self, command) -> dict:
         from planning.target_mpc import first_touch
 
@@ -252,7 +259,7 @@ class _Loop:
                 cloud,
                 radius=tip + self.config.touch_margin_m,
                 look_ahead=self.config.touch_look_ahead_m,
-                look_forward=self.config.touch_look_forward_m,
+                look_forward=self.config.touch_look_forward_m if self._slides(command) else 0.0,
             )
         model_points = None
         if self.config.model_clearance_m > 0:

@@ -83,9 +83,13 @@ class ReperceptionConfig:
             along the push to the first surface the depth points show in the fingertip's
             path (its radius plus ``touch_margin_m``) up to ``touch_look_ahead_m`` before
             it (:func:`planning.target_mpc.first_touch`); 0 leaves it on the model's box.
-        touch_look_forward_m: ... and when no surface is there, forward along the push to
-            the first one up to this far beyond it (the drawers task: a push planned above
-            a drawer's handle, 4.5 cm in front of the real face, stalled three times).
+        touch_look_forward_m: ... and, for a push on a prismatic joint's child, when no
+            surface is there, forward along the push to the first one up to this far
+            beyond it (the drawers task: a push planned above a drawer's handle, 4.5 cm in
+            front of the real face, stalled three times). Not for revolute joints:
+            measured on the laptop, whose re-perception over-reads each turn of the screen
+            by ~7 %, the pushes then turned it 5 deg each and two of them stopped the loop
+            2.2-2.3 deg short (seeds 0, 1; 0.84 deg without).
         depth_jump_m: a feature's 3-D track ends where its depth jumps along the viewing
             ray by more than this in one frame (:func:`perception.rgbd.drop_depth_jumps`):
             a link that comes toward the camera covers what lies behind it, and LK keeps
