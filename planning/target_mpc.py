@@ -11,7 +11,10 @@ How one push is chosen (all in the world frame ``W``, metres and radians):
 
 1. **Which joint.** Of the target joints not yet within tolerance, the one with the largest
    error in units of its tolerance (2 degrees / 5 mm by default). Several joints are served
-   one push at a time; the coupling of a push on one joint into the others is not modelled.
+   one push at a time; the motion a push drags the other joints along is not aimed for,
+   only bounded: a push is shortened so that every other joint stays within its observed
+   range plus margin under the drag seen so far (``TargetMpcConfig.drag_guard``,
+   :func:`drag_limit`), and when that leaves no push the next joint is served.
 2. **Where and which way.** Candidate contact points are sampled on the faces of the
    oriented bounding boxes of the collision geometry of the joint's child link, a
    fingertip radius away from the face edges (or on given link points, with side normals
@@ -104,6 +107,7 @@ __all__ = [
     "plan_push",
     "reactive_plan",
     "reactive_push",
+    "drag_limit",
     "first_touch",
     "select_contact",
     "solve_push_distances",
@@ -186,6 +190,19 @@ class TargetMpcConfig:
             parent with contact candidates), and keeps to it while it moves the joint
             (``MpcState.other_side``): a pair of scissors pushed on one blade turned on
             the table as a whole, its pivot carried along, and the joint did not move.
+        drag_guard: if True a push is also shortened so that the joints it may drag along
+            (the other joints of the model) stay within their observed range plus margin
+            (see :func:`drag_limit`): on the planar chain task a push on one joint moved the
+            other back by about half of its own motion, and one push so drove the other
+            joint 4.06 deg beyond its range plus margin (benchmarks/results/tasks.md,
+            session 11).
+        drag_prior: before a push on a joint (from a side) has been observed, the drag of
+            a joint in series with it (an ancestor or a descendant in the kinematic tree)
+            is taken to lie within ``+-drag_prior`` times the pushed joint's motion (the
+            chain measured -0.48 and -0.61); joints in other branches (the two slides of
+            a set of drawers) are not dragged.
+        drag_safety: after observations, the drag interval is the observed ratios' hull
+            (with 0) widened by this factor.
         solver: the cvxpy solver name.
     """
 
@@ -228,6 +245,9 @@ class TargetMpcConfig:
     reactive_gain_m_per_m: float = 0.8
     overshoot_guard: bool = True
     parent_push_mass_ratio: float = 0.5
+    drag_guard: bool = True
+    drag_prior: float = 0.75
+    drag_safety: float = 1.5
     solver: str = "CLARABEL"
 
     def __post_init__(self):
@@ -271,6 +291,7 @@ class TargetMpcConfig:
             "min_point_height",
             "preferred_contact_height",
             "parent_push_mass_ratio",
+            "drag_prior",
         )
         for name in non_negative:
             v = float(getattr(self, name))
@@ -295,6 +316,8 @@ class TargetMpcConfig:
             raise ValueError(
                 f"efficiency_min_gain: expected a value in (0, 1], got {self.efficiency_min_gain}"
             )
+        if not (math.isfinite(self.drag_safety) and self.drag_safety >= 1):
+            raise ValueError(f"drag_safety: expected a finite factor >= 1, got {self.drag_safety}")
         if not 0 < self.aim_fraction <= 1:
             raise ValueError(f"aim_fraction: expected a share in (0, 1], got {self.aim_fraction}")
         for name in ("plane_keep_fraction", "face_alignment"):
@@ -1285,6 +1308,9 @@ class MpcState:
         slack: efficiency key (see ``PushPlan.efficiency_key``) -> the travel past the
             modelled surface that stalls with nothing moving showed free, m: the next
             pushes on that side are that much longer.
+        drag: efficiency key -> {other joint -> (low, high)}: the hull of the observed
+            ratios of the other joint's motion to the pushed joint's in pushes that moved
+            it (see ``TargetMpcConfig.drag_guard``).
         pushes: pushes made so far.
     """
 
@@ -1293,6 +1319,7 @@ class MpcState:
     stalls: dict = field(default_factory=dict)
     other_side: dict = field(default_factory=dict)
     slack: dict = field(default_factory=dict)
+    drag: dict = field(default_factory=dict)
     pushes: int = 0
 
 
@@ -1442,6 +1469,84 @@ def _settled(plan: PushPlan, model: TargetModel, config: TargetMpcConfig) -> Pus
     )
 
 
+def _ancestors(model: TargetModel, body: str) -> list[str]:
+    """The joints from ``body`` up to the root, nearest first."""
+    by_child = {info.child: name for name, info in model.joints.items()}
+    out, seen = [], set()
+    while body in by_child and body not in seen:
+        seen.add(body)
+        out.append(by_child[body])
+        body = model.joints[by_child[body]].parent
+    return out
+
+
+def _in_series(model: TargetModel, joint: str, other: str) -> bool:
+    """True when ``other`` is an ancestor or a descendant of ``joint`` in the tree."""
+    a, b = model.joints[joint].child, model.joints[other].child
+    return other in _ancestors(model, a) or joint in _ancestors(model, b)
+
+
+def _drag_bounds(model, joint, key, other, state, config) -> tuple[float, float]:
+    observed = state.drag.get(key, {}).get(other)
+    if observed is not None:
+        lo, hi = (float(v) for v in observed)
+        return min(lo, 0.0) * config.drag_safety, max(hi, 0.0) * config.drag_safety
+    if _in_series(model, joint, other):
+        return -config.drag_prior, config.drag_prior
+    return 0.0, 0.0
+
+
+def drag_limit(
+    model: TargetModel,
+    q: Mapping,
+    joint: str,
+    sign: int,
+    *,
+    key: str | None = None,
+    state: MpcState | None = None,
+    config: TargetMpcConfig | None = None,
+) -> tuple[float, str | None]:
+    """The most ``joint`` may move (toward ``sign``) before a joint it drags may leave its
+    observed range plus margin.
+
+    The other joint ``n`` is taken to move by ``c`` times the pushed joint's motion, ``c``
+    anywhere in the drag interval: the observed ratios of pushes on ``key`` (the
+    efficiency key; ``joint`` by default) widened by ``config.drag_safety``, or before any,
+    ``+-config.drag_prior`` for a joint in series with ``joint`` and 0 for one in another
+    branch (see ``TargetMpcConfig.drag_guard``). A joint already outside its range may not
+    be dragged farther out.
+
+    Args:
+        model: the discovered model.
+        q: the configuration estimate (joints without an entry are not guarded).
+        joint: the pushed joint.
+        sign: +1 or -1, the way the push moves ``joint``.
+        key, state, config: the efficiency key, what was learned, the parameters.
+
+    Returns:
+        ``(motion, other)``: the largest motion of ``joint`` (rad or m, >= 0; ``inf`` when
+        nothing limits it) and the joint that limits it (None when nothing does).
+    """
+    config = config or TargetMpcConfig()
+    state = state or MpcState()
+    key = key or joint
+    best, binding = math.inf, None
+    for name, info in model.joints.items():
+        if name == joint or name not in q or np.ndim(q[name]) != 0:
+            continue
+        lo_c, hi_c = _drag_bounds(model, joint, key, name, state, config)
+        if lo_c == 0.0 and hi_c == 0.0:
+            continue
+        m = config.margin(info.type)
+        value = float(q[name])
+        rising = max(sign * lo_c, sign * hi_c, 0.0)  # per unit of the pushed joint's motion
+        falling = max(-sign * lo_c, -sign * hi_c, 0.0)
+        for rate, room in ((rising, info.upper + m - value), (falling, value - info.lower + m)):
+            if rate > 0 and max(room, 0.0) / rate < best:
+                best, binding = max(room, 0.0) / rate, name
+    return best, binding
+
+
 def plan_push(
     model: TargetModel,
     q: Mapping[str, float],
@@ -1491,6 +1596,21 @@ def _plan_push(model, q, target, state, config, budget_left) -> PushPlan:
             message=f"the push budget is spent; errors: {_report_errors(model, errors)}",
             **base,
         )
+    plan, dragged = _plan_joint(model, q, target, state, config, joint, errors, base)
+    if dragged:
+        # The joint with the largest error cannot be pushed without dragging another out
+        # of its range: serve the next one (often the dragged joint itself).
+        scaled = {n: abs(e) / config.tolerance(model.joints[n].type) for n, e in errors.items()}
+        others = [n for n in target if n != joint and scaled[n] > config.aim_fraction]
+        for other in sorted(others, key=lambda n: -scaled[n]):
+            alt, _ = _plan_joint(model, q, target, state, config, other, errors, base)
+            if alt.status == "moving":
+                return replace(alt, message=f"{alt.message} ({plan.message})")
+    return plan
+
+
+def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[PushPlan, bool]:
+    """The plan for one joint, and whether only the drag guard blocked it."""
     info = model.joints[joint]
     sign = 1 if errors[joint] > 0 else -1
     other = bool(state.other_side.get(joint, False))
@@ -1498,7 +1618,7 @@ def _plan_push(model, q, target, state, config, budget_left) -> PushPlan:
     if contact is None and other:  # e.g. the parent's face toward the push is out of reach
         contact, why = select_contact(model, q, joint, sign, config)
     if contact is None:
-        return PushPlan(status="infeasible", message=why, joint=joint, **base)
+        return PushPlan(status="infeasible", message=why, joint=joint, **base), False
     # The other side's efficiency is its own: a stalled side says nothing about it.
     key = joint
     if contact.body != _pushed_side(model, info, config)[0]:
@@ -1526,7 +1646,7 @@ def _plan_push(model, q, target, state, config, budget_left) -> PushPlan:
             joint=joint,
             contact=contact,
             **base,
-        )
+        ), False
     distance = float(d[0])
     if distance < config.min_push_distance:
         # The push the QP wants is too short to execute; make the shortest one if even the
@@ -1547,11 +1667,29 @@ def _plan_push(model, q, target, state, config, budget_left) -> PushPlan:
                 joint=joint,
                 contact=contact,
                 **base,
-            )
+            ), False
     # Travel that earlier pushes on this side showed free (nothing moved) comes first;
     # the joint moves only with the push beyond it, and the arm reaches max_push_distance.
     slack = min(float(state.slack.get(key, 0.0)), config.max_slack)
     distance = min(distance, config.max_push_distance - slack)
+    if config.drag_guard:
+        motion, dragged = drag_limit(model, q, joint, sign, key=key, state=state, config=config)
+        longest = motion * contact.gain / eta_p
+        if longest < config.min_push_distance:
+            d_info = model.joints[dragged]
+            return PushPlan(
+                status="infeasible",
+                message=(
+                    f"a push on {joint!r} could drag joint {dragged!r} (at "
+                    f"{format_target(q[dragged], d_info.type)}) beyond its observed range "
+                    f"[{format_target(d_info.lower, d_info.type)}, "
+                    f"{format_target(d_info.upper, d_info.type)}] plus margin"
+                ),
+                joint=joint,
+                contact=contact,
+                **base,
+            ), True
+        distance = min(distance, longest)
     q_pess = q[joint] + sign * eta_p * distance / contact.gain
     if (sign > 0 and q_pess > upper + 1e-9) or (sign < 0 and q_pess < lower - 1e-9):
         return PushPlan(
@@ -1565,7 +1703,7 @@ def _plan_push(model, q, target, state, config, budget_left) -> PushPlan:
             joint=joint,
             contact=contact,
             **base,
-        )
+        ), False
     command = PushCommand(
         contact_point_W=contact.contact_point_W,
         direction_W=contact.direction_W,
@@ -1595,7 +1733,7 @@ def _plan_push(model, q, target, state, config, budget_left) -> PushPlan:
         efficiency=eta,
         efficiency_key=key,
         **base,
-    )
+    ), False
 
 
 def update_after_push(
@@ -1617,7 +1755,9 @@ def update_after_push(
     efficiency observation, the push's travel past the modelled surface (its distance
     less ``min_push_distance``, where the controller may stop short) becomes the side's
     slack, and the other side is tried once the slack cannot grow; the joint not
-    re-perceived (``observed`` False): only the stall is counted.
+    re-perceived (``observed`` False): only the stall is counted. A push that moved its
+    joint also records, for every other joint in the estimate, the ratio of that joint's
+    motion to the pushed one's (``MpcState.drag``, used by :func:`drag_limit`).
 
     Args:
         state: the state before the push.
@@ -1665,6 +1805,17 @@ def update_after_push(
                 slack[key] = free
             else:  # this side cannot be pushed farther: try the other
                 other_side[joint] = not other_side.get(joint, False)
+    drag = dict(state.drag)
+    if ratio >= config.stall_fraction and observed is not False and moved != 0.0:
+        seen = dict(drag.get(key, {}))
+        for name, before in plan.q.items():
+            if name == joint or np.ndim(before) != 0 or name not in q_observed:
+                continue
+            c = (float(q_observed[name]) - float(before)) / moved
+            if math.isfinite(c):
+                lo_c, hi_c = seen.get(name, (c, c))
+                seen[name] = (min(lo_c, c), max(hi_c, c))
+        drag[key] = seen
     efficiency, observations = dict(state.efficiency), dict(state.observations)
     if learn:
         k = max(1.0 / (n + 1), config.efficiency_min_gain)
@@ -1677,6 +1828,7 @@ def update_after_push(
         stalls=stalls,
         other_side=other_side,
         slack=slack,
+        drag=drag,
         pushes=state.pushes + 1,
     )
 

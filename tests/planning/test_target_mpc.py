@@ -906,3 +906,102 @@ def test_first_touch_moves_the_contact_back_to_a_handle_in_the_fingertips_path()
         first_touch(command, cloud, radius=0.0, look_ahead=0.04)
     with pytest.raises(ValueError, match="points_W"):
         first_touch(command, [[np.nan, 0, 0]], radius=0.018, look_ahead=0.04)
+
+
+CHAIN_SDF = """<?xml version="1.0"?>
+<sdf version="1.9"><model name="chain">
+  <link name="body_0">
+    <collision name="base"><pose>0.5 -0.2 0.02 0 0 0</pose>
+      <geometry><box><size>0.06 0.06 0.04</size></box></geometry></collision>
+  </link>
+  <joint name="fix" type="fixed"><parent>world</parent><child>body_0</child></joint>
+  <link name="body_1">
+    <inertial><mass>1</mass></inertial>
+    <collision name="link"><pose>0.5 -0.05 0.02 0 0 0</pose>
+      <geometry><box><size>0.04 0.18 0.04</size></box></geometry></collision>
+  </link>
+  <joint name="a" type="revolute"><parent>body_0</parent><child>body_1</child>
+    <pose relative_to="body_1">0.5 -0.15 0 0 0 0</pose>
+    <axis><xyz>0 0 1</xyz><limit><lower>0</lower><upper>0.3</upper></limit></axis>
+  </joint>
+  <link name="body_2">
+    <inertial><mass>1</mass></inertial>
+    <collision name="link"><pose>0.5 0.15 0.02 0 0 0</pose>
+      <geometry><box><size>0.04 0.18 0.04</size></box></geometry></collision>
+  </link>
+  <joint name="b" type="revolute"><parent>body_1</parent><child>body_2</child>
+    <pose relative_to="body_2">0.5 0.05 0 0 0 0</pose>
+    <axis><xyz>0 0 1</xyz><limit><lower>0</lower><upper>0.3</upper></limit></axis>
+  </joint>
+</model></sdf>
+"""
+
+
+def _dragging_chain(model, config, q0, target, drag, pushes=24):
+    """Pushes with the planner on a chain whose push on one joint moves the other by
+    ``drag[pushed]`` times its own motion (efficiency 1, exact estimates)."""
+    q, state, trace, plans = dict(q0), MpcState(), [dict(q0)], []
+    for _ in range(pushes):
+        plan = plan_push(model, q, target, state, config)
+        plans.append(plan)
+        if plan.status != "moving":
+            break
+        after = dict(q)
+        after[plan.joint] += plan.unit_motion
+        for other, c in drag[plan.joint].items():
+            after[other] += c * plan.unit_motion
+        state = update_after_push(state, plan, after, config)
+        q = after
+        trace.append(dict(q))
+    return plans, trace, state
+
+
+def test_a_push_never_drags_another_joint_beyond_its_range():
+    """The planar chain task (session 11): a push on one joint dragged the other 4.06 deg
+    beyond its observed range plus margin. Here a push on ``a`` turns ``b`` by 0.8 of its
+    own motion, and ``b`` starts near the top of its range."""
+    chain = _build(CHAIN_SDF)
+    config = TargetMpcConfig()
+    allowed = _allowed(chain, config)
+    q0, target = {"a": 0.0, "b": 0.25}, {"a": 0.25, "b": 0.25}
+    drag = {"a": {"b": 0.8}, "b": {}}
+
+    plans, trace, state = _dragging_chain(chain, config, q0, target, drag)
+    for q in trace:
+        for name, (lo, hi) in allowed.items():
+            assert lo - 1e-9 <= q[name] <= hi + 1e-9, (name, q[name], trace)
+    assert plans[-1].status == "reached", plans[-1].message
+    # The drag was learned, and while it bound the pushes on a, b was pushed back.
+    assert state.drag["a"]["b"] == pytest.approx((0.8, 0.8))
+    assert any(p.joint == "b" and "could drag joint 'b'" in p.message for p in plans)
+    tol = math.radians(config.tolerance_deg)
+    assert all(abs(trace[-1][n] - target[n]) <= tol for n in target)
+
+    # Without the guard the pushes on a drive b out of its range.
+    free = dataclasses.replace(config, drag_guard=False)
+    _, trace, _ = _dragging_chain(chain, free, q0, target, drag)
+    assert max(q["b"] for q in trace) > allowed["b"][1] + math.radians(1.0)
+
+
+def test_the_drag_prior_is_for_joints_in_series_only():
+    from planning.target_mpc import drag_limit
+
+    chain = _build(CHAIN_SDF)
+    config = TargetMpcConfig()
+    q = {"a": 0.1, "b": 0.3}
+    m = config.range_margin_rad
+    # b is a's descendant: a may turn only (upper + margin - b) / prior before b may leave.
+    motion, other = drag_limit(chain, q, "a", 1, config=config)
+    assert other == "b" and motion == pytest.approx(m / config.drag_prior)
+    # Observed drag replaces the prior (widened by drag_safety, with 0 in the hull).
+    state = MpcState(drag={"a": {"b": (-0.2, -0.1)}})
+    motion, other = drag_limit(chain, q, "a", 1, state=state, config=config)
+    # b only falls when a rises: its bottom (0 - margin) is what limits a.
+    assert other == "b" and motion == pytest.approx((0.3 + m) / (0.2 * config.drag_safety))
+    motion, _ = drag_limit(chain, q, "a", -1, state=state, config=config)
+    assert motion == pytest.approx(m / (0.2 * config.drag_safety))
+    # A drawer's single slide: nothing in series, nothing limits it.
+    drawer = _build(DRAWER_SDF)
+    assert drag_limit(drawer, {"slide": 0.1}, "slide", 1) == (math.inf, None)
+    with pytest.raises(ValueError, match="drag_safety"):
+        TargetMpcConfig(drag_safety=0.5)
