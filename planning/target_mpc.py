@@ -198,9 +198,15 @@ class TargetMpcConfig:
             session 11).
         drag_prior: before a push on a joint (from a side) has been observed, the drag of
             a joint in series with it (an ancestor or a descendant in the kinematic tree)
-            is taken to lie within ``+-drag_prior`` times the pushed joint's motion (the
-            chain measured -0.48 and -0.61); joints in other branches (the two slides of
-            a set of drawers) are not dragged.
+            is taken to lie within ``+-drag_prior`` times the pushed joint's pessimistic
+            motion (see ``efficiency_uncertainty``: twice the nominal one before the first
+            push, so 0.5 covers a drag of the whole nominal motion; the chain measured
+            -0.48 and -0.61); joints in other branches (the two slides of a set of
+            drawers) are not dragged. Larger values stall a chain whose joints all sit at
+            the edge of their observed range after discovery (0.75: no first push
+            possible; analytic chain with drags -0.5 and -0.6 from both range tops: 0.5
+            reaches the middle in 10 pushes, 0 in 9 but drags a joint 0.65 deg past its
+            range plus margin).
         drag_safety: after observations, the drag interval is the observed ratios' hull
             (with 0) widened by this factor.
         solver: the cvxpy solver name.
@@ -246,7 +252,7 @@ class TargetMpcConfig:
     overshoot_guard: bool = True
     parent_push_mass_ratio: float = 0.5
     drag_guard: bool = True
-    drag_prior: float = 0.75
+    drag_prior: float = 0.5
     drag_safety: float = 1.5
     solver: str = "CLARABEL"
 

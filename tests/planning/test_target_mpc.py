@@ -977,6 +977,17 @@ def test_a_push_never_drags_another_joint_beyond_its_range():
     tol = math.radians(config.tolerance_deg)
     assert all(abs(trace[-1][n] - target[n]) <= tol for n in target)
 
+    # The chain task's case: both joints at the top of their observed range after
+    # discovery, targets midway, and each push drags the other joint back up by about
+    # half (-0.5, -0.6 as measured): no push leaves the range, and the pair still gets
+    # there, one joint after the other.
+    top = {"a": 0.3, "b": 0.3}
+    plans, trace, _ = _dragging_chain(
+        chain, config, top, {"a": 0.15, "b": 0.15}, {"a": {"b": -0.5}, "b": {"a": -0.6}}
+    )
+    assert plans[-1].status == "reached" and len(plans) <= 12, plans[-1].message
+    assert all(lo - 1e-9 <= q[n] <= hi + 1e-9 for q in trace for n, (lo, hi) in allowed.items())
+
     # Without the guard the pushes on a drive b out of its range.
     free = dataclasses.replace(config, drag_guard=False)
     _, trace, _ = _dragging_chain(chain, free, q0, target, drag)
