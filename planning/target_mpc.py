@@ -201,12 +201,12 @@ class TargetMpcConfig:
             is taken to lie within ``+-drag_prior`` times the pushed joint's pessimistic
             motion (see ``efficiency_uncertainty``: twice the nominal one before the first
             push, so 0.5 covers a drag of the whole nominal motion; the chain measured
-            -0.48 and -0.61); joints in other branches (the two slides of a set of
-            drawers) are not dragged. Larger values stall a chain whose joints all sit at
-            the edge of their observed range after discovery (0.75: no first push
-            possible; analytic chain with drags -0.5 and -0.6 from both range tops: 0.5
-            reaches the middle in 10 pushes, 0 in 9 but drags a joint 0.65 deg past its
-            range plus margin).
+            -0.48 and -0.61), but a push of ``min_push_distance`` is always allowed, to
+            see the drag; joints in other branches (the two slides of a set of drawers)
+            are not dragged. Analytic chain with drags -0.5 and -0.6, both joints at the
+            top of their observed range as after the chain task's discovery: 0.5 reaches
+            the middle in 10 pushes, 0 in 9 but drags a joint 0.65 deg past its range
+            plus margin.
         drag_safety: after observations, the drag interval is the observed ratios' hull
             (with 0) widened by this factor.
         solver: the cvxpy solver name.
@@ -1492,12 +1492,12 @@ def _in_series(model: TargetModel, joint: str, other: str) -> bool:
     return other in _ancestors(model, a) or joint in _ancestors(model, b)
 
 
-def _drag_bounds(model, joint, key, other, state, config) -> tuple[float, float]:
+def _drag_bounds(model, joint, key, other, state, config, priors) -> tuple[float, float]:
     observed = state.drag.get(key, {}).get(other)
     if observed is not None:
         lo, hi = (float(v) for v in observed)
         return min(lo, 0.0) * config.drag_safety, max(hi, 0.0) * config.drag_safety
-    if _in_series(model, joint, other):
+    if priors and _in_series(model, joint, other):
         return -config.drag_prior, config.drag_prior
     return 0.0, 0.0
 
@@ -1511,6 +1511,7 @@ def drag_limit(
     key: str | None = None,
     state: MpcState | None = None,
     config: TargetMpcConfig | None = None,
+    priors: bool = True,
 ) -> tuple[float, str | None]:
     """The most ``joint`` may move (toward ``sign``) before a joint it drags may leave its
     observed range plus margin.
@@ -1528,6 +1529,7 @@ def drag_limit(
         joint: the pushed joint.
         sign: +1 or -1, the way the push moves ``joint``.
         key, state, config: the efficiency key, what was learned, the parameters.
+        priors: False: only the observed drags limit the motion.
 
     Returns:
         ``(motion, other)``: the largest motion of ``joint`` (rad or m, >= 0; ``inf`` when
@@ -1540,7 +1542,7 @@ def drag_limit(
     for name, info in model.joints.items():
         if name == joint or name not in q or np.ndim(q[name]) != 0:
             continue
-        lo_c, hi_c = _drag_bounds(model, joint, key, name, state, config)
+        lo_c, hi_c = _drag_bounds(model, joint, key, name, state, config, priors)
         if lo_c == 0.0 and hi_c == 0.0:
             continue
         m = config.margin(info.type)
@@ -1679,9 +1681,18 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
     slack = min(float(state.slack.get(key, 0.0)), config.max_slack)
     distance = min(distance, config.max_push_distance - slack)
     if config.drag_guard:
-        motion, dragged = drag_limit(model, q, joint, sign, key=key, state=state, config=config)
-        longest = motion * contact.gain / eta_p
+        kw = dict(key=key, state=state, config=config)
+        motion, dragged = drag_limit(model, q, joint, sign, **kw)
+        seen, dragged_seen = drag_limit(model, q, joint, sign, priors=False, **kw)
+        # A drag not seen yet may be probed by the shortest push (at the top of its range
+        # the prior alone would forbid every push on the planar chain; 5 mm turned its
+        # first joint 2.9 deg, which drags the other well within the margin).
+        longest = min(
+            seen * contact.gain / eta_p,
+            max(motion * contact.gain / eta_p, config.min_push_distance),
+        )
         if longest < config.min_push_distance:
+            dragged = dragged_seen
             d_info = model.joints[dragged]
             return PushPlan(
                 status="infeasible",

@@ -1011,6 +1011,17 @@ def test_the_drag_prior_is_for_joints_in_series_only():
     assert other == "b" and motion == pytest.approx((0.3 + m) / (0.2 * config.drag_safety))
     motion, _ = drag_limit(chain, q, "a", -1, state=state, config=config)
     assert motion == pytest.approx(m / (0.2 * config.drag_safety))
+    # At the top of b's range a push on a is still allowed its shortest length, to see
+    # the drag; once seen, the drag limits it.
+    strict = dataclasses.replace(config, drag_prior=2.0)
+    top, target = {"a": 0.3, "b": 0.3}, {"a": 0.15, "b": 0.3}
+    probe = plan_push(chain, top, target, MpcState(), strict)
+    assert probe.joint == "a" and probe.command.distance == pytest.approx(0.005)
+    seen = MpcState(drag={"a": {"b": (-0.5, -0.5)}}, efficiency={"a": 1.0}, observations={"a": 3})
+    at_edge = {"a": 0.3, "b": 0.3 + 0.9 * m}
+    settled = dataclasses.replace(strict, aim_fraction=1.0)  # b, 1.8 deg off, is done
+    blocked = plan_push(chain, at_edge, target, seen, settled)
+    assert blocked.status == "infeasible" and "could drag joint 'b'" in blocked.message
     # A drawer's single slide: nothing in series, nothing limits it.
     drawer = _build(DRAWER_SDF)
     assert drag_limit(drawer, {"slide": 0.1}, "slide", 1) == (math.inf, None)
