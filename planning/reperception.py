@@ -97,6 +97,11 @@ class ReperceptionConfig:
             occluder's (the drawers task: a drawer pulled out covered the lower drawer's
             front, whose features then "moved" 17 cm, and the cabinet's pose with them);
             0: off. Pushes move links a few mm a frame.
+        rigid_turns: a revolute joint's change is read from the rotation of one rigid
+            motion of its link's features (about the joint's axis direction; the pivot's
+            position does not enter) whenever that motion fits at least as many of them as
+            the model's joint motion does; False: only when the joint motion fits fewer
+            than ``rigid_share`` of them.
         serial_refit: refit observed joints in series together, to all their children's
             features (see :func:`_refine_serial_joints`); False: one by one only.
         model_clearance_m: the controller's clearance cloud also gets points this far
@@ -121,6 +126,7 @@ class ReperceptionConfig:
     rigid_share: float = 0.6
     touch_look_ahead_m: float = 0.06
     touch_look_forward_m: float = 0.06
+    rigid_turns: bool = False
     serial_refit: bool = True
     depth_jump_m: float = 0.01
     touch_margin_m: float = 0.003
@@ -387,7 +393,7 @@ def observe_change(
                 rigid = _rigid_joint_change(
                     model, name, q_before, q_before, p0[own], p1[own], config, moved="parent"
                 )
-                if rigid is not None and (fit is None or fit[2] < config.rigid_share * rigid[2]):
+                if _take_rigid(fit, rigid, info, config):
                     fit, how = rigid, "rigid"
             if fit is not None and fit[2] >= config.min_features:
                 value, rms, n, X_WP = fit
@@ -442,7 +448,7 @@ def observe_change(
             rigid = _rigid_joint_change(
                 model, name, q_before, q_after, p0[used], p1[used], config, moved="child"
             )
-            if rigid is not None and (fit is None or fit[2] < config.rigid_share * rigid[2]):
+            if _take_rigid(fit, rigid, info, config):
                 fit, how = rigid[:3], "rigid"
         if fit is not None and fit[2] < config.min_features:
             # No joint change explains enough of them: the joint is not observed (a
@@ -460,6 +466,15 @@ def observe_change(
     _refine_serial_joints(model, q_before, q_after, p0, p1, features_of, details, config)
     model.set_configuration(q_before)
     return q_after, details, labels_all
+
+
+def _take_rigid(fit, rigid, info, config) -> bool:
+    """Whether the rigid reading replaces the joint fit (see ``rigid_turns``)."""
+    if rigid is None:
+        return False
+    if fit is None or fit[2] < config.rigid_share * rigid[2]:
+        return True
+    return bool(config.rigid_turns) and info.type == "revolute" and rigid[2] >= fit[2]
 
 
 def _refine_serial_joints(model, q_before, q_after, p0, p1, features_of, details, config):

@@ -318,6 +318,27 @@ def test_a_hinge_off_the_real_pivot_reads_the_change_from_the_rigid_motion(door)
     assert abs(joint_only["joint_0_1"] - q0 - change) > math.radians(0.5)  # what it was
 
 
+def test_a_hinge_a_few_mm_off_reads_the_turn_from_the_rigid_rotation(door):
+    """The laptop task: the model's hinge lay a few mm from the real one, toward the
+    screen's features, so the model's joint motion still fitted every feature (a 5 deg
+    turn misplaces them by 0.5 mm) but over-read each turn by ~6 % (-5.73 deg for -5.30).
+    The rigid motion's rotation about the axis does not depend on the pivot."""
+    rng = np.random.default_rng(5)
+    q0, change = 0.4, math.radians(-5.0)
+    p0 = _leaf_points(rng, 60, q0)
+    pivot = np.array([0.5, 0.2, 0.0]) - 0.008 * np.array([math.cos(q0), math.sin(q0), 0.0])
+    p1 = _rotz(p0, pivot, change) + rng.normal(0, 0.0003, p0.shape)
+    tracks = _tracks(p0, p1, _camera())
+    joint_fit, details, _ = observe_change(door, {"joint_0_1": q0}, tracks)
+    assert details["joint_0_1"]["fit"] == "joint"
+    assert abs(joint_fit["joint_0_1"] - q0 - change) > math.radians(0.15)
+    rigid, details, _ = observe_change(
+        door, {"joint_0_1": q0}, tracks, ReperceptionConfig(rigid_turns=True)
+    )
+    assert details["joint_0_1"]["fit"] == "rigid"
+    assert rigid["joint_0_1"] - q0 == pytest.approx(change, abs=math.radians(0.05))
+
+
 def test_closed_loop_adds_the_approach_and_the_push_changes(door):
     """An approach that brushes the object turns the joint before the push phase: the
     re-perceived change is the approach window's plus the push window's (the tracker
