@@ -198,15 +198,13 @@ class TargetMpcConfig:
             session 11).
         drag_prior: before a push on a joint (from a side) has been observed, the drag of
             a joint in series with it (an ancestor or a descendant in the kinematic tree)
-            is taken to lie within ``+-drag_prior`` times the pushed joint's pessimistic
-            motion (see ``efficiency_uncertainty``: twice the nominal one before the first
-            push, so 0.5 covers a drag of the whole nominal motion; the chain measured
-            -0.48 and -0.61), but a push of ``min_push_distance`` is always allowed, to
-            see the drag; joints in other branches (the two slides of a set of drawers)
-            are not dragged. Analytic chain with drags -0.5 and -0.6, both joints at the
+            is taken to lie within ``+-drag_prior`` times the pushed joint's nominal
+            motion (the chain measured -0.48 and -0.61); joints in other branches (the two
+            slides of a set of drawers) are not dragged. Observed drags bound the
+            pessimistic motion. Analytic chain with drags -0.5 and -0.6, both joints at the
             top of their observed range as after the chain task's discovery: 0.5 reaches
-            the middle in 10 pushes, 0 in 9 but drags a joint 0.65 deg past its range
-            plus margin.
+            the middle in 10 pushes within the range, 0 in 9 but drags a joint 0.65 deg
+            past its range plus margin.
         drag_safety: after observations, the drag interval is the observed ratios' hull
             (with 0) widened by this factor.
         solver: the cvxpy solver name.
@@ -1684,15 +1682,13 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
         kw = dict(key=key, state=state, config=config)
         motion, dragged = drag_limit(model, q, joint, sign, **kw)
         seen, dragged_seen = drag_limit(model, q, joint, sign, priors=False, **kw)
-        # A drag not seen yet may be probed by the shortest push (at the top of its range
-        # the prior alone would forbid every push on the planar chain; 5 mm turned its
-        # first joint 2.9 deg, which drags the other well within the margin).
-        longest = min(
-            seen * contact.gain / eta_p,
-            max(motion * contact.gain / eta_p, config.min_push_distance),
-        )
+        # The drags seen so far bound the pessimistic motion; the prior for those not seen
+        # yet only the nominal one (bounding the pessimistic one too, twice the nominal
+        # before the first push, left no push at all on the planar chain, whose joints
+        # all sit at the top of their observed range after discovery).
+        longest = min(seen * contact.gain / eta_p, motion * contact.gain / eta)
         if longest < config.min_push_distance:
-            dragged = dragged_seen
+            dragged = dragged_seen if seen * contact.gain / eta_p < longest + 1e-12 else dragged
             d_info = model.joints[dragged]
             return PushPlan(
                 status="infeasible",

@@ -958,13 +958,13 @@ def _dragging_chain(model, config, q0, target, drag, pushes=24):
 
 def test_a_push_never_drags_another_joint_beyond_its_range():
     """The planar chain task (session 11): a push on one joint dragged the other 4.06 deg
-    beyond its observed range plus margin. Here a push on ``a`` turns ``b`` by 0.8 of its
-    own motion, and ``b`` starts near the top of its range."""
+    beyond its observed range plus margin. Here a push on ``a`` turns ``b`` by 0.45 of its
+    own motion (within the prior's half), and ``b`` starts near the top of its range."""
     chain = _build(CHAIN_SDF)
     config = TargetMpcConfig()
     allowed = _allowed(chain, config)
-    q0, target = {"a": 0.0, "b": 0.25}, {"a": 0.25, "b": 0.25}
-    drag = {"a": {"b": 0.8}, "b": {}}
+    q0, target = {"a": 0.0, "b": 0.28}, {"a": 0.28, "b": 0.28}
+    drag = {"a": {"b": 0.45}, "b": {}}
 
     plans, trace, state = _dragging_chain(chain, config, q0, target, drag)
     for q in trace:
@@ -972,7 +972,7 @@ def test_a_push_never_drags_another_joint_beyond_its_range():
             assert lo - 1e-9 <= q[name] <= hi + 1e-9, (name, q[name], trace)
     assert plans[-1].status == "reached", plans[-1].message
     # The drag was learned, and while it bound the pushes on a, b was pushed back.
-    assert state.drag["a"]["b"] == pytest.approx((0.8, 0.8))
+    assert state.drag["a"]["b"] == pytest.approx((0.45, 0.45))
     assert any(p.joint == "b" and "could drag joint 'b'" in p.message for p in plans)
     tol = math.radians(config.tolerance_deg)
     assert all(abs(trace[-1][n] - target[n]) <= tol for n in target)
@@ -1011,12 +1011,16 @@ def test_the_drag_prior_is_for_joints_in_series_only():
     assert other == "b" and motion == pytest.approx((0.3 + m) / (0.2 * config.drag_safety))
     motion, _ = drag_limit(chain, q, "a", -1, state=state, config=config)
     assert motion == pytest.approx(m / (0.2 * config.drag_safety))
-    # At the top of b's range a push on a is still allowed its shortest length, to see
-    # the drag; once seen, the drag limits it.
-    strict = dataclasses.replace(config, drag_prior=2.0)
+    # At the top of b's range the prior bounds the nominal motion of a push on a: a
+    # drag of half of it stays within b's margin (the pessimistic motion is twice that).
     top, target = {"a": 0.3, "b": 0.3}, {"a": 0.15, "b": 0.3}
-    probe = plan_push(chain, top, target, MpcState(), strict)
-    assert probe.joint == "a" and probe.command.distance == pytest.approx(0.005)
+    first = plan_push(chain, top, target, MpcState(), config)
+    assert first.joint == "a"
+    assert first.command.distance == pytest.approx(m / config.drag_prior * first.contact.gain)
+    strict = dataclasses.replace(config, drag_prior=2.0)
+    blocked = plan_push(chain, top, target, MpcState(), strict)
+    assert blocked.status == "infeasible" and "could drag joint 'b'" in blocked.message
+    # Once seen, the drag bounds the pessimistic motion.
     seen = MpcState(drag={"a": {"b": (-0.5, -0.5)}}, efficiency={"a": 1.0}, observations={"a": 3})
     at_edge = {"a": 0.3, "b": 0.3 + 0.9 * m}
     settled = dataclasses.replace(strict, aim_fraction=1.0)  # b, 1.8 deg off, is done
