@@ -200,7 +200,9 @@ class TargetMpcConfig:
             a joint in series with it (an ancestor or a descendant in the kinematic tree)
             is taken to lie within ``+-drag_prior`` times the pushed joint's nominal
             motion (the chain measured -0.48 and -0.61); joints in other branches (the two
-            slides of a set of drawers) are not dragged. Observed drags bound the
+            slides of a set of drawers) and joints of the other type (a ratio of metres to
+            radians has no prior scale: an office door's model with a spurious 14 mm slide
+            in series was stopped by it) are not dragged until seen to be. Observed drags bound the
             pessimistic motion. Analytic chain with drags -0.5 and -0.6, both joints at the
             top of their observed range as after the chain task's discovery: 0.5 reaches
             the middle in 10 pushes within the range, 0 in 9 but drags a joint 0.65 deg
@@ -1495,7 +1497,8 @@ def _drag_bounds(model, joint, key, other, state, config, priors) -> tuple[float
     if observed is not None:
         lo, hi = (float(v) for v in observed)
         return min(lo, 0.0) * config.drag_safety, max(hi, 0.0) * config.drag_safety
-    if priors and _in_series(model, joint, other):
+    same_kind = model.joints[joint].type == model.joints[other].type
+    if priors and same_kind and _in_series(model, joint, other):
         return -config.drag_prior, config.drag_prior
     return 0.0, 0.0
 
@@ -1517,8 +1520,8 @@ def drag_limit(
     The other joint ``n`` is taken to move by ``c`` times the pushed joint's motion, ``c``
     anywhere in the drag interval: the observed ratios of pushes on ``key`` (the
     efficiency key; ``joint`` by default) widened by ``config.drag_safety``, or before any,
-    ``+-config.drag_prior`` for a joint in series with ``joint`` and 0 for one in another
-    branch (see ``TargetMpcConfig.drag_guard``). A joint already outside its range may not
+    ``+-config.drag_prior`` for a joint of the same type in series with ``joint`` and 0
+    otherwise (see ``TargetMpcConfig.drag_guard``). A joint already outside its range may not
     be dragged farther out.
 
     Args:

@@ -1026,6 +1026,9 @@ def test_the_drag_prior_is_for_joints_in_series_only():
     settled = dataclasses.replace(strict, aim_fraction=1.0)  # b, 1.8 deg off, is done
     blocked = plan_push(chain, at_edge, target, seen, settled)
     assert blocked.status == "infeasible" and "could drag joint 'b'" in blocked.message
+    # A slide in series with a hinge: no prior (metres per radian have no scale).
+    mixed = _build(CHAIN_SDF.replace('name="b" type="revolute"', 'name="b" type="prismatic"'))
+    assert drag_limit(mixed, {"a": 0.1, "b": 0.3}, "a", 1) == (math.inf, None)
     # A drawer's single slide: nothing in series, nothing limits it.
     drawer = _build(DRAWER_SDF)
     assert drag_limit(drawer, {"slide": 0.1}, "slide", 1) == (math.inf, None)
