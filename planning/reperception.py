@@ -97,11 +97,21 @@ class ReperceptionConfig:
             occluder's (the drawers task: a drawer pulled out covered the lower drawer's
             front, whose features then "moved" 17 cm, and the cabinet's pose with them);
             0: off. Pushes move links a few mm a frame.
-        rigid_turns: a revolute joint's change is read from the rotation of one rigid
-            motion of its link's features (about the joint's axis direction; the pivot's
-            position does not enter) whenever that motion fits at least as many of them as
-            the model's joint motion does; False: only when the joint motion fits fewer
-            than ``rigid_share`` of them.
+        rigid_turns, rigid_rms_ratio: where a revolute joint's change is read from the
+            rotation of one rigid motion of the features (about the joint's axis
+            direction; the pivot's position does not enter) when that motion fits at least
+            as many of them as the model's joint motion does and the joint motion's RMS
+            error over its inliers is more than ``rigid_rms_ratio`` times the rigid one's
+            (with tens of features a right 1-DOF model fits within a few % of a 6-DOF one;
+            a pivot a few mm off shows as more): "parent" (the default) when the features
+            are those of a pushed free parent, the child held still, "always" also for a
+            joint's child, "never": only when the joint motion fits fewer than
+            ``rigid_share`` of the features. Measured (benchmarks/results/tasks.md, session
+            12): the laptop's screen, its model hinge a few mm off, over-read each turn by
+            ~6 % (-12.68 deg for -11.91; rigid -11.83), RMS ratios 1.17-2.89; the scissors'
+            blades, where the rigid rotation under-read by 5-7 % and the joint motion was
+            within 2 %, 1.03-1.08; the office door's leaf (child side) 1.04. The child side
+            is not the default because its readings were not compared over enough pushes.
         serial_refit: refit observed joints in series together, to all their children's
             features (see :func:`_refine_serial_joints`); False: one by one only.
         model_clearance_m: the controller's clearance cloud also gets points this far
@@ -126,7 +136,8 @@ class ReperceptionConfig:
     rigid_share: float = 0.6
     touch_look_ahead_m: float = 0.06
     touch_look_forward_m: float = 0.06
-    rigid_turns: bool = False
+    rigid_turns: str = "parent"
+    rigid_rms_ratio: float = 1.12
     serial_refit: bool = True
     depth_jump_m: float = 0.01
     touch_margin_m: float = 0.003
@@ -162,6 +173,14 @@ class ReperceptionConfig:
         if int(self.ransac_iterations) < 1:
             raise ValueError(
                 f"ransac_iterations: expected an integer >= 1, got {self.ransac_iterations}"
+            )
+        if not (math.isfinite(self.rigid_rms_ratio) and self.rigid_rms_ratio >= 1):
+            raise ValueError(
+                f"rigid_rms_ratio: expected a finite ratio >= 1, got {self.rigid_rms_ratio}"
+            )
+        if self.rigid_turns not in ("never", "parent", "always"):
+            raise ValueError(
+                f"rigid_turns: expected 'never', 'parent' or 'always', got {self.rigid_turns!r}"
             )
         if int(self.grid) < 3:
             raise ValueError(f"grid: expected an integer >= 3, got {self.grid}")
@@ -393,7 +412,7 @@ def observe_change(
                 rigid = _rigid_joint_change(
                     model, name, q_before, q_before, p0[own], p1[own], config, moved="parent"
                 )
-                if _take_rigid(fit, rigid, info, config):
+                if _take_rigid(fit, rigid, info, config, side="parent"):
                     fit, how = rigid, "rigid"
             if fit is not None and fit[2] >= config.min_features:
                 value, rms, n, X_WP = fit
@@ -448,7 +467,7 @@ def observe_change(
             rigid = _rigid_joint_change(
                 model, name, q_before, q_after, p0[used], p1[used], config, moved="child"
             )
-            if _take_rigid(fit, rigid, info, config):
+            if _take_rigid(fit, rigid, info, config, side="child"):
                 fit, how = rigid[:3], "rigid"
         if fit is not None and fit[2] < config.min_features:
             # No joint change explains enough of them: the joint is not observed (a
@@ -468,13 +487,19 @@ def observe_change(
     return q_after, details, labels_all
 
 
-def _take_rigid(fit, rigid, info, config) -> bool:
-    """Whether the rigid reading replaces the joint fit (see ``rigid_turns``)."""
+def _take_rigid(fit, rigid, info, config, *, side: str) -> bool:
+    """Whether the rigid reading replaces the joint fit (see ``rigid_turns``; ``side``:
+    "parent" or "child", whose features they are)."""
     if rigid is None:
         return False
     if fit is None or fit[2] < config.rigid_share * rigid[2]:
         return True
-    return bool(config.rigid_turns) and info.type == "revolute" and rigid[2] >= fit[2]
+    wanted = config.rigid_turns == "always" or config.rigid_turns == side
+    if not (wanted and info.type == "revolute" and rigid[2] >= fit[2]):
+        return False
+    return (
+        fit[1] is not None and rigid[1] is not None and fit[1] > config.rigid_rms_ratio * rigid[1]
+    )
 
 
 def _refine_serial_joints(model, q_before, q_after, p0, p1, features_of, details, config):

@@ -320,20 +320,21 @@ def test_a_hinge_off_the_real_pivot_reads_the_change_from_the_rigid_motion(door)
 
 def test_a_hinge_a_few_mm_off_reads_the_turn_from_the_rigid_rotation(door):
     """The laptop task: the model's hinge lay a few mm from the real one, toward the
-    screen's features, so the model's joint motion still fitted every feature (a 5 deg
-    turn misplaces them by 0.5 mm) but over-read each turn by ~6 % (-5.73 deg for -5.30).
-    The rigid motion's rotation about the axis does not depend on the pivot."""
+    screen's features, so the model's joint motion still fitted every feature (an 8 deg
+    turn misplaces them by 1.7 mm) but over-read each turn by ~6 % (-12.68 deg for
+    -11.91), with a larger RMS error than one rigid motion's (here 1.6 times). The rigid
+    motion's rotation about the axis does not depend on the pivot."""
     rng = np.random.default_rng(5)
-    q0, change = 0.4, math.radians(-5.0)
+    q0, change = 0.4, math.radians(-8.0)
     p0 = _leaf_points(rng, 60, q0)
-    pivot = np.array([0.5, 0.2, 0.0]) - 0.008 * np.array([math.cos(q0), math.sin(q0), 0.0])
+    pivot = np.array([0.5, 0.2, 0.0]) - 0.012 * np.array([math.cos(q0), math.sin(q0), 0.0])
     p1 = _rotz(p0, pivot, change) + rng.normal(0, 0.0003, p0.shape)
     tracks = _tracks(p0, p1, _camera())
     joint_fit, details, _ = observe_change(door, {"joint_0_1": q0}, tracks)
     assert details["joint_0_1"]["fit"] == "joint"
     assert abs(joint_fit["joint_0_1"] - q0 - change) > math.radians(0.15)
     rigid, details, _ = observe_change(
-        door, {"joint_0_1": q0}, tracks, ReperceptionConfig(rigid_turns=True)
+        door, {"joint_0_1": q0}, tracks, ReperceptionConfig(rigid_turns="always")
     )
     assert details["joint_0_1"]["fit"] == "rigid"
     assert rigid["joint_0_1"] - q0 == pytest.approx(change, abs=math.radians(0.05))
@@ -545,6 +546,69 @@ def test_a_free_parent_pushed_into_its_still_child(tmp_path):
     assert details["joint_0_1"]["side"] == "parent" and details["joint_0_1"]["inliers"] == 8
     assert q2["joint_0_1"] == pytest.approx(-0.02, abs=0.001)
     assert np.asarray(q2["body_0"])[:3, 3] == pytest.approx(push, abs=0.001)
+
+
+FREE_HINGE_SDF = """<?xml version="1.0"?>
+<sdf version="1.9"><model name="free_hinge">
+  <link name="body_0">
+    <inertial><mass>0.3</mass></inertial>
+    <collision name="screen"><pose>0.66 0.2 0.085 0 0 0</pose>
+      <geometry><box><size>0.3 0.02 0.15</size></box></geometry></collision>
+  </link>
+  <link name="body_1">
+    <inertial><mass>1</mass></inertial>
+    <collision name="base"><pose>0.34 0.2 0.085 0 0 0</pose>
+      <geometry><box><size>0.3 0.02 0.15</size></box></geometry></collision>
+  </link>
+  <joint name="joint_0_1" type="revolute"><parent>body_0</parent><child>body_1</child>
+    <pose relative_to="body_1">0.5 0.2 0 0 0 0</pose>
+    <axis><xyz>0 0 1</xyz><limit><lower>-1</lower><upper>1</upper></limit></axis>
+  </joint>
+</model></sdf>
+"""
+
+
+def test_a_pushed_free_parent_turned_about_a_pivot_a_few_mm_off(tmp_path):
+    """The laptop task: the light screen is the model's free parent, pushed while the
+    keyboard (the child) stays; the model's hinge lay a few mm toward the screen's
+    features, and carried by the joint's motion they read each turn ~6 % too large. The
+    rotation of their rigid motion does not depend on the pivot (``rigid_turns``); a
+    right pivot (the scissors: RMS ratios 1.03-1.08) keeps the joint motion's reading."""
+    model = load_target_model(_write(tmp_path, FREE_HINGE_SDF))
+    assert model.floating_bodies == ("body_0",)
+    rng = np.random.default_rng(6)
+    screen = np.stack(
+        [
+            rng.uniform(0.53, 0.8, 60),
+            0.2 + rng.choice([-0.01, 0.01], 60),
+            rng.uniform(0.02, 0.15, 60),
+        ],
+        axis=1,
+    )
+    base = screen * [-1.0, 1.0, 1.0] + [1.0, 0.0, 0.0]  # mirrored about the hinge, still
+    change = math.radians(-8.0)
+    p0 = np.concatenate([screen, base])
+    p1 = np.concatenate([_rotz(screen, np.array([0.488, 0.2, 0.0]), change), base])
+    p1 = p1 + rng.normal(0, 0.0003, p1.shape)
+    q0 = {"joint_0_1": 0.0, "body_0": np.eye(4)}
+    tracks = _tracks(p0, p1, _camera())
+    q1, details, _ = observe_change(model, q0, tracks, pushed="body_0")
+    assert details["joint_0_1"]["side"] == "parent" and details["joint_0_1"]["fit"] == "rigid"
+    assert q1["joint_0_1"] == pytest.approx(-change, abs=math.radians(0.05))
+    old, details, _ = observe_change(
+        model, q0, tracks, ReperceptionConfig(rigid_turns="never"), pushed="body_0"
+    )
+    assert details["joint_0_1"]["fit"] == "joint"
+    assert abs(old["joint_0_1"] + change) > math.radians(0.15)
+    p1_right = np.concatenate([_rotz(screen, np.array([0.5, 0.2, 0.0]), change), base])
+    p1_right = p1_right + rng.normal(0, 0.0003, p1_right.shape)
+    right, details, _ = observe_change(model, q0, _tracks(p0, p1_right, _camera()), pushed="body_0")
+    assert details["joint_0_1"]["fit"] == "joint"
+    assert right["joint_0_1"] == pytest.approx(-change, abs=math.radians(0.05))
+    with pytest.raises(ValueError, match="rigid_turns"):
+        ReperceptionConfig(rigid_turns="sometimes")
+    with pytest.raises(ValueError, match="rigid_rms_ratio"):
+        ReperceptionConfig(rigid_rms_ratio=0.9)
 
 
 HEAVY_PARENT_SDF = """<?xml version="1.0"?>
