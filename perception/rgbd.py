@@ -42,7 +42,13 @@ import numpy as np
 from perception.evidence import BodyMotion, FeatureTracks
 from perception.registration import _solve, robust_kabsch, to_transform
 
-__all__ = ["RgbdConfig", "drop_body_depth_jumps", "drop_depth_jumps", "estimate_rgbd_motion"]
+__all__ = [
+    "RgbdConfig",
+    "drop_body_depth_jumps",
+    "drop_depth_jumps",
+    "estimate_rgbd_motion",
+    "forget_unwitnessed_cuts",
+]
 
 
 def _check_jump_parameters(max_step_m: float, ratio: float) -> None:
@@ -155,6 +161,56 @@ def drop_body_depth_jumps(
     for i in np.flatnonzero(jump.any(axis=1)):
         xyz[i, int(np.argmax(jump[i])) + 1 :] = np.nan
     return xyz
+
+
+def forget_unwitnessed_cuts(
+    motion: BodyMotion, rows, xyz, xyz_cut, valid, *, threshold: float
+) -> BodyMotion:
+    """Leaves out of a moving body the features whose 3-D tracks a depth jump cut before
+    they had seen the body move.
+
+    Such a feature's track, cut at the jump (:func:`drop_body_depth_jumps`), is consistent
+    with the body only because the body had hardly moved yet, so it says nothing about
+    belonging to it; most often it is a feature behind the body, which the body covered and
+    LK then carried along (the drawers task: the bottom drawer's front, covered by the top
+    drawer pulled out, joined the top drawer, whose box then reached down to the cabinet's
+    frame, and the next push there slid the whole cabinet). Without the cut such a feature
+    is an outlier in most frames and dropped; a static body's covered features (a cupboard's
+    frame under its sliding door) are kept.
+
+    Args:
+        motion: the body's estimate from the cut tracks.
+        rows: (M,) the tracks' rows given to the estimate (``motion.feature_rows`` is a
+            subset).
+        xyz, xyz_cut: (M, T, 3) those rows' positions before and after the cut.
+        valid: (M, T) True where tracked.
+        threshold: the motion, at the feature's point, that counts as seen, m.
+
+    Returns:
+        ``motion`` without those features (unchanged when there are none or it is not ok).
+    """
+    if not motion.ok or len(motion.feature_rows) == 0:
+        return motion
+    index = {int(r): k for k, r in enumerate(np.asarray(rows))}
+    k = np.array([index[int(r)] for r in motion.feature_rows])
+    xyz, xyz_cut = np.asarray(xyz, dtype=float)[k], np.asarray(xyz_cut, dtype=float)[k]
+    valid = np.asarray(valid, dtype=bool)[k]
+    known = valid & np.all(np.isfinite(xyz_cut), axis=2)
+    cut = (valid & np.all(np.isfinite(xyz), axis=2) & ~known).any(axis=1)
+    if not cut.any():
+        return motion
+    moved = np.linalg.norm(motion.trajectory() - motion.points[:, None, :], axis=2)
+    moved = np.where(np.isfinite(moved), moved, 0.0)
+    drop = (
+        cut
+        & (moved.max(axis=1) > threshold)
+        & (np.where(known, moved, 0.0).max(axis=1) <= threshold)
+    )
+    if not drop.any():
+        return motion
+    return dataclasses.replace(
+        motion, feature_rows=motion.feature_rows[~drop], points=motion.points[~drop]
+    )
 
 
 @dataclass(frozen=True, kw_only=True)

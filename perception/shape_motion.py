@@ -29,7 +29,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from perception.evidence import BodyMotion, BodyMotions, FeatureTracks, Segmentation
-from perception.rgbd import RgbdConfig, drop_body_depth_jumps, estimate_rgbd_motion
+from perception.rgbd import (
+    RgbdConfig,
+    drop_body_depth_jumps,
+    estimate_rgbd_motion,
+    forget_unwitnessed_cuts,
+)
 from perception.sfm import MonocularConfig, estimate_monocular_motion, refine_one_dof
 
 __all__ = ["MODES", "ShapeMotionConfig", "estimate_shape_and_motion"]
@@ -146,6 +151,15 @@ def estimate_shape_and_motion(
                 rng=rng,
                 config=config.rgbd,
             )
+            if config.rgbd.depth_jump_m > 0:
+                motion = forget_unwitnessed_cuts(
+                    motion,
+                    rows,
+                    tracks.xyz[rows],
+                    xyz,
+                    tracks.valid[rows],
+                    threshold=config.rgbd.inlier_threshold,
+                )
         else:
             motion, _ = estimate_monocular_motion(
                 tracks.uv[rows],

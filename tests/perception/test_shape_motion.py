@@ -187,3 +187,47 @@ def test_rgbd_a_body_moving_fast_towards_the_camera_keeps_its_depth():
     assert np.all(np.isfinite(np.delete(cut, 4, axis=0)))
     with pytest.raises(ValueError, match="max_step_m"):
         drop_body_depth_jumps(xyz, valid, max_step_m=0.0)
+
+
+def test_rgbd_features_cut_before_their_body_moved_are_left_out():
+    """The drawers task: features of the bottom drawer's front, covered by the top drawer
+    as it is pulled out, were carried along by LK; cut at their depth jump, what is left of
+    their tracks is still (the drawer had hardly moved), so they fitted the drawer and
+    stretched its box down to the cabinet. They are left out; a still body's covered
+    features stay."""
+    from perception.rgbd import (
+        RgbdConfig,
+        drop_body_depth_jumps,
+        estimate_rgbd_motion,
+        forget_unwitnessed_cuts,
+    )
+
+    rng = np.random.default_rng(2)
+    T = 12
+    drawer = rng.uniform([-0.1, -0.05, 0.9], [0.1, 0.05, 1.0], size=(30, 3))
+    step = np.array([0.003, 0.0, 0.0])  # 3 mm a frame
+    xyz = drawer[:, None, :] + np.arange(T)[None, :, None] * step
+    behind = rng.uniform([-0.1, 0.06, 0.95], [0.1, 0.1, 1.0], size=(5, 3))
+    carried = np.repeat(behind[:, None, :], T, axis=1)
+    ray = behind / np.linalg.norm(behind, axis=1, keepdims=True)
+    carried[:, 3:] += -0.03 * ray[:, None, :] + np.arange(T - 3)[None, :, None] * step
+    xyz = np.concatenate([xyz, carried]) + rng.normal(0, 0.0005, (35, T, 3))
+    valid = np.ones((35, T), dtype=bool)
+    rows = np.arange(35)
+    config = RgbdConfig(depth_jump_m=0.01)
+    cut = drop_body_depth_jumps(xyz, valid, max_step_m=0.01)
+    assert np.all(np.isnan(cut[30:, 3:])) and np.all(np.isfinite(cut[:30]))
+    kw = dict(body=0, feature_rows=rows, config=config)
+    motion = estimate_rgbd_motion(cut, valid, rng=np.random.default_rng(0), **kw)
+    assert set(range(30, 35)) <= set(motion.feature_rows.tolist())  # they fit, still
+    kept = forget_unwitnessed_cuts(motion, rows, xyz, cut, valid, threshold=0.01)
+    assert kept.feature_rows.tolist() == list(range(30))
+    assert kept.points == pytest.approx(motion.points[:30])
+    # A still body whose features were covered keeps them.
+    still = np.concatenate([np.repeat(drawer[:, None, :], T, axis=1), carried])
+    still[30:, 3:] -= np.arange(T - 3)[None, :, None] * step  # covered, not carried
+    cut = drop_body_depth_jumps(still, valid, max_step_m=0.01)
+    motion = estimate_rgbd_motion(cut, valid, rng=np.random.default_rng(0), **kw)
+    kept = forget_unwitnessed_cuts(motion, rows, still, cut, valid, threshold=0.01)
+    assert kept.feature_rows.tolist() == motion.feature_rows.tolist()
+    assert len(kept.feature_rows) == 35
