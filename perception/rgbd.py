@@ -11,7 +11,7 @@ the body, so they are found the same way the body is (and, before that, a featur
 whose depth jumps onto a body that covers it loses its 3-D track from the jump on,
 :func:`drop_body_depth_jumps`, applied by
 :func:`perception.shape_motion.estimate_shape_and_motion` when
-``RgbdConfig.depth_jump_m`` is set: RANSAC cannot reject covered features once they
+``RgbdConfig.depth_jump_m`` is set, the default: RANSAC cannot reject covered features once they
 outnumber the rest, as a sliding door's do on the frame behind it): per frame, a robust
 registration (RANSAC over triples, :func:`perception.registration.robust_kabsch`)
 of the body's structure to the observed points marks the features that do not
@@ -233,18 +233,18 @@ class RgbdConfig:
         max_depth: positions farther than this from the camera are ignored, metres.
         depth_jump_m: each feature's 3-D track ends where its depth jumps along the
             viewing ray by more than this in one frame relative to its body (a moving
-            body covered it: :func:`drop_body_depth_jumps`); 0 (the default) keeps every
-            depth. Why it exists: without it, the cupboard's frame features that the
-            sliding door covered (176 of 237 by the push's end, tasks seed 1) went on
-            with the door in 3-D and pulled the static frame's pose 2 cm off for ten
-            frames, so the frame counted as moving and the model hung the cabinet from
-            the door. Relative to the body because the plain test
-            (:func:`drop_depth_jumps`) also cut a pulled drawer's features (2 cm a frame
-            towards the camera). Why it is off by default, measured
-            (benchmarks/results/tasks.md, session 10): at 1 cm the cupboard task went
-            from 5/10 to 8/10, but the drawers task got worse (0/3 with the plain test,
-            0/4 with this relative one, against 1/10 without; its pushes then missed the
-            drawer) and the office door and pliers lost one seed each, causes not traced.
+            body covered it: :func:`drop_body_depth_jumps`), and a feature so cut before
+            it had seen its moving body move is left out of the body
+            (:func:`forget_unwitnessed_cuts`); 0 keeps every depth. Why: without it, the
+            cupboard's frame features that the sliding door covered (176 of 237 by the
+            push's end, tasks seed 1) went on with the door in 3-D and pulled the static
+            frame's pose 2 cm off for ten frames, so the frame counted as moving and the
+            model hung the cabinet from the door. Relative to the body because the plain
+            test (:func:`drop_depth_jumps`) also cut a pulled drawer's features (2 cm a
+            frame towards the camera). Measured (benchmarks/results/tasks.md): session 10,
+            the cut alone, cupboard 5/10 -> 8/10 but the drawers worse (their covered
+            bottom front joined the pulled top drawer); session 12, with the unwitnessed
+            cuts left out, the default (1 cm).
     """
 
     min_features: int = 6
@@ -255,7 +255,7 @@ class RgbdConfig:
     refine_threshold: float = 0.006
     min_inlier_ratio: float = 0.6
     max_depth: float = 10.0
-    depth_jump_m: float = 0.0
+    depth_jump_m: float = 0.01
 
     def __post_init__(self):
         if int(self.min_features) < 3:

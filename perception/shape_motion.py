@@ -6,8 +6,9 @@ in one of two modes:
 
 * ``"rgbd"``: the tracks carry metric 3-D positions from depth; each body's pose
   per frame is a robust registration (:mod:`perception.rgbd`), scale known; with
-  ``RgbdConfig.depth_jump_m`` set, a feature's 3-D track ends where its depth jumps
-  relative to its body (a moving body covered it).
+  ``RgbdConfig.depth_jump_m`` set (the default), a feature's 3-D track ends where its
+  depth jumps relative to its body (a moving body covered it), and a feature so cut
+  before it had seen its moving body move is left out of it.
 * ``"monocular"``: the thesis's method from image positions alone: key frames,
   bundle adjustment and an extended Kalman filter (:mod:`perception.sfm`), up to
   an unknown scale per body (each body's structure has mean depth 1). When a body is

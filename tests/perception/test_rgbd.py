@@ -129,7 +129,7 @@ def test_rgbd_validation():
         RgbdConfig(inlier_threshold=0.0)
     with pytest.raises(ValueError, match="depth_jump_m"):
         RgbdConfig(depth_jump_m=-0.01)
-    assert RgbdConfig().depth_jump_m == 0.0  # off by default
+    assert RgbdConfig().depth_jump_m == 0.01  # on by default (session 12)
 
 
 def _door_tracks(seed):

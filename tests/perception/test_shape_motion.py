@@ -136,7 +136,7 @@ def test_rgbd_features_a_moving_body_covers_do_not_drag_their_body(door):
     body sliding in front: each one's depth jumps 2 cm towards the camera and its 3-D point
     then slides with the occluder (LK holds the image position, as on the cupboard's frame
     under its sliding door). Their 3-D tracks end at the jump, so the frame's pose stays
-    right with ``depth_jump_m`` set."""
+    right with ``depth_jump_m`` set (the default)."""
     tracks = door.tracks
     xyz = np.array(tracks.xyz)
     frame = np.flatnonzero(door.labels == 0)
@@ -162,10 +162,11 @@ def test_rgbd_features_a_moving_body_covers_do_not_drag_their_body(door):
         err = np.linalg.norm(moved(poses) - moved(truth), axis=2)
         return np.nanmax(np.sqrt(np.mean(err**2, axis=1)))
 
-    on = ShapeMotionConfig(rgbd=dataclasses.replace(ShapeMotionConfig().rgbd, depth_jump_m=0.01))
-    assert point_error(on) < 0.002
-    # Without the rule (the default) the covered majority drags the frame's pose away.
-    assert point_error(ShapeMotionConfig()) > 0.01
+    assert ShapeMotionConfig().rgbd.depth_jump_m == 0.01
+    assert point_error(ShapeMotionConfig()) < 0.002
+    # Without the rule the covered majority drags the frame's pose away.
+    off = ShapeMotionConfig(rgbd=dataclasses.replace(ShapeMotionConfig().rgbd, depth_jump_m=0.0))
+    assert point_error(off) > 0.01
 
 
 def test_rgbd_a_body_moving_fast_towards_the_camera_keeps_its_depth():
