@@ -1354,6 +1354,7 @@ class PushPlan:
         efficiency_key: the key of ``MpcState.efficiency`` it came from and the push's
             outcome goes to: the joint's name, or ``"<joint> via <body>"`` when the other
             side of the joint is pushed (see ``MpcState.other_side``).
+        joint_type: the pushed joint's type ("revolute" or "prismatic"; "" when no push).
     """
 
     status: str
@@ -1372,6 +1373,7 @@ class PushPlan:
     contact: ContactChoice | None = None
     efficiency: float = float("nan")
     efficiency_key: str | None = None
+    joint_type: str = ""
 
     def __post_init__(self):
         if self.status not in STATUSES:
@@ -1748,6 +1750,7 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
         contact=contact,
         efficiency=eta,
         efficiency_key=key,
+        joint_type=info.type,
         **base,
     ), False
 
@@ -1772,8 +1775,9 @@ def update_after_push(
     less ``min_push_distance``, where the controller may stop short) becomes the side's
     slack, and the other side is tried once the slack cannot grow; the joint not
     re-perceived (``observed`` False): only the stall is counted. A push that moved its
-    joint also records, for every other joint in the estimate, the ratio of that joint's
-    motion to the pushed one's (``MpcState.drag``, used by :func:`drag_limit`).
+    joint by at least its tolerance also records, for every other joint in the estimate,
+    the ratio of that joint's motion to the pushed one's (``MpcState.drag``, used by
+    :func:`drag_limit`).
 
     Args:
         state: the state before the push.
@@ -1822,7 +1826,11 @@ def update_after_push(
             else:  # this side cannot be pushed farther: try the other
                 other_side[joint] = not other_side.get(joint, False)
     drag = dict(state.drag)
-    if ratio >= config.stall_fraction and observed is not False and moved != 0.0:
+    # A drag ratio needs a pushed motion well above the re-perception's noise (the office
+    # door at tasks seed 2: a spurious slide's 1-2 mm of noise over a 0.95 deg push read as
+    # a drag that forbade every further push).
+    enough = abs(moved) >= (config.tolerance(plan.joint_type) if plan.joint_type else 0.0)
+    if ratio >= config.stall_fraction and observed is not False and moved != 0.0 and enough:
         seen = dict(drag.get(key, {}))
         for name, before in plan.q.items():
             if name == joint or np.ndim(before) != 0 or name not in q_observed:

@@ -1034,3 +1034,16 @@ def test_the_drag_prior_is_for_joints_in_series_only():
     assert drag_limit(drawer, {"slide": 0.1}, "slide", 1) == (math.inf, None)
     with pytest.raises(ValueError, match="drag_safety"):
         TargetMpcConfig(drag_safety=0.5)
+
+
+def test_a_drag_is_learned_only_from_a_push_that_moved_its_joint_a_tolerance():
+    """The office door at tasks seed 2: a spurious slide's 1-2 mm of re-perception noise
+    over a 0.95 deg push read as a drag that forbade every further push."""
+    chain = _build(CHAIN_SDF)
+    q = {"a": 0.1, "b": 0.1}
+    plan = plan_push(chain, q, {"a": 0.25, "b": 0.1})
+    assert plan.status == "moving" and plan.joint == "a" and plan.joint_type == "revolute"
+    small = update_after_push(MpcState(), plan, {"a": 0.1 + math.radians(1.0), "b": 0.11})
+    assert small.drag.get("a", {}) == {}
+    large = update_after_push(MpcState(), plan, {"a": 0.1 + math.radians(4.0), "b": 0.08})
+    assert large.drag["a"]["b"] == pytest.approx((-0.02 / math.radians(4.0),) * 2)
