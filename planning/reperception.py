@@ -87,9 +87,10 @@ class ReperceptionConfig:
             surface is there, forward along the push to the first one up to this far
             beyond it (the drawers task: a push planned above a drawer's handle, 4.5 cm in
             front of the real face, stalled three times). Not for revolute joints:
-            measured on the laptop, whose re-perception over-reads each turn of the screen
-            by ~7 %, the pushes then turned it 5 deg each and two of them stopped the loop
-            2.2-2.3 deg short (seeds 0, 1; 0.84 deg without).
+            measured on the laptop, whose re-perception then over-read each turn of the
+            screen by ~7 %, the pushes turned it 5 deg each and two of them stopped the
+            loop 2.2-2.3 deg short (seeds 0, 1; 0.84 deg without). ``rigid_turns`` has
+            since removed that over-read; the forward look was not tried on it again.
         depth_jump_m: a feature's 3-D track ends where its depth jumps along the viewing
             ray by more than this in one frame (:func:`perception.rgbd.drop_depth_jumps`):
             a link that comes toward the camera covers what lies behind it, and LK keeps
@@ -519,14 +520,10 @@ def _refine_serial_joints(model, q_before, q_after, p0, p1, features_of, details
     """
     if not config.serial_refit:
         return
-    by_child = {info.child: n for n, info in model.joints.items()}
     chosen = set()
     for name in model.joints:
-        if not details.get(name, {}).get("observed"):
-            continue
-        while name is not None and name not in chosen:  # the joint and its ancestors
-            chosen.add(name)
-            name = by_child.get(model.joints[name].parent)
+        if details.get(name, {}).get("observed"):  # the joint and its ancestors
+            chosen.update(model.ancestor_joints(model.joints[name].child))
     observed = [n for n in model.joints if n in chosen]
     children = {model.joints[n].child for n in observed}
     if not any(model.joints[n].parent in children for n in observed):

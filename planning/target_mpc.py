@@ -199,14 +199,14 @@ class TargetMpcConfig:
         drag_prior: before a push on a joint (from a side) has been observed, the drag of
             a joint in series with it (an ancestor or a descendant in the kinematic tree)
             is taken to lie within ``+-drag_prior`` times the pushed joint's nominal
-            motion (the chain measured -0.48 and -0.61); joints in other branches (the two
-            slides of a set of drawers) and joints of the other type (a ratio of metres to
-            radians has no prior scale: an office door's model with a spurious 14 mm slide
-            in series was stopped by it) are not dragged until seen to be. Observed drags bound the
-            pessimistic motion. Analytic chain with drags -0.5 and -0.6, both joints at the
-            top of their observed range as after the chain task's discovery: 0.5 reaches
-            the middle in 10 pushes within the range, 0 in 9 but drags a joint 0.65 deg
-            past its range plus margin.
+            motion (the chain measured -0.48 and -0.61); observed drags bound the
+            pessimistic motion. Joints in other branches (the two slides of a set of
+            drawers) and joints of the other type (metres per radian have no prior scale:
+            an office door's model with a spurious 14 mm slide in series was stopped by
+            it) are not dragged until seen to be. Analytic chain with drags -0.5 and -0.6,
+            both joints at the top of their observed range as after the chain task's
+            discovery: 0.5 reaches the middle in 10 pushes within the range, 0 in 9 but
+            drags a joint 0.65 deg past its range plus margin.
         drag_safety: after observations, the drag interval is the observed ratios' hull
             (with 0) widened by this factor.
         solver: the cvxpy solver name.
@@ -841,6 +841,16 @@ class TargetModel:
                 total += self.subtree_mass(joint.child_body().name())
         return total
 
+    def ancestor_joints(self, body_name: str) -> list[str]:
+        """The movable joints from ``body_name`` up to the root, nearest first (empty for
+        the root or a body no joint moves)."""
+        by_child = {info.child: name for name, info in self.joints.items()}
+        out, body = [], body_name
+        while body in by_child and by_child[body] not in out:
+            out.append(by_child[body])
+            body = self.joints[by_child[body]].parent
+        return out
+
     def body_id(self, body_name: str) -> int:
         """The perceived body id of ``body_<id>`` links (as the object-model writer names
         them), else -1."""
@@ -1433,10 +1443,15 @@ def _errors(q, target):
     return {name: value - q[name] for name, value in target.items()}
 
 
+def _scaled(model, errors, config) -> dict:
+    """Joint name -> its error in units of its tolerance."""
+    return {n: abs(e) / config.tolerance(model.joints[n].type) for n, e in errors.items()}
+
+
 def _choose_joint(model, q, target, state, config):
     """Returns (status, message, joint) of the plan's first step (no joint when done)."""
     errors = _errors(q, target)
-    scaled = {n: abs(e) / config.tolerance(model.joints[n].type) for n, e in errors.items()}
+    scaled = _scaled(model, errors, config)
     pending = [n for n in target if scaled[n] > config.aim_fraction]
     if not pending:
         return "reached", "all target joints are within tolerance", None
@@ -1477,21 +1492,10 @@ def _settled(plan: PushPlan, model: TargetModel, config: TargetMpcConfig) -> Pus
     )
 
 
-def _ancestors(model: TargetModel, body: str) -> list[str]:
-    """The joints from ``body`` up to the root, nearest first."""
-    by_child = {info.child: name for name, info in model.joints.items()}
-    out, seen = [], set()
-    while body in by_child and body not in seen:
-        seen.add(body)
-        out.append(by_child[body])
-        body = model.joints[by_child[body]].parent
-    return out
-
-
 def _in_series(model: TargetModel, joint: str, other: str) -> bool:
     """True when ``other`` is an ancestor or a descendant of ``joint`` in the tree."""
     a, b = model.joints[joint].child, model.joints[other].child
-    return other in _ancestors(model, a) or joint in _ancestors(model, b)
+    return other in model.ancestor_joints(a) or joint in model.ancestor_joints(b)
 
 
 def _drag_bounds(model, joint, key, other, state, config, priors) -> tuple[float, float]:
@@ -1611,7 +1615,7 @@ def _plan_push(model, q, target, state, config, budget_left) -> PushPlan:
     if dragged:
         # The joint with the largest error cannot be pushed without dragging another out
         # of its range: serve the next one (often the dragged joint itself).
-        scaled = {n: abs(e) / config.tolerance(model.joints[n].type) for n, e in errors.items()}
+        scaled = _scaled(model, errors, config)
         others = [n for n in target if n != joint and scaled[n] > config.aim_fraction]
         for other in sorted(others, key=lambda n: -scaled[n]):
             alt, _ = _plan_joint(model, q, target, state, config, other, errors, base)
@@ -1691,9 +1695,10 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
         # yet only the nominal one (bounding the pessimistic one too, twice the nominal
         # before the first push, left no push at all on the planar chain, whose joints
         # all sit at the top of their observed range after discovery).
-        longest = min(seen * contact.gain / eta_p, motion * contact.gain / eta)
+        by_seen, by_prior = seen * contact.gain / eta_p, motion * contact.gain / eta
+        longest = min(by_seen, by_prior)
         if longest < config.min_push_distance:
-            dragged = dragged_seen if seen * contact.gain / eta_p < longest + 1e-12 else dragged
+            dragged = dragged_seen if by_seen <= by_prior else dragged
             d_info = model.joints[dragged]
             return PushPlan(
                 status="infeasible",

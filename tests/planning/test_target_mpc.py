@@ -998,6 +998,7 @@ def test_the_drag_prior_is_for_joints_in_series_only():
     from planning.target_mpc import drag_limit
 
     chain = _build(CHAIN_SDF)
+    assert chain.ancestor_joints("body_2") == ["b", "a"] and chain.ancestor_joints("body_0") == []
     config = TargetMpcConfig()
     q = {"a": 0.1, "b": 0.3}
     m = config.range_margin_rad
