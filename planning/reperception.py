@@ -209,12 +209,19 @@ def label_features(model, q, p_W: np.ndarray, *, inflate: float = 0.005, min_hal
     Raises:
         ValueError: a bad configuration or points not of shape (N, 3).
     """
+    volume, names = _box_volumes(model, q, p_W, inflate=inflate, min_half=min_half)
+    return _smallest_box(volume), names
+
+
+def _box_volumes(model, q, p_W, *, inflate: float, min_half: float):
+    """(N, len(names)) volume of the smallest box of each link holding each point (inf:
+    in none of that link's boxes), and the link names; see :func:`label_features`."""
     p_W = np.asarray(p_W, dtype=float)
     if p_W.ndim != 2 or p_W.shape[1] != 3:
         raise ValueError(f"p_W: expected (N, 3) points, got shape {p_W.shape}")
     model.set_configuration(q)
     names = list(model.bodies_with_candidates)
-    volume = np.full((len(p_W), len(names)), np.inf)  # of the smallest box holding a point
+    volume = np.full((len(p_W), len(names)), np.inf)
     finite = np.isfinite(p_W).all(axis=1)
     for k, name in enumerate(names):
         for R, p, half in model.body_boxes_W(name):
@@ -224,12 +231,17 @@ def label_features(model, q, p_W: np.ndarray, *, inflate: float = 0.005, min_hal
             v = float(np.prod(2.0 * grown))
             rows = np.flatnonzero(finite)[inside]
             volume[rows, k] = np.minimum(volume[rows, k], v)
-    labels = np.full(len(p_W), -1, dtype=np.int64)
-    if names:
+    return volume, names
+
+
+def _smallest_box(volume: np.ndarray) -> np.ndarray:
+    """Per row of :func:`_box_volumes`'s volumes, the link of the smallest box (-1: none)."""
+    labels = np.full(len(volume), -1, dtype=np.int64)
+    if volume.shape[1]:
         best = np.argmin(volume, axis=1)
-        held = np.isfinite(volume[np.arange(len(p_W)), best])
+        held = np.isfinite(volume[np.arange(len(volume)), best])
         labels[held] = best[held]
-    return labels, names
+    return labels
 
 
 def _robust_rigid(P: np.ndarray, Q: np.ndarray, config: ReperceptionConfig):
@@ -355,9 +367,10 @@ def observe_change(
     rows = np.flatnonzero(both)
     p0 = xyz0[rows] @ X_WC[:3, :3].T + X_WC[:3, 3]
     p1 = xyz1[rows] @ X_WC[:3, :3].T + X_WC[:3, 3]
-    labels, names = label_features(
+    volume, names = _box_volumes(
         model, q_before, p0, inflate=config.box_inflate_m, min_half=config.box_min_half_m
     )
+    labels = _smallest_box(volume)
     labels_all[rows] = labels
     index = {n: k for k, n in enumerate(names)}
 
@@ -483,7 +496,9 @@ def observe_change(
     for body in pushed_parents & set(model.floating_bodies):
         sel = (features_of(body), features_of(pushed))
         _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, sel, details, config)
-    _refine_serial_joints(model, q_before, q_after, p0, p1, features_of, details, config)
+    _refine_serial_joints(
+        model, q_before, q_after, p0, p1, features_of, np.isfinite(volume), details, config
+    )
     model.set_configuration(q_before)
     return q_after, details, labels_all
 
@@ -503,7 +518,7 @@ def _take_rigid(fit, rigid, info, config, *, side: str) -> bool:
     )
 
 
-def _refine_serial_joints(model, q_before, q_after, p0, p1, features_of, details, config):
+def _refine_serial_joints(model, q_before, q_after, p0, p1, features_of, holders, details, config):
     """Refits the observed joints and the joints they hang from together, to all their
     children's features at once (a chain: a joint whose parent is another's child).
 
@@ -514,9 +529,14 @@ def _refine_serial_joints(model, q_before, q_after, p0, p1, features_of, details
     too few of them fit any change and the next joint takes the whole turn. The last
     child's features fix both: its motion is one rigid motion that the joint values
     together must make (a joint not observed on its own is observed through them).
-    Robust least squares (``soft_l1`` at ``inlier_m``) from the one-by-one values; kept
-    when it brings at least as many features within ``inlier_m``.
-    Updates ``q_after`` and ``details`` (``fit="serial"``) in place.
+    Each feature is carried by whichever link, of those whose boxes hold it
+    (``holders``: (N, len(model.bodies_with_candidates)) bool), its motion fits best:
+    where a chain's links overlap at their joint, the parent's features lie in the
+    child's smaller box, move with the parent, and had pulled the child's joint toward
+    the parent's motion (planar chain task: -8.39 deg read for -11.55, 15 of the pushed
+    link's 34 features its parent's). Robust least squares (``soft_l1`` at ``inlier_m``)
+    from the one-by-one values; kept when it brings at least as many features within
+    ``inlier_m``. Updates ``q_after`` and ``details`` (``fit="serial"``) in place.
     """
     if not config.serial_refit:
         return
@@ -528,25 +548,29 @@ def _refine_serial_joints(model, q_before, q_after, p0, p1, features_of, details
     children = {model.joints[n].child for n in observed}
     if not any(model.joints[n].parent in children for n in observed):
         return  # no two in series (side by side, each is fitted to its own link)
-    model.set_configuration(q_before)
-    bodies = []
-    for name in observed:
-        child = model.joints[name].child
-        sel = features_of(child)
-        if len(sel) == 0:
-            continue
-        X_inv = model.body_pose_W(child).inverse().GetAsMatrix4()
-        bodies.append((child, p0[sel] @ X_inv[:3, :3].T + X_inv[:3, 3], p1[sel]))
-    if not bodies:
+    sel = np.unique(np.concatenate([features_of(model.joints[n].child) for n in observed]))
+    if len(sel) == 0:
         return
+    names = list(model.bodies_with_candidates)
+    held = holders[sel]
+    links = [k for k in range(len(names)) if held[:, k].any()]
+    model.set_configuration(q_before)
+    X_inv = {k: model.body_pose_W(names[k]).inverse().GetAsMatrix4() for k in links}
+    P, Q = p0[sel], p1[sel]
 
     def distances(x):
         model.set_configuration({**q_after, **dict(zip(observed, x, strict=True))})
-        out = []
-        for child, P, Q in bodies:
-            X = model.body_pose_W(child).GetAsMatrix4()
-            out.append(P @ X[:3, :3].T + X[:3, 3] - Q)
-        return np.concatenate(out)
+        out = np.zeros_like(P)
+        best = np.full(len(P), np.inf)
+        for k in links:
+            rows = np.flatnonzero(held[:, k])
+            T = model.body_pose_W(names[k]).GetAsMatrix4() @ X_inv[k]
+            d = P[rows] @ T[:3, :3].T + T[:3, 3] - Q[rows]
+            n = np.linalg.norm(d, axis=1)
+            better = n < best[rows]
+            best[rows[better]] = n[better]
+            out[rows[better]] = d[better]
+        return out
 
     x0 = np.array([float(q_after[n]) for n in observed])
     before = int(np.count_nonzero(np.linalg.norm(distances(x0), axis=1) <= config.inlier_m))

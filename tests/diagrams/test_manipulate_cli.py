@@ -811,6 +811,41 @@ def test_joints_in_series_are_refit_together_to_all_their_links_features(tmp_pat
     assert max(errors) > math.radians(0.3), np.degrees(errors)
 
 
+def test_a_parents_features_in_its_childs_smaller_box_stay_the_parents(tmp_path):
+    """A layered chain: the last link's (smaller) box reaches back over its parent's end,
+    so the parent's features there are labelled the child's. They move with the parent;
+    fitted as the child's they pulled the child's joint toward the parent's motion (the
+    planar chain task: -8.39 deg read for -11.55). Each feature is carried by the link,
+    of those whose boxes hold it, that fits it best."""
+    layered = CHAIN_SDF.replace(
+        "<pose>0.74 0 0.005 0 0 0</pose>\n      <geometry><box><size>0.16 0.1 0.01</size>",
+        "<pose>0.72 0 0.025 0 0 0</pose>\n      <geometry><box><size>0.14 0.08 0.01</size>",
+    )
+    assert layered != CHAIN_SDF
+    chain = load_target_model(_write(tmp_path, layered))
+    rng = np.random.default_rng(7)
+    a0, a1 = np.array([0.5, 0.0, 0.0]), np.array([0.66, 0.0, 0.0])
+    turn0, turn1 = math.radians(2.0), math.radians(-12.0)
+    # The parent: 50 features along it and 16 at its end, under the child's box.
+    end = np.c_[rng.uniform(0.652, 0.66, 16), rng.uniform(-0.03, 0.03, 16), np.full(16, 0.02)]
+    p0_1 = np.r_[
+        np.c_[rng.uniform(0.51, 0.64, 50), rng.uniform(-0.045, 0.045, 50), np.full(50, 0.02)],
+        end,
+    ]
+    # The pushed child, half hidden by the arm: 20 features.
+    p0_2 = np.c_[rng.uniform(0.68, 0.78, 20), rng.uniform(-0.035, 0.035, 20), np.full(20, 0.03)]
+    p1_1 = _rotz(p0_1, a0, turn0) + rng.normal(0.0, 0.0005, p0_1.shape)
+    p1_2 = _rotz(_rotz(p0_2, a1, turn1), a0, turn0) + rng.normal(0.0, 0.0005, p0_2.shape)
+    tracks = _tracks(np.concatenate([p0_1, p0_2]), np.concatenate([p1_1, p1_2]), _camera())
+    q = {"joint_0_1": 0.0, "joint_1_2": 0.0}
+    q_after, details, labels = observe_change(chain, q, tracks)
+    names = list(chain.bodies_with_candidates)
+    assert np.all(labels[50:66] == names.index("body_2"))  # the parent's end: the child's box
+    assert details["joint_1_2"]["fit"] == "serial"
+    for name, true in (("joint_0_1", turn0), ("joint_1_2", turn1)):
+        assert q_after[name] == pytest.approx(true, abs=math.radians(0.2)), name
+
+
 def test_features_covered_by_a_link_that_comes_toward_the_camera_are_left_out(tmp_path):
     """A floating post whose features are mostly covered in the push by something coming
     toward the camera: LK keeps their image positions, their depth jumps onto the
