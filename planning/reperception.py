@@ -16,7 +16,10 @@ registering the model to the features tracked during the push:
   squares over the features that fit). The features that moved are tried first (for a
   one-joint model, also those no link's box claims: the box of a leaf is off by its axis's
   error); features of the table or of another link that fall in a link's box do not pull
-  the estimate (:func:`observe_change`).
+  the estimate (:func:`observe_change`);
+- joints in series (a chain) are then refitted together to all their children's features,
+  each feature carried by whichever link, of those whose boxes hold it, fits it best
+  (:func:`_refine_serial_joints`).
 
 One interaction is observed over two windows, the approach's tracks and then the push's
 (the tracker restarts when the push phase begins: an approach can brush the object, and
@@ -497,7 +500,16 @@ def observe_change(
         sel = (features_of(body), features_of(pushed))
         _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, sel, details, config)
     _refine_serial_joints(
-        model, q_before, q_after, p0, p1, features_of, np.isfinite(volume), details, config
+        model,
+        q_before,
+        q_after,
+        p0,
+        p1,
+        features_of,
+        np.isfinite(volume),
+        details,
+        config,
+        pushed=pushed,
     )
     model.set_configuration(q_before)
     return q_after, details, labels_all
@@ -518,7 +530,9 @@ def _take_rigid(fit, rigid, info, config, *, side: str) -> bool:
     )
 
 
-def _refine_serial_joints(model, q_before, q_after, p0, p1, features_of, holders, details, config):
+def _refine_serial_joints(
+    model, q_before, q_after, p0, p1, features_of, holders, details, config, *, pushed=None
+):
     """Refits the observed joints and the joints they hang from together, to all their
     children's features at once (a chain: a joint whose parent is another's child).
 
@@ -544,7 +558,15 @@ def _refine_serial_joints(model, q_before, q_after, p0, p1, features_of, holders
     for name in model.joints:
         if details.get(name, {}).get("observed"):  # the joint and its ancestors
             chosen.update(model.ancestor_joints(model.joints[name].child))
-    observed = [n for n in model.joints if n in chosen]
+    # An ancestor not observed on its own is refitted only when its child is the pushed
+    # link (hidden by the arm): a link that is neither seen nor pushed did not move (an
+    # office door's model with a spurious slide of its frame in series with the hinge:
+    # refitted with the slide, a push that moved nothing read +1.08 deg).
+    observed = [
+        n
+        for n in model.joints
+        if n in chosen and (details.get(n, {}).get("observed") or model.joints[n].child == pushed)
+    ]
     children = {model.joints[n].child for n in observed}
     if not any(model.joints[n].parent in children for n in observed):
         return  # no two in series (side by side, each is fitted to its own link)

@@ -802,8 +802,9 @@ def test_joints_in_series_are_refit_together_to_all_their_links_features(tmp_pat
     p1_2 = _rotz(_rotz(p0_2, a1, turn1), a0, turn0) + rng.normal(0.0, 0.0005, p0_2.shape)
     tracks = _tracks(np.concatenate([p0_1, p0_2]), np.concatenate([p1_1, p1_2]), _camera())
     q = {"joint_0_1": 0.0, "joint_1_2": 0.0}
-    together, details, _ = observe_change(chain, q, tracks)
-    alone, _, _ = observe_change(chain, q, tracks, ReperceptionConfig(serial_refit=False))
+    together, details, _ = observe_change(chain, q, tracks, pushed="body_1")
+    config = ReperceptionConfig(serial_refit=False)
+    alone, _, _ = observe_change(chain, q, tracks, config, pushed="body_1")
     assert details["joint_1_2"]["fit"] == "serial" and details["joint_0_1"]["observed"]
     for name, true in (("joint_0_1", turn0), ("joint_1_2", turn1)):
         assert together[name] == pytest.approx(true, abs=math.radians(0.1)), name
@@ -844,6 +845,55 @@ def test_a_parents_features_in_its_childs_smaller_box_stay_the_parents(tmp_path)
     assert details["joint_1_2"]["fit"] == "serial"
     for name, true in (("joint_0_1", turn0), ("joint_1_2", turn1)):
         assert q_after[name] == pytest.approx(true, abs=math.radians(0.2)), name
+
+
+SLID_DOOR_SDF = """<?xml version="1.0"?>
+<sdf version="1.9"><model name="door">
+  <link name="body_0">
+    <collision name="wall"><pose>0.3 0.3 0.1 0 0 0</pose>
+      <geometry><box><size>0.02 0.02 0.2</size></box></geometry></collision>
+  </link>
+  <joint name="fix" type="fixed"><parent>world</parent><child>body_0</child></joint>
+  <link name="body_2">
+    <inertial><mass>1</mass></inertial>
+    <collision name="post"><pose>0.49 0.2 0.1 0 0 0</pose>
+      <geometry><box><size>0.02 0.02 0.2</size></box></geometry></collision>
+  </link>
+  <joint name="joint_0_2" type="prismatic"><parent>body_0</parent><child>body_2</child>
+    <axis><xyz>0 1 0</xyz><limit><lower>-0.02</lower><upper>0.02</upper></limit></axis>
+  </joint>
+  <link name="body_1">
+    <inertial><mass>1</mass></inertial>
+    <collision name="leaf"><pose>0.66 0.2 0.085 0 0 0</pose>
+      <geometry><box><size>0.3 0.02 0.15</size></box></geometry></collision>
+  </link>
+  <joint name="joint_2_1" type="revolute"><parent>body_2</parent><child>body_1</child>
+    <pose relative_to="body_1">0.5 0.2 0 0 0 0</pose>
+    <axis><xyz>0 0 1</xyz><limit><lower>-0.5</lower><upper>1.0</upper></limit></axis>
+  </joint>
+</model></sdf>
+"""
+
+
+def test_a_joint_whose_link_is_neither_seen_nor_pushed_is_not_refitted(tmp_path):
+    """An office door's model with a spurious slide of a frame part (no features of its
+    own, not pushed) in series with the hinge, 1 cm off the real one: the leaf's turn is
+    read by the hinge alone, the slide stays; refitted with the hinge, the slide took up
+    what its offset leaves (the door at tasks seed 2: +1.08 deg read, with the slide, for
+    a push that moved nothing)."""
+    model = load_target_model(_write(tmp_path, SLID_DOOR_SDF))
+    rng = np.random.default_rng(8)
+    turn = math.radians(-6.0)
+    leaf = _leaf_points(rng, 80, 0.0)
+    moved = _rotz(leaf, np.array([0.51, 0.2, 0.0]), turn) + rng.normal(0.0, 0.0005, leaf.shape)
+    tracks = _tracks(leaf, moved, _camera())
+    q = {"joint_0_2": 0.0, "joint_2_1": 0.0}
+    q_after, details, _ = observe_change(model, q, tracks, pushed="body_1")
+    assert q_after["joint_0_2"] == 0.0 and details["joint_2_1"]["observed"]
+    assert q_after["joint_2_1"] == pytest.approx(turn, abs=math.radians(0.5))
+    # The slide's link pushed (hidden by the arm): the slide is refitted with the hinge.
+    q_after, details, _ = observe_change(model, q, tracks, pushed="body_2")
+    assert details["joint_0_2"]["fit"] == "serial" and abs(q_after["joint_0_2"]) > 0.0005
 
 
 def test_features_covered_by_a_link_that_comes_toward_the_camera_are_left_out(tmp_path):
