@@ -57,8 +57,9 @@ How one push is chosen (all in the world frame ``W``, metres and radians):
    stopped short of the real surface (a model box a few millimetres off a thin blade's
    edge), so the push's travel past the modelled surface is known to be free and the next
    push on that side adds it (``slack``, up to ``max_slack``; the efficiency is not
-   updated, and the range constraint counts only the push beyond it); when the joint was
-   not re-perceived nothing is learned. ``max_stalls`` stalls in a row make the joint
+   updated, and the range constraint counts only the push beyond it; a push too short to
+   show free travel deepens that side's next push by ``min_push_distance``); when the
+   joint was not re-perceived nothing is learned. ``max_stalls`` stalls in a row make the joint
    "infeasible" (blocked, or the force cap is too low).
 
 A configuration estimate maps joint names to values and, for a model whose base link floats
@@ -1828,8 +1829,15 @@ def update_after_push(
             free = min(config.max_slack, distance - config.min_push_distance)
             if free > plan.slack + 1e-9:
                 slack[key] = free
-            else:  # this side cannot be pushed farther: try the other
+            else:
+                # This side showed no more free travel: try the other side, and come back
+                # to this one a push deeper. A push of about ``min_push_distance`` shows
+                # none (the controller may stop that short), so without the step the same
+                # push is repeated until the joint is given up (the office door at tasks
+                # seed 9: three 5 mm pushes on the leaf's far face that ended where its
+                # modelled surface begins, 2.01 deg off).
                 other_side[joint] = not other_side.get(joint, False)
+                slack[key] = min(config.max_slack, plan.slack + config.min_push_distance)
     drag = dict(state.drag)
     # A drag ratio needs a pushed motion well above the re-perception's noise (the office
     # door at tasks seed 2: a spurious slide's 1-2 mm of noise over a 0.95 deg push read as

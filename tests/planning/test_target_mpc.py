@@ -527,6 +527,28 @@ def test_a_push_that_moved_nothing_is_extended_by_its_free_travel(door):
     assert last.status == "infeasible" and "did not move" in last.message
 
 
+def test_a_short_push_that_moved_nothing_is_deepened_next_time(door):
+    """A push of about min_push_distance that moved nothing shows no free travel (the
+    controller may stop that short): without more, the same push was repeated until the
+    joint was given up (office door, tasks seed 9: a door that had swung 2.5 times as far
+    as predicted, then 2.0 deg to go from the other face). The side's next push is one
+    min_push_distance deeper, beyond which the range constraint counts."""
+    config = TargetMpcConfig()
+    q = {"hinge": 0.3}
+    target = {"hinge": 0.3 + math.radians(2.2)}  # beyond the tolerance
+    state = MpcState(efficiency={"hinge": 2.5}, observations={"hinge": 2})
+    plan = plan_push(door, q, target, state, config)
+    assert plan.status == "moving"
+    assert plan.command.distance == pytest.approx(config.min_push_distance)
+    missed = update_after_push(state, plan, q, config)
+    assert missed.stalls["hinge"] == 1
+    assert missed.slack["hinge"] == pytest.approx(config.min_push_distance)
+    again = plan_push(door, q, target, missed, config)
+    assert again.status == "moving" and again.contact.body == plan.contact.body
+    assert again.command.distance == pytest.approx(plan.command.distance + 0.005)
+    assert again.q_pessimistic == pytest.approx(plan.q_pessimistic)  # beyond the slack
+
+
 def test_a_blocked_joint_is_reported_infeasible(door):
     real = SimulatedDoor(0.0, 0.0, np.random.default_rng(2), noise=0.0)  # it never moves
     config = TargetMpcConfig(max_stalls=3)
