@@ -614,8 +614,11 @@ def _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, features,
     inside the free cabinet's: seen only once the drawer came out); if most of the others
     did not move (within ``inlier_m``) it is held, moved only by the slip a rigid fit of
     those at half ``inlier_m`` finds (where there are enough), else its pose is fitted to
-    them; either way the child's joint is then refitted. ``features``: the rows of the
-    parent's and the child's features. Updates ``q_after`` and ``details`` in place."""
+    them; either way the child's joint is then refitted. When nine in ten of its features
+    went where the child's motion carries them, it moved with the child (the whole object
+    turned or slid as one) and its pose is the rigid fit of them all (``with_child``).
+    ``features``: the rows of the parent's and the child's features. Updates ``q_after``
+    and ``details`` in place."""
     sel, child = features
     record = {"observed": False, "features": int(len(sel)), "inliers": 0, "rms_m": None}
     details[body] = record
@@ -629,7 +632,23 @@ def _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, features,
     carried = p0[sel] @ T[:3, :3].T + T[:3, 3]
     rest = sel[np.linalg.norm(carried - p1[sel], axis=1) > config.inlier_m]
     still = np.linalg.norm(p1[rest] - p0[rest], axis=1) <= config.inlier_m
-    if len(rest) < config.min_features or np.count_nonzero(still) >= config.held_fraction * len(
+    with_child = None
+    if len(rest) < min(config.min_features, 0.1 * len(sel)) and len(sel) >= 2 * config.min_features:
+        # Nine in ten of its features went where the child's motion carries them: it turned with the
+        # child (a pair of pliers pushed on one handle turned whole on the table, 1.1 deg;
+        # held, the joint read -1.34 deg for 0.05) or it hardly moved. The rigid fit of
+        # them all, at half the inlier distance, tells which.
+        try:
+            with_child = _robust_rigid(
+                p0[sel], p1[sel], replace(config, inlier_m=config.inlier_m / 2)
+            )
+        except ValueError:
+            pass
+    if with_child is not None and with_child[2] >= 2 * config.min_features:
+        T_body, rms, n = with_child
+        record.update(observed=True, inliers=int(n), rms_m=rms, with_child=True)
+        rest = sel  # its own features, none of them the child's
+    elif len(rest) < config.min_features or np.count_nonzero(still) >= config.held_fraction * len(
         rest
     ):
         record.update(observed=True, inliers=int(np.count_nonzero(still)), held=True)

@@ -683,6 +683,38 @@ def test_a_held_parent_that_slipped_within_the_inlier_distance_is_moved_by_its_s
         assert q1["joint_0_1"] == pytest.approx(-closed, abs=5e-4)
 
 
+def test_a_free_parent_that_moved_with_its_pushed_child_is_moved(tmp_path):
+    """The push on the child moved the whole object as one (a pair of pliers pushed on
+    one handle turned whole on the table): every feature of the heavy free parent went
+    where the child's motion carries it. Held, the parent read the child's motion as the
+    joint's (-3 mm here; the pliers -1.34 deg for 0.05); the rigid fit of its features
+    moves it, and the joint stays. A cabinet with a few still features (under nine in
+    ten carried) is still held."""
+    model = load_target_model(_write(tmp_path, HEAVY_PARENT_SDF))
+    rng = np.random.default_rng(9)
+    front = np.stack([np.full(20, 0.44), rng.uniform(-0.1, 0.1, 20), rng.uniform(0.02, 0.1, 20)], 1)
+    cabinet = np.stack(
+        [rng.uniform(0.8, 0.95, 40), rng.uniform(-0.14, 0.14, 40), rng.uniform(0.1, 0.2, 40)], 1
+    )
+    shift = np.array([0.003, 0.0, 0.0])
+    p0 = np.concatenate([front, cabinet])
+    p1 = p0 + shift + rng.normal(0, 0.0003, p0.shape)
+    q0 = {"joint_0_1": 0.0, "body_0": np.eye(4)}
+    q1, details, _ = observe_change(model, q0, _tracks(p0, p1, _camera()), pushed="body_1")
+    assert details["body_0"]["with_child"] and "held" not in details["body_0"]
+    assert np.asarray(q1["body_0"])[:3, 3] == pytest.approx(shift, abs=1e-3)
+    assert q1["joint_0_1"] == pytest.approx(0.0, abs=5e-4)
+    # The drawer pushed 2 cm in: 30 features of its top in the cabinet's box move with it,
+    # 5 of the cabinet stay (more than one in ten): held, as before.
+    push = np.array([0.02, 0.0, 0.0])
+    top = np.stack([rng.uniform(0.52, 0.7, 30), rng.uniform(-0.1, 0.1, 30), np.full(30, 0.11)], 1)
+    p0 = np.concatenate([front, top, cabinet[:5]])
+    p1 = np.concatenate([front + push, top + push, cabinet[:5]])
+    q2, details, _ = observe_change(model, q0, _tracks(p0, p1, _camera()), pushed="body_1")
+    assert details["body_0"]["held"] and "with_child" not in details["body_0"]
+    assert q2["joint_0_1"] == pytest.approx(-0.02, abs=0.001)
+
+
 def test_true_joint_alignment_counts_bodies_welded_to_the_world_as_the_world(tmp_path):
     """Evaluation: a model slide from the cupboard's right door (parent) to a static link
     whose features are mostly on the welded left door (child) is the true cupboard_slide
