@@ -633,11 +633,12 @@ def _check_held_parent(model, body, pushed, q_before, q_after, p0, p1, features,
     rest = sel[np.linalg.norm(carried - p1[sel], axis=1) > config.inlier_m]
     still = np.linalg.norm(p1[rest] - p0[rest], axis=1) <= config.inlier_m
     with_child = None
-    if len(rest) < min(config.min_features, 0.1 * len(sel)) and len(sel) >= 2 * config.min_features:
-        # Nine in ten of its features went where the child's motion carries them: it turned with the
-        # child (a pair of pliers pushed on one handle turned whole on the table, 1.1 deg;
-        # held, the joint read -1.34 deg for 0.05) or it hardly moved. The rigid fit of
-        # them all, at half the inlier distance, tells which.
+    few = min(config.min_features, 0.1 * len(sel))
+    if len(rest) < few and len(sel) >= 2 * config.min_features:
+        # Nine in ten of its features went where the child's motion carries them: it
+        # turned with the child (a pair of pliers pushed on one handle turned whole on the
+        # table, 1.1 deg; held, the joint read -1.34 deg for 0.05) or it hardly moved. The
+        # rigid fit of them all, at half the inlier distance, tells which.
         try:
             with_child = _robust_rigid(
                 p0[sel], p1[sel], replace(config, inlier_m=config.inlier_m / 2)

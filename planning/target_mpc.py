@@ -59,8 +59,8 @@ How one push is chosen (all in the world frame ``W``, metres and radians):
    push on that side adds it (``slack``, up to ``max_slack``; the efficiency is not
    updated, and the range constraint counts only the push beyond it; a push too short to
    show free travel deepens that side's next push by ``min_push_distance``); when the
-   joint was not re-perceived nothing is learned. ``max_stalls`` stalls in a row make the joint
-   "infeasible" (blocked, or the force cap is too low).
+   joint was not re-perceived nothing is learned. ``max_stalls`` stalls in a row make the
+   joint "infeasible" (blocked, or the force cap is too low).
 
 A configuration estimate maps joint names to values and, for a model whose base link floats
 (a tool lying free on the table), may also give that body's pose ``X_WB`` (4x4), so that

@@ -545,7 +545,7 @@ def test_a_short_push_that_moved_nothing_is_deepened_next_time(door):
     assert missed.slack["hinge"] == pytest.approx(config.min_push_distance)
     again = plan_push(door, q, target, missed, config)
     assert again.status == "moving" and again.contact.body == plan.contact.body
-    assert again.command.distance == pytest.approx(plan.command.distance + 0.005)
+    assert again.command.distance == pytest.approx(2 * config.min_push_distance)
     assert again.q_pessimistic == pytest.approx(plan.q_pessimistic)  # beyond the slack
 
 
