@@ -59,8 +59,10 @@ How one push is chosen (all in the world frame ``W``, metres and radians):
    push on that side adds it (``slack``, up to ``max_slack``; the efficiency is not
    updated, and the range constraint counts only the push beyond it; a push too short to
    show free travel deepens that side's next push by ``min_push_distance``); when the
-   joint was not re-perceived nothing is learned. ``max_stalls`` stalls in a row make the
-   joint "infeasible" (blocked, or the force cap is too low).
+   joint was not re-perceived nothing is learned but how far the push may have moved it
+   unseen (``MpcState.unseen``: up to its pessimistic motion), and the range and overshoot
+   constraints of later pushes hold for all of that. ``max_stalls`` stalls in a row make
+   the joint "infeasible" (blocked, or the force cap is too low).
 
 A configuration estimate maps joint names to values and, for a model whose base link floats
 (a tool lying free on the table), may also give that body's pose ``X_WB`` (4x4), so that
@@ -1241,6 +1243,7 @@ def solve_push_distances(
     upper: float,
     tolerance: float,
     config: TargetMpcConfig | None = None,
+    ahead: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, str]:
     """Solves the horizon QP for the push distances that bring one joint to its target.
 
@@ -1259,6 +1262,9 @@ def solve_push_distances(
         lower, upper: the allowed range (observed range plus margin), rad or m.
         tolerance: the target tolerance (> 0), for scaling the cost.
         config: horizon, push limits, weights and solver.
+        ahead: the joint may already be up to this much farther along the pushes'
+            direction than ``q0`` (pushes not re-perceived, ``MpcState.unseen``), rad or
+            m (>= 0); the range and overshoot bounds hold from there.
 
     Returns:
         ``(d, q, status)``: the H push distances (m), the H + 1 predicted joint values
@@ -1279,6 +1285,8 @@ def solve_push_distances(
     for name, v in (("q0", q0), ("target", target)):
         if not math.isfinite(v):
             raise ValueError(f"{name}: expected a finite value, got {v}")
+    if not (math.isfinite(ahead) and ahead >= 0):
+        raise ValueError(f"ahead: expected a finite value >= 0, got {ahead}")
     H = int(config.horizon)
     key = (H, config.stage_weight, config.terminal_weight, config.effort_weight)
     qp = _QPS.get(key)
@@ -1291,6 +1299,7 @@ def solve_push_distances(
         # Pushing only: an overshoot may be impossible to undo, so even the pessimistic
         # prediction stops within the tolerance past the target.
         bound = min(bound, target + tolerance) if s > 0 else max(bound, target - tolerance)
+    bound -= s * ahead
     qp.e0.value = (q0 - target) / tolerance
     qp.b.value = s * efficiency * d_max / gain / tolerance
     qp.b_max_s.value = pessimistic_efficiency * d_max / gain / tolerance
@@ -1328,6 +1337,11 @@ class MpcState:
         drag: efficiency key -> {other joint -> (low, high)}: the hull of the observed
             ratios of the other joint's motion to the pushed joint's in pushes that moved
             it (see ``TargetMpcConfig.drag_guard``).
+        unseen: joint name -> (low, high): how far pushes that were not re-perceived may
+            have moved the joint without the estimate knowing (each between 0 and its
+            pessimistic motion), rad or m; the range and overshoot constraints hold for
+            the whole interval (a drawer whose front the arm hid moved 5.1 mm in each of
+            three such pushes, counted as stalls, and passed its target by 7.5 mm).
         pushes: pushes made so far.
     """
 
@@ -1337,6 +1351,7 @@ class MpcState:
     other_side: dict = field(default_factory=dict)
     slack: dict = field(default_factory=dict)
     drag: dict = field(default_factory=dict)
+    unseen: dict = field(default_factory=dict)
     pushes: int = 0
 
 
@@ -1644,6 +1659,8 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
     margin = config.margin(info.type)
     lower, upper = info.lower - margin, info.upper + margin
     tol = config.tolerance(info.type)
+    lo_u, hi_u = state.unseen.get(joint, (0.0, 0.0))
+    ahead = hi_u if sign > 0 else -lo_u  # unseen motion the push's way may have happened
     d, qs, solver_status = solve_push_distances(
         q[joint],
         target[joint],
@@ -1654,6 +1671,7 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
         upper=upper,
         tolerance=tol,
         config=config,
+        ahead=ahead,
     )
     if not solver_status.startswith("optimal"):
         return PushPlan(
@@ -1669,16 +1687,24 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
         # pessimistic prediction stays in range, otherwise the range blocks the motion.
         distance = config.min_push_distance
         far = target[joint] + sign * tol
-        q_short = q[joint] + sign * eta_p * distance / contact.gain
-        if abs(errors[joint]) <= tol and sign * (q_short - far) > 0:
-            # Already within the tolerance (not within aim_fraction of it): the shortest
-            # push could pass the target by more than it (a door pushed from 1.99 deg off
-            # turned 4.7 deg): no push (reached, see _settled).
+        q_short = q[joint] + sign * (ahead + eta_p * distance / contact.gain)
+        blind = ahead > 0 and config.overshoot_guard
+        if (abs(errors[joint]) <= tol or blind) and sign * (q_short - far) > 0:
+            # Already within the tolerance (not within aim_fraction of it), or perhaps
+            # closer than estimated (pushes not re-perceived): the shortest push could pass
+            # the target by more than it (a door pushed from 1.99 deg off turned 4.7 deg):
+            # no push (reached, see _settled).
+            unseen = (
+                f" (pushes not re-perceived may have moved it "
+                f"{format_target(ahead, info.type)} more)"
+                if ahead > 0
+                else ""
+            )
             return PushPlan(
                 status="infeasible",
                 message=(
                     f"the shortest push ({config.min_push_distance * 1000:.0f} mm) could "
-                    f"take {joint!r} more than the tolerance past its target"
+                    f"take {joint!r} more than the tolerance past its target{unseen}"
                 ),
                 joint=joint,
                 contact=contact,
@@ -1715,7 +1741,8 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
             ), True
         distance = min(distance, longest)
     q_pess = q[joint] + sign * eta_p * distance / contact.gain
-    if (sign > 0 and q_pess > upper + 1e-9) or (sign < 0 and q_pess < lower - 1e-9):
+    worst = q_pess + sign * ahead
+    if (sign > 0 and worst > upper + 1e-9) or (sign < 0 and worst < lower - 1e-9):
         return PushPlan(
             status="infeasible",
             message=(
@@ -1780,7 +1807,9 @@ def update_after_push(
     efficiency observation, the push's travel past the modelled surface (its distance
     less ``min_push_distance``, where the controller may stop short) becomes the side's
     slack, and the other side is tried once the slack cannot grow; the joint not
-    re-perceived (``observed`` False): only the stall is counted. A push that moved its
+    re-perceived (``observed`` False): the stall is counted and the push's pessimistic
+    motion is added to what the joint may have moved unseen (``MpcState.unseen``). A
+    push that moved its
     joint by at least its tolerance also records, for every other joint in the estimate,
     the ratio of that joint's motion to the pushed one's (``MpcState.drag``, used by
     :func:`drag_limit`).
@@ -1814,6 +1843,7 @@ def update_after_push(
     stalls = dict(state.stalls)
     other_side = dict(state.other_side)
     slack = dict(state.slack)
+    unseen = dict(state.unseen)
     learn = True
     if ratio >= config.stall_fraction:
         stalls[joint] = 0
@@ -1821,6 +1851,10 @@ def update_after_push(
         stalls[joint] = stalls.get(joint, 0) + 1
         if observed is False:
             learn = False
+            lo_u, hi_u = unseen.get(joint, (0.0, 0.0))
+            reach = plan.q_pessimistic - plan.q[joint]
+            if math.isfinite(reach):
+                unseen[joint] = (lo_u + min(0.0, reach), hi_u + max(0.0, reach))
         elif _tool_moved(plan, q_observed, config):
             other_side[joint] = not other_side.get(joint, False)
         else:
@@ -1866,6 +1900,7 @@ def update_after_push(
         other_side=other_side,
         slack=slack,
         drag=drag,
+        unseen=unseen,
         pushes=state.pushes + 1,
     )
 

@@ -156,9 +156,10 @@ class TargetConfigurationPlanner(LeafSystem):
         observation (input, abstract, optional): the re-perception of the last push (the
             ``ConfigurationEstimator``'s ``observation``: ``t``, ``status``, ``details``);
             a push whose joint it says was not re-perceived teaches the planner nothing but
-            the stall (:func:`planning.target_mpc.update_after_push`), and so does one
-            with no observation newer than the push; unconnected, every estimate counts
-            as observed.
+            the stall and how far it may have moved the joint unseen
+            (:func:`planning.target_mpc.update_after_push`), and so does one with no
+            observation newer than the push; unconnected, every estimate counts as
+            observed.
         command (output, abstract): the :class:`PushCommand` to execute, or None (nothing
             to do: waiting, or finished).
         status (output, abstract): a :class:`PlannerStatus`.

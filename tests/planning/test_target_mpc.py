@@ -549,6 +549,33 @@ def test_a_short_push_that_moved_nothing_is_deepened_next_time(door):
     assert again.q_pessimistic == pytest.approx(plan.q_pessimistic)  # beyond the slack
 
 
+def test_pushes_not_re_perceived_bound_the_next_ones_by_what_they_may_have_moved(drawer):
+    """A drawer whose front the arm hid moved 5.1 mm in each of three pushes that were not
+    re-perceived (counted as stalls) and passed its target by 7.5 mm (tasks seed 3). A
+    blind push may have moved the joint up to its pessimistic motion (MpcState.unseen),
+    and the range and overshoot constraints hold for all of that."""
+    config = TargetMpcConfig()
+    q, target = {"slide": 0.10}, {"slide": 0.092}
+    plan = plan_push(drawer, q, target, MpcState(), config)
+    assert plan.status == "moving"
+    reach = plan.q_pessimistic - q["slide"]
+    assert reach < 0
+    blind = update_after_push(MpcState(), plan, q, config, observed=False)
+    assert blind.unseen["slide"] == pytest.approx((reach, 0.0))
+    assert blind.stalls["slide"] == 1 and blind.efficiency == {}
+    after = plan_push(drawer, q, target, blind, config)
+    assert after.status == "infeasible" and "not re-perceived" in after.message
+    # A re-perceived push learns nothing of the sort.
+    seen = update_after_push(MpcState(), plan, {"slide": plan.q_predicted}, config)
+    assert seen.unseen == {}
+    # Far from the target, the next push is only shortened.
+    far = {"slide": 0.06}
+    farther = plan_push(drawer, q, far, blind, config)
+    assert farther.status == "moving"
+    assert farther.q_pessimistic + reach >= far["slide"] - config.tolerance("prismatic") - 1e-9
+    assert farther.command.distance < plan_push(drawer, q, far, MpcState(), config).command.distance
+
+
 def test_a_blocked_joint_is_reported_infeasible(door):
     real = SimulatedDoor(0.0, 0.0, np.random.default_rng(2), noise=0.0)  # it never moves
     config = TargetMpcConfig(max_stalls=3)
