@@ -60,9 +60,10 @@ How one push is chosen (all in the world frame ``W``, metres and radians):
    updated, and the range constraint counts only the push beyond it; a push too short to
    show free travel deepens that side's next push by ``min_push_distance``); when the
    joint was not re-perceived nothing is learned but how far the push may have moved it
-   unseen (``MpcState.unseen``: up to its pessimistic motion), and the range and overshoot
-   constraints of later pushes hold for all of that. ``max_stalls`` stalls in a row make
-   the joint "infeasible" (blocked, or the force cap is too low).
+   unseen (``MpcState.unseen``: up to its pessimistic motion), and once ``unseen_after``
+   pushes in a row went so, the range and overshoot constraints of later pushes hold for
+   all of that. ``max_stalls`` stalls in a row make the joint "infeasible" (blocked, or
+   the force cap is too low).
 
 A configuration estimate maps joint names to values and, for a model whose base link floats
 (a tool lying free on the table), may also give that body's pose ``X_WB`` (4x4), so that
@@ -149,6 +150,11 @@ class TargetMpcConfig:
         stall_fraction: a push moving the joint less than this share of the prediction
             (with ``eta = 1``) is a stall.
         max_stalls: this many stalls in a row make the joint infeasible.
+        unseen_after: once this many pushes in a row on a joint were not re-perceived,
+            what they may have moved it (``MpcState.unseen``) bounds the next pushes. One
+            alone is most often a push that hardly moved its link (scissors, tasks seed 6:
+            4 features left on the pushed blade, the joint 0.00 deg; bounding by its
+            pessimistic motion left no push at all).
         aim_fraction: the loop pushes on while a joint's estimated error exceeds this
             share of its tolerance, and a joint within the tolerance but not this close
             counts as reached only when no push can be made (budget spent, one stall there,
@@ -232,6 +238,7 @@ class TargetMpcConfig:
     efficiency_min_gain: float = 0.3
     stall_fraction: float = 0.15
     max_stalls: int = 3
+    unseen_after: int = 2
     aim_fraction: float = 0.5
     max_slack: float = 0.02
     still_m: float = 0.003
@@ -264,6 +271,8 @@ class TargetMpcConfig:
             raise ValueError(f"horizon: expected an integer >= 1, got {self.horizon}")
         if int(self.max_stalls) < 1 or int(self.max_stalls) != self.max_stalls:
             raise ValueError(f"max_stalls: expected an integer >= 1, got {self.max_stalls}")
+        if int(self.unseen_after) < 1 or int(self.unseen_after) != self.unseen_after:
+            raise ValueError(f"unseen_after: expected an integer >= 1, got {self.unseen_after}")
         positive = (
             "max_push_distance",
             "min_push_distance",
@@ -1299,7 +1308,10 @@ def solve_push_distances(
         # Pushing only: an overshoot may be impossible to undo, so even the pessimistic
         # prediction stops within the tolerance past the target.
         bound = min(bound, target + tolerance) if s > 0 else max(bound, target - tolerance)
-    bound -= s * ahead
+    if ahead > 0 and s * (bound - q0) >= 0:
+        # No farther than the bound from where the joint may already be; at worst no push
+        # (not an infeasible QP: plan_push's shortest-push check says why).
+        bound = q0 + s * max(0.0, s * (bound - q0) - ahead)
     qp.e0.value = (q0 - target) / tolerance
     qp.b.value = s * efficiency * d_max / gain / tolerance
     qp.b_max_s.value = pessimistic_efficiency * d_max / gain / tolerance
@@ -1339,9 +1351,11 @@ class MpcState:
             it (see ``TargetMpcConfig.drag_guard``).
         unseen: joint name -> (low, high): how far pushes that were not re-perceived may
             have moved the joint without the estimate knowing (each between 0 and its
-            pessimistic motion), rad or m; the range and overshoot constraints hold for
+            pessimistic motion), rad or m; once ``blind`` reaches
+            ``TargetMpcConfig.unseen_after``, the range and overshoot constraints hold for
             the whole interval (a drawer whose front the arm hid moved 5.1 mm in each of
             three such pushes, counted as stalls, and passed its target by 7.5 mm).
+        blind: joint name -> pushes in a row on it that were not re-perceived.
         pushes: pushes made so far.
     """
 
@@ -1352,6 +1366,7 @@ class MpcState:
     slack: dict = field(default_factory=dict)
     drag: dict = field(default_factory=dict)
     unseen: dict = field(default_factory=dict)
+    blind: dict = field(default_factory=dict)
     pushes: int = 0
 
 
@@ -1659,8 +1674,10 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
     margin = config.margin(info.type)
     lower, upper = info.lower - margin, info.upper + margin
     tol = config.tolerance(info.type)
-    lo_u, hi_u = state.unseen.get(joint, (0.0, 0.0))
-    ahead = hi_u if sign > 0 else -lo_u  # unseen motion the push's way may have happened
+    ahead = 0.0  # unseen motion the push's way may have happened
+    if state.blind.get(joint, 0) >= config.unseen_after:
+        lo_u, hi_u = state.unseen.get(joint, (0.0, 0.0))
+        ahead = hi_u if sign > 0 else -lo_u
     d, qs, solver_status = solve_push_distances(
         q[joint],
         target[joint],
@@ -1844,6 +1861,8 @@ def update_after_push(
     other_side = dict(state.other_side)
     slack = dict(state.slack)
     unseen = dict(state.unseen)
+    blind = dict(state.blind)
+    blind[joint] = blind.get(joint, 0) + 1 if observed is False else 0
     learn = True
     if ratio >= config.stall_fraction:
         stalls[joint] = 0
@@ -1901,6 +1920,7 @@ def update_after_push(
         slack=slack,
         drag=drag,
         unseen=unseen,
+        blind=blind,
         pushes=state.pushes + 1,
     )
 

@@ -552,19 +552,27 @@ def test_a_short_push_that_moved_nothing_is_deepened_next_time(door):
 def test_pushes_not_re_perceived_bound_the_next_ones_by_what_they_may_have_moved(drawer):
     """A drawer whose front the arm hid moved 5.1 mm in each of three pushes that were not
     re-perceived (counted as stalls) and passed its target by 7.5 mm (tasks seed 3). A
-    blind push may have moved the joint up to its pessimistic motion (MpcState.unseen),
-    and the range and overshoot constraints hold for all of that."""
+    blind push may have moved the joint up to its pessimistic motion (MpcState.unseen);
+    from the second in a row, the range and overshoot constraints hold for all of that."""
     config = TargetMpcConfig()
     q, target = {"slide": 0.10}, {"slide": 0.092}
     plan = plan_push(drawer, q, target, MpcState(), config)
     assert plan.status == "moving"
     reach = plan.q_pessimistic - q["slide"]
     assert reach < 0
-    blind = update_after_push(MpcState(), plan, q, config, observed=False)
-    assert blind.unseen["slide"] == pytest.approx((reach, 0.0))
-    assert blind.stalls["slide"] == 1 and blind.efficiency == {}
+    once = update_after_push(MpcState(), plan, q, config, observed=False)
+    assert once.unseen["slide"] == pytest.approx((reach, 0.0))
+    assert once.stalls["slide"] == 1 and once.efficiency == {} and once.blind["slide"] == 1
+    # One push not re-perceived alone does not bound the next (most hardly moved).
+    again = plan_push(drawer, q, target, once, config)
+    assert again.status == "moving" and again.command.distance == plan.command.distance
+    blind = update_after_push(once, again, q, config, observed=False)
+    assert blind.unseen["slide"] == pytest.approx((2 * reach, 0.0))
     after = plan_push(drawer, q, target, blind, config)
     assert after.status == "infeasible" and "not re-perceived" in after.message
+    # A re-perceived push ends the run of blind ones (what they may have moved stays).
+    seen_now = update_after_push(blind, again, {"slide": again.q_predicted}, config)
+    assert seen_now.blind["slide"] == 0 and seen_now.unseen == blind.unseen
     # A re-perceived push learns nothing of the sort.
     seen = update_after_push(MpcState(), plan, {"slide": plan.q_predicted}, config)
     assert seen.unseen == {}
@@ -572,7 +580,8 @@ def test_pushes_not_re_perceived_bound_the_next_ones_by_what_they_may_have_moved
     far = {"slide": 0.06}
     farther = plan_push(drawer, q, far, blind, config)
     assert farther.status == "moving"
-    assert farther.q_pessimistic + reach >= far["slide"] - config.tolerance("prismatic") - 1e-9
+    ahead = 2 * reach
+    assert farther.q_pessimistic + ahead >= far["slide"] - config.tolerance("prismatic") - 1e-9
     assert farther.command.distance < plan_push(drawer, q, far, MpcState(), config).command.distance
 
 
