@@ -1705,13 +1705,13 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
         distance = config.min_push_distance
         far = target[joint] + sign * tol
         q_short = q[joint] + sign * (ahead + eta_p * distance / contact.gain)
-        blind = ahead > 0 and config.overshoot_guard
-        if (abs(errors[joint]) <= tol or blind) and sign * (q_short - far) > 0:
+        unsure = ahead > 0 and config.overshoot_guard
+        if (abs(errors[joint]) <= tol or unsure) and sign * (q_short - far) > 0:
             # Already within the tolerance (not within aim_fraction of it), or perhaps
             # closer than estimated (pushes not re-perceived): the shortest push could pass
             # the target by more than it (a door pushed from 1.99 deg off turned 4.7 deg):
             # no push (reached, see _settled).
-            unseen = (
+            why = (
                 f" (pushes not re-perceived may have moved it "
                 f"{format_target(ahead, info.type)} more)"
                 if ahead > 0
@@ -1721,7 +1721,7 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
                 status="infeasible",
                 message=(
                     f"the shortest push ({config.min_push_distance * 1000:.0f} mm) could "
-                    f"take {joint!r} more than the tolerance past its target{unseen}"
+                    f"take {joint!r} more than the tolerance past its target{why}"
                 ),
                 joint=joint,
                 contact=contact,
@@ -1825,11 +1825,10 @@ def update_after_push(
     less ``min_push_distance``, where the controller may stop short) becomes the side's
     slack, and the other side is tried once the slack cannot grow; the joint not
     re-perceived (``observed`` False): the stall is counted and the push's pessimistic
-    motion is added to what the joint may have moved unseen (``MpcState.unseen``). A
-    push that moved its
-    joint by at least its tolerance also records, for every other joint in the estimate,
-    the ratio of that joint's motion to the pushed one's (``MpcState.drag``, used by
-    :func:`drag_limit`).
+    motion is added to what the joint may have moved unseen (``MpcState.unseen``). A push
+    that moved its joint by at least its tolerance also records, for every other joint in
+    the estimate, the ratio of that joint's motion to the pushed one's (``MpcState.drag``,
+    used by :func:`drag_limit`).
 
     Args:
         state: the state before the push.
