@@ -192,6 +192,7 @@ def run_trial(
     budget: int,
     max_features: int,
     verbose: bool = False,
+    park: bool = False,
 ) -> Trial:
     """Runs one trial (see the module docstring)."""
     from diagrams.interactive_perception import ExploreConfig, build_interactive_perception
@@ -216,7 +217,9 @@ def run_trial(
             camera=CameraConfig(width=width, height=height, fps=fps),
             random_seed=seed,
         ),
-        config=ExploreConfig(seed=seed, tracker=TrackerConfig(max_features=max_features)),
+        config=ExploreConfig(
+            seed=seed, tracker=TrackerConfig(max_features=max_features), park=park
+        ),
     )
     key = next(iter(ip.station.objects))
     obj, instances = ip.station.objects[key]

@@ -156,6 +156,12 @@ class ExploreConfig:
         tracker, segmentation, shape_motion, kinematics: the components' parameters.
         primitives: the push primitives (distance, force cap).
         controller: the push controller's parameters.
+        park: after each push's retract the arm goes back to the station's initial posture
+            (``PushControllerConfig.park_q``, unless that is set), out of the camera's
+            view, so that each interaction starts and ends with the object unhidden (a
+            closed loop then re-perceives each link from the interaction's first frame to
+            its last, :func:`planning.reperception.observe_interaction`); False: the arm
+            holds after the retract.
     """
 
     mode: str = "rgbd"
@@ -185,6 +191,7 @@ class ExploreConfig:
     kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
     primitives: PushPrimitiveConfig = PushPrimitiveConfig()
     controller: PushControllerConfig = field(default_factory=PushControllerConfig)
+    park: bool = False
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -275,6 +282,9 @@ class InteractionRecord:
         first_label_image: (H, W) label image when tracking (re)started (only for
             evaluation against ground truth; perception never reads it).
         first_rgb, last_rgb: (H, W, 3) uint8 images when tracking started and at the end.
+        last_depth: (H, W) float32 depth image at the end, m (None before an interaction).
+        last_arm: (H, W) bool, where the arm shows in the image at the end (from the arm
+            bodies' labels: the robot knows its own geometry).
         approach_tracks: with ``track_from="push"``, the tracks of the interaction from its
             start to the push phase (the tracker then restarts; None otherwise).
         moved: whether the push moved anything in view
@@ -296,6 +306,8 @@ class InteractionRecord:
     first_label_image: np.ndarray | None = None
     first_rgb: np.ndarray | None = None
     last_rgb: np.ndarray | None = None
+    last_depth: np.ndarray | None = None
+    last_arm: np.ndarray | None = None
     approach_tracks: FeatureTracks | None = None
     moved: bool | None = None
 
@@ -995,6 +1007,7 @@ class InteractivePerception:
             self._tried = set()  # new links, or new evidence about them: try them all again
         elif command is not None:
             self._tried.add(int(command.link))
+        last_depth, last_arm = self._depth_and_arm()
         record = InteractionRecord(
             index=k,
             command=command,
@@ -1011,6 +1024,8 @@ class InteractivePerception:
             first_label_image=first_labels,
             first_rgb=first_rgb,
             last_rgb=self.rgb(),
+            last_depth=np.asarray(last_depth, dtype=np.float32),
+            last_arm=last_arm,
             moved=scene_moved(tracks) if command is not None and phase == "done" else None,
         )
         self.records.append(record)
@@ -1217,8 +1232,13 @@ def add_world_systems(
         )
     )
     tracker.set_name("feature_tracker")
+    controller_config = config.controller
+    if config.park and controller_config.park_q is None:
+        controller_config = dataclasses.replace(
+            controller_config, park_q=tuple(float(v) for v in station.arm_q0())
+        )
     controller = builder.AddSystem(
-        PushController(station.plant, station.arm, config=config.controller)
+        PushController(station.plant, station.arm, config=controller_config)
     )
     controller.set_name("push_controller")
     sd = station.diagram

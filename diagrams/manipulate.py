@@ -56,6 +56,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from planning.reperception import (
+    FinalView,
     ReperceptionConfig,
     label_features,
     observe_change,
@@ -266,6 +267,9 @@ class _Loop:
             self.model.set_configuration(self.q)
             model_points = self.model.surface_points_W(self.config.model_clearance_m)
         record = self.ip.run_interaction(command, extra_object_points=model_points)
+        view = None
+        if getattr(record, "last_depth", None) is not None and record.last_rgb is not None:
+            view = FinalView(record.last_rgb, record.last_depth, record.last_arm)
         q_after, details, labels = observe_interaction(
             self.model,
             self.q,
@@ -273,6 +277,7 @@ class _Loop:
             record.tracks,
             self.config,
             pushed=pushed_body(self.model, command.link),
+            final_view=view,
         )
         log = PushLog(
             record=record,

@@ -43,7 +43,14 @@ import numpy as np
 
 from perception.evidence import FeatureTracks, as_frozen_array
 
-__all__ = ["FeatureTrackerCore", "TrackerConfig", "backproject", "moving_features", "scene_moved"]
+__all__ = [
+    "FeatureTrackerCore",
+    "TrackerConfig",
+    "backproject",
+    "find_again",
+    "moving_features",
+    "scene_moved",
+]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -168,6 +175,122 @@ def scene_moved(
         raise ValueError(f"min_fraction: expected a value in [0, 1), got {min_fraction}")
     moving = int(np.count_nonzero(moving_features(tracks, min_px=min_px)))
     return moving >= max(int(min_features), float(min_fraction) * tracks.num_features)
+
+
+def find_again(
+    first_image: np.ndarray,
+    image: np.ndarray,
+    uv0: np.ndarray,
+    guess_uv: np.ndarray,
+    *,
+    warp: np.ndarray | None = None,
+    mask: np.ndarray | None = None,
+    config: TrackerConfig = TrackerConfig(),  # noqa: B008 (frozen dataclass)
+    max_level: int = 1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Finds features of ``first_image`` again in a later ``image``, near a predicted place.
+
+    Frame-to-frame tracking loses a feature for good once something covers it (the arm
+    pushing the link it lies on); when the cover has gone, the feature can be looked for
+    again by LK straight from the first image, started where a motion estimate puts it.
+    A link that turned makes its first appearance a poor template (LK's window does not
+    turn), so ``warp``, a homography of ``first_image`` toward ``image`` (e.g. the one a
+    link's predicted motion induces through its plane), is applied first: LK then only
+    corrects what the prediction left, from ``warp @ uv0`` in the warped image. A feature
+    is found where LK converges, tracks back within ``config.fb_threshold_px`` and lies
+    inside ``image`` and off ``mask`` (grown by ``config.mask_dilation_px``). The search
+    is local (``max_level`` pyramid levels, not the tracker's: the coarse levels' windows
+    span much of the image, where the warp, right for one link only, misplaces the rest).
+
+    Args:
+        first_image: (H, W, 3) RGB, (H, W, 4) RGBA or (H, W) grey uint8 image in which the
+            features were at ``uv0``.
+        image: the later image, same size and kind.
+        uv0: (N, 2) the features' positions in ``first_image``, pixels.
+        guess_uv: (N, 2) their predicted positions in ``image``, pixels.
+        warp: optional (3, 3) homography applied to ``first_image`` first.
+        mask: optional (H, W) bool, True where a feature may not be found (the arm).
+        config: the LK parameters (window, iterations, thresholds).
+        max_level: LK pyramid levels above the base image (the guess must be within
+            about ``window_size * 2**max_level / 2`` pixels).
+
+    Returns:
+        ``(uv, found)``: (N, 2) positions in ``image`` (NaN where not found) and (N,) bool.
+
+    Raises:
+        ValueError: images of other sizes or kinds, arrays of the wrong shape, a singular
+            ``warp``.
+    """
+    first = _as_rgb("first_image", first_image)
+    later = _as_rgb("image", image)
+    if first.shape != later.shape:
+        raise ValueError(
+            f"image: expected the first image's size {first.shape[1]}x{first.shape[0]} (WxH), "
+            f"got {later.shape[1]}x{later.shape[0]}"
+        )
+    uv0 = np.asarray(uv0, dtype=np.float64)
+    guess = np.asarray(guess_uv, dtype=np.float64)
+    if uv0.ndim != 2 or uv0.shape[1:] != (2,):
+        raise ValueError(f"uv0: expected an (N, 2) array, got shape {uv0.shape}")
+    if guess.shape != uv0.shape:
+        raise ValueError(f"guess_uv: expected shape {uv0.shape} like uv0, got {guess.shape}")
+    if int(max_level) < 0:
+        raise ValueError(f"max_level: expected an integer >= 0, got {max_level}")
+    h, w = first.shape[:2]
+    found = np.zeros(len(uv0), dtype=bool)
+    uv = np.full(uv0.shape, np.nan)
+    if mask is not None:
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != (h, w):
+            raise ValueError(f"mask: expected shape {(h, w)}, got {mask.shape}")
+    gray0 = cv2.cvtColor(first, cv2.COLOR_RGB2GRAY)
+    gray1 = cv2.cvtColor(later, cv2.COLOR_RGB2GRAY)
+    start = uv0
+    if warp is not None:
+        H = np.asarray(warp, dtype=np.float64)
+        if H.shape != (3, 3) or not np.all(np.isfinite(H)) or abs(np.linalg.det(H)) < 1e-12:
+            raise ValueError("warp: expected a finite, invertible (3, 3) homography")
+        gray0 = cv2.warpPerspective(gray0, H, (w, h), flags=cv2.INTER_LINEAR)
+        start = cv2.perspectiveTransform(uv0.reshape(-1, 1, 2), H).reshape(-1, 2)
+    rows = np.flatnonzero(np.all(np.isfinite(start), axis=1) & np.all(np.isfinite(guess), axis=1))
+    if rows.size == 0:
+        return uv, found
+    c = config
+    lk = dict(
+        winSize=(c.window_size, c.window_size),
+        maxLevel=int(max_level),
+        criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, c.max_iterations, c.epsilon),
+        minEigThreshold=c.min_eig_threshold,
+        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+    )
+    a = start[rows].astype(np.float32).reshape(-1, 1, 2)
+    b, st1, _ = cv2.calcOpticalFlowPyrLK(
+        gray0, gray1, a, guess[rows].astype(np.float32).reshape(-1, 1, 2).copy(), **lk
+    )
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(gray1, gray0, b, a.copy(), **lk)
+    b = b.reshape(-1, 2).astype(np.float64)
+    fb = np.linalg.norm(back.reshape(-1, 2) - a.reshape(-1, 2), axis=1)
+    ok = (
+        (st1.ravel() == 1)
+        & (st2.ravel() == 1)
+        & np.all(np.isfinite(b), axis=1)
+        & (fb <= c.fb_threshold_px)
+        & (b[:, 0] >= 0)
+        & (b[:, 0] <= w - 1)
+        & (b[:, 1] >= 0)
+        & (b[:, 1] <= h - 1)
+    )
+    if mask is not None and ok.any():
+        d = c.mask_dilation_px
+        grown = mask
+        if d > 0 and mask.any():
+            kernel = np.ones((2 * d + 1, 2 * d + 1), np.uint8)
+            grown = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
+        ij = np.rint(b[ok]).astype(int)
+        ok[np.flatnonzero(ok)[grown[ij[:, 1], ij[:, 0]]]] = False
+    uv[rows[ok]] = b[ok]
+    found[rows[ok]] = True
+    return uv, found
 
 
 def _as_rgb(name: str, image: np.ndarray) -> np.ndarray:

@@ -37,9 +37,11 @@ import numpy as np
 from scipy.optimize import least_squares, minimize_scalar
 from scipy.spatial.transform import Rotation
 
+from perception.evidence import FeatureTracks
 from perception.rgbd import drop_depth_jumps
 
 __all__ = [
+    "FinalView",
     "ReperceptionConfig",
     "label_features",
     "observe_change",
@@ -123,6 +125,20 @@ class ReperceptionConfig:
             (:meth:`planning.target_mpc.TargetModel.surface_points_W`): the camera does not
             see what the parked arm hides (after a retract in front of a door, the leaf's
             top edge, which the next approach must rise over); 0: depth points only.
+        find_again, find_again_gate_m: given the camera's view at the window's end
+            (:class:`FinalView`), features are looked for again in it once the change is
+            estimated (:func:`_found_again`): "lost" those the tracking lost (the arm
+            that pushes a link covers it, then uncovers it as it retracts), "all" every
+            feature of the first frame (the view then replaces what the tracking drifted
+            to), "off" none. A feature found again counts only when its depth puts it
+            within ``find_again_gate_m`` of where the first estimate moved it; the change
+            is then estimated again from all the features. Over a whole interaction
+            (:func:`observe_interaction`) the search is repeated from each new estimate,
+            up to ``find_again_rounds`` times, while it finds more; where fewer than
+            ``find_again_share`` of a link's first-frame features were found, its joint is
+            searched for by the features that values around the estimate find (the
+            features found near a joint that turned far past its estimate had read no
+            turn: a planar chain's middle link, -0.01 deg read for -16.27).
     """
 
     box_inflate_m: float = 0.005
@@ -146,6 +162,10 @@ class ReperceptionConfig:
     depth_jump_m: float = 0.01
     touch_margin_m: float = 0.003
     model_clearance_m: float = 0.01
+    find_again: str = "lost"
+    find_again_gate_m: float = 0.01
+    find_again_rounds: int = 3
+    find_again_share: float = 0.5
 
     def __post_init__(self):
         for name in ("inlier_m", "window_rad", "window_m", "moved_m"):
@@ -188,6 +208,56 @@ class ReperceptionConfig:
             )
         if int(self.grid) < 3:
             raise ValueError(f"grid: expected an integer >= 3, got {self.grid}")
+        if self.find_again not in ("off", "lost", "all"):
+            raise ValueError(
+                f"find_again: expected 'off', 'lost' or 'all', got {self.find_again!r}"
+            )
+        if not 0 < float(self.find_again_share) <= 1:
+            raise ValueError(
+                f"find_again_share: expected a share in (0, 1], got {self.find_again_share}"
+            )
+        if int(self.find_again_rounds) < 1:
+            raise ValueError(
+                f"find_again_rounds: expected an integer >= 1, got {self.find_again_rounds}"
+            )
+        gate = float(self.find_again_gate_m)
+        if not (math.isfinite(gate) and gate > 0):
+            raise ValueError(f"find_again_gate_m: expected a finite positive value, got {gate}")
+
+
+@dataclass(frozen=True)
+class FinalView:
+    """What the camera sees as a push window ends (the last frame of its tracks).
+
+    Fields:
+        rgb: (H, W, 3) uint8 color image.
+        depth: (H, W) float depth image, m (NaN or <= 0 where unknown).
+        mask: optional (H, W) bool, True on the robot arm (no feature is taken there).
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    mask: np.ndarray | None = None
+
+    def check(self, image_size) -> None:
+        """Raises ValueError unless the images are (height, width) = ``image_size``
+        reversed, the color uint8 RGB and the depth floating point."""
+        width, height = (int(v) for v in image_size)
+        rgb, depth = np.asarray(self.rgb), np.asarray(self.depth)
+        if rgb.shape != (height, width, 3) or rgb.dtype != np.uint8:
+            raise ValueError(
+                f"final_view.rgb: expected a ({height}, {width}, 3) uint8 image, got shape "
+                f"{rgb.shape} dtype {rgb.dtype}"
+            )
+        if depth.shape != (height, width) or not np.issubdtype(depth.dtype, np.floating):
+            raise ValueError(
+                f"final_view.depth: expected a ({height}, {width}) float image in m, got "
+                f"shape {depth.shape} dtype {depth.dtype}"
+            )
+        if self.mask is not None and np.shape(self.mask) != (height, width):
+            raise ValueError(
+                f"final_view.mask: expected shape ({height}, {width}), got {np.shape(self.mask)}"
+            )
 
 
 def label_features(model, q, p_W: np.ndarray, *, inflate: float = 0.005, min_half: float = 0.02):
@@ -310,7 +380,13 @@ def _topological_joints(model) -> list[str]:
 
 
 def observe_change(
-    model, q, tracks, config: ReperceptionConfig | None = None, *, pushed: str | None = None
+    model,
+    q,
+    tracks,
+    config: ReperceptionConfig | None = None,
+    *,
+    pushed: str | None = None,
+    final_view: FinalView | None = None,
 ):
     """Re-perceives the configuration after a push from the features tracked during it.
 
@@ -329,27 +405,26 @@ def observe_change(
             ``X_WC``.
         config: the re-perception parameters.
         pushed: the name of the body the push acted on, if known.
+        final_view: the camera's view at the tracks' last frame, to find features again in
+            (``config.find_again``); None: the tracks only.
 
     Returns:
         ``(q_after, details, labels)``: the new estimate (joints and floating bodies not
         observed keep their value); per joint or floating body a dict ``{observed, features,
-        inliers, rms_m}`` (and ``moved_features`` when the features that moved decided);
+        inliers, rms_m}`` (and ``moved_features`` when the features that moved decided,
+        ``found_again`` with the features of its link found again in ``final_view``);
         (N,) the link index (into ``model.bodies_with_candidates``) each
         track was given, -1 for none.
 
     Raises:
-        ValueError: tracks without depth or camera pose, or a bad configuration.
+        ValueError: tracks without depth or camera pose, a bad configuration or final view.
     """
     config = config or ReperceptionConfig()
     if tracks.xyz is None or tracks.X_WC is None:
         raise ValueError("tracks: expected 3-D positions (xyz, from depth) and X_WC")
-    q_before = dict(model.check_configuration(q))
-    for name in model.joints:
-        q_before.setdefault(name, 0.0)
-    model.set_configuration(q_before)
-    for name in model.floating_bodies:
-        if name not in q_before:
-            q_before[name] = model.body_pose_W(name).GetAsMatrix4()
+    if final_view is not None:
+        final_view.check(tracks.image_size)
+    q_before = _full_configuration(model, q)
     labels_all = np.full(tracks.num_features, -1, dtype=np.int64)
     details: dict[str, dict] = {}
     q_after = dict(q_before)
@@ -512,7 +587,131 @@ def observe_change(
         pushed=pushed,
     )
     model.set_configuration(q_before)
+    if final_view is not None and config.find_again != "off" and tracks.first_image is not None:
+        again = _found_again(
+            model,
+            q_before,
+            q_after,
+            tracks,
+            labels_all,
+            names,
+            final_view,
+            mode=config.find_again,
+            gate_m=config.find_again_gate_m,
+        )
+        if again is not None:
+            # The depth jumps were dropped from these tracks already.
+            q_after, details, labels_all = observe_change(
+                model, q_before, again[0], replace(config, depth_jump_m=0.0), pushed=pushed
+            )
+            for name in [*model.floating_bodies, *model.joints]:
+                body = name if name in model.floating_bodies else model.joints[name].child
+                if name in details:
+                    details[name]["found_again"] = int(again[1].get(body, 0))
     return q_after, details, labels_all
+
+
+def _full_configuration(model, q) -> dict:
+    """``q`` checked, with every joint (0 when missing) and floating body (its pose in the
+    model when missing); leaves the model at it."""
+    full = dict(model.check_configuration(q))
+    for name in model.joints:
+        full.setdefault(name, 0.0)
+    model.set_configuration(full)
+    for name in model.floating_bodies:
+        if name not in full:
+            full[name] = model.body_pose_W(name).GetAsMatrix4()
+    return full
+
+
+def _found_again(model, q_before, q_after, tracks, labels, names, view, *, mode, gate_m, only=None):
+    """The tracks with their last frame completed from ``view`` (see ``find_again``;
+    ``mode``: "lost" or "all"; ``gate_m``: ``find_again_gate_m``; ``only``: these links'
+    features only, or all).
+
+    Each link's features are predicted where the estimated change moved them (the link's
+    pose at ``q_after`` against ``q_before``), and looked for by LK from the tracks' first
+    image, warped by the homography that motion induces through the plane of the link's
+    first-frame points (:func:`perception.tracking.find_again`); a feature found counts
+    when the depth under it puts it within ``find_again_gate_m`` of its prediction.
+
+    Returns:
+        None when nothing was found, else ``(tracks, found)``: the tracks, and link name
+        -> the number of its features found again.
+    """
+    from perception.tracking import backproject, find_again
+
+    T = tracks.num_frames
+    if T < 2:
+        return None
+    X_WC = np.asarray(tracks.X_WC, dtype=float)
+    X_CW = np.linalg.inv(X_WC)
+    K = np.asarray(tracks.K, dtype=float)
+    xyz = np.array(tracks.xyz, dtype=float)
+    start = tracks.valid[:, 0] & np.isfinite(xyz[:, 0]).all(axis=1) & (labels >= 0)
+    end = tracks.valid[:, -1] & np.isfinite(xyz[:, -1]).all(axis=1)
+    wanted = start & ~end if mode == "lost" else start
+    if not wanted.any():
+        return None
+    depth = np.asarray(view.depth, dtype=float)
+    uv = np.array(tracks.uv, dtype=float)
+    valid = np.array(tracks.valid)
+    colors = np.array(tracks.colors)
+    found: dict[str, int] = {}
+    for k, name in enumerate(names):
+        if only is not None and name not in only:
+            continue
+        own = np.flatnonzero(start & (labels == k))
+        rows = np.flatnonzero(wanted & (labels == k))
+        if len(rows) == 0 or len(own) < 3:
+            continue
+        model.set_configuration(q_before)
+        X_before = model.body_pose_W(name).GetAsMatrix4()
+        model.set_configuration(q_after)
+        X_after = model.body_pose_W(name).GetAsMatrix4()
+        T_C = X_CW @ X_after @ np.linalg.inv(X_before) @ X_WC  # the motion, camera frame
+        R, t = T_C[:3, :3], T_C[:3, 3]
+        pred = xyz[rows, 0] @ R.T + t
+        if np.any(pred[:, 2] <= 0):
+            continue
+        guess = (pred @ K.T)[:, :2] / pred[:, 2:3]
+        # The plane n . X = d of the link's first-frame points induces the homography
+        # K (R + t n^T / d) K^-1 of its motion.
+        pts = xyz[own, 0]
+        centre = pts.mean(axis=0)
+        normal = np.linalg.svd(pts - centre, full_matrices=False)[2][-1]
+        d = float(normal @ centre)
+        warp = None
+        if abs(d) > 1e-6:
+            warp = K @ (R + np.outer(t, normal) / d) @ np.linalg.inv(K)
+        try:
+            uv1, ok = find_again(
+                tracks.first_image, view.rgb, uv[rows, 0], guess, warp=warp, mask=view.mask
+            )
+        except ValueError:
+            continue
+        if not ok.any():
+            continue
+        ij = np.rint(uv1[ok]).astype(int)
+        z = depth[ij[:, 1], ij[:, 0]]
+        p = np.full((len(rows), 3), np.nan)
+        p[ok] = backproject(K, uv1[ok], z)
+        good = ok & np.isfinite(p).all(axis=1)
+        good[good] = np.linalg.norm(p[good] - pred[good], axis=1) <= gate_m
+        if not good.any():
+            continue
+        r = rows[good]
+        uv[r, -1] = uv1[good]
+        xyz[r, -1] = p[good]
+        valid[r, -1] = True
+        ij = np.rint(uv1[good]).astype(int)
+        colors[r, -1] = np.asarray(view.rgb)[ij[:, 1], ij[:, 0]]
+        found[name] = int(good.sum())
+    model.set_configuration(q_before)
+    if not found:
+        return None
+    out = replace(tracks, uv=uv, valid=valid, xyz=xyz.astype(tracks.xyz.dtype), colors=colors)
+    return out, found
 
 
 def _take_rigid(fit, rigid, info, config, *, side: str) -> bool:
@@ -885,6 +1084,7 @@ def observe_interaction(
     config: ReperceptionConfig | None = None,
     *,
     pushed: str | None = None,
+    final_view: FinalView | None = None,
 ):
     """Re-perceives the configuration after one interaction: approach window, then push.
 
@@ -917,13 +1117,155 @@ def observe_interaction(
         and approach_tracks.num_features > 0
     ):
         q_mid, approach, _ = observe_change(model, q, approach_tracks, config)
-    q_after, details, labels = observe_change(model, q_mid, push_tracks, config, pushed=pushed)
+    q_after, details, labels = observe_change(
+        model, q_mid, push_tracks, config, pushed=pushed, final_view=final_view
+    )
     for name, d in approach.items():
         if d.get("observed") and name in details:
             before, mid = q.get(name), q_mid[name]
             if before is not None and np.ndim(mid) == 0 and np.ndim(before) == 0:
                 details[name]["approach_change"] = float(mid) - float(before)
+    if final_view is not None and config.find_again != "off" and approach_tracks is not None:
+        span = _span_change(
+            model, q, q_after, approach_tracks, push_tracks, final_view, config, pushed
+        )
+        if span is not None:
+            q_span, span_details = span
+            q_after = dict(q_after)
+            for name, d in span_details.items():
+                if name not in details or not d.get("observed"):
+                    continue
+                # The span's reading: no arm in front of the link at either end, no drift.
+                window = {k: v for k, v in details[name].items() if k != "approach_change"}
+                details[name] = {**d, "read": "span", "window": window}
+                q_after[name] = q_span[name]
     return q_after, details, labels
+
+
+def _span_change(model, q, q_after, approach_tracks, push_tracks, view, config, pushed):
+    """The interaction's change from the approach's first frame to ``view``.
+
+    The features of the approach's first frame, before the arm came, are found again in
+    the view at the end, where ``q_after`` (the two windows' estimate) puts them; the
+    change is then estimated from those two frames alone.
+
+    Returns:
+        None when the approach has no first image or depth or nothing was found again,
+        else ``(q_span, details)`` as :func:`observe_change`.
+    """
+    a = approach_tracks
+    if a.first_image is None or a.xyz is None or a.X_WC is None or a.num_features == 0:
+        return None
+    q0 = _full_configuration(model, q)
+    n = a.num_features
+    t0, t1 = float(a.t[0]), float(push_tracks.t[-1])
+    if not t1 > t0:
+        return None
+    blank = lambda first, fill: np.stack([first, np.full_like(first, fill)], axis=1)  # noqa: E731
+    span = FeatureTracks(
+        ids=a.ids,
+        uv=blank(a.uv[:, 0], np.nan),
+        valid=np.column_stack([a.valid[:, 0], np.zeros(n, dtype=bool)]),
+        colors=blank(a.colors[:, 0], 0),
+        t=np.array([t0, t1]),
+        K=a.K,
+        image_size=a.image_size,
+        xyz=blank(a.xyz[:, 0], np.nan),
+        first_image=a.first_image,
+        X_WC=a.X_WC,
+    )
+    X_WC = np.asarray(a.X_WC, dtype=float)
+    p0 = span.xyz[:, 0] @ X_WC[:3, :3].T + X_WC[:3, 3]
+    p0[~span.valid[:, 0]] = np.nan
+    labels, names = label_features(
+        model, q0, p0, inflate=config.box_inflate_m, min_half=config.box_min_half_m
+    )
+    # The features each link shows in the first frame.
+    shown = {n: int(np.count_nonzero(labels == k)) for k, n in enumerate(names)}
+    best, q_pred, searched = None, dict(q_after), set()
+    for _ in range(config.find_again_rounds):
+        again = _found_again(
+            model,
+            q0,
+            q_pred,
+            span,
+            labels,
+            names,
+            view,
+            mode="lost",
+            gate_m=config.find_again_gate_m,
+        )
+        count = 0 if again is None else sum(again[1].values())
+        if best is not None and count <= best[2]:
+            break
+        if again is None:
+            return None
+        # Every link is seen at both ends here: each joint is read from its own link's
+        # features (the serial refit is for a link the arm hides, and over the recorded
+        # planar-chain pushes it doubled the span's error, 0.15 -> 0.23 deg on average).
+        q_span, details, _ = observe_change(
+            model,
+            q0,
+            again[0],
+            replace(config, depth_jump_m=0.0, serial_refit=False),
+            pushed=pushed,
+        )
+        best = (q_span, details, count, again[1])
+        # A link the windows did not see was predicted where it was: what was found of it
+        # (near its joint) now predicts the rest better, and a joint still not observed is
+        # searched for by the features its link's predictions find.
+        q_pred = {**q_pred, **{n: q_span[n] for n, d in details.items() if d.get("observed")}}
+        for name in _topological_joints(model):
+            child = model.joints[name].child
+            seen = again[1].get(child, 0)
+            if name in searched or seen >= config.find_again_share * shown.get(child, 0):
+                continue
+            searched.add(name)
+            value = _search_joint(
+                model, q0, q_pred, name, span, labels, names, view, config, at_least=seen
+            )
+            if value is not None:
+                q_pred[name] = value
+    q_span, details, _, found = best
+    for name in [*model.floating_bodies, *model.joints]:
+        body = name if name in model.floating_bodies else model.joints[name].child
+        if name in details:
+            details[name]["found_again"] = int(found.get(body, 0))
+    return q_span, details
+
+
+def _search_joint(model, q0, q_pred, name, span, labels, names, view, config, *, at_least=0):
+    """The value of joint ``name`` near ``q_pred``'s at which the most of its link's
+    features are found again in ``view``: None where no value finds ``min_features`` and
+    more than ``at_least``.
+
+    Tried every 1.5 deg over +-25 deg (revolute) or every 5 mm over +-8 cm (prismatic),
+    the nearest first: one push moves a joint by up to some 20 degrees or centimetres.
+    """
+    info = model.joints[name]
+    step, reach = (math.radians(1.5), math.radians(25.0))
+    if info.type == "prismatic":
+        step, reach = 0.005, 0.08
+    deltas = sorted(np.arange(-reach, reach + 1e-9, step), key=lambda x: (abs(x), x))
+    best_count, best_value = max(config.min_features - 1, int(at_least)), None
+    for delta in deltas:
+        trial = {**q_pred, name: float(q_pred[name]) + float(delta)}
+        again = _found_again(
+            model,
+            q0,
+            trial,
+            span,
+            labels,
+            names,
+            view,
+            mode="lost",
+            gate_m=config.find_again_gate_m,
+            only=(info.child,),
+        )
+        count = 0 if again is None else again[1].get(info.child, 0)
+        if count > best_count:
+            best_count, best_value = count, trial[name]
+    return best_value
 
 
 def pushed_body(model, link: int) -> str | None:

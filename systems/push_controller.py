@@ -26,7 +26,9 @@ A thin shell around :mod:`planning.arm_motion` (IK, ruckig) and :mod:`planning.i
    when the fingertip has covered the distance or at a timeout. If the descent landed
    on something above the pre-push point, the push runs at the landing height;
 4. **retract**: the impedance set point moves up, then back (capped at the command's
-   force too); then **done** (holds).
+   force too); with ``park_q``, the arm then rises straight up above the objects and
+   follows a ruckig trajectory to that posture (out of the camera's view, so that what
+   the push did can be seen); then **done** (holds).
 
 The phase machine lives in abstract state changed only in a periodic unrestricted
 update event; the torque is computed from that state, the time and the arm state in a
@@ -180,6 +182,15 @@ class PushControllerConfig:
             then backs off against the push direction (second half), m.
         retract_duration: time of the retract motion, s.
         retract_max_force: force cap during the retract, N (never above the command's).
+        park_q: None (the arm holds where the retract left it), or the joint positions
+            (rad) the arm goes to after each retract, e.g. the station's initial posture,
+            clear of the camera's view of the table: the arm parked above the object after
+            a retract hides the links next to the one pushed from the camera (a planar
+            chain's middle link, pushed, stayed hidden from the start of the push to its
+            end, and its joint was read from the last link alone). The fingertip first
+            rises straight up (the impedance's set point, at ``park_rise_speed``, m/s) to
+            ``transit_clearance`` above the object points within ``transit_corridor`` of
+            its way to the parked fingertip, as in the approach.
         force_fraction: the fingertip force the impedance commands is capped at this
             fraction of the command's ``max_force`` (descent, push and retract): the arm's
             inertia adds to the commanded force at first touch, and when a pushed object
@@ -231,6 +242,8 @@ class PushControllerConfig:
     retract_back: float = 0.03
     retract_duration: float = 1.0
     retract_max_force: float = 30.0
+    park_q: tuple[float, ...] | None = None
+    park_rise_speed: float = 0.1
     force_fraction: float = 0.7
     ik: FingertipIkConfig = field(default_factory=FingertipIkConfig)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
@@ -262,6 +275,13 @@ class PushControllerConfig:
         q = np.asarray(self.q_nominal, dtype=float)
         if q.ndim != 1 or not np.all(np.isfinite(q)):
             raise ValueError(f"q_nominal: expected finite joint positions, got {self.q_nominal}")
+        if self.park_q is not None:
+            q = np.asarray(self.park_q, dtype=float)
+            if q.shape != np.shape(self.q_nominal) or not np.all(np.isfinite(q)):
+                raise ValueError(
+                    f"park_q: expected {len(self.q_nominal)} finite joint positions (rad) or "
+                    f"None, got {self.park_q}"
+                )
 
 
 @dataclass(frozen=True)
@@ -292,6 +312,8 @@ class _State:
     t_stage: float = 0.0
     t_still: float = -1.0
     status: str = ""
+    park: JointTrajectory | None = None
+    rise_z: float | None = None
 
 
 def _smoothstep(x: float) -> float:
@@ -767,9 +789,56 @@ class PushController(LeafSystem):
                     ),
                 )
             return s
-        if s.phase == Phase.RETRACT and elapsed >= c.retract_duration + 0.2:
-            return replace(s, phase=Phase.DONE, t_phase=t, q_hold=q.copy())
+        if s.phase == Phase.RETRACT and s.park is not None:
+            if t - s.t_stage >= s.park.duration + 0.2:
+                return replace(s, phase=Phase.DONE, t_phase=t, q_hold=q.copy(), park=None)
+            return s
+        rising = s.phase == Phase.RETRACT and s.rise_z is not None
+        if rising and t - s.t_stage < self._rise_duration(s) + 0.2:
+            return s
+        if rising or (s.phase == Phase.RETRACT and elapsed >= c.retract_duration + 0.2):
+            if c.park_q is None:
+                return replace(s, phase=Phase.DONE, t_phase=t, q_hold=q.copy())
+            p = self._tip_position(q)
+            if not rising:
+                # Straight up first (the impedance's set point), above the objects in the
+                # way to the parked fingertip.
+                points = self._points(context)
+                z = None
+                if points is not None and len(points):
+                    z = transit_height(
+                        points,
+                        p,
+                        self._tip_position(np.asarray(c.park_q, dtype=float)),
+                        corridor=c.transit_corridor,
+                        clearance=c.transit_clearance,
+                    )
+                if z is not None and z > p[2] + 1e-3:
+                    return replace(s, rise_z=float(z), p_from=p.copy(), t_stage=t)
+            try:
+                park = plan_joint_trajectory(
+                    q,
+                    v,
+                    [np.asarray(c.park_q, dtype=float)],
+                    velocity_limits=self._limits.velocity,
+                    config=c.trajectory,
+                )
+            except ValueError as e:
+                status = f"{s.status}; " if s.status else ""
+                return replace(
+                    s,
+                    phase=Phase.DONE,
+                    t_phase=t,
+                    q_hold=q.copy(),
+                    rise_z=None,
+                    status=f"{status}park: {e}; held after the retract",
+                )
+            return replace(s, park=park, t_stage=t)
         return s
+
+    def _rise_duration(self, s: _State) -> float:
+        """Time of the straight rise before the park, s."""
+        return max(0.0, s.rise_z - float(s.p_from[2])) / self._config.park_rise_speed
 
     # ------------------------------------------------------------------ outputs
 
@@ -793,8 +862,13 @@ class PushController(LeafSystem):
         g = -plant.CalcGravityGeneralizedForces(ctx)[self._v_idx]
         M = plant.CalcMassMatrix(ctx)[np.ix_(self._v_idx, self._v_idx)]
         t = context.get_time() - s.t_phase
-        if s.phase == Phase.APPROACH and not s.descending:
-            q_d, v_d, a_d = s.plan.trajectory.value(t)
+        if (s.phase == Phase.APPROACH and not s.descending) or (
+            s.phase == Phase.RETRACT and s.park is not None
+        ):
+            trajectory = s.plan.trajectory if s.phase == Phase.APPROACH else s.park
+            if s.phase == Phase.RETRACT:
+                t = context.get_time() - s.t_stage
+            q_d, v_d, a_d = trajectory.value(t)
             tau = joint_pd_torque(
                 q, v, q_d, v_d, kp=c.joint_kp, kd=c.joint_kd, gravity_torque=g, M=M, a_desired=a_d
             )
@@ -827,6 +901,13 @@ class PushController(LeafSystem):
                 p_d = s.p_from + travel * d
                 v_d = speed * d
                 max_force = c.force_fraction * s.plan.command.max_force
+                q_posture = s.plan.q_pre
+            elif s.rise_z is not None:
+                # The straight rise before the park.
+                w = _smoothstep((context.get_time() - s.t_stage) / self._rise_duration(s))
+                p_d = s.p_from + w * np.array([0.0, 0.0, s.rise_z - s.p_from[2]])
+                v_d = np.zeros(3)
+                max_force = min(c.retract_max_force, c.force_fraction * s.plan.command.max_force)
                 q_posture = s.plan.q_pre
             else:
                 # Up first, then back off (a fingertip hooked behind a handle rises out of

@@ -755,6 +755,156 @@ def test_tracks_without_depth_are_refused(door):
         observe_change(door, {"joint_0_1": 0.0}, no_depth)
 
 
+# ------------------------------------------------------- features found again in a view
+
+K_VIEW = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+
+
+def _smooth_texture(rng, shape):
+    import cv2
+
+    noise = cv2.GaussianBlur(rng.uniform(0, 255, shape).astype(np.float32), (0, 0), 1.2)
+    return cv2.normalize(noise, None, 0, 255, cv2.NORM_MINMAX).astype(np.float32)
+
+
+def _render_door(angle, textures):
+    """Ray-cast RGB-D view of the door model's leaf face (y = 0.19 m, 1 mm texels) at
+    hinge ``angle`` over the textured table (z = 0): (rgb, depth, X_WC)."""
+    import cv2
+
+    leaf_tex, table_tex = textures
+    X_WC = _camera()
+    v, u = np.mgrid[0:480, 0:640].astype(float)
+    rays_C = np.stack([(u - 320) / 500.0, (v - 240) / 500.0, np.ones_like(u)], axis=-1)
+    rays_W = rays_C @ X_WC[:3, :3].T
+    eye = X_WC[:3, 3]
+    hinge = np.array([0.5, 0.2, 0.0])
+    c, s = math.cos(-angle), math.sin(-angle)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])  # world -> leaf frame (about the hinge)
+    e_L, d_L = R @ (eye - hinge) + hinge, rays_W @ R.T
+    t_leaf = (0.19 - e_L[1]) / d_L[..., 1]
+    x_L = e_L[0] + t_leaf * d_L[..., 0]
+    z_L = e_L[2] + t_leaf * d_L[..., 2]
+    on_leaf = (t_leaf > 0) & (x_L > 0.51) & (x_L < 0.8) & (z_L > 0.01) & (z_L < 0.16)
+    t_table = -eye[2] / rays_W[..., 2]
+    x_T = eye[0] + t_table * rays_W[..., 0]
+    y_T = eye[1] + t_table * rays_W[..., 1]
+    grey = cv2.remap(
+        table_tex,
+        ((x_T - 0.2) * 1000).astype(np.float32),
+        ((y_T + 0.3) * 1000).astype(np.float32),
+        cv2.INTER_LINEAR,
+    )
+    leaf = cv2.remap(
+        leaf_tex,
+        ((x_L - 0.5) * 1000).astype(np.float32),
+        ((z_L - 0.0) * 1000).astype(np.float32),
+        cv2.INTER_LINEAR,
+    )
+    grey = np.where(on_leaf, leaf, grey)
+    depth = np.where(on_leaf, t_leaf, t_table)  # rays_C has z = 1: t is the depth
+    rgb = np.clip(np.stack([grey, 0.6 * grey + 40, 255 - grey], axis=-1), 0, 255)
+    return rgb.astype(np.uint8), depth.astype(np.float32), X_WC, on_leaf
+
+
+def _view_tracks(rgb, depth, X_WC, hidden):
+    """One interaction window's tracks that see ``rgb`` at both ends, the features where
+    ``hidden`` is True lost from the first frame on (the arm covers them)."""
+    import cv2
+
+    from perception.tracking import backproject
+
+    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    uv = cv2.goodFeaturesToTrack(gray, 500, 0.01, 5, blockSize=7).reshape(-1, 2).astype(float)
+    ij = np.rint(uv).astype(int)
+    xyz = backproject(K_VIEW, uv, depth[ij[:, 1], ij[:, 0]])
+    seen = ~hidden[ij[:, 1], ij[:, 0]]
+    n = len(uv)
+    valid = np.stack([seen, seen], axis=1)
+    uvs = np.where(valid[..., None], np.stack([uv, uv], axis=1), np.nan)
+    return FeatureTracks(
+        ids=np.arange(n),
+        uv=uvs,
+        valid=valid,
+        colors=np.zeros((n, 3), np.uint8),
+        t=np.array([0.0, 1.0]),
+        K=K_VIEW,
+        image_size=(640, 480),
+        xyz=np.where(valid[..., None], np.stack([xyz, xyz], axis=1), np.nan),
+        first_image=rgb,
+        X_WC=X_WC,
+    )
+
+
+@pytest.mark.parametrize("turn_deg", [9.0, 20.0])
+def test_a_link_hidden_through_the_push_is_read_from_the_first_and_last_views(door, turn_deg):
+    """The arm covers the leaf from the push phase's first frame to its last (as a planar
+    chain's middle link when it is pushed): the push window sees no leaf feature. The
+    approach's first image, before the arm came, and the view at the end, after it left,
+    both show the leaf: its features found again there read the turn (9 deg: found near
+    the hinge first, then all of them from that estimate; 20 deg: none where the leaf was,
+    so the hinge is searched for by the features found)."""
+    from planning.reperception import FinalView, observe_interaction
+
+    rng = np.random.default_rng(7)
+    textures = (_smooth_texture(rng, (170, 320)), _smooth_texture(rng, (900, 800)))
+    q0, turn = 0.3, math.radians(turn_deg)
+    rgb0, depth0, X_WC, leaf0 = _render_door(q0, textures)
+    rgb1, depth1, _, leaf1 = _render_door(q0 + turn, textures)
+    approach = _view_tracks(rgb0, depth0, X_WC, np.zeros_like(leaf0))
+    push = _view_tracks(rgb0, depth0, X_WC, leaf0 | leaf1)  # the leaf hidden all through
+    q = {"joint_0_1": q0}
+    blind, details, _ = observe_interaction(door, q, approach, push)
+    assert not details["joint_0_1"]["observed"] and blind["joint_0_1"] == pytest.approx(q0)
+    view = FinalView(rgb1, depth1)
+    q1, details, _ = observe_interaction(door, q, approach, push, final_view=view)
+    d = details["joint_0_1"]
+    assert d["observed"] and d["read"] == "span" and d["found_again"] >= 30
+    assert q1["joint_0_1"] - q0 == pytest.approx(turn, abs=math.radians(0.3))
+    # With the arm still over the leaf in the last view, nothing is found there.
+    covered = FinalView(rgb1, depth1, mask=leaf1)
+    q2, details, _ = observe_interaction(door, q, approach, push, final_view=covered)
+    assert not details["joint_0_1"]["observed"] and q2["joint_0_1"] == pytest.approx(q0)
+    off = ReperceptionConfig(find_again="off")
+    q3, _, _ = observe_interaction(door, q, approach, push, off, final_view=view)
+    assert q3["joint_0_1"] == pytest.approx(q0)
+    with pytest.raises(ValueError, match="final_view.depth"):
+        observe_interaction(door, q, approach, push, final_view=FinalView(rgb1, depth1[:10]))
+
+
+def test_closed_loop_reads_a_hidden_link_from_the_interactions_last_view(door):
+    """``run_closed_loop`` gives the re-perception each interaction's last view (color,
+    depth, arm mask): a push whose window never saw the leaf still moves the estimate."""
+    rng = np.random.default_rng(8)
+    textures = (_smooth_texture(rng, (170, 320)), _smooth_texture(rng, (900, 800)))
+    angles = [0.3, 0.3 + math.radians(6.0)]
+
+    class FakeInteractivePerception:
+        config = ExploreConfig()
+
+        def clearance_points(self):
+            return None
+
+        def run_interaction(self, command, extra_object_points=None):
+            rgb0, depth0, X_WC, leaf0 = _render_door(angles[0], textures)
+            rgb1, depth1, _, leaf1 = _render_door(angles[1], textures)
+            return SimpleNamespace(
+                tracks=_view_tracks(rgb0, depth0, X_WC, leaf0 | leaf1),
+                approach_tracks=_view_tracks(rgb0, depth0, X_WC, np.zeros_like(leaf0)),
+                last_rgb=rgb1,
+                last_depth=depth1,
+                last_arm=np.zeros_like(leaf1),
+            )
+
+    _, pushes = run_closed_loop(
+        FakeInteractivePerception(), door, {"joint_0_1": 0.3}, {"joint_0_1": 0.5}, budget=1
+    )
+    assert len(pushes) == 1
+    change = pushes[0].q_after["joint_0_1"] - pushes[0].q_before["joint_0_1"]
+    assert change == pytest.approx(math.radians(6.0), abs=math.radians(0.3))
+    assert pushes[0].details["joint_0_1"]["read"] == "span"
+
+
 # --------------------------------------------------------------------------- closed loop
 
 

@@ -277,3 +277,57 @@ def test_scene_moved_counts_features_that_moved_by_more_than_the_threshold():
         moving_features(tracks, min_px=0.0)
     with pytest.raises(ValueError, match="min_fraction"):
         scene_moved(tracks, min_fraction=1.5)
+
+
+def _corners(image, n=150):
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    return cv2.goodFeaturesToTrack(gray, n, 0.01, 5, blockSize=7).reshape(-1, 2).astype(float)
+
+
+def test_features_are_found_again_in_a_later_image_from_a_warped_first_image():
+    """A patch turned 25 degrees and moved: LK straight from the first image misses many
+    of its features, the first image warped by the predicted motion finds them all."""
+    from perception.tracking import find_again
+
+    base = _texture(2)
+    M = cv2.getRotationMatrix2D((160.0, 120.0), 25.0, 1.0)
+    M[:, 2] += [12.0, -6.0]
+    later = _warp(base, M)
+    uv0 = _corners(base)
+    uv0 = uv0[np.all((uv0 > [115, 75]) & (uv0 < [205, 165]), axis=1)]  # inside the patch
+    truth = uv0 @ M[:, :2].T + M[:, 2]
+    H = np.vstack([M, [0.0, 0.0, 1.0]])
+    guess = truth + np.random.default_rng(0).normal(0.0, 1.5, truth.shape)  # a rough prediction
+    uv, found = find_again(base, later, uv0, guess, warp=H)
+    assert found.mean() > 0.9
+    assert np.percentile(np.linalg.norm(uv[found] - truth[found], axis=1), 90) < 0.2
+    assert np.all(np.isnan(uv[~found]))
+    # Unwarped, LK's window does not turn with the patch: fewer, and worse, are found.
+    plain, found_plain = find_again(base, later, uv0, guess)
+    err_plain = np.linalg.norm(plain[found_plain] - truth[found_plain], axis=1)
+    assert found_plain.sum() < found.sum() or np.median(err_plain) > 0.2
+    # Nothing is found on the mask (the arm), and a rough guess 3 px off still converges.
+    mask = np.zeros((H_IMG := base.shape[0], base.shape[1]), dtype=bool)
+    mask[:, 160:] = True
+    uv_m, found_m = find_again(base, later, uv0, truth + 3.0, warp=H, mask=mask)
+    assert found_m.any() and np.all(uv_m[found_m, 0] < 160 - 3)
+    assert H_IMG == 240
+
+
+def test_find_again_refuses_bad_input():
+    from perception.tracking import find_again
+
+    base = _texture()
+    uv = np.array([[150.0, 100.0]])
+    with pytest.raises(ValueError, match="image"):
+        find_again(base, base[:100], uv, uv)
+    with pytest.raises(ValueError, match="uv0"):
+        find_again(base, base, uv[0], uv[0])
+    with pytest.raises(ValueError, match="guess_uv"):
+        find_again(base, base, uv, np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="warp"):
+        find_again(base, base, uv, uv, warp=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="mask"):
+        find_again(base, base, uv, uv, mask=np.zeros((5, 5), bool))
+    uv1, found = find_again(base, base, np.zeros((0, 2)), np.zeros((0, 2)))
+    assert uv1.shape == (0, 2) and not found.any()

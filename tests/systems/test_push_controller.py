@@ -412,13 +412,13 @@ def test_push_times_out_when_blocked(arm_plant):
     assert "timed out" in bench.out("status")
 
 
-def _arm_in_a_loop(time_step: float):
+def _arm_in_a_loop(time_step: float, config=None):
     """The arm alone in a plant with its PushController closing the loop, at Q_HOME."""
     builder = DiagramBuilder()
     plant, _ = AddMultibodyPlantSceneGraph(builder, time_step)
     arm = _add_arm(plant)
     plant.Finalize()
-    ctrl = builder.AddSystem(PushController(plant, arm))
+    ctrl = builder.AddSystem(PushController(plant, arm, config=config or PushControllerConfig()))
     builder.Connect(plant.get_state_output_port(arm), ctrl.GetInputPort("arm.state"))
     builder.Connect(ctrl.GetOutputPort("torque"), plant.get_actuation_input_port(arm))
     sim = Simulator(builder.Build())
@@ -452,6 +452,48 @@ def test_closed_loop_push_on_the_arm():
     assert np.all(np.abs(xs[:, 1]) < 0.01) and np.all(np.abs(xs[:, 2] - 0.03) < 0.01)
     p_end = plant.CalcRelativeTransform(plant_ctx, plant.world_frame(), tip).translation()
     assert p_end[2] > 0.08
+
+
+Q_PARK = np.array([0.0, -0.115, 0.0, -1.777, 0.0, 1.48, 0.0])  # the station's initial posture
+
+
+def test_the_arm_parks_after_the_retract_rising_over_the_objects_first():
+    """With ``park_q`` the retract ends at that posture (out of the camera's view): the
+    fingertip first rises straight up above the objects under it, then goes there."""
+    config = PushControllerConfig(park_q=tuple(Q_PARK))
+    sim, root, plant, plant_ctx, arm, ctrl, ctrl_ctx = _arm_in_a_loop(0.001, config)
+    ctrl.GetInputPort("command").FixValue(ctrl_ctx, GOOD)
+    # A 16 cm tall column of object points beside the push's end, where the retract leaves
+    # the fingertip.
+    column = np.array([[0.68, 0.0, z] for z in np.linspace(0.0, 0.16, 9)])
+    ctrl.GetInputPort("object_points").FixValue(ctrl_ctx, column)
+    tip = plant.GetFrameByName("pusher_tip")
+    seen, path = [], []
+    while root.get_time() < 20.0:
+        sim.AdvanceTo(root.get_time() + 0.02)
+        phase = ctrl.GetOutputPort("phase_name").Eval(ctrl_ctx)
+        if not seen or seen[-1] != phase:
+            seen.append(phase)
+        if phase == "retract" and ctrl.get_state(ctrl_ctx).park is not None:
+            path.append(
+                plant.CalcRelativeTransform(plant_ctx, plant.world_frame(), tip).translation()
+            )
+        if phase == "done":
+            break
+    assert seen == ["approach", "push", "retract", "done"]
+    assert ctrl.GetOutputPort("status").Eval(ctrl_ctx) == ""
+    q = plant.GetPositions(plant_ctx, arm)
+    np.testing.assert_allclose(q, Q_PARK, atol=0.03)
+    path = np.array(path)
+    start = path[0]
+    away = np.linalg.norm(path[:, :2] - start[:2], axis=1) > 0.03
+    # Before it moved 3 cm sideways the fingertip was above the column plus the clearance.
+    assert away.any() and path[np.argmax(away), 2] >= 0.16 + config.transit_clearance - 0.01
+
+
+def test_a_park_posture_of_the_wrong_size_is_refused():
+    with pytest.raises(ValueError, match="park_q"):
+        PushControllerConfig(park_q=(0.0, 1.0))
 
 
 def test_a_far_link_is_approached_from_a_lower_pose_when_the_tip_starts_high(arm_plant):
