@@ -56,7 +56,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from planning.reperception import (
-    FinalView,
+    CameraView,
     ReperceptionConfig,
     label_features,
     observe_change,
@@ -269,7 +269,7 @@ class _Loop:
         record = self.ip.run_interaction(command, extra_object_points=model_points)
         view = None
         if getattr(record, "last_depth", None) is not None and record.last_rgb is not None:
-            view = FinalView(record.last_rgb, record.last_depth, record.last_arm)
+            view = CameraView(record.last_rgb, record.last_depth, record.last_arm)
         q_after, details, labels = observe_interaction(
             self.model,
             self.q,

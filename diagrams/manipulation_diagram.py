@@ -208,6 +208,7 @@ def build_manipulation_diagram(
     builder.AddSystem(estimator)
     connect = builder.Connect
     connect(tracker.GetOutputPort("tracks"), estimator.GetInputPort("tracks"))
+    connect(tracker.GetOutputPort("view"), estimator.GetInputPort("view"))
     connect(controller.GetOutputPort("phase"), estimator.GetInputPort("phase"))
     connect(planner.GetOutputPort("command"), estimator.GetInputPort("command"))
     connect(estimator.GetOutputPort("interaction"), tracker.GetInputPort("interaction"))

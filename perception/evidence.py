@@ -30,6 +30,7 @@ __all__ = [
     "JOINT_TYPES",
     "BodyMotion",
     "BodyMotions",
+    "CameraView",
     "DiscoveredBody",
     "DiscoveredJoint",
     "FeatureTracks",
@@ -222,6 +223,41 @@ class FeatureTracks:
             xyz=None if self.xyz is None else self.xyz[rows],
             arm_distance_px=None if self.arm_distance_px is None else self.arm_distance_px[rows],
         )
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """One frame of the camera: what it sees as an interaction ends, for example.
+
+    Fields:
+        rgb: (H, W, 3) uint8 color image.
+        depth: (H, W) float depth image, m (NaN or <= 0 where unknown).
+        mask: optional (H, W) bool, True on the robot arm (no feature is taken there).
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    mask: np.ndarray | None = None
+
+    def check(self, image_size) -> None:
+        """Raises ValueError unless the images are ``image_size`` = (width, height), the
+        color uint8 RGB and the depth floating point."""
+        width, height = (int(v) for v in image_size)
+        rgb, depth = np.asarray(self.rgb), np.asarray(self.depth)
+        if rgb.shape != (height, width, 3) or rgb.dtype != np.uint8:
+            raise ValueError(
+                f"final_view.rgb: expected a ({height}, {width}, 3) uint8 image, got shape "
+                f"{rgb.shape} dtype {rgb.dtype}"
+            )
+        if depth.shape != (height, width) or not np.issubdtype(depth.dtype, np.floating):
+            raise ValueError(
+                f"final_view.depth: expected a ({height}, {width}) float image in m, got "
+                f"shape {depth.shape} dtype {depth.dtype}"
+            )
+        if self.mask is not None and np.shape(self.mask) != (height, width):
+            raise ValueError(
+                f"final_view.mask: expected shape ({height}, {width}), got {np.shape(self.mask)}"
+            )
 
 
 @dataclass(frozen=True, kw_only=True)

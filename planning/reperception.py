@@ -37,11 +37,11 @@ import numpy as np
 from scipy.optimize import least_squares, minimize_scalar
 from scipy.spatial.transform import Rotation
 
-from perception.evidence import FeatureTracks
+from perception.evidence import CameraView, FeatureTracks
 from perception.rgbd import drop_depth_jumps
 
 __all__ = [
-    "FinalView",
+    "CameraView",
     "ReperceptionConfig",
     "label_features",
     "observe_change",
@@ -126,7 +126,7 @@ class ReperceptionConfig:
             see what the parked arm hides (after a retract in front of a door, the leaf's
             top edge, which the next approach must rise over); 0: depth points only.
         find_again, find_again_gate_m: given the camera's view at the window's end
-            (:class:`FinalView`), features are looked for again in it once the change is
+            (:class:`CameraView`), features are looked for again in it once the change is
             estimated (:func:`_found_again`): "lost" those the tracking lost (the arm
             that pushes a link covers it, then uncovers it as it retracts), "all" every
             feature of the first frame (the view then replaces what the tracking drifted
@@ -223,41 +223,6 @@ class ReperceptionConfig:
         gate = float(self.find_again_gate_m)
         if not (math.isfinite(gate) and gate > 0):
             raise ValueError(f"find_again_gate_m: expected a finite positive value, got {gate}")
-
-
-@dataclass(frozen=True)
-class FinalView:
-    """What the camera sees as a push window ends (the last frame of its tracks).
-
-    Fields:
-        rgb: (H, W, 3) uint8 color image.
-        depth: (H, W) float depth image, m (NaN or <= 0 where unknown).
-        mask: optional (H, W) bool, True on the robot arm (no feature is taken there).
-    """
-
-    rgb: np.ndarray
-    depth: np.ndarray
-    mask: np.ndarray | None = None
-
-    def check(self, image_size) -> None:
-        """Raises ValueError unless the images are (height, width) = ``image_size``
-        reversed, the color uint8 RGB and the depth floating point."""
-        width, height = (int(v) for v in image_size)
-        rgb, depth = np.asarray(self.rgb), np.asarray(self.depth)
-        if rgb.shape != (height, width, 3) or rgb.dtype != np.uint8:
-            raise ValueError(
-                f"final_view.rgb: expected a ({height}, {width}, 3) uint8 image, got shape "
-                f"{rgb.shape} dtype {rgb.dtype}"
-            )
-        if depth.shape != (height, width) or not np.issubdtype(depth.dtype, np.floating):
-            raise ValueError(
-                f"final_view.depth: expected a ({height}, {width}) float image in m, got "
-                f"shape {depth.shape} dtype {depth.dtype}"
-            )
-        if self.mask is not None and np.shape(self.mask) != (height, width):
-            raise ValueError(
-                f"final_view.mask: expected shape ({height}, {width}), got {np.shape(self.mask)}"
-            )
 
 
 def label_features(model, q, p_W: np.ndarray, *, inflate: float = 0.005, min_half: float = 0.02):
@@ -386,7 +351,7 @@ def observe_change(
     config: ReperceptionConfig | None = None,
     *,
     pushed: str | None = None,
-    final_view: FinalView | None = None,
+    final_view: CameraView | None = None,
 ):
     """Re-perceives the configuration after a push from the features tracked during it.
 
@@ -1084,7 +1049,7 @@ def observe_interaction(
     config: ReperceptionConfig | None = None,
     *,
     pushed: str | None = None,
-    final_view: FinalView | None = None,
+    final_view: CameraView | None = None,
 ):
     """Re-perceives the configuration after one interaction: approach window, then push.
 

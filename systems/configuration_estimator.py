@@ -16,6 +16,7 @@ in :mod:`planning.reperception`.
     - tracks
     - phase
     - command (optional)
+    - view (optional)
     output_ports:
     - q_estimate
     - interaction
@@ -34,7 +35,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from perception.evidence import FeatureTracks, PushCommand
+from perception.evidence import CameraView, FeatureTracks, PushCommand
 from planning.reperception import ReperceptionConfig, observe_interaction, pushed_body
 from planning.target_mpc import TargetModel
 from systems.push_controller import Phase
@@ -110,6 +111,10 @@ class ConfigurationEstimator(LeafSystem):
         command (input, abstract, optional): the :class:`PushCommand` being executed (its
             ``link`` names the pushed model body; a push on a light floating parent is
             then fitted from the parent's side).
+        view (input, abstract, optional): the tracker's last
+            :class:`~perception.evidence.CameraView` (``FeatureTracker``'s ``view``): each
+            interaction is then also read from its first frame to the view at its end
+            (the features the arm hid, found again; ``ReperceptionConfig.find_again``).
         q_estimate (output, abstract): joint name -> value (rad or m); floating body name ->
             (4, 4) ``X_WB``.
         interaction (output, abstract int): for the tracker's ``interaction`` input: it
@@ -170,6 +175,7 @@ class ConfigurationEstimator(LeafSystem):
         self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(object()))
         self._phase = self.DeclareVectorInputPort("phase", 1)
         self._command = self.DeclareAbstractInputPort("command", AbstractValue.Make(object()))
+        self._view = self.DeclareAbstractInputPort("view", AbstractValue.Make(object()))
         self._state = self.DeclareAbstractState(AbstractValue.Make(initial))
         self.DeclarePeriodicUnrestrictedUpdateEvent(update_period, 0.0, self._update)
         ticket = {self.abstract_state_ticket(self._state)}
@@ -254,9 +260,18 @@ class ConfigurationEstimator(LeafSystem):
             approach = None
         if tracks.num_frames < 2 or tracks.num_features == 0:
             return self._finish(s, t, "failed", "fewer than two frames or no features tracked")
+        view = self._view.Eval(context) if self._view.HasValue(context) else None
+        if not isinstance(view, CameraView):
+            view = None
         try:
             q, details, _ = observe_interaction(
-                self._model, s.q, approach, tracks, self._config, pushed=s.pushed
+                self._model,
+                s.q,
+                approach,
+                tracks,
+                self._config,
+                pushed=s.pushed,
+                final_view=view,
             )
         except ValueError as e:  # tracks without depth or camera pose
             return self._finish(s, t, "failed", str(e))

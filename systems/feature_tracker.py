@@ -15,7 +15,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth32F, ImageLabel16I, ImageRgba8U
 
-from perception.evidence import FeatureTracks
+from perception.evidence import CameraView, FeatureTracks
 from perception.tracking import FeatureTrackerCore, TrackerConfig
 
 __all__ = ["FeatureTracker"]
@@ -29,12 +29,15 @@ class _TrackerState:
     stored in a context is never changed behind its back.
     """
 
-    def __init__(self, core: FeatureTrackerCore, interaction: int | None):
+    def __init__(
+        self, core: FeatureTrackerCore, interaction: int | None, view: CameraView | None = None
+    ):
         self.core = core
         self.interaction = interaction
+        self.view = view  # the last frame (read-only arrays, shared by copies)
 
     def __deepcopy__(self, memo):
-        return _TrackerState(copy.deepcopy(self.core, memo), self.interaction)
+        return _TrackerState(copy.deepcopy(self.core, memo), self.interaction, self.view)
 
 
 class FeatureTracker(LeafSystem):
@@ -50,6 +53,7 @@ class FeatureTracker(LeafSystem):
         - interaction (optional)
         output_ports:
         - tracks
+        - view
 
     Ports:
         color_image: ``ImageRgba8U`` (as ``RgbdSensor`` outputs).
@@ -64,6 +68,10 @@ class FeatureTracker(LeafSystem):
             covers the whole simulation, starting at the first update.
         tracks: abstract ``FeatureTracks`` of the current interaction so far.
             Before the first frame it holds no features and no frames.
+        view: abstract :class:`~perception.evidence.CameraView` of the last frame
+            recorded (color, depth when connected, the arm's mask when masked), or
+            None before the first: what the camera saw as the tracks' last frame (for
+            re-perception from an interaction's last view).
 
     State: one abstract value holding the tracker of the current interaction,
     changed only by the periodic unrestricted update (every ``period_s``
@@ -123,6 +131,12 @@ class FeatureTracker(LeafSystem):
             self._calc_tracks,
             prerequisites_of_calc={self.abstract_state_ticket(self._state)},
         )
+        self.DeclareAbstractOutputPort(
+            "view",
+            lambda: AbstractValue.Make(object()),
+            self._calc_view,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)},
+        )
 
     def _empty_tracks(self, image_size: tuple[int, int] = (1, 1)) -> FeatureTracks:
         return FeatureTracks(
@@ -162,7 +176,21 @@ class FeatureTracker(LeafSystem):
             core.step(rgba, t, mask=mask, depth=depth)
         else:
             return
-        state.get_mutable_abstract_state(self._state).set_value(_TrackerState(core, interaction))
+        view = None
+        if depth is not None:
+            rgb = np.array(rgba[:, :, :3], dtype=np.uint8)
+            d = np.array(depth, dtype=np.float32)
+            m = None if mask is None else np.array(mask, dtype=bool)
+            for a in (rgb, d, m):
+                if a is not None:
+                    a.setflags(write=False)
+            view = CameraView(rgb, d, m)
+        state.get_mutable_abstract_state(self._state).set_value(
+            _TrackerState(core, interaction, view)
+        )
+
+    def _calc_view(self, context, output) -> None:
+        output.set_value(context.get_abstract_state(self._state).get_value().view)
 
     def _calc_tracks(self, context, output) -> None:
         s: _TrackerState = context.get_abstract_state(self._state).get_value()

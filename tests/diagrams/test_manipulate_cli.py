@@ -844,7 +844,7 @@ def test_a_link_hidden_through_the_push_is_read_from_the_first_and_last_views(do
     both show the leaf: its features found again there read the turn (9 deg: found near
     the hinge first, then all of them from that estimate; 20 deg: none where the leaf was,
     so the hinge is searched for by the features found)."""
-    from planning.reperception import FinalView, observe_interaction
+    from planning.reperception import CameraView, observe_interaction
 
     rng = np.random.default_rng(7)
     textures = (_smooth_texture(rng, (170, 320)), _smooth_texture(rng, (900, 800)))
@@ -856,20 +856,20 @@ def test_a_link_hidden_through_the_push_is_read_from_the_first_and_last_views(do
     q = {"joint_0_1": q0}
     blind, details, _ = observe_interaction(door, q, approach, push)
     assert not details["joint_0_1"]["observed"] and blind["joint_0_1"] == pytest.approx(q0)
-    view = FinalView(rgb1, depth1)
+    view = CameraView(rgb1, depth1)
     q1, details, _ = observe_interaction(door, q, approach, push, final_view=view)
     d = details["joint_0_1"]
     assert d["observed"] and d["read"] == "span" and d["found_again"] >= 30
     assert q1["joint_0_1"] - q0 == pytest.approx(turn, abs=math.radians(0.3))
     # With the arm still over the leaf in the last view, nothing is found there.
-    covered = FinalView(rgb1, depth1, mask=leaf1)
+    covered = CameraView(rgb1, depth1, mask=leaf1)
     q2, details, _ = observe_interaction(door, q, approach, push, final_view=covered)
     assert not details["joint_0_1"]["observed"] and q2["joint_0_1"] == pytest.approx(q0)
     off = ReperceptionConfig(find_again="off")
     q3, _, _ = observe_interaction(door, q, approach, push, off, final_view=view)
     assert q3["joint_0_1"] == pytest.approx(q0)
     with pytest.raises(ValueError, match="final_view.depth"):
-        observe_interaction(door, q, approach, push, final_view=FinalView(rgb1, depth1[:10]))
+        observe_interaction(door, q, approach, push, final_view=CameraView(rgb1, depth1[:10]))
 
 
 def test_closed_loop_reads_a_hidden_link_from_the_interactions_last_view(door):

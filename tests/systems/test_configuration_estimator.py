@@ -15,8 +15,11 @@ from tests.diagrams.test_manipulate_cli import (
     _camera,
     _door_file,
     _leaf_points,
+    _render_door,
     _rotz,
+    _smooth_texture,
     _tracks,
+    _view_tracks,
 )
 
 HINGE = np.array([0.5, 0.2, 0.0])
@@ -101,6 +104,33 @@ def test_an_interaction_adds_the_approach_and_the_push_windows(door):
     assert rig.out("observation") is obs or rig.out("observation").t == obs.t
     rig.step(Phase.APPROACH, None)
     assert rig.out("interaction") == 5
+
+
+def test_the_view_at_the_end_reads_a_leaf_the_push_window_never_saw(door):
+    """With the tracker's last view on ``view``, a leaf hidden through the push window is
+    read from the approach's first frame to that view."""
+    from perception.evidence import CameraView
+
+    rng = np.random.default_rng(9)
+    textures = (_smooth_texture(rng, (170, 320)), _smooth_texture(rng, (900, 800)))
+    rgb0, depth0, X_WC, leaf0 = _render_door(0.3, textures)
+    rgb1, depth1, _, leaf1 = _render_door(0.3 + math.radians(7.0), textures)
+    approach = dataclasses.replace(
+        _view_tracks(rgb0, depth0, X_WC, np.zeros_like(leaf0)), t=np.array([0.0, 0.2])
+    )
+    results = []
+    for view in (None, CameraView(rgb1, depth1, np.zeros_like(leaf1))):
+        rig = _Rig(door, {"joint_0_1": 0.3})
+        rig.dut.GetInputPort("view").FixValue(rig.context, view)
+        rig.step(Phase.APPROACH, None)
+        t_push = rig.context.get_time()
+        push = dataclasses.replace(
+            _view_tracks(rgb0, depth0, X_WC, leaf0 | leaf1), t=t_push + np.array([0.1, 0.2])
+        )
+        rig.step(Phase.PUSH, approach).step(Phase.DONE, push)
+        results.append(rig.out("q_estimate")["joint_0_1"] - 0.3)
+    assert results[0] == pytest.approx(0.0, abs=1e-9)  # blind without the view
+    assert math.degrees(results[1]) == pytest.approx(7.0, abs=0.3)
 
 
 def test_tracks_that_did_not_restart_span_the_whole_interaction(door):

@@ -49,10 +49,12 @@ def test_ports_and_empty_output():
     dut = FeatureTracker(K)
     names = [dut.get_input_port(i).get_name() for i in range(dut.num_input_ports())]
     assert names == ["color_image", "depth_image", "label_image", "interaction"]
-    assert dut.get_output_port(0).get_name() == "tracks"
+    names = [dut.get_output_port(i).get_name() for i in range(dut.num_output_ports())]
+    assert names == ["tracks", "view"]
     context = dut.CreateDefaultContext()
     tracks = dut.GetOutputPort("tracks").Eval(context)
     assert tracks.num_features == 0 and tracks.num_frames == 0
+    assert dut.GetOutputPort("view").Eval(context) is None
 
 
 def test_tracks_a_moving_texture_in_a_diagram():
@@ -96,6 +98,11 @@ def test_arm_labels_mask_depth_and_interaction_restart():
     assert np.all(tracks.uv[:, 0, 0] > 80)  # None on the arm (nor right at its edge).
     assert tracks.valid.all()  # A static image: nothing is lost.
     np.testing.assert_allclose(tracks.xyz[:, :, 2], 0.75)
+    # The last frame's view: color, depth and the arm's (ungrown) mask.
+    view = dut.GetOutputPort("view").Eval(context)
+    np.testing.assert_array_equal(view.rgb[:, :, 0], gray)
+    np.testing.assert_allclose(view.depth, 0.75)
+    assert view.mask[:, :80].all() and not view.mask[:, 80:].any()
     first_ids = tracks.ids.copy()
     # A new interaction restarts tracking with fresh ids at the current time.
     dut.GetInputPort("interaction").FixValue(context, 4)
