@@ -689,6 +689,8 @@ def _take_rigid(fit, rigid, info, config, *, side: str) -> bool:
     wanted = config.rigid_turns == "always" or config.rigid_turns == side
     if not (wanted and info.type == "revolute" and rigid[2] >= fit[2]):
         return False
+    if side == "child" and rigid[2] < 3 * config.min_features:
+        return False  # a few features' rigid rotation is noisier than the joint's motion
     return (
         fit[1] is not None and rigid[1] is not None and fit[1] > config.rigid_rms_ratio * rigid[1]
     )
@@ -1166,13 +1168,15 @@ def _span_change(model, q, q_after, approach_tracks, push_tracks, view, config, 
         if again is None:
             return None
         # Every link is seen at both ends here: each joint is read from its own link's
-        # features (the serial refit is for a link the arm hides, and over the recorded
-        # planar-chain pushes it doubled the span's error, 0.15 -> 0.23 deg on average).
+        # features (the serial refit is for a link the arm hides; over the recorded
+        # planar-chain pushes it made the span's error 0.23 deg on average, 0.15 without),
+        # and, with the drift gone, a hinge a few mm off shows: a link's turn is its
+        # features' rigid rotation where that fits them better (``rigid_turns``).
         q_span, details, _ = observe_change(
             model,
             q0,
             again[0],
-            replace(config, depth_jump_m=0.0, serial_refit=False),
+            replace(config, depth_jump_m=0.0, serial_refit=False, rigid_turns="always"),
             pushed=pushed,
         )
         best = (q_span, details, count, again[1])
