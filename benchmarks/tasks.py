@@ -33,7 +33,10 @@ tracked as well as 30 Hz on the scissors):
    MPC as a ``TargetConfigurationPlanner`` inside one diagram with the
    ``ConfigurationEstimator`` (:mod:`diagrams.manipulation_diagram`), in a second station
    of the same scenario started from the explored plant's state; the Python loop's
-   contact shift to the first surface the depth points show is not made there.
+   contact shift to the first surface the depth points show is not made there. With
+   ``--park`` the arm goes back to its initial posture after each retract (discovery
+   pushes too), so the camera sees each interaction's first and last frames unhidden and
+   the re-perception also reads each push from them.
 
 Scored against the truth: success (final TRUE error <= 2 degrees or 5 mm on every task
 joint), the final true error (of the worst joint), pushes used, wall time, and the largest
@@ -523,6 +526,14 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--verbose", action="store_true", help="a line per push")
     parser.add_argument(
+        "--park",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="after each retract the arm parks at its initial posture, out of the camera's "
+        "view (ExploreConfig.park; the loop then also reads each push from its first and last "
+        "views)",
+    )
+    parser.add_argument(
         "--jsonl",
         type=Path,
         default=None,
@@ -583,6 +594,7 @@ def main(argv=None) -> int:
                         budget=args.budget,
                         max_features=args.max_features,
                         verbose=args.verbose,
+                        park=args.park,
                     )
                 except Exception as e:  # noqa: BLE001 - a crashed trial is counted
                     t = Trial(

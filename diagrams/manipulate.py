@@ -489,6 +489,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--height", type=int, default=480, help="camera height, px")
     parser.add_argument("--fps", type=float, default=30.0, help="camera rate, frames per s")
     parser.add_argument("--max-features", type=int, default=500, help="features per push")
+    parser.add_argument(
+        "--park",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="after each retract the arm parks at its initial posture, out of the camera's "
+        "view, and each push is also re-perceived from its first and last views "
+        "(default: on)",
+    )
 
 
 def _check_args(args) -> None:
@@ -591,6 +599,7 @@ def _manipulate(args, obj, pose, text, model, target, out: Path, staging: Path) 
         max_pushes=int(args.explore_pushes),
         seed=int(args.seed),
         tracker=TrackerConfig(max_features=int(args.max_features)),
+        park=bool(getattr(args, "park", True)),
     )
     meshcat = None
     if args.meshcat:

@@ -181,6 +181,26 @@ def test_unwritable_output_folder(tmp_path, capsys):
     assert blocker.read_text() == "x"
 
 
+class _Built(Exception):
+    pass
+
+
+@pytest.mark.parametrize("flag, park", [([], True), (["--no-park"], False)])
+def test_the_arm_parks_after_each_push_unless_told_not_to(tmp_path, monkeypatch, flag, park):
+    import diagrams.interactive_perception as ip
+
+    seen = {}
+
+    def build(scenario, *, config=None, planner=None, meshcat=None):
+        seen["park"] = config.park
+        raise _Built
+
+    monkeypatch.setattr(ip, "build_interactive_perception", build)
+    with pytest.raises(_Built):
+        cli.main(_argv(tmp_path / "out", *flag))
+    assert seen["park"] is park
+
+
 def test_observed_ranges_of_a_discovered_model_file(tmp_path):
     model = load_target_model(_door_file(tmp_path))
     j = model.joints["joint_0_1"]
