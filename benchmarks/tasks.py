@@ -93,6 +93,7 @@ class Task:
     object: str
     joints: tuple[TaskJoint, ...]
     params: dict = dataclasses.field(default_factory=dict)
+    budget: int = 8  #: manipulation pushes per trial (``--budget`` overrides)
 
 
 #: The tasks. The crossing tools' joint is the angle between the links less the catalog
@@ -105,7 +106,10 @@ class Task:
 #: than the end stop it pushes the door against. The planar
 #: chain is "RR" with a 2 kg first link that holds its end on the table (welded, the chain
 #: jams: see ``planar_chain``'s ``first_fixed``): two revolute joints, both given a target
-#: midway along their discovery motion.
+#: midway along their discovery motion. Its budget is 16 pushes, 8 per joint: each push
+#: on one link drags the other joint back by about 0.6 of its own motion, and both joints
+#: start at the top of their observed ranges, so the pushes must climb down in turns,
+#: each as long as the other joint's room allows (benchmarks/results/tasks.md, session 14).
 TASKS: dict[str, Task] = {
     "scissors": Task("scissors", (TaskJoint("scissors_pivot", math.radians(45.0), (0.26, 0.52)),)),
     "shears": Task("shears", (TaskJoint("shears_pivot", math.radians(50.0), (0.35, 0.61)),)),
@@ -130,6 +134,7 @@ TASKS: dict[str, Task] = {
             TaskJoint("joint_1", None, (math.radians(-15.0), math.radians(15.0))),
         ),
         params={"spec": "RR", "first_mass": 2.0, "link_length": 0.16},
+        budget=16,
     ),
 }
 
@@ -516,7 +521,12 @@ def main(argv=None) -> int:
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--fps", type=float, default=15.0)
-    parser.add_argument("--budget", type=int, default=8, help="manipulation pushes per trial")
+    parser.add_argument(
+        "--budget",
+        type=int,
+        default=None,
+        help="manipulation pushes per trial (default: the task's, 8; the planar chain 16)",
+    )
     parser.add_argument("--max-features", type=int, default=500)
     parser.add_argument(
         "--max-minutes",
@@ -591,7 +601,7 @@ def main(argv=None) -> int:
                         width=args.width,
                         height=args.height,
                         fps=args.fps,
-                        budget=args.budget,
+                        budget=args.budget if args.budget is not None else TASKS[task].budget,
                         max_features=args.max_features,
                         verbose=args.verbose,
                         park=args.park,

@@ -1736,10 +1736,15 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
         motion, dragged = drag_limit(model, q, joint, sign, **kw)
         seen, dragged_seen = drag_limit(model, q, joint, sign, priors=False, **kw)
         # The drags seen so far bound the pessimistic motion; the prior for those not seen
-        # yet only the nominal one (bounding the pessimistic one too, twice the nominal
-        # before the first push, left no push at all on the planar chain, whose joints
-        # all sit at the top of their observed range after discovery).
-        by_seen, by_prior = seen * contact.gain / eta_p, motion * contact.gain / eta
+        # yet only the nominal one before this side's first push (bounding the pessimistic
+        # one too, twice the nominal then, left no push at all on the planar chain, whose
+        # joints all sit at the top of their observed range after discovery), and the
+        # pessimistic one from its second: a first push that moved its joint too little
+        # to learn the drag says little about the next (the chain, seeds 1 and 4: first
+        # pushes of 0.7-1.0 deg, then pushes of 9-10 deg that dragged the other joint
+        # 2.4-2.5 deg beyond its range plus margin).
+        eta_prior = eta_p if int(state.observations.get(key, 0)) >= 1 else eta
+        by_seen, by_prior = seen * contact.gain / eta_p, motion * contact.gain / eta_prior
         longest = min(by_seen, by_prior)
         if longest < config.min_push_distance:
             dragged = dragged_seen if by_seen <= by_prior else dragged
