@@ -190,7 +190,9 @@ class PushControllerConfig:
             end, and its joint was read from the last link alone). The fingertip first
             rises straight up (the impedance's set point, at ``park_rise_speed``, m/s) to
             ``transit_clearance`` above the object points within ``transit_corridor`` of
-            its way to the parked fingertip, as in the approach.
+            its way to the parked fingertip, as in the approach. The next approach first
+            goes back to where the park began and is planned from there (from the parked
+            posture, the way to the hover point swept an office door's leaf 18-20 deg).
         force_fraction: the fingertip force the impedance commands is capped at this
             fraction of the command's ``max_force`` (descent, push and retract): the arm's
             inertia adds to the commanded force at first touch, and when a pushed object
@@ -314,6 +316,7 @@ class _State:
     status: str = ""
     park: JointTrajectory | None = None
     rise_z: float | None = None
+    unpark_q: np.ndarray | None = None  # where the park began: the next approach starts there
 
 
 def _smoothstep(x: float) -> float:
@@ -522,9 +525,13 @@ class PushController(LeafSystem):
         slow = min(plan.push_length, plan.pre_push_gap + c.contact_zone)
         return [(slow, c.contact_speed), (plan.push_length - slow, c.push_speed)]
 
-    def _plan(self, command, q, v, points=None) -> tuple[_Plan | None, str]:
-        """Turns a command into a plan, or returns (None, reason)."""
+    def _plan(self, command, q, v, points=None, via=None) -> tuple[_Plan | None, str]:
+        """Turns a command into a plan, or returns (None, reason). With ``via`` (joint
+        positions) the arm goes there first and the approach is planned from there."""
         c = self._config
+        q_now, v_now = q, v
+        if via is not None:
+            q, v = np.asarray(via, dtype=float), np.zeros_like(np.asarray(v, dtype=float))
         if not isinstance(command, PushCommand):
             return None, f"command: expected a PushCommand, got {type(command).__name__}"
         if isinstance(points, str):
@@ -635,10 +642,12 @@ class PushController(LeafSystem):
         waypoints = [q_above, q_hover] if rise else [q_hover]
         if q_lift is not None:
             waypoints.insert(0, q_lift)
+        if via is not None:
+            waypoints.insert(0, q)
         try:
             trajectory = plan_joint_trajectory(
-                q,
-                v,
+                q_now,
+                v_now,
                 waypoints,
                 velocity_limits=self._limits.velocity,
                 config=c.trajectory,
@@ -688,7 +697,7 @@ class PushController(LeafSystem):
             command = self._command(context)
             if command is None or _same_command(command, s.last_seen):
                 return s
-            plan, reason = self._plan(command, q, v, self._points(context))
+            plan, reason = self._plan(command, q, v, self._points(context), via=s.unpark_q)
             if plan is None:
                 return replace(
                     s,
@@ -791,7 +800,14 @@ class PushController(LeafSystem):
             return s
         if s.phase == Phase.RETRACT and s.park is not None:
             if t - s.t_stage >= s.park.duration + 0.2:
-                return replace(s, phase=Phase.DONE, t_phase=t, q_hold=q.copy(), park=None)
+                return replace(
+                    s,
+                    phase=Phase.DONE,
+                    t_phase=t,
+                    q_hold=q.copy(),
+                    park=None,
+                    unpark_q=np.asarray(s.park.q[0], dtype=float).copy(),
+                )
             return s
         rising = s.phase == Phase.RETRACT and s.rise_z is not None
         if rising and t - s.t_stage < self._rise_duration(s) + 0.2:

@@ -489,6 +489,18 @@ def test_the_arm_parks_after_the_retract_rising_over_the_objects_first():
     away = np.linalg.norm(path[:, :2] - start[:2], axis=1) > 0.03
     # Before it moved 3 cm sideways the fingertip was above the column plus the clearance.
     assert away.any() and path[np.argmax(away), 2] >= 0.16 + config.transit_clearance - 0.01
+    # The next approach goes back to where the park began (above the column) first.
+    unpark = ctrl.get_state(ctrl_ctx).unpark_q
+    assert unpark is not None
+    ctrl.GetInputPort("command").FixValue(
+        ctrl_ctx,
+        PushCommand(contact_point_W=[0.6, 0.1, 0.03], direction_W=[1, 0, 0], distance=0.04),
+    )
+    sim.AdvanceTo(root.get_time() + 0.05)
+    plan = ctrl.get_state(ctrl_ctx).plan
+    assert ctrl.GetOutputPort("phase_name").Eval(ctrl_ctx) == "approach"
+    gaps = np.linalg.norm(plan.trajectory.q - unpark, axis=1)
+    assert gaps[0] > 0.1 and gaps.min() < 1e-6  # from the park, through the unpark pose
 
 
 def test_a_park_posture_of_the_wrong_size_is_refused():
