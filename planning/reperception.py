@@ -1151,17 +1151,7 @@ def _span_change(model, q, q_after, approach_tracks, push_tracks, view, config, 
     shown = {n: int(np.count_nonzero(labels == k)) for k, n in enumerate(names)}
     best, q_pred, searched = None, dict(q_after), set()
     for _ in range(config.find_again_rounds):
-        again = _found_again(
-            model,
-            q0,
-            q_pred,
-            span,
-            labels,
-            names,
-            view,
-            mode="lost",
-            gate_m=config.find_again_gate_m,
-        )
+        again = _find_in_view(model, q0, q_pred, span, labels, names, view, config)
         count = 0 if again is None else sum(again[1].values())
         if best is not None and count <= best[2]:
             break
@@ -1203,6 +1193,22 @@ def _span_change(model, q, q_after, approach_tracks, push_tracks, view, config, 
     return q_span, details
 
 
+def _find_in_view(model, q0, q_pred, span, labels, names, view, config, only=None):
+    """:func:`_found_again` for the two-frame tracks of an interaction's span."""
+    return _found_again(
+        model,
+        q0,
+        q_pred,
+        span,
+        labels,
+        names,
+        view,
+        mode="lost",
+        gate_m=config.find_again_gate_m,
+        only=only,
+    )
+
+
 def _search_joint(model, q0, q_pred, name, span, labels, names, view, config, *, at_least=0):
     """The value of joint ``name`` near ``q_pred``'s at which the most of its link's
     features are found again in ``view``: None where no value finds ``min_features`` and
@@ -1219,17 +1225,8 @@ def _search_joint(model, q0, q_pred, name, span, labels, names, view, config, *,
     best_count, best_value = max(config.min_features - 1, int(at_least)), None
     for delta in deltas:
         trial = {**q_pred, name: float(q_pred[name]) + float(delta)}
-        again = _found_again(
-            model,
-            q0,
-            trial,
-            span,
-            labels,
-            names,
-            view,
-            mode="lost",
-            gate_m=config.find_again_gate_m,
-            only=(info.child,),
+        again = _find_in_view(
+            model, q0, trial, span, labels, names, view, config, only=(info.child,)
         )
         count = 0 if again is None else again[1].get(info.child, 0)
         if count > best_count:
