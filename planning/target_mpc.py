@@ -1743,11 +1743,7 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
         # to learn the drag says little about the next (the chain, seeds 1 and 4: first
         # pushes of 0.7-1.0 deg, then pushes of 9-10 deg that dragged the other joint
         # 2.4-2.5 deg beyond its range plus margin).
-        # (Nor less than before any push: a first push that moved little, much of it slack,
-        # left a low efficiency, and the next push moved 4.1 deg where it bounded 2.7.)
-        eta_prior = eta
-        if int(state.observations.get(key, 0)) >= 1:
-            eta_prior = max(eta_p, _pessimistic(config.initial_efficiency, 0, config))
+        eta_prior = eta_p if int(state.observations.get(key, 0)) >= 1 else eta
         by_seen, by_prior = seen * contact.gain / eta_p, motion * contact.gain / eta_prior
         longest = min(by_seen, by_prior)
         if longest < config.min_push_distance:

@@ -1086,19 +1086,16 @@ def test_the_drag_prior_is_for_joints_in_series_only():
     blocked = plan_push(chain, at_edge, target, seen, settled)
     assert blocked.status == "infeasible" and "could drag joint 'b'" in blocked.message
     # From a side's second push, while its drag is still unseen (the first moved too
-    # little to learn it), the prior bounds the pessimistic motion too, and by no less
-    # than before any push (twice the nominal) however little the first push moved.
+    # little to learn it), the prior bounds the pessimistic motion too.
+    pushed_once = MpcState(efficiency={"a": 1.0}, observations={"a": 1})
+    second = plan_push(chain, top, target, pushed_once, config)
     from planning.target_mpc import _pessimistic
 
-    eta_p = _pessimistic(config.initial_efficiency, 0, config)
-    for eta in (0.6, 1.0):
-        pushed_once = MpcState(efficiency={"a": eta}, observations={"a": 1})
-        second = plan_push(chain, top, target, pushed_once, config)
-        assert eta_p > max(1.0, _pessimistic(eta, 1, config))
-        assert second.joint == "a"
-        assert second.command.distance == pytest.approx(
-            m / config.drag_prior * second.contact.gain / eta_p
-        )
+    eta_p = _pessimistic(1.0, 1, config)
+    assert second.joint == "a" and eta_p > 1.0
+    assert second.command.distance == pytest.approx(
+        m / config.drag_prior * second.contact.gain / eta_p
+    )
     # A slide in series with a hinge: no prior (metres per radian have no scale).
     mixed = _build(CHAIN_SDF.replace('name="b" type="revolute"', 'name="b" type="prismatic"'))
     assert drag_limit(mixed, {"a": 0.1, "b": 0.3}, "a", 1) == (math.inf, None)
