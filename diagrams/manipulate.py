@@ -268,7 +268,11 @@ class _Loop:
             model_points = self.model.surface_points_W(self.config.model_clearance_m)
         record = self.ip.run_interaction(command, extra_object_points=model_points)
         view = None
-        if getattr(record, "last_depth", None) is not None and record.last_rgb is not None:
+        parked = bool(getattr(self.ip.config, "park", False))
+        if parked and getattr(record, "last_depth", None) is not None:
+            # Only a parked arm leaves both ends of the interaction unhidden; held after
+            # the retract it covers the pushed link there too, and the last view's reading
+            # was worse than the windows' (scissors in one diagram: 2.9 deg off).
             view = CameraView(record.last_rgb, record.last_depth, record.last_arm)
         q_after, details, labels = observe_interaction(
             self.model,

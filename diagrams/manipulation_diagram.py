@@ -208,7 +208,8 @@ def build_manipulation_diagram(
     builder.AddSystem(estimator)
     connect = builder.Connect
     connect(tracker.GetOutputPort("tracks"), estimator.GetInputPort("tracks"))
-    connect(tracker.GetOutputPort("view"), estimator.GetInputPort("view"))
+    if config.park:  # only a parked arm leaves the interaction's last view unhidden
+        connect(tracker.GetOutputPort("view"), estimator.GetInputPort("view"))
     connect(controller.GetOutputPort("phase"), estimator.GetInputPort("phase"))
     connect(planner.GetOutputPort("command"), estimator.GetInputPort("command"))
     connect(estimator.GetOutputPort("interaction"), tracker.GetInputPort("interaction"))

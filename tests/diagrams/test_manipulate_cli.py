@@ -900,7 +900,7 @@ def test_closed_loop_reads_a_hidden_link_from_the_interactions_last_view(door):
     angles = [0.3, 0.3 + math.radians(6.0)]
 
     class FakeInteractivePerception:
-        config = ExploreConfig()
+        config = ExploreConfig(park=True)
 
         def clearance_points(self):
             return None
@@ -923,6 +923,12 @@ def test_closed_loop_reads_a_hidden_link_from_the_interactions_last_view(door):
     change = pushes[0].q_after["joint_0_1"] - pushes[0].q_before["joint_0_1"]
     assert change == pytest.approx(math.radians(6.0), abs=math.radians(0.3))
     assert pushes[0].details["joint_0_1"]["read"] == "span"
+    # Without the park the arm covers the link at both ends: the last view is not used.
+    FakeInteractivePerception.config = ExploreConfig(park=False)
+    _, pushes = run_closed_loop(
+        FakeInteractivePerception(), door, {"joint_0_1": 0.3}, {"joint_0_1": 0.5}, budget=1
+    )
+    assert "read" not in pushes[0].details["joint_0_1"]
 
 
 # --------------------------------------------------------------------------- closed loop
