@@ -126,7 +126,10 @@ class ExploreConfig:
             camera's view and the object does not move, is neither tracked nor analysed
             (as the recordings of :mod:`diagrams.recording` do); "start": it restarts
             when the interaction starts.
-        push_timeout_s: the most simulated time one interaction may take, s.
+        push_timeout_s: the most simulated time one interaction may take, s (with
+            ``park``, ``park_timeout_s`` more: the rise and the way to the parked posture;
+            within 20 s a cupboard's 17 cm discovery push, parked, ended before the
+            controller was done, and nothing was analysed).
         settle_s: simulated time after the controller reports done, before analysis, s.
         step_s: simulation chunk between checks of the controller, s.
         match_radius_m: a new body's point counts as overlapping an earlier body when
@@ -171,6 +174,7 @@ class ExploreConfig:
     try_every_link: bool = True
     track_from: str = "push"
     push_timeout_s: float = 20.0
+    park_timeout_s: float = 10.0
     settle_s: float = 0.3
     step_s: float = 0.1
     match_radius_m: float = 0.015
@@ -206,6 +210,7 @@ class ExploreConfig:
             raise ValueError(f"stable_interactions: expected >= 1, got {self.stable_interactions}")
         for name in (
             "push_timeout_s",
+            "park_timeout_s",
             "step_s",
             "match_radius_m",
             "carry_radius_m",
@@ -962,7 +967,8 @@ class InteractivePerception:
             min_time = 2 * cfg.controller.update_period
             waiting = cfg.track_from == "push"
             frame = 1.0 / float(self.station.camera.fps)
-            while self.context.get_time() - t_start < cfg.push_timeout_s:
+            timeout = cfg.push_timeout_s + (cfg.park_timeout_s if cfg.park else 0.0)
+            while self.context.get_time() - t_start < timeout:
                 step = min(cfg.step_s, frame) if waiting else cfg.step_s
                 self.simulator.AdvanceTo(self.context.get_time() + step)
                 phase = self._phase()
