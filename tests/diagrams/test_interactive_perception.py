@@ -223,6 +223,8 @@ def test_config_validation():
         ExploreConfig(max_rejected=0)
     with pytest.raises(ValueError, match="track_from"):
         ExploreConfig(track_from="approach")
+    with pytest.raises(ValueError, match="park_timeout_s"):
+        ExploreConfig(park=True, park_timeout_s=0.0)
 
 
 class _Rec:
