@@ -125,20 +125,18 @@ class ReperceptionConfig:
             (:meth:`planning.target_mpc.TargetModel.surface_points_W`): the camera does not
             see what the parked arm hides (after a retract in front of a door, the leaf's
             top edge, which the next approach must rise over); 0: depth points only.
-        find_again, find_again_gate_m: given the camera's view at the window's end
-            (:class:`CameraView`), features are looked for again in it once the change is
-            estimated (:func:`_found_again`): "lost" those the tracking lost (the arm
-            that pushes a link covers it, then uncovers it as it retracts), "all" every
-            feature of the first frame (the view then replaces what the tracking drifted
-            to), "off" none. A feature found again counts only when its depth puts it
-            within ``find_again_gate_m`` of where the first estimate moved it; the change
-            is then estimated again from all the features. Over a whole interaction
-            (:func:`observe_interaction`) the search is repeated from each new estimate,
-            up to ``find_again_rounds`` times, while it finds more; where fewer than
-            ``find_again_share`` of a link's first-frame features were found, its joint is
-            searched for by the features that values around the estimate find (the
-            features found near a joint that turned far past its estimate had read no
-            turn: a planar chain's middle link, -0.01 deg read for -16.27).
+        find_again, find_again_gate_m: given the camera's view at an interaction's end
+            (:class:`CameraView`; :func:`observe_interaction`), the features of the
+            interaction's first frame are looked for again in it where the windows'
+            estimate moved them (:func:`_found_again`), and the change is estimated from
+            those two frames too; a feature counts only when its depth puts it within
+            ``find_again_gate_m`` of its prediction. False: the windows' tracks only. The
+            search is repeated from each new estimate, up to ``find_again_rounds`` times,
+            while it finds more; where fewer than ``find_again_share`` of a link's
+            first-frame features were found, its joint is searched for by the features
+            that values around the estimate find (the features found near a joint that
+            turned far past its estimate had read no turn: a planar chain's middle link,
+            -0.01 deg read for -16.27).
     """
 
     box_inflate_m: float = 0.005
@@ -162,7 +160,7 @@ class ReperceptionConfig:
     depth_jump_m: float = 0.01
     touch_margin_m: float = 0.003
     model_clearance_m: float = 0.01
-    find_again: str = "lost"
+    find_again: bool = True
     find_again_gate_m: float = 0.01
     find_again_rounds: int = 3
     find_again_share: float = 0.5
@@ -208,10 +206,8 @@ class ReperceptionConfig:
             )
         if int(self.grid) < 3:
             raise ValueError(f"grid: expected an integer >= 3, got {self.grid}")
-        if self.find_again not in ("off", "lost", "all"):
-            raise ValueError(
-                f"find_again: expected 'off', 'lost' or 'all', got {self.find_again!r}"
-            )
+        if not isinstance(self.find_again, bool):
+            raise ValueError(f"find_again: expected True or False, got {self.find_again!r}")
         if not 0 < float(self.find_again_share) <= 1:
             raise ValueError(
                 f"find_again_share: expected a share in (0, 1], got {self.find_again_share}"
@@ -351,7 +347,6 @@ def observe_change(
     config: ReperceptionConfig | None = None,
     *,
     pushed: str | None = None,
-    final_view: CameraView | None = None,
 ):
     """Re-perceives the configuration after a push from the features tracked during it.
 
@@ -370,25 +365,20 @@ def observe_change(
             ``X_WC``.
         config: the re-perception parameters.
         pushed: the name of the body the push acted on, if known.
-        final_view: the camera's view at the tracks' last frame, to find features again in
-            (``config.find_again``); None: the tracks only.
 
     Returns:
         ``(q_after, details, labels)``: the new estimate (joints and floating bodies not
         observed keep their value); per joint or floating body a dict ``{observed, features,
-        inliers, rms_m}`` (and ``moved_features`` when the features that moved decided,
-        ``found_again`` with the features of its link found again in ``final_view``);
+        inliers, rms_m}`` (and ``moved_features`` when the features that moved decided);
         (N,) the link index (into ``model.bodies_with_candidates``) each
         track was given, -1 for none.
 
     Raises:
-        ValueError: tracks without depth or camera pose, a bad configuration or final view.
+        ValueError: tracks without depth or camera pose, or a bad configuration.
     """
     config = config or ReperceptionConfig()
     if tracks.xyz is None or tracks.X_WC is None:
         raise ValueError("tracks: expected 3-D positions (xyz, from depth) and X_WC")
-    if final_view is not None:
-        final_view.check(tracks.image_size)
     q_before = _full_configuration(model, q)
     labels_all = np.full(tracks.num_features, -1, dtype=np.int64)
     details: dict[str, dict] = {}
@@ -552,27 +542,6 @@ def observe_change(
         pushed=pushed,
     )
     model.set_configuration(q_before)
-    if final_view is not None and config.find_again != "off" and tracks.first_image is not None:
-        again = _found_again(
-            model,
-            q_before,
-            q_after,
-            tracks,
-            labels_all,
-            names,
-            final_view,
-            mode=config.find_again,
-            gate_m=config.find_again_gate_m,
-        )
-        if again is not None:
-            # The depth jumps were dropped from these tracks already.
-            q_after, details, labels_all = observe_change(
-                model, q_before, again[0], replace(config, depth_jump_m=0.0), pushed=pushed
-            )
-            for name in [*model.floating_bodies, *model.joints]:
-                body = name if name in model.floating_bodies else model.joints[name].child
-                if name in details:
-                    details[name]["found_again"] = int(again[1].get(body, 0))
     return q_after, details, labels_all
 
 
@@ -589,10 +558,10 @@ def _full_configuration(model, q) -> dict:
     return full
 
 
-def _found_again(model, q_before, q_after, tracks, labels, names, view, *, mode, gate_m, only=None):
+def _found_again(model, q_before, q_after, tracks, labels, names, view, *, gate_m, only=None):
     """The tracks with their last frame completed from ``view`` (see ``find_again``;
-    ``mode``: "lost" or "all"; ``gate_m``: ``find_again_gate_m``; ``only``: these links'
-    features only, or all).
+    ``gate_m``: ``find_again_gate_m``; ``only``: these links' features only, or all): the
+    features valid in the first frame and not in the last are looked for.
 
     Each link's features are predicted where the estimated change moved them (the link's
     pose at ``q_after`` against ``q_before``), and looked for by LK from the tracks' first
@@ -615,7 +584,7 @@ def _found_again(model, q_before, q_after, tracks, labels, names, view, *, mode,
     xyz = np.array(tracks.xyz, dtype=float)
     start = tracks.valid[:, 0] & np.isfinite(xyz[:, 0]).all(axis=1) & (labels >= 0)
     end = tracks.valid[:, -1] & np.isfinite(xyz[:, -1]).all(axis=1)
-    wanted = start & ~end if mode == "lost" else start
+    wanted = start & ~end
     if not wanted.any():
         return None
     depth = np.asarray(view.depth, dtype=float)
@@ -1058,7 +1027,13 @@ def observe_interaction(
     The joint change of the whole interaction is the approach window's (an arm reaching
     behind a cabinet can brush it before the push phase) plus the push window's, which
     starts afresh. A window with fewer than two frames or no features is skipped, and a
-    window that does not see a joint leaves it as it was.
+    window that does not see a joint leaves it as it was. Given the view at the
+    interaction's end (``final_view``; ``config.find_again``), the interaction is also read
+    from the approach's first frame to that view (:func:`_span_change`: the arm parked out
+    of the view at both ends, a link it hid through the push is seen there, and nothing
+    drifts), and that reading replaces the windows' for every joint and floating body it
+    observes (their details then have ``read`` "span", ``found_again`` and the windows'
+    details under ``window``).
 
     Args:
         model: the discovered :class:`~planning.target_mpc.TargetModel`.
@@ -1068,13 +1043,14 @@ def observe_interaction(
         push_tracks: the ``FeatureTracks`` from the push phase to the end.
         config: the re-perception parameters.
         pushed: the name of the model body the push acted on, if known.
+        final_view: the :class:`CameraView` at the push window's last frame, or None.
 
     Returns:
         ``(q_after, details, labels)`` as :func:`observe_change` for the push window; a
         joint the approach window changed has ``approach_change`` (rad or m) in its details.
 
     Raises:
-        ValueError: tracks without depth or camera pose, or a bad configuration.
+        ValueError: tracks without depth or camera pose, a bad configuration or final view.
     """
     config = config or ReperceptionConfig()
     q_mid, approach = dict(q), {}
@@ -1084,15 +1060,15 @@ def observe_interaction(
         and approach_tracks.num_features > 0
     ):
         q_mid, approach, _ = observe_change(model, q, approach_tracks, config)
-    q_after, details, labels = observe_change(
-        model, q_mid, push_tracks, config, pushed=pushed, final_view=final_view
-    )
+    q_after, details, labels = observe_change(model, q_mid, push_tracks, config, pushed=pushed)
     for name, d in approach.items():
         if d.get("observed") and name in details:
             before, mid = q.get(name), q_mid[name]
             if before is not None and np.ndim(mid) == 0 and np.ndim(before) == 0:
                 details[name]["approach_change"] = float(mid) - float(before)
-    if final_view is not None and config.find_again != "off" and approach_tracks is not None:
+    if final_view is not None:
+        final_view.check(push_tracks.image_size)
+    if final_view is not None and config.find_again and approach_tracks is not None:
         span = _span_change(
             model, q, q_after, approach_tracks, push_tracks, final_view, config, pushed
         )
@@ -1203,7 +1179,6 @@ def _find_in_view(model, q0, q_pred, span, labels, names, view, config, only=Non
         labels,
         names,
         view,
-        mode="lost",
         gate_m=config.find_again_gate_m,
         only=only,
     )

@@ -885,7 +885,7 @@ def test_a_link_hidden_through_the_push_is_read_from_the_first_and_last_views(do
     covered = CameraView(rgb1, depth1, mask=leaf1)
     q2, details, _ = observe_interaction(door, q, approach, push, final_view=covered)
     assert not details["joint_0_1"]["observed"] and q2["joint_0_1"] == pytest.approx(q0)
-    off = ReperceptionConfig(find_again="off")
+    off = ReperceptionConfig(find_again=False)
     q3, _, _ = observe_interaction(door, q, approach, push, off, final_view=view)
     assert q3["joint_0_1"] == pytest.approx(q0)
     with pytest.raises(ValueError, match="final_view.depth"):
