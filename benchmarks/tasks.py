@@ -106,10 +106,12 @@ class Task:
 #: than the end stop it pushes the door against. The planar
 #: chain is "RR" with a 2 kg first link that holds its end on the table (welded, the chain
 #: jams: see ``planar_chain``'s ``first_fixed``): two revolute joints, both given a target
-#: midway along their discovery motion. Its budget is 16 pushes, 8 per joint: each push
-#: on one link drags the other joint back by about 0.6 of its own motion, and both joints
+#: midway along their discovery motion. Its budget is 20 pushes, 10 per joint: each push
+#: on one link drags the other joint back by 0.5-0.8 of its own motion, and both joints
 #: start at the top of their observed ranges, so the pushes must climb down in turns,
-#: each as long as the other joint's room allows (benchmarks/results/tasks.md, session 14).
+#: each as long as the other joint's room allows, and each only as much longer than the
+#: pushes seen on its side as the drag guard's bound on its motion permits
+#: (benchmarks/results/tasks.md, sessions 14 and 15).
 TASKS: dict[str, Task] = {
     "scissors": Task("scissors", (TaskJoint("scissors_pivot", math.radians(45.0), (0.26, 0.52)),)),
     "shears": Task("shears", (TaskJoint("shears_pivot", math.radians(50.0), (0.35, 0.61)),)),
@@ -134,7 +136,7 @@ TASKS: dict[str, Task] = {
             TaskJoint("joint_1", None, (math.radians(-15.0), math.radians(15.0))),
         ),
         params={"spec": "RR", "first_mass": 2.0, "link_length": 0.16},
-        budget=16,
+        budget=20,
     ),
 }
 
@@ -525,7 +527,7 @@ def main(argv=None) -> int:
         "--budget",
         type=int,
         default=None,
-        help="manipulation pushes per trial (default: the task's, 8; the planar chain 16)",
+        help="manipulation pushes per trial (default: the task's, 8; the planar chain 20)",
     )
     parser.add_argument("--max-features", type=int, default=500)
     parser.add_argument(

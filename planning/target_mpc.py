@@ -112,6 +112,7 @@ __all__ = [
     "reactive_plan",
     "reactive_push",
     "drag_limit",
+    "longest_guarded_push",
     "first_touch",
     "select_contact",
     "solve_push_distances",
@@ -262,8 +263,8 @@ class TargetMpcConfig:
     overshoot_guard: bool = True
     parent_push_mass_ratio: float = 0.5
     drag_guard: bool = True
-    drag_prior: float = 0.5
-    drag_safety: float = 1.5
+    drag_prior: float = 0.8
+    drag_safety: float = 1.25
     solver: str = "CLARABEL"
 
     def __post_init__(self):
@@ -1356,6 +1357,10 @@ class MpcState:
             the whole interval (a drawer whose front the arm hid moved 5.1 mm in each of
             three such pushes, counted as stalls, and passed its target by 7.5 mm).
         blind: joint name -> pushes in a row on it that were not re-perceived.
+        responses: efficiency key -> ``((distance, motion), ...)``: each re-perceived
+            push's commanded distance (m, with its free travel) and the motion of its
+            joint the way it was pushed (rad or m); the drag guard bounds a longer push's
+            motion by them (see :func:`longest_guarded_push`).
         pushes: pushes made so far.
     """
 
@@ -1367,6 +1372,7 @@ class MpcState:
     drag: dict = field(default_factory=dict)
     unseen: dict = field(default_factory=dict)
     blind: dict = field(default_factory=dict)
+    responses: dict = field(default_factory=dict)
     pushes: int = 0
 
 
@@ -1593,6 +1599,45 @@ def drag_limit(
     return best, binding
 
 
+def longest_guarded_push(
+    motion: float,
+    gain: float,
+    responses,
+    config: TargetMpcConfig | None = None,
+) -> float:
+    """The longest push (its commanded distance, m, free travel included) that cannot move
+    its joint farther than ``motion``, by the pushes already seen on that side.
+
+    A push that travels ``d_i`` and moves the joint ``m_i`` bounds a longer push's motion
+    by ``m_i + k (D - d_i)`` and a shorter one's by ``m_i`` (the motion grows with the
+    travel, by at most ``k = efficiency_bounds[1] / gain`` per metre: the fingertip drives
+    the contact no faster than it moves, within the model's error in the gain); nothing
+    moves before the modelled surface, so ``k D`` bounds it too. The motion of a push
+    grows faster than its length (the free travel before contact and the contact's
+    compliance come first): on the planar chain a push of 9.9 mm turned its joint 0.92 deg
+    and one of 17.3 mm 4.41 deg, 1.6 times what the efficiency of the first predicted.
+
+    Args:
+        motion: the most the joint may move (rad or m, >= 0; ``inf``: no limit).
+        gain: the contact's gain (m of contact motion per rad or m of the joint).
+        responses: ``((d_i, m_i), ...)``, see ``MpcState.responses``.
+        config: the planner parameters.
+
+    Returns:
+        The longest commanded distance, m (``inf`` when ``motion`` is).
+    """
+    config = config or TargetMpcConfig()
+    if not math.isfinite(motion):
+        return math.inf
+    k = config.efficiency_bounds[1] / gain
+    best = max(motion, 0.0) / k
+    for d_i, m_i in responses:
+        m_i = max(float(m_i), 0.0)
+        if m_i <= motion:
+            best = max(best, float(d_i) + (motion - m_i) / k)
+    return best
+
+
 def plan_push(
     model: TargetModel,
     q: Mapping[str, float],
@@ -1734,20 +1779,22 @@ def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[P
     if config.drag_guard:
         kw = dict(key=key, state=state, config=config)
         motion, dragged = drag_limit(model, q, joint, sign, **kw)
-        seen, dragged_seen = drag_limit(model, q, joint, sign, priors=False, **kw)
-        # The drags seen so far bound the pessimistic motion; the prior for those not seen
-        # yet only the nominal one before this side's first push (bounding the pessimistic
-        # one too, twice the nominal then, left no push at all on the planar chain, whose
-        # joints all sit at the top of their observed range after discovery), and the
-        # pessimistic one from its second: a first push that moved its joint too little
-        # to learn the drag says little about the next (the chain, seeds 1 and 4: first
-        # pushes of 0.7-1.0 deg, then pushes of 9-10 deg that dragged the other joint
-        # 2.4-2.5 deg beyond its range plus margin).
-        eta_prior = eta_p if int(state.observations.get(key, 0)) >= 1 else eta
-        by_seen, by_prior = seen * contact.gain / eta_p, motion * contact.gain / eta_prior
-        longest = min(by_seen, by_prior)
+        # Before a side's first push its response is unknown and the motion the drag
+        # allows bounds its nominal motion (bounding the pessimistic one, twice that, left
+        # no push at all on the planar chain, whose joints all sit at the top of their
+        # observed range after discovery). From its first re-perceived push on, the
+        # responses seen bound how much more a longer push may move the joint (see
+        # longest_guarded_push): an efficiency read from a short push says little about
+        # a longer one (the chain, seed 1: 0.92 deg from 9.9 mm, then 4.41 deg from
+        # 17.3 mm, 1.6 times its pessimistic motion, which dragged the other joint 0.7 deg
+        # beyond its range plus margin).
+        responses = state.responses.get(key, ())
+        if responses:
+            total = longest_guarded_push(motion, contact.gain, responses, config)
+            longest = total - slack
+        else:
+            longest = motion * contact.gain / eta
         if longest < config.min_push_distance:
-            dragged = dragged_seen if by_seen <= by_prior else dragged
             d_info = model.joints[dragged]
             return PushPlan(
                 status="infeasible",
@@ -1895,6 +1942,10 @@ def update_after_push(
                 # modelled surface begins, 2.01 deg off).
                 other_side[joint] = not other_side.get(joint, False)
                 slack[key] = min(config.max_slack, plan.slack + config.min_push_distance)
+    responses = dict(state.responses)
+    if observed is not False and plan.command is not None:
+        way = 1.0 if plan.unit_motion >= 0 else -1.0
+        responses[key] = (*responses.get(key, ()), (float(plan.command.distance), way * moved))
     drag = dict(state.drag)
     # A drag ratio needs a pushed motion well above the re-perception's noise (the office
     # door at tasks seed 2: a spurious slide's 1-2 mm of noise over a 0.95 deg push read as
@@ -1925,6 +1976,7 @@ def update_after_push(
         drag=drag,
         unseen=unseen,
         blind=blind,
+        responses=responses,
         pushes=state.pushes + 1,
     )
 
