@@ -14,7 +14,8 @@ How one push is chosen (all in the world frame ``W``, metres and radians):
    one push at a time; the motion a push drags the other joints along is not aimed for,
    only bounded: a push is shortened so that every other joint stays within its observed
    range plus margin under the drag seen so far (``TargetMpcConfig.drag_guard``,
-   :func:`drag_limit`), and when that leaves no push the next joint is served.
+   :func:`drag_limit`), the push's own motion bounded by the pushes seen on its side
+   (:func:`longest_guarded_push`), and when that leaves no push the next joint is served.
 2. **Where and which way.** Candidate contact points are sampled on the faces of the
    oriented bounding boxes of the collision geometry of the joint's child link, a
    fingertip radius away from the face edges (or on given link points, with side normals
@@ -206,19 +207,24 @@ class TargetMpcConfig:
             other back by about half of its own motion, and one push so drove the other
             joint 4.06 deg beyond its range plus margin (benchmarks/results/tasks.md,
             session 11).
-        drag_prior: before a push on a joint (from a side) has been observed, the drag of
-            a joint in series with it (an ancestor or a descendant in the kinematic tree)
-            is taken to lie within ``+-drag_prior`` times the pushed joint's nominal
-            motion (the chain measured -0.48 and -0.61); observed drags bound the
-            pessimistic motion. Joints in other branches (the two slides of a set of
-            drawers) and joints of the other type (metres per radian have no prior scale:
-            an office door's model with a spurious 14 mm slide in series was stopped by
-            it) are not dragged until seen to be. Analytic chain with drags -0.5 and -0.6,
+        drag_prior: until a push on a joint (from a side) has moved it by its tolerance,
+            the drag of a joint in series with it (an ancestor or a descendant in the
+            kinematic tree) is taken to lie within ``+-drag_prior`` times the pushed
+            joint's motion (the chain measured -0.31 to -0.80 per push, the larger ones
+            from short pushes: session 15). Joints in other branches (the two slides of a
+            set of drawers) and joints of the other type (metres per radian have no prior
+            scale: an office door's model with a spurious 14 mm slide in series was
+            stopped by it) are not dragged until seen to be. The motion the drag allows
+            bounds a side's first push's nominal motion (its pessimistic motion, twice
+            that, leaves no push at the top of the chain's ranges) and, from its first
+            re-perceived push on, the motion the responses seen allow
+            (:func:`longest_guarded_push`). Analytic chain with drags -0.5 and -0.6,
             both joints at the top of their observed range as after the chain task's
             discovery: 0.5 reaches the middle in 10 pushes within the range, 0 in 9 but
             drags a joint 0.65 deg past its range plus margin.
         drag_safety: after observations, the drag interval is the observed ratios' hull
-            (with 0) widened by this factor.
+            (with 0) widened by this factor (on the chain, a side's later ratios stayed
+            within 1.25 times the hull of its earlier ones: session 15).
         solver: the cvxpy solver name.
     """
 

@@ -1052,6 +1052,35 @@ def test_a_push_never_drags_another_joint_beyond_its_range():
     assert max(q["b"] for q in trace) > allowed["b"][1] + math.radians(1.0)
 
 
+def test_free_travel_before_contact_does_not_fool_the_drag_guard():
+    """The planar chain task (session 15): the first 6-8 mm of a push move nothing, so a
+    short first push reads a small efficiency, and the longer push it then allowed turned
+    its joint 1.6 times its pessimistic motion and dragged the other 0.7 deg beyond its
+    range plus margin. Here each push moves its joint only past 7 mm of travel, drags the
+    other back by 0.7 of its motion, and both joints start at the top of their range."""
+    chain = _build(CHAIN_SDF)
+    config = TargetMpcConfig()
+    allowed = _allowed(chain, config)
+    q, target = {"a": 0.3, "b": 0.3}, {"a": 0.15, "b": 0.15}
+    state, trace = MpcState(), [dict(q)]
+    for _ in range(24):
+        plan = plan_push(chain, q, target, state, config)
+        if plan.status != "moving":
+            break
+        gain = (plan.command.distance - plan.slack) / abs(plan.unit_motion)
+        motion = math.copysign(max(plan.command.distance - 0.007, 0.0) / gain, plan.unit_motion)
+        after = dict(q)
+        after[plan.joint] += motion
+        after["b" if plan.joint == "a" else "a"] -= 0.7 * motion
+        state = update_after_push(state, plan, after, config)
+        q = after
+        trace.append(dict(q))
+    assert plan.status == "reached", plan.message
+    for values in trace:
+        for name, (lo, hi) in allowed.items():
+            assert lo - 1e-9 <= values[name] <= hi + 1e-9, (name, values[name])
+
+
 def test_the_drag_prior_is_for_joints_in_series_only():
     from planning.target_mpc import drag_limit
 
@@ -1070,8 +1099,8 @@ def test_the_drag_prior_is_for_joints_in_series_only():
     assert other == "b" and motion == pytest.approx((0.3 + m) / (0.2 * config.drag_safety))
     motion, _ = drag_limit(chain, q, "a", -1, state=state, config=config)
     assert motion == pytest.approx(m / (0.2 * config.drag_safety))
-    # At the top of b's range the prior bounds the nominal motion of a push on a: a
-    # drag of half of it stays within b's margin (the pessimistic motion is twice that).
+    # At the top of b's range the prior bounds the nominal motion of a side's first push
+    # on a: a drag of drag_prior times it stays within b's margin.
     top, target = {"a": 0.3, "b": 0.3}, {"a": 0.15, "b": 0.3}
     first = plan_push(chain, top, target, MpcState(), config)
     assert first.joint == "a"
@@ -1085,17 +1114,31 @@ def test_the_drag_prior_is_for_joints_in_series_only():
     settled = dataclasses.replace(strict, aim_fraction=1.0)  # b, 1.8 deg off, is done
     blocked = plan_push(chain, at_edge, target, seen, settled)
     assert blocked.status == "infeasible" and "could drag joint 'b'" in blocked.message
-    # From a side's second push, while its drag is still unseen (the first moved too
-    # little to learn it), the prior bounds the pessimistic motion too.
-    pushed_once = MpcState(efficiency={"a": 1.0}, observations={"a": 1})
-    second = plan_push(chain, top, target, pushed_once, config)
-    from planning.target_mpc import _pessimistic
+    # From a side's first re-perceived push on, the responses seen bound the motion of a
+    # longer push (at most efficiency_bounds[1] / gain more per metre): the first push
+    # above moved a by 0.5 deg of its nominal 2.5 (free travel first), so the second may
+    # be only a little longer, however small the efficiency that push suggests.
+    from planning.target_mpc import _pessimistic, longest_guarded_push
 
-    eta_p = _pessimistic(1.0, 1, config)
-    assert second.joint == "a" and eta_p > 1.0
+    moved = math.radians(0.5)
+    after = {"a": 0.3 - moved, "b": 0.3}
+    pushed_once = update_after_push(MpcState(), first, after, config)
+    ((d1, m1),) = pushed_once.responses["a"]
+    assert (d1, m1) == pytest.approx((first.command.distance, moved))
+    second = plan_push(chain, after, target, pushed_once, config)
+    room = m / config.drag_prior
+    k = config.efficiency_bounds[1] / second.contact.gain
+    assert second.joint == "a"
+    assert second.command.distance == pytest.approx(first.command.distance + (room - moved) / k)
     assert second.command.distance == pytest.approx(
-        m / config.drag_prior * second.contact.gain / eta_p
+        longest_guarded_push(room, second.contact.gain, pushed_once.responses["a"], config)
     )
+    # Bounding its pessimistic motion by the efficiency of the first push (0.2) would have
+    # allowed a push twice as long.
+    eta = pushed_once.efficiency["a"]
+    assert eta == pytest.approx(0.2)
+    by_efficiency = room * second.contact.gain / _pessimistic(eta, 1, config)
+    assert second.command.distance < 0.5 * by_efficiency
     # A slide in series with a hinge: no prior (metres per radian have no scale).
     mixed = _build(CHAIN_SDF.replace('name="b" type="revolute"', 'name="b" type="prismatic"'))
     assert drag_limit(mixed, {"a": 0.1, "b": 0.3}, "a", 1) == (math.inf, None)
@@ -1104,6 +1147,58 @@ def test_the_drag_prior_is_for_joints_in_series_only():
     assert drag_limit(drawer, {"slide": 0.1}, "slide", 1) == (math.inf, None)
     with pytest.raises(ValueError, match="drag_safety"):
         TargetMpcConfig(drag_safety=0.5)
+
+
+def test_the_longest_guarded_push_is_bounded_by_the_responses_seen():
+    """The planar chain (session 15): pushes of 9.9 and 17.3 mm turned its joint 0.92 and
+    4.41 deg: the free travel before contact comes first, and an efficiency read from a
+    short push under-predicts a longer one."""
+    from planning.target_mpc import longest_guarded_push
+
+    config = TargetMpcConfig()
+    gain = 0.137
+    k = config.efficiency_bounds[1] / gain  # rad per m of further travel, at most
+    allowed = math.radians(3.0)
+    # Before any response: nothing moves before the modelled surface.
+    assert longest_guarded_push(allowed, gain, (), config) == pytest.approx(allowed / k)
+    short = (0.0099, math.radians(0.92))
+    assert longest_guarded_push(allowed, gain, (short,), config) == pytest.approx(
+        0.0099 + (allowed - short[1]) / k
+    )
+    # The bound holds for the response the chain showed next (17.3 mm, 4.41 deg): the
+    # push the bound allows for 4.41 deg is no longer than 17.3 mm.
+    assert longest_guarded_push(math.radians(4.41), gain, (short,), config) <= 0.0173
+    # A response that moved more than allowed says nothing about shorter pushes; the
+    # best of the others counts. A push that moved nothing (a stall) bounds from its end.
+    far = (0.03, math.radians(10.0))
+    stall = (0.008, 0.0)
+    assert longest_guarded_push(allowed, gain, (far, stall), config) == pytest.approx(
+        0.008 + allowed / k
+    )
+    # A motion against the push (noise) counts as none.
+    assert longest_guarded_push(allowed, gain, ((0.01, -0.001),), config) == pytest.approx(
+        0.01 + allowed / k
+    )
+    assert longest_guarded_push(math.inf, gain, (short,), config) == math.inf
+    assert longest_guarded_push(0.0, gain, (), config) == 0.0
+
+
+def test_responses_are_recorded_only_for_re_perceived_pushes():
+    chain = _build(CHAIN_SDF)
+    q = {"a": 0.1, "b": 0.1}
+    plan = plan_push(chain, q, {"a": 0.25, "b": 0.1})
+    assert plan.status == "moving" and plan.unit_motion > 0
+    seen = update_after_push(MpcState(), plan, {"a": 0.12, "b": 0.1})
+    assert seen.responses == {"a": ((plan.command.distance, pytest.approx(0.02)),)}
+    twice = update_after_push(seen, plan, {"a": 0.13, "b": 0.1})
+    assert len(twice.responses["a"]) == 2
+    blind = update_after_push(MpcState(), plan, {"a": 0.1, "b": 0.1}, observed=False)
+    assert blind.responses == {}
+    # The motion is counted the way the push drives the joint.
+    down = plan_push(chain, {"a": 0.25, "b": 0.1}, {"a": 0.1, "b": 0.1})
+    assert down.unit_motion < 0
+    back = update_after_push(MpcState(), down, {"a": 0.24, "b": 0.1})
+    assert back.responses["a"][0][1] == pytest.approx(0.01)
 
 
 def test_a_drag_is_learned_only_from_a_push_that_moved_its_joint_a_tolerance():
