@@ -159,11 +159,12 @@ class TargetMpcConfig:
             pessimistic motion left no push at all).
         aim_fraction: the loop pushes on while a joint's estimated error exceeds this
             share of its tolerance, and a joint within the tolerance but not this close
-            counts as reached only when no push can be made (budget spent, one stall there,
-            no contact, the range, a shortest push that could pass the target by more than
-            the tolerance): re-perceiving the last push errs by 0.2-0.5 deg, and a
-            door the estimate stopped at 1.99 deg was 2.16 deg off (benchmarks/tasks.py
-            office_door seed 9). 1 stops at the tolerance's edge.
+            counts as reached only when no push can be made (budget spent, one stall
+            within the middle of aim and tolerance, max_stalls beyond it, no contact, the
+            range, a shortest push that could pass the target by more than the tolerance):
+            re-perceiving the last push errs by 0.2-0.5 deg, and a door the estimate
+            stopped at 1.99 deg was 2.16 deg off (benchmarks/tasks.py office_door seed 9).
+            1 stops at the tolerance's edge.
         max_slack: the most a side's pushes are extended by the travel that stalls with
             nothing moving showed free (``MpcState.slack``), m.
         still_m, still_deg: in a stall, a floating body that moved less than this (m; deg
@@ -1499,8 +1500,13 @@ def _choose_joint(model, q, target, state, config):
     if not pending:
         return "reached", "all target joints are within tolerance", None
     for n in pending:
-        # Within the tolerance already, one push that did not move it is enough.
-        limit = 1 if scaled[n] <= 1.0 else config.max_stalls
+        # Well within the tolerance already (between the aim and the tolerance's middle),
+        # one push that did not move it is enough (laptop, tasks seed 6: three stalled
+        # pushes there). Nearer the tolerance's edge the estimate's drift decides: the
+        # planar chain (tasks seed 3) stopped after one stall 1.99 deg off in the estimate,
+        # 2.46 deg in truth.
+        within = scaled[n] <= 0.5 * (1.0 + config.aim_fraction)
+        limit = 1 if within else config.max_stalls
         if state.stalls.get(n, 0) >= limit:
             return (
                 "infeasible",

@@ -468,6 +468,11 @@ def test_it_aims_inside_the_tolerance_and_settles_within_it(door):
     assert spent.status == "reached" and "budget" in spent.message and spent.command is None
     stalled = MpcState(stalls={"hinge": 1})  # within the tolerance one stall is enough
     assert plan_push(door, near, target, stalled, config).status == "reached"
+    # ... unless near its edge (1.9 deg off): there max_stalls, as outside it.
+    edge_q = {"hinge": math.radians(28.1)}
+    assert plan_push(door, edge_q, target, stalled, config).status == "moving"
+    given_up = MpcState(stalls={"hinge": config.max_stalls})
+    assert plan_push(door, edge_q, target, given_up, config).status == "reached"
     assert reactive_plan(door, near, target, config, budget_left=0).status == "reached"
     assert plan_push(door, {"hinge": math.radians(29.2)}, target, config=config).status == (
         "reached"
