@@ -498,10 +498,8 @@ def clear_pre_push_offset(
     z_top: float,
     step: float = 0.005,
     allowance: float = 0.005,
-    min_offset: float | None = None,
 ) -> tuple[float, float | None]:
-    """The pre-push offset nearest the planned one (behind it first) whose descent column
-    is free of an object's points.
+    """The smallest pre-push offset whose descent column is free of an object's points.
 
     The fingertip comes down vertically onto the pre-push point ``p_contact_W - offset *
     direction_W`` (its centre) from the height ``z_top``. A point of the object (e.g. a
@@ -509,12 +507,8 @@ def clear_pre_push_offset(
     (fingertip radius plus a margin) of that vertical line horizontally and between
     ``allowance`` above the pre-push point and ``z_top``: the fingertip would land on it
     (a door frame's lintel in front of the door panel, a tricycle's frame over the wheel).
-    Offsets from ``offset`` to ``max_offset`` in steps of ``step`` are tried in turn (the
-    push then starts that much further back along the push direction), then, when none is
-    clear, offsets below ``offset`` down to ``min_offset``, nearest first: the fingertip
-    comes down closer to the contact, between the pushed link and what stands behind the
-    pre-push point (the cupboard's open sliding door has a picture cube 4 cm behind its
-    edge, and every descent landed on the cube's corner).
+    Offsets from ``offset`` to ``max_offset`` in steps of ``step`` are tried in turn; the
+    push then starts that much further back along the push direction.
 
     Args:
         points_W: (N, 3) points of the object in the world frame, m (N may be 0).
@@ -527,8 +521,6 @@ def clear_pre_push_offset(
         step: offset increment, m (> 0).
         allowance: points up to this high above the pre-push point do not count (the
             pushed link's own bottom edge and what it rests on), m.
-        min_offset: the smallest offset to try, m (in ``(radius, offset]``: the column
-            must not hold the contact itself); None: ``offset`` (none below it).
 
     Returns:
         ``(offset, None)`` with the first clear offset, or ``(offset, z)`` with the input
@@ -558,13 +550,6 @@ def clear_pre_push_offset(
         raise ValueError(f"max_offset: expected a distance >= offset ({offset}), got {max_offset}")
     if not (np.isfinite(allowance) and allowance >= 0 and np.isfinite(z_top)):
         raise ValueError(f"allowance, z_top: expected finite values, got {allowance}, {z_top}")
-    if min_offset is None:
-        min_offset = offset
-    if not (np.isfinite(min_offset) and radius < min_offset <= offset):
-        raise ValueError(
-            f"min_offset: expected a distance in ({radius}, {offset}] m (above the column's "
-            f"radius, at most offset), got {min_offset}"
-        )
 
     def highest_in_column(o: float) -> float | None:
         if points is None:
@@ -576,10 +561,8 @@ def clear_pre_push_offset(
         return float(z[inside].max()) if np.any(inside) else None
 
     n = int(np.floor((max_offset - offset) / step + 1e-9))
-    closer = int(np.floor((offset - min_offset) / step + 1e-9))
-    tries = [offset + k * step for k in range(n + 1)]
-    tries += [offset - k * step for k in range(1, closer + 1)]
-    for o in tries:
+    for k in range(n + 1):
+        o = offset + k * step
         if highest_in_column(o) is None:
             return o, None
     return offset, highest_in_column(offset)

@@ -125,9 +125,6 @@ class PushControllerConfig:
             this) must be free of them above the pre-push point, m.
         max_pre_push_offset: with object points, the pre-push gap grows from
             ``pre_push_offset`` up to this until the column is free, m.
-        min_pre_push_offset: when no gap up to ``max_pre_push_offset`` clears the column,
-            gaps below ``pre_push_offset`` down to this are tried (the fingertip comes
-            down nearer the contact; at least ``column_margin``), m.
         travel_height: lowest fingertip height of the hover pose above the table, m.
         hover_clearance: the hover pose is at least this far above twice the contact
             height (the top of a link pushed at half its height), m.
@@ -214,7 +211,6 @@ class PushControllerConfig:
     hover_height: float = 0.08
     column_margin: float = 0.005
     max_pre_push_offset: float = 0.06
-    min_pre_push_offset: float = 0.008
     travel_height: float = 0.12
     hover_clearance: float = 0.05
     approach_lift: float = 0.1
@@ -273,11 +269,6 @@ class PushControllerConfig:
         if not self.force_fraction <= 1.0:
             raise ValueError(
                 f"force_fraction: expected a value in (0, 1], got {self.force_fraction}"
-            )
-        if self.min_pre_push_offset <= self.column_margin:
-            raise ValueError(
-                f"min_pre_push_offset: expected more than column_margin ({self.column_margin} m: "
-                f"the descent's column must not hold the contact), got {self.min_pre_push_offset}"
             )
         if self.min_reach >= self.max_reach:
             raise ValueError(
@@ -567,7 +558,6 @@ class PushController(LeafSystem):
                 offset=c.fingertip_radius + gap,
                 max_offset=c.fingertip_radius + max(gap, c.max_pre_push_offset),
                 radius=c.fingertip_radius + c.column_margin,
-                min_offset=c.fingertip_radius + max(min(gap, c.min_pre_push_offset), 0.0),
                 z_top=self._hover_z(p_pre, p_c) + c.fingertip_radius,
             )
             gap = offset - c.fingertip_radius

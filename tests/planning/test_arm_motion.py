@@ -205,18 +205,6 @@ def test_clear_pre_push_offset_steps_back_past_an_obstacle():
     # Too wide to clear within max_offset: the planned offset and the obstacle's height.
     wide = np.array([[x, 0.0, 0.2] for x in np.linspace(0.5, 0.59, 19)])
     assert clear_pre_push_offset(wide, contact, d, **kw) == (0.03, pytest.approx(0.2))
-    # Behind the pre-push point and no way past it backward (the cupboard: a picture cube
-    # 4 cm behind its open door's edge, 8 cm tall): the fingertip comes down nearer.
-    cube = np.array([[x, y, 0.08] for x in np.linspace(0.48, 0.553, 12) for y in (-0.01, 0.0)])
-    assert clear_pre_push_offset(cube, contact, d, **kw) == (0.03, pytest.approx(0.08))
-    offset, z = clear_pre_push_offset(cube, contact, d, **kw, min_offset=0.021)
-    assert z is None and offset == pytest.approx(0.025)
-    # Not below min_offset, which must keep the contact out of the column.
-    assert clear_pre_push_offset(cube, contact, d, **kw, min_offset=0.026)[1] == pytest.approx(0.08)
-    with pytest.raises(ValueError, match="min_offset"):
-        clear_pre_push_offset(cube, contact, d, **kw, min_offset=0.02)
-    with pytest.raises(ValueError, match="min_offset"):
-        clear_pre_push_offset(cube, contact, d, **kw, min_offset=0.04)
     with pytest.raises(ValueError, match="direction_W"):
         clear_pre_push_offset(lintel, contact, [0, 0, 0], **kw)
     with pytest.raises(ValueError, match="max_offset"):

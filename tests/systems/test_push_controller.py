@@ -285,8 +285,6 @@ def test_descent_that_lands_early_pushes_from_the_landing_point(arm_plant):
     np.testing.assert_allclose(state.p_from, p_tip, atol=1e-9)
     with pytest.raises(ValueError, match="landing_lag"):
         PushControllerConfig(landing_lag=0.0)
-    with pytest.raises(ValueError, match="min_pre_push_offset"):
-        PushControllerConfig(min_pre_push_offset=0.005)  # not above column_margin
 
 
 def test_descent_starting_behind_the_hover_point_is_not_a_landing(arm_plant):
