@@ -202,6 +202,13 @@ class TargetMpcConfig:
             parent with contact candidates), and keeps to it while it moves the joint
             (``MpcState.other_side``): a pair of scissors pushed on one blade turned on
             the table as a whole, its pivot carried along, and the joint did not move.
+        obstacle_margin, obstacle_min_height: a candidate whose pre-push fingertip
+            centre has two or more of the model's static points (``TargetModel.
+            obstacle_points_W``, those higher than ``obstacle_min_height`` above the
+            table) within the fingertip radius plus ``obstacle_margin`` is refused: the
+            cupboard's door pushed closed from its edge had its pre-push pose in the
+            corner of the picture cube beside it, and every descent landed on the cube
+            (tasks seed 0 with the park), m.
         drag_guard: if True a push is also shortened so that the joints it may drag along
             (the other joints of the model) stay within their observed range plus margin
             (see :func:`drag_limit`): on the planar chain task a push on one joint moved the
@@ -269,6 +276,8 @@ class TargetMpcConfig:
     reactive_gain_m_per_m: float = 0.8
     overshoot_guard: bool = True
     parent_push_mass_ratio: float = 0.5
+    obstacle_margin: float = 0.005
+    obstacle_min_height: float = 0.01
     drag_guard: bool = True
     drag_prior: float = 0.8
     drag_safety: float = 1.25
@@ -318,6 +327,8 @@ class TargetMpcConfig:
             "preferred_contact_height",
             "parent_push_mass_ratio",
             "drag_prior",
+            "obstacle_margin",
+            "obstacle_min_height",
         )
         for name in non_negative:
             v = float(getattr(self, name))
@@ -497,6 +508,9 @@ class TargetModel:
         clearance_exclude: bodies whose boxes the fingertip-clearance check ignores (e.g.
             a discovered model's static background: the bounding box of every static
             feature, the table top included, would hold every pre-push point).
+        obstacle_points_W: (N, 3) points of what stands still (a discovered model's static
+            features), in the real world, m: a pre-push pose among them is refused (see
+            :func:`select_contact`); None: none.
 
     Raises:
         ValueError: a plant that is not finalized, no revolute or prismatic joint, two
@@ -514,6 +528,7 @@ class TargetModel:
         sample_spacing: float = 0.01,
         edge_margin: float = 0.015,
         clearance_exclude=(),
+        obstacle_points_W=None,
     ):
         if not isinstance(plant, MultibodyPlant) or not plant.is_finalized():
             raise ValueError("plant: expected a finalized MultibodyPlant")
@@ -539,6 +554,16 @@ class TargetModel:
                 f"clearance_exclude: expected a collection of body names, got {clearance_exclude!r}"
             )
         self._clearance_exclude = frozenset(str(b) for b in clearance_exclude)
+        obstacles = np.zeros((0, 3)) if obstacle_points_W is None else obstacle_points_W
+        obstacles = np.asarray(obstacles, dtype=float)
+        if obstacles.size == 0:
+            obstacles = np.zeros((0, 3))
+        if obstacles.ndim != 2 or obstacles.shape[1] != 3 or not np.all(np.isfinite(obstacles)):
+            raise ValueError(
+                f"obstacle_points_W: expected finite (N, 3) points, got shape {obstacles.shape}"
+            )
+        self._obstacles = obstacles
+        self._obstacles.setflags(write=False)
         joint_ranges = dict(joint_ranges or {})
         self._joints: dict[str, JointInfo] = {}
         self._joint_objects = {}
@@ -766,6 +791,11 @@ class TargetModel:
         col = J[:, self._joint_objects[joint_name].velocity_start()].reshape(-1, 3)
         return col @ self._X_WP.rotation().matrix().T
 
+    @property
+    def obstacle_points_W(self) -> np.ndarray:
+        """(N, 3) points of what stands still, in the real world, m (read-only)."""
+        return self._obstacles
+
     def boxes_W(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """The oriented boxes the fingertip must keep out of, in the real world: (R_WO, p_WO,
         half widths) of every link but those in ``clearance_exclude``."""
@@ -933,6 +963,15 @@ def target_model_from_kinematic_model(
     # The static background's box holds every static feature (the table top included):
     # the clearance check would refuse every pre-push point, so it is left out there.
     static = [link_name(b.id) for b in model.bodies if b.static]
+    # Their features themselves are where something stands still: obstacles for the
+    # pre-push pose (the cupboard's picture cube beside its open door).
+    static_points = [b.points for b in model.bodies if b.static and len(b.points)]
+    obstacles = None
+    if static_points:
+        X = RigidTransform() if X_WM is None else X_WM
+        X = X.GetAsMatrix4() if isinstance(X, RigidTransform) else np.asarray(X, dtype=float)
+        p_M = np.concatenate(static_points)
+        obstacles = p_M @ X[:3, :3].T + X[:3, 3]
     target_model = TargetModel(
         plant,
         scene_graph=scene_graph,
@@ -940,6 +979,7 @@ def target_model_from_kinematic_model(
         sample_spacing=sample_spacing,
         edge_margin=edge_margin,
         clearance_exclude=static,
+        obstacle_points_W=obstacles,
     )
     target_model._owner = builder.Build()  # keeps the plant's owner alive
     return target_model
@@ -976,6 +1016,21 @@ class ContactChoice:
     sign: int
     num_candidates: int
     rejected: dict = field(default_factory=dict)
+
+
+def _among_obstacles(pre: np.ndarray, obstacles: np.ndarray, config) -> np.ndarray:
+    """(M,) whether each pre-push fingertip centre has at least two static points (higher
+    than ``obstacle_min_height`` above the table: the table's own features do not count)
+    within the fingertip radius plus ``obstacle_margin``."""
+    high = obstacles[obstacles[:, 2] > config.table_height + config.obstacle_min_height]
+    if len(high) < 2 or len(pre) == 0:
+        return np.zeros(len(pre), dtype=bool)
+    from scipy.spatial import cKDTree
+
+    counts = cKDTree(high).query_ball_point(
+        pre, config.fingertip_radius + config.obstacle_margin, return_length=True
+    )
+    return np.asarray(counts) >= 2
 
 
 def _inside_boxes(points: np.ndarray, boxes, inflate: float) -> np.ndarray:
@@ -1109,6 +1164,11 @@ def select_contact(
         blocked = ok & _inside_boxes(pre, model.boxes_W(), 0.9 * r)
         if np.any(blocked):
             rejected["pre-push point inside the object"] = int(np.count_nonzero(blocked))
+        ok &= ~blocked
+    if np.any(ok):
+        blocked = ok & _among_obstacles(pre, model.obstacle_points_W, config)
+        if np.any(blocked):
+            rejected["pre-push point on a static object"] = int(np.count_nonzero(blocked))
         ok &= ~blocked
     if not np.any(ok):
         detail = ", ".join(f"{n} {why}" for why, n in rejected.items()) or "none sampled"

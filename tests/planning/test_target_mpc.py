@@ -570,7 +570,8 @@ def test_pushes_not_re_perceived_bound_the_next_ones_by_what_they_may_have_moved
     assert once.stalls["slide"] == 1 and once.efficiency == {} and once.blind["slide"] == 1
     # One push not re-perceived alone does not bound the next (most hardly moved).
     again = plan_push(drawer, q, target, once, config)
-    assert again.status == "moving" and again.command.distance == plan.command.distance
+    assert again.status == "moving"
+    assert again.command.distance == pytest.approx(plan.command.distance)
     blind = update_after_push(once, again, q, config, observed=False)
     assert blind.unseen["slide"] == pytest.approx((2 * reach, 0.0))
     after = plan_push(drawer, q, target, blind, config)
@@ -807,6 +808,49 @@ def test_target_model_from_a_perceived_kinematic_model():
     camera = dataclasses.replace(_discovered_door(), frame="camera")
     with pytest.raises(ValueError, match="X_WM"):
         target_model_from_kinematic_model(camera)
+
+
+def test_a_pre_push_pose_among_static_points_is_refused():
+    """The cupboard (tasks seed 0, session 15): its door pushed closed from its edge had
+    the pre-push pose in the corner of the picture cube beside it (static features of the
+    model's background), and every descent landed on the cube."""
+    km = _discovered_door()
+    model = target_model_from_kinematic_model(km)
+    assert model.obstacle_points_W.shape == (4, 3)  # the post's features, world frame
+    q = {"joint_0_1": 0.3}
+    free, _ = select_contact(model, q, "joint_0_1", 1)
+    config = TargetMpcConfig()
+    pre = free.contact_point_W - free.direction_W * (
+        config.fingertip_radius + config.pre_push_offset
+    )
+    # A static block's corner around that pre-push pose (features 1 cm apart).
+    g = np.linspace(-0.01, 0.01, 3)
+    corner = pre + np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+    points = np.concatenate([km.bodies[0].points, corner])
+    static = dataclasses.replace(
+        km.bodies[0], points=points, feature_ids=-np.ones(len(points), int)
+    )
+    blocked_model = target_model_from_kinematic_model(
+        dataclasses.replace(km, bodies=(static, km.bodies[1]))
+    )
+    moved, _ = select_contact(blocked_model, q, "joint_0_1", 1)
+    assert moved is not None
+    assert moved.rejected.get("pre-push point on a static object", 0) >= 1
+    new_pre = moved.contact_point_W - moved.direction_W * (
+        config.fingertip_radius + config.pre_push_offset
+    )
+    assert np.min(np.linalg.norm(corner - new_pre, axis=1)) > config.fingertip_radius
+    # The table's own features (static, at its height) are no obstacle.
+    on_table = dataclasses.replace(static, points=static.points * [1.0, 1.0, 0.0] + [0, 0, 0.003])
+    flat = target_model_from_kinematic_model(
+        dataclasses.replace(km, bodies=(on_table, km.bodies[1]))
+    )
+    same, _ = select_contact(flat, q, "joint_0_1", 1)
+    np.testing.assert_allclose(same.contact_point_W, free.contact_point_W)
+    with pytest.raises(ValueError, match="obstacle_points_W"):
+        TargetModel(door_model()._plant, obstacle_points_W=[[0.0, np.nan, 0.0]])
+    with pytest.raises(ValueError, match="obstacle_margin"):
+        TargetMpcConfig(obstacle_margin=-0.001)
 
 
 def test_body_boxes_and_joint_motion_follow_the_configuration(door):
