@@ -41,40 +41,43 @@ from benchmarks.common import format_table  # noqa: E402
 
 UPPER = math.radians(30.0)
 
-#: A fixed base and two 16 cm links in series on revolute joints about z at their ends
-#: (the task's chain "RR" with ``link_length`` 0.16; the link frames are the world's),
-#: each with the observed range [0, 30] deg.
-CHAIN_SDF = f"""<?xml version="1.0"?>
-<sdf version="1.9"><model name="chain">
-  <link name="body_0">
-    <collision name="base"><pose>0.5 -0.23 0.02 0 0 0</pose>
-      <geometry><box><size>0.06 0.06 0.04</size></box></geometry></collision>
-  </link>
-  <joint name="fix" type="fixed"><parent>world</parent><child>body_0</child></joint>
-  <link name="body_1">
-    <inertial><mass>2</mass></inertial>
-    <collision name="link"><pose>0.5 -0.12 0.02 0 0 0</pose>
-      <geometry><box><size>0.04 0.16 0.04</size></box></geometry></collision>
-  </link>
-  <joint name="a" type="revolute"><parent>body_0</parent><child>body_1</child>
-    <pose relative_to="body_1">0.5 -0.2 0 0 0 0</pose>
-    <axis><xyz>0 0 1</xyz><limit><lower>0</lower><upper>{UPPER}</upper></limit></axis>
-  </joint>
-  <link name="body_2">
-    <inertial><mass>1</mass></inertial>
-    <collision name="link"><pose>0.5 0.04 0.02 0 0 0</pose>
-      <geometry><box><size>0.04 0.16 0.04</size></box></geometry></collision>
-  </link>
-  <joint name="b" type="revolute"><parent>body_1</parent><child>body_2</child>
-    <pose relative_to="body_2">0.5 -0.04 0 0 0 0</pose>
-    <axis><xyz>0 0 1</xyz><limit><lower>0</lower><upper>{UPPER}</upper></limit></axis>
-  </joint>
-</model></sdf>
-"""
+
+def chain_sdf(link_length: float = 0.16, upper: float = UPPER) -> str:
+    """A fixed base and two links of ``link_length`` in series along +y on revolute joints
+    about z at their ends (the task's chain "RR" with ``link_length`` 0.16; the link frames
+    are the world's), each with the observed range [0, ``upper``] rad."""
+    y0 = -0.2  # the first joint
+    links, joints = [], []
+    for k in (1, 2):
+        start = y0 + (k - 1) * link_length
+        links.append(
+            f'<link name="body_{k}"><inertial><mass>{3 - k}</mass></inertial>'
+            f'<collision name="link"><pose>0.5 {start + link_length / 2} 0.02 0 0 0</pose>'
+            f"<geometry><box><size>0.04 {link_length} 0.04</size></box></geometry>"
+            "</collision></link>"
+        )
+        joints.append(
+            f'<joint name="{"ab"[k - 1]}" type="revolute"><parent>body_{k - 1}</parent>'
+            f'<child>body_{k}</child><pose relative_to="body_{k}">0.5 {start} 0 0 0 0</pose>'
+            f"<axis><xyz>0 0 1</xyz><limit><lower>0</lower><upper>{upper}</upper></limit>"
+            "</axis></joint>"
+        )
+    base = (
+        '<link name="body_0"><collision name="base">'
+        f"<pose>0.5 {y0 - 0.03} 0.02 0 0 0</pose>"
+        "<geometry><box><size>0.06 0.06 0.04</size></box></geometry></collision></link>"
+        '<joint name="fix" type="fixed"><parent>world</parent><child>body_0</child></joint>'
+    )
+    return (
+        '<?xml version="1.0"?><sdf version="1.9"><model name="chain">'
+        + base
+        + "".join(a + b for a, b in zip(links, joints, strict=True))
+        + "</model></sdf>"
+    )
 
 
 def chain_model():
-    """The planning model of :data:`CHAIN_SDF`."""
+    """The planning model of :func:`chain_sdf`."""
     from pydrake.multibody.parsing import Parser
     from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
     from pydrake.systems.framework import DiagramBuilder
@@ -83,7 +86,7 @@ def chain_model():
 
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
-    Parser(plant).AddModelsFromString(CHAIN_SDF, "sdf")
+    Parser(plant).AddModelsFromString(chain_sdf(), "sdf")
     plant.Finalize()
     return TargetModel(plant, scene_graph=scene_graph)
 
