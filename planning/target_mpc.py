@@ -218,7 +218,7 @@ class TargetMpcConfig:
         drag_prior: until a push on a joint (from a side) has moved it by its tolerance,
             the drag of a joint in series with it (an ancestor or a descendant in the
             kinematic tree) is taken to lie within ``+-drag_prior`` times the pushed
-            joint's motion (the chain measured -0.31 to -0.80 per push, the larger ones
+            joint's motion (the chain measured -0.31 to -0.86 per push, the larger ones
             from short pushes: session 15). Joints in other branches (the two slides of a
             set of drawers) and joints of the other type (metres per radian have no prior
             scale: an office door's model with a spurious 14 mm slide in series was
@@ -1687,7 +1687,8 @@ def longest_guarded_push(
     moves before the modelled surface, so ``k D`` bounds it too. The motion of a push
     grows faster than its length (the free travel before contact and the contact's
     compliance come first): on the planar chain a push of 9.9 mm turned its joint 0.92 deg
-    and one of 17.3 mm 4.41 deg, 1.6 times what the efficiency of the first predicted.
+    and one of 17.3 mm 4.41 deg, 1.6 times the pessimistic motion the first's efficiency
+    predicted.
 
     Args:
         motion: the most the joint may move (rad or m, >= 0; ``inf``: no limit).
@@ -1697,8 +1698,15 @@ def longest_guarded_push(
 
     Returns:
         The longest commanded distance, m (``inf`` when ``motion`` is).
+
+    Raises:
+        ValueError: a gain that is not a positive finite value, or a NaN motion.
     """
     config = config or TargetMpcConfig()
+    if not (math.isfinite(gain) and gain > 0):
+        raise ValueError(f"gain: expected a positive contact gain, got {gain}")
+    if math.isnan(motion):
+        raise ValueError(f"motion: expected a motion >= 0 or inf, got {motion}")
     if not math.isfinite(motion):
         return math.inf
     k = config.efficiency_bounds[1] / gain

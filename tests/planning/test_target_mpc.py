@@ -1230,6 +1230,10 @@ def test_the_longest_guarded_push_is_bounded_by_the_responses_seen():
     )
     assert longest_guarded_push(math.inf, gain, (short,), config) == math.inf
     assert longest_guarded_push(0.0, gain, (), config) == 0.0
+    with pytest.raises(ValueError, match="gain"):
+        longest_guarded_push(allowed, 0.0, (), config)
+    with pytest.raises(ValueError, match="motion"):
+        longest_guarded_push(math.nan, gain, (), config)
 
 
 def test_responses_are_recorded_only_for_re_perceived_pushes():
