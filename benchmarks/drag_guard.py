@@ -1,7 +1,7 @@
 """Benchmark: the target MPC's drag guard on an analytic two-joint chain, many seeds fast.
 
-The planar chain task (``benchmarks/tasks.py``) takes minutes per trial; this one takes
-milliseconds, with the planner (``planning.target_mpc.plan_push`` and
+The planar chain task (``benchmarks/tasks.py``) takes minutes per trial; this one well
+under a second (the planner's QPs), with the planner (``planning.target_mpc.plan_push`` and
 ``update_after_push``) unchanged and the station replaced by a response the chain task
 showed (session 15, ``benchmarks/results/tasks.md``):
 
