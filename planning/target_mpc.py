@@ -92,6 +92,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from perception.evidence import KinematicModel, PushCommand
@@ -1025,8 +1026,6 @@ def _among_obstacles(pre: np.ndarray, obstacles: np.ndarray, config) -> np.ndarr
     high = obstacles[obstacles[:, 2] > config.table_height + config.obstacle_min_height]
     if len(high) < 2 or len(pre) == 0:
         return np.zeros(len(pre), dtype=bool)
-    from scipy.spatial import cKDTree
-
     counts = cKDTree(high).query_ball_point(
         pre, config.fingertip_radius + config.obstacle_margin, return_length=True
     )
