@@ -162,23 +162,38 @@ def load_target_model(path, *, X_WM=None):
     return model
 
 
-def initial_estimate(kinematic_model, target_model, last_tracks=None, config=None) -> dict:
+def initial_estimate(
+    kinematic_model, target_model, last_tracks=None, config=None, *, tail_frames: int = 3
+) -> dict:
     """The configuration estimate after exploring, in the discovered model's coordinates.
 
-    A joint's value is the last finite value of its perceived coordinate ``q`` (relative
-    to the first frame of the interaction that last revised it, which is where the model's
-    geometry is), else 0; a floating link's pose is its perceived motion over the last
-    interaction (:func:`observe_change` from the model's configuration), else the model's.
+    A joint's value is the median of the last ``tail_frames`` finite values of its
+    perceived coordinate ``q`` (relative to the first frame of the interaction that last
+    revised it, which is where the model's geometry is), else 0: the last frame a body is
+    seen in is often the one where the retracting arm begins to cover it, and its pose
+    from the few features left can jump (the office door at tasks seed 2: the door frame's
+    lintel "slid" 14.3 mm in that one frame after 0.2 mm before, which put the modelled
+    leaf 13 mm off the real one, and the leaf's hinge read 0.11 deg short there; the median
+    of three is within 0.01 deg of the truth). A floating link's pose is its perceived
+    motion over the last interaction (:func:`observe_change` from the model's
+    configuration), else the model's.
 
     Args:
         kinematic_model: the accumulated ``KinematicModel``.
         target_model: its :class:`~planning.target_mpc.TargetModel`.
         last_tracks: the last interaction's tracks (None: floating links at the model pose).
         config: the re-perception parameters.
+        tail_frames: how many of a joint's last finite values the median is taken over
+            (1: the last value).
 
     Returns:
         Joint name -> rad or m, floating body name -> (4, 4) ``X_WB``.
+
+    Raises:
+        ValueError: ``tail_frames`` is not an integer >= 1.
     """
+    if isinstance(tail_frames, bool) or int(tail_frames) != tail_frames or tail_frames < 1:
+        raise ValueError(f"tail_frames: expected an integer >= 1, got {tail_frames!r}")
     from perception.object_model import joint_name
 
     q = {name: 0.0 for name in target_model.joints}
@@ -192,7 +207,7 @@ def initial_estimate(kinematic_model, target_model, last_tracks=None, config=Non
     for j in kinematic_model.joints:
         name = joint_name(j.parent, j.child)
         if name in q and j.q is not None and np.any(np.isfinite(j.q)):
-            q[name] = float(j.q[np.isfinite(j.q)][-1])
+            q[name] = float(np.median(j.q[np.isfinite(j.q)][-int(tail_frames) :]))
     return q
 
 

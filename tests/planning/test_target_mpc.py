@@ -810,6 +810,26 @@ def test_target_model_from_a_perceived_kinematic_model():
         target_model_from_kinematic_model(camera)
 
 
+def test_the_initial_estimate_ignores_a_jump_in_the_last_frame():
+    """The office door (tasks seed 2, session 16): in the last frame its leaf was seen in,
+    the arm began to cover it and its hinge's value jumped; the last value set the
+    configuration and the modelled leaf lay off the real one."""
+    from diagrams.manipulate import initial_estimate
+
+    km = _discovered_door()
+    q = np.concatenate([np.linspace(0.0, 0.4675, 40), [0.4675, 0.4675, 0.4656], np.full(5, np.nan)])
+    moving = dataclasses.replace(km.joints[0], q=q)
+    km = dataclasses.replace(km, joints=(moving,))
+    model = target_model_from_kinematic_model(km)
+    assert initial_estimate(km, model)["joint_0_1"] == pytest.approx(0.4675)
+    assert initial_estimate(km, model, tail_frames=1)["joint_0_1"] == pytest.approx(0.4656)
+    unseen = dataclasses.replace(km, joints=(dataclasses.replace(moving, q=None),))
+    assert initial_estimate(unseen, model)["joint_0_1"] == 0.0
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="tail_frames: expected an integer >= 1"):
+            initial_estimate(km, model, tail_frames=bad)
+
+
 def test_a_pre_push_pose_among_static_points_is_refused():
     """The cupboard (tasks seed 0, session 15): its door pushed closed from its edge had
     the pre-push pose in the corner of the picture cube beside it (static features of the
