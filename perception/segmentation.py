@@ -73,6 +73,7 @@ __all__ = [
     "edge_weights",
     "merge_rigid_clusters",
     "segment_rigid_bodies",
+    "split_rigid_pieces",
 ]
 
 #: A predictor: ``predictor(tracks, *, rng) -> (N, N)`` beliefs in [0, 1].
@@ -136,6 +137,10 @@ class SegmentationConfig:
         rigid_merge_relative: the merge's inlier distance grows by this share
             of the distance the motion carries a point (see
             :func:`merge_rigid_clusters`); 0: a fixed distance.
+        rigid_merge_split_hypotheses: a cluster that moves no rigid way is split
+            into the rigid pieces of at least ``min_cluster_size`` features it
+            holds, this many 3-point motions tried per piece (see
+            :func:`merge_rigid_clusters`); 0: it is discarded whole.
         depth_jump_m: with depth, each feature's 3-D track ends where its depth
             jumps by more than this along the viewing ray in one frame (it was
             covered by a moving body; :func:`perception.rgbd.drop_depth_jumps`),
@@ -180,6 +185,7 @@ class SegmentationConfig:
     rigid_merge_share: float = 0.9
     rigid_merge_reassign_passes: int = 2
     rigid_merge_relative: float = 0.1
+    rigid_merge_split_hypotheses: int = 200
     depth_jump_m: float = 0.01
     sparse_drop_with_merge: bool = False
     arm_margin_px: float = 16.0
@@ -209,6 +215,11 @@ class SegmentationConfig:
             raise ValueError(
                 "rigid_merge_reassign_passes: expected >= 0, got "
                 f"{self.rigid_merge_reassign_passes}"
+            )
+        if int(self.rigid_merge_split_hypotheses) < 0:
+            raise ValueError(
+                "rigid_merge_split_hypotheses: expected >= 0, got "
+                f"{self.rigid_merge_split_hypotheses}"
             )
         if int(self.arm_max_features) < 1:
             raise ValueError(f"arm_max_features: expected >= 1, got {self.arm_max_features}")
@@ -398,6 +409,8 @@ def segment_rigid_bodies(
             share=float(config.rigid_merge_share),
             reassign_passes=int(config.rigid_merge_reassign_passes),
             relative=float(config.rigid_merge_relative),
+            split_min_size=max(3, min_size),
+            split_hypotheses=int(config.rigid_merge_split_hypotheses),
         )
     dragged = 0
     if sub.arm_distance_px is not None and float(config.arm_margin_px) > 0:
@@ -535,6 +548,82 @@ def _rigid_fit_inliers(
     return ok
 
 
+def split_rigid_pieces(
+    x0: np.ndarray,
+    xk: np.ndarray,
+    kn: np.ndarray,
+    rows: np.ndarray,
+    *,
+    threshold_m: float,
+    relative: float = 0.0,
+    min_size: int = 8,
+    hypotheses: int = 200,
+    rng: np.random.Generator | None = None,
+) -> list[np.ndarray]:
+    """The rigid pieces of a set of points that no one rigid motion carries.
+
+    Sequential RANSAC over the compared frames: ``hypotheses`` rigid motions, each the
+    per-frame Kabsch fit of three of the points (one drawn at random, two among its
+    eight nearest in the reference frame: a body's points lie together), are scored by
+    the points they carry within the tolerance (:func:`_tolerance2`) in every frame where
+    the point is known; the best one's inliers, refitted once
+    (:func:`_rigid_fit_inliers`), are a piece when there are at least ``min_size`` of
+    them, and the search goes on in the points left.
+
+    Args:
+        x0: (n, 3) reference points.
+        xk: (K, n, 3) the points in the compared frames.
+        kn: (K, n) where they are known (and known in the reference frame).
+        rows: the indices of the points to split.
+        threshold_m, relative: the inlier tolerance.
+        min_size: the smallest piece (>= 3).
+        hypotheses: motions tried per piece (>= 1).
+        rng: the samples' generator (``numpy.random.default_rng(0)`` if None).
+
+    Returns:
+        The pieces (arrays of indices into ``x0``), largest first; the points in none
+        are left out.
+
+    Raises:
+        ValueError: ``min_size`` below 3 or ``hypotheses`` below 1.
+    """
+    if int(min_size) < 3:
+        raise ValueError(f"min_size: expected an integer >= 3, got {min_size}")
+    if int(hypotheses) < 1:
+        raise ValueError(f"hypotheses: expected an integer >= 1, got {hypotheses}")
+    rng = np.random.default_rng(0) if rng is None else rng
+    left = np.asarray(rows, dtype=np.int64)
+    left = left[kn[:, left].any(axis=0)]  # points with motion evidence only
+    pieces = []
+    while left.size >= int(min_size):
+        pts = x0[left]
+        k = min(9, left.size)
+        near = np.argsort(((pts[:, None] - pts[None]) ** 2).sum(axis=-1), axis=1)[:, 1:k]
+        first = rng.integers(0, left.size, int(hypotheses))
+        pick = np.argsort(rng.random((int(hypotheses), k - 1)), axis=1)[:, :2]
+        sample = np.concatenate([first[:, None], near[first[:, None], pick]], axis=1)
+        w = np.zeros((int(hypotheses), kn.shape[0], left.size), dtype=bool)
+        w[np.arange(int(hypotheses))[:, None], :, sample] = True
+        w &= kn[:, left][None]
+        R, t, frame_ok = _weighted_kabsch(pts, xk[:, left], w, 3)
+        pred = np.einsum("hkij,nj->hkni", R, pts) + t[:, :, None, :]
+        res2 = ((pred - xk[:, left][None]) ** 2).sum(axis=-1)  # (H, K, r)
+        tol2 = _tolerance2(pred, pts[None, None], threshold_m, relative)
+        used = frame_ok[:, :, None] & kn[:, left][None]
+        fits = ~np.any(used & (res2 > tol2), axis=1) & used.any(axis=1)  # (H, r)
+        best = int(np.argmax(fits.sum(axis=1)))
+        inliers = left[fits[best]]
+        if inliers.size < 3:
+            break
+        inliers = inliers[_rigid_fit_inliers(x0, xk, kn, inliers, threshold_m, relative)]
+        if inliers.size < int(min_size):
+            break
+        pieces.append(inliers)
+        left = np.setdiff1d(left, inliers)
+    pieces.sort(key=lambda piece: (-piece.size, int(piece.min())))
+    return pieces
+
+
 def _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m):
     """Moves kept features to the cluster whose rigid motion fits them best.
 
@@ -576,6 +665,9 @@ def merge_rigid_clusters(
     min_rigid_share: float = 0.5,
     reassign_passes: int = 2,
     relative: float = 0.1,
+    split_min_size: int = 8,
+    split_hypotheses: int = 200,
+    rng: np.random.Generator | None = None,
 ) -> np.ndarray:
     """Merges clusters whose union still moves as one rigid body (rgbd tracks).
 
@@ -606,8 +698,13 @@ def merge_rigid_clusters(
         share: the share test, in (0, 1].
         num_frames: frames compared with the reference frame.
         min_rigid_share: first, a cluster whose own rigid fit carries less
-            than this share of its points is discarded (labels -1): no rigid
-            body moves that way (e.g. tracks that slid off their bodies).
+            than this share of its points is split into the rigid pieces it
+            holds (:func:`split_rigid_pieces`: two links that the min-cut left
+            together, e.g. the planar chain's two moving links at
+            benchmarks/tasks.py seed 8, 40 features, whose loss left the model
+            without its first joint); what no piece of at least
+            ``split_min_size`` features carries is discarded (labels -1): no
+            rigid body moves that way (e.g. tracks that slid off their bodies).
             0 disables.
         reassign_passes: last, passes that move each kept feature (with depth
             in the reference frame) to the cluster whose rigid motion carries
@@ -617,8 +714,12 @@ def merge_rigid_clusters(
             threshold (the pairwise beliefs cannot tell), but usually one
             clearly better. 0 disables.
         relative: the tolerance's growth with the motion (see above), in the
-            share tests; the reassignment keeps the fixed ``threshold_m``. 0: a
-            fixed ``threshold_m`` everywhere.
+            share tests and the split; the reassignment keeps the fixed
+            ``threshold_m``. 0: a fixed ``threshold_m`` everywhere.
+        split_min_size: the smallest rigid piece the split keeps (>= 3).
+        split_hypotheses: 3-point motion hypotheses per piece the split tries; 0:
+            a non-rigid cluster is discarded whole.
+        rng: the split's random samples (``numpy.random.default_rng(0)`` if None).
 
     Returns:
         (N,) labels with merged clusters, renumbered 0.. largest first (ties by
@@ -669,12 +770,32 @@ def merge_rigid_clusters(
             else:
                 own[c] = 0.0
         if first and min_rigid_share > 0:
-            # A cluster most of whose points no rigid motion carries is not a body.
+            # A cluster most of whose points no rigid motion carries is not one body: it
+            # is split into the rigid pieces it holds, and the rest discarded.
             bad = [c for c in ids if evidence[c] >= 3 and own[c] < min_rigid_share]
+            next_label = max(ids, default=-1) + 1
             for c in bad:
-                labels[labels == c] = -1
-            ids = [c for c in ids if c not in bad]
+                rows = np.flatnonzero(labels == c)
+                labels[rows] = -1
+                pieces = []
+                if int(split_hypotheses) > 0:
+                    pieces = split_rigid_pieces(
+                        x0,
+                        xk,
+                        kn,
+                        members[c],
+                        threshold_m=threshold_m,
+                        relative=rel,
+                        min_size=int(split_min_size),
+                        hypotheses=int(split_hypotheses),
+                        rng=rng,
+                    )
+                for piece in pieces:
+                    labels[piece] = next_label
+                    next_label += 1
             first = False
+            if bad:
+                continue  # the pieces' own fits and evidence
         best, best_score = None, None
         for i, a in enumerate(ids):
             for b in ids[i + 1 :]:

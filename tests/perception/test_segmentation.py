@@ -17,6 +17,7 @@ from perception.segmentation import (
     edge_weights,
     merge_rigid_clusters,
     segment_rigid_bodies,
+    split_rigid_pieces,
 )
 
 CAMERA_POSITION = np.array([0.6, -0.8, 0.75])
@@ -210,6 +211,8 @@ def test_bad_input_is_refused():
         SegmentationConfig(stop_fraction=0.0)
     with pytest.raises(ValueError, match="rigid_merge_reassign_passes"):
         SegmentationConfig(rigid_merge_reassign_passes=-1)
+    with pytest.raises(ValueError, match="rigid_merge_split_hypotheses: expected >= 0"):
+        SegmentationConfig(rigid_merge_split_hypotheses=-1)
 
 
 def _small_tracks_from(uv):
@@ -360,6 +363,43 @@ def test_rigid_merge_drops_a_cluster_that_moves_no_rigid_way():
     assert np.all(out[rows] == -1)
     keep = labels != 3
     assert adjusted_rand_index(labels[keep], out[keep]) == 1.0
+
+
+def test_rigid_merge_splits_a_cluster_of_two_bodies_into_them():
+    """The planar chain (benchmarks/tasks.py seed 8): the min-cut left the two moving
+    links in one cluster of 40 features, which no one rigid motion carries; discarded
+    whole, the model lost the first joint. It is split into its rigid pieces; what moves
+    no rigid way is still discarded."""
+    seq = _sequence(6, bad=0.0, lost=0.0, with_xyz=True)
+    rng = np.random.default_rng(1)
+    xyz = np.array(seq.tracks.xyz)
+    truth = seq.labels.copy()
+    junk = np.flatnonzero(truth == 0)[:6]
+    xyz[junk] += np.cumsum(rng.normal(0.0, 0.01, (junk.size, xyz.shape[1], 3)), axis=1)
+    tracks = dataclasses.replace(seq.tracks, xyz=xyz)
+    mixed = truth.copy()
+    mixed[(truth == 1) | (truth == 2)] = 1
+    mixed[junk] = 1
+    out = merge_rigid_clusters(tracks, mixed)
+    assert np.all(out[junk] == -1)
+    keep = np.ones(truth.size, bool)
+    keep[junk] = False
+    assert adjusted_rand_index(truth[keep], out[keep]) == 1.0
+    assert np.array_equal(out, merge_rigid_clusters(tracks, mixed))  # deterministic
+    whole = merge_rigid_clusters(tracks, mixed, split_hypotheses=0)
+    assert np.all(whole[mixed == 1] == -1)
+    assert adjusted_rand_index(truth[mixed == 0], whole[mixed == 0]) == 1.0
+
+
+def test_split_rigid_pieces_refuses_bad_parameters():
+    x0 = np.zeros((10, 3))
+    xk = np.zeros((2, 10, 3))
+    kn = np.ones((2, 10), bool)
+    with pytest.raises(ValueError, match="min_size: expected an integer >= 3"):
+        split_rigid_pieces(x0, xk, kn, np.arange(10), threshold_m=0.01, min_size=2)
+    with pytest.raises(ValueError, match="hypotheses: expected an integer >= 1"):
+        split_rigid_pieces(x0, xk, kn, np.arange(10), threshold_m=0.01, hypotheses=0)
+    assert split_rigid_pieces(x0, xk, kn, np.arange(5), threshold_m=0.01) == []
 
 
 def test_rgbd_predictors_recover_three_bodies_with_bad_and_lost_features():
