@@ -21,7 +21,9 @@ With depth (engineer A, session 2): :data:`RGBD_PREDICTORS` adds the metric
 :func:`perception.predictors.rigid_motion_3d` predictor to the six, and after
 the clustering :func:`merge_rigid_clusters` merges clusters whose union still
 fits one rigid motion of the depth points (graded beliefs can cut a large
-body in two) and drops clusters that fit none (tracks that slid). On rendered
+body in two), splits a cluster that no one motion carries into the rigid pieces
+it holds (two links the min-cut left together; session 16) and drops what fits
+none (tracks that slid). On rendered
 scenes the image-only predictors confirm too few same-body pairs for the
 product to separate bodies (``benchmarks/sim_segmentation.py``); the 3-D
 motion model does not suffer from perspective.
