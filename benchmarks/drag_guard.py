@@ -143,13 +143,14 @@ def run_trial(model, config, physics: Physics, seed: int, budget: int) -> dict:
     )
 
 
-def _pair(text: str, name: str, scale: float = 1.0) -> tuple[float, float]:
+def _pair(parser, text: str, name: str, scale: float = 1.0) -> tuple[float, float]:
+    """``LOW,HIGH`` times ``scale``; a bad value is the parser's error (exit status 2)."""
     try:
         lo, hi = (float(v) * scale for v in text.split(","))
     except ValueError:
-        raise SystemExit(f"error: {name}: expected LOW,HIGH, got {text!r}") from None
+        parser.error(f"{name}: expected LOW,HIGH, got {text!r}")
     if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
-        raise SystemExit(f"error: {name}: expected 0 <= LOW <= HIGH, got {text!r}")
+        parser.error(f"{name}: expected 0 <= LOW <= HIGH, got {text!r}")
     return lo, hi
 
 
@@ -174,9 +175,9 @@ def main(argv=None) -> int:
     if not (math.isfinite(args.noise_deg) and args.noise_deg >= 0):
         parser.error(f"--noise-deg: expected >= 0, got {args.noise_deg}")
     physics = Physics(
-        free_m=_pair(args.free_mm, "--free-mm", 1e-3),
-        efficiency=_pair(args.efficiency, "--efficiency"),
-        drag=_pair(args.drag, "--drag"),
+        free_m=_pair(parser, args.free_mm, "--free-mm", 1e-3),
+        efficiency=_pair(parser, args.efficiency, "--efficiency"),
+        drag=_pair(parser, args.drag, "--drag"),
         noise_rad=math.radians(args.noise_deg),
     )
     from planning.target_mpc import TargetMpcConfig

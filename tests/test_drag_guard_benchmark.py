@@ -33,11 +33,16 @@ def test_the_guard_keeps_the_range_where_no_guard_does_not(chain):
 
 
 def test_bad_arguments_exit_with_one_line(capsys):
-    with pytest.raises(SystemExit, match="--free-mm"):
-        drag_guard.main(["--free-mm", "8", "--trials", "1"])
-    with pytest.raises(SystemExit):
-        drag_guard.main(["--budgets", "0"])
-    assert "--budgets" in capsys.readouterr().err
+    for argv, name in (
+        (["--free-mm", "8", "--trials", "1"], "--free-mm: expected LOW,HIGH"),
+        (["--drag", "0.8,0.4"], "--drag: expected 0 <= LOW <= HIGH"),
+        (["--budgets", "0"], "--budgets"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            drag_guard.main(argv)
+        assert exit_info.value.code == 2
+        err = capsys.readouterr().err
+        assert name in err and "Traceback" not in err
 
 
 def test_main_prints_the_table(capsys):
