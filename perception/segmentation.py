@@ -142,7 +142,11 @@ class SegmentationConfig:
         rigid_merge_split_hypotheses: a cluster that moves no rigid way is split
             into the rigid pieces of at least ``min_cluster_size`` features it
             holds, this many 3-point motions tried per piece (see
-            :func:`merge_rigid_clusters`); 0: it is discarded whole.
+            :func:`merge_rigid_clusters`); 0: it is discarded whole. It relies on
+            ``depth_jump_m``: without that rule, features a moving body covers take its
+            depth and make rigid pieces of their own (benchmarks/results/
+            sim_segmentation.md, session 16: cupboard 8 bodies for 2), so with
+            ``depth_jump_m=0`` set this to 0 as well.
         depth_jump_m: with depth, each feature's 3-D track ends where its depth
             jumps by more than this along the viewing ray in one frame (it was
             covered by a moving body; :func:`perception.rgbd.drop_depth_jumps`),
