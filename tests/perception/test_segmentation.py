@@ -349,16 +349,21 @@ def test_rigid_merge_joins_pieces_of_one_body_only():
         merge_rigid_clusters(seq.tracks, split[:-1])
 
 
+def _drifting(tracks, rows, seed):
+    """``tracks`` with the 3-D points of ``rows`` drifting independently (a random walk of
+    1 cm a frame): tracks that slid off their bodies."""
+    rng = np.random.default_rng(seed)
+    xyz = np.array(tracks.xyz)
+    xyz[rows] += np.cumsum(rng.normal(0.0, 0.01, (len(rows), xyz.shape[1], 3)), axis=1)
+    return dataclasses.replace(tracks, xyz=xyz)
+
+
 def test_rigid_merge_drops_a_cluster_that_moves_no_rigid_way():
     seq = _sequence(6, bad=0.0, lost=0.0, with_xyz=True)
-    rng = np.random.default_rng(0)
-    xyz = np.array(seq.tracks.xyz)
     labels = seq.labels.copy()
-    rows = np.flatnonzero(labels == 2)[:20]
-    # 20 features of body 2 drift independently (a random walk of 1 cm a frame).
-    xyz[rows] += np.cumsum(rng.normal(0.0, 0.01, (rows.size, xyz.shape[1], 3)), axis=1)
+    rows = np.flatnonzero(labels == 2)[:20]  # 20 features of body 2 drift
     labels[rows] = 3
-    tracks = dataclasses.replace(seq.tracks, xyz=xyz)
+    tracks = _drifting(seq.tracks, rows, 0)
     out = merge_rigid_clusters(tracks, labels)
     assert np.all(out[rows] == -1)
     keep = labels != 3
@@ -371,12 +376,9 @@ def test_rigid_merge_splits_a_cluster_of_two_bodies_into_them():
     whole, the model lost the first joint. It is split into its rigid pieces; what moves
     no rigid way is still discarded."""
     seq = _sequence(6, bad=0.0, lost=0.0, with_xyz=True)
-    rng = np.random.default_rng(1)
-    xyz = np.array(seq.tracks.xyz)
     truth = seq.labels.copy()
     junk = np.flatnonzero(truth == 0)[:6]
-    xyz[junk] += np.cumsum(rng.normal(0.0, 0.01, (junk.size, xyz.shape[1], 3)), axis=1)
-    tracks = dataclasses.replace(seq.tracks, xyz=xyz)
+    tracks = _drifting(seq.tracks, junk, 1)
     mixed = truth.copy()
     mixed[(truth == 1) | (truth == 2)] = 1
     mixed[junk] = 1
