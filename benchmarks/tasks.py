@@ -33,10 +33,12 @@ tracked as well as 30 Hz on the scissors):
    MPC as a ``TargetConfigurationPlanner`` inside one diagram with the
    ``ConfigurationEstimator`` (:mod:`diagrams.manipulation_diagram`), in a second station
    of the same scenario started from the explored plant's state; the Python loop's
-   contact shift to the first surface the depth points show is not made there. With
-   ``--park`` the arm goes back to its initial posture after each retract (discovery
-   pushes too), so the camera sees each interaction's first and last frames unhidden and
-   the re-perception also reads each push from them.
+   contact shift to the first surface the depth points show is not made there. By
+   default (``--park``, as ``ipm manipulate``) the arm goes back to its initial posture
+   after each retract (discovery pushes too), so the camera sees each interaction's first
+   and last frames unhidden and the re-perception also reads each push from them;
+   ``--no-park`` holds the arm where the retract left it (the tools' ten-seed tables of
+   sessions 10-13 were measured so; the default changed in session 16).
 
 Scored against the truth: success (final TRUE error <= 2 degrees or 5 mm on every task
 joint), the final true error (of the worst joint), pushes used, wall time, and the largest
@@ -202,7 +204,7 @@ def run_trial(
     budget: int,
     max_features: int,
     verbose: bool = False,
-    park: bool = False,
+    park: bool = True,
 ) -> Trial:
     """Runs one trial (see the module docstring)."""
     from diagrams.interactive_perception import ExploreConfig, build_interactive_perception
@@ -540,10 +542,10 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--park",
         action=argparse.BooleanOptionalAction,
-        default=False,
+        default=True,
         help="after each retract the arm parks at its initial posture, out of the camera's "
-        "view (ExploreConfig.park; the loop then also reads each push from its first and last "
-        "views)",
+        "view (ExploreConfig.park, the default of ipm manipulate; the loop then also reads "
+        "each push from its first and last views); --no-park: the arm holds after the retract",
     )
     parser.add_argument(
         "--jsonl",
