@@ -556,7 +556,7 @@ class TargetModel:
             )
         self._clearance_exclude = frozenset(str(b) for b in clearance_exclude)
         obstacles = np.zeros((0, 3)) if obstacle_points_W is None else obstacle_points_W
-        obstacles = np.asarray(obstacles, dtype=float)
+        obstacles = np.array(obstacles, dtype=float)  # a copy: it is made read-only below
         if obstacles.size == 0:
             obstacles = np.zeros((0, 3))
         if obstacles.ndim != 2 or obstacles.shape[1] != 3 or not np.all(np.isfinite(obstacles)):

@@ -867,6 +867,9 @@ def test_a_pre_push_pose_among_static_points_is_refused():
     )
     same, _ = select_contact(flat, q, "joint_0_1", 1)
     np.testing.assert_allclose(same.contact_point_W, free.contact_point_W)
+    mine = np.array([[0.5, 0.2, 0.1]])
+    TargetModel(door_model()._plant, obstacle_points_W=mine)
+    assert mine.flags.writeable  # the caller's array is copied, not frozen
     with pytest.raises(ValueError, match="obstacle_points_W"):
         TargetModel(door_model()._plant, obstacle_points_W=[[0.0, np.nan, 0.0]])
     with pytest.raises(ValueError, match="obstacle_margin"):
