@@ -32,7 +32,11 @@ afresh. Before the structure estimator sees them, :func:`match_bodies` gives eac
 body the id of the body found before whose last known world points it overlaps most (a
 one-to-one assignment, Hungarian), or a new id. That is the simplest sound rule with a
 static camera and features re-detected every interaction; it lives here because no
-component provides it.
+component provides it. The same last known points are the segmenter's exported input
+``prior_bodies`` (once a body has been seen to move): two clusters on two bodies that
+moved apart before merge only under a tighter rigid test (a link nudged a few degrees
+beside the background is not absorbed into it; see
+:func:`perception.segmentation.merge_rigid_clusters`).
 
 Acting uses perception only: the links' world points come from the features' depth
 (camera frame -> world by the station's ``X_WC``) at the end of the last interaction,
@@ -585,8 +589,9 @@ class AnalysisDiagram:
     """The perception chain and the planner slot, evaluated once per interaction.
 
     Attributes:
-        diagram: the built diagram; exported inputs ``tracks``, ``body_motions``,
-            ``link_points_W``, ``interaction``; exported outputs ``segmentation``,
+        diagram: the built diagram; exported inputs ``tracks``, ``prior_bodies``,
+            ``body_motions``, ``link_points_W``, ``interaction``; exported outputs
+            ``segmentation``,
             ``body_motions``, ``kinematic_model``, ``sdf``, ``sdf_message``, ``command``.
         simulator: its simulator (only advanced to fire the structure estimator's update).
         context: the root context.
@@ -701,6 +706,7 @@ def build_analysis_diagram(
     planner = builder.AddSystem(planner)
     planner.set_name("planner")
     tracks_in = builder.ExportInput(seg.GetInputPort("tracks"), "tracks")
+    builder.ExportInput(seg.GetInputPort("prior_bodies"), "prior_bodies")
     builder.ConnectInput(tracks_in, sme.GetInputPort("tracks"))
     builder.Connect(seg.GetOutputPort("segmentation"), sme.GetInputPort("segmentation"))
     builder.ExportOutput(seg.GetOutputPort("segmentation"), "segmentation")
@@ -730,6 +736,7 @@ def build_analysis_diagram(
         planner=planner,
     )
     result.fix("body_motions", BodyMotions(bodies=(), t=np.zeros(0), mode=config.mode))
+    result.fix("prior_bodies", {})
     result.fix("link_points_W", {})
     result.fix("interaction", 0)
     result.fix("push_history", ())
@@ -996,6 +1003,7 @@ class InteractivePerception:
         seg_message = ""
         analysed = phase == "done" and tracks.num_features > 0 and tracks.num_frames >= 2
         if analysed:
+            self.analysis.fix("prior_bodies", self.prior_bodies())
             seg, motions = self.analysis.analyze(tracks, times)
             seg_message = seg.message
             motions, labels = self._relabel(tracks, seg, motions)
@@ -1036,6 +1044,15 @@ class InteractivePerception:
         )
         self.records.append(record)
         return record
+
+    def prior_bodies(self) -> dict[int, np.ndarray]:
+        """The segmenter's prior: each body of the model so far -> the world points where
+        its features were last seen; empty until an interaction has shown a moving body
+        (before that the bodies are only the objects seen in depth, which say nothing about
+        what moves apart)."""
+        if not (self._analysed and self.model.ok and any(not b.static for b in self.model.bodies)):
+            return {}
+        return {int(k): np.asarray(v) for k, v in self._match_points_W.items()}
 
     def _relabel(self, tracks: FeatureTracks, seg, motions: BodyMotions):
         """Maps this interaction's body indices onto the ids of the bodies seen before."""

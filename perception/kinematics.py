@@ -67,6 +67,15 @@ pushed across the table turns about a nearly fixed pivot in each push, which loo
 revolute, but about a different pivot in the next (thesis section 10.4: more pushes show a
 free body is disconnected). The pair becomes "disconnected", with that ``evidence``, and
 stays so: a later push that again looks like a single joint is one more such push.
+Before that, the new interaction's own tree is built knowing the model so far
+(``previous``): a revolute or prismatic joint of it on a static body, whose pair this push's
+free fit calls something else, is fitted once more with its own axis, one coordinate per
+frame (:func:`explain_by_joint`); when that explains the child's motion (within
+``hypothesis_tolerance_m``) it competes for the tree with its earlier confidence. A push
+that turns a link a few degrees shows arcs of a few millimetres, through which no circle
+fit is sure (the free fit said "disconnected" and, accumulated, that would have freed the
+joint), while its known axis fits them exactly; and the link's child is then hung from the
+link, not from the background whose motion the link's barely differs from.
 Bodies not seen in the new interaction are kept as they were. Re-running on concatenated
 evidence instead would need the same features tracked across interactions, which the
 tracks do not guarantee.
@@ -92,14 +101,17 @@ from perception.joint_fitting import (
     JointFittingConfig,
     body_poses,
     fit_joint,
+    relative_trajectories,
 )
 from perception.registration import kabsch
 
 __all__ = [
+    "JointExplanation",
     "KinematicsConfig",
     "StructureEstimate",
     "analyze_kinematic_structure",
     "estimate_kinematic_structure",
+    "explain_by_joint",
     "merge_kinematic_models",
     "update_kinematic_model",
 ]
@@ -129,6 +141,14 @@ class KinematicsConfig:
             about an axis 0.12-0.37 m from both, and the tree hung the last link from the
             first; a few features mislabelled across the links bring the point sets
             themselves within 1 cm). 0: off.
+        hypothesis_tolerance_m: with the model so far given (``previous`` of
+            :func:`analyze_kinematic_structure`), a revolute or prismatic joint of it on a
+            static body, whose two bodies this push's fit calls something else (a turn
+            of a few degrees fits no circle: "disconnected"), is kept in the tree when
+            its own axis explains the push: the child's motion relative to the parent,
+            fitted as one coordinate of that joint per frame, stays within this (RMS,
+            metres) of the best free rigid motion's fit (see
+            :func:`explain_by_joint`). 0: off.
         consistency_angle_deg, consistency_offset_m: two interactions' revolute or
             prismatic fits of the same joint whose axes differ by more than this angle, or
             (revolute, metric) whose axis lines are farther apart than this, contradict
@@ -144,6 +164,7 @@ class KinematicsConfig:
     touch_distance_m: float = 0.05
     consistency_angle_deg: float = 15.0
     consistency_offset_m: float = 0.04
+    hypothesis_tolerance_m: float = 0.002
 
     def __post_init__(self):
         if not isinstance(self.joint_fitting, JointFittingConfig):
@@ -161,6 +182,11 @@ class KinematicsConfig:
             v = float(getattr(self, name))
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"{name}: expected a positive number, got {v}")
+        if not (np.isfinite(self.hypothesis_tolerance_m) and self.hypothesis_tolerance_m >= 0):
+            raise ValueError(
+                "hypothesis_tolerance_m: expected a distance >= 0 (0: off), got "
+                f"{self.hypothesis_tolerance_m}"
+            )
         if not (np.isfinite(self.touch_distance_m) and self.touch_distance_m >= 0):
             raise ValueError(
                 f"touch_distance_m: expected a distance >= 0 (0: off), got {self.touch_distance_m}"
@@ -255,11 +281,186 @@ def _transform_points(X: np.ndarray, p: np.ndarray) -> np.ndarray:
     return p @ X[:3, :3].T + X[:3, 3]
 
 
+@dataclass(frozen=True)
+class JointExplanation:
+    """How well one given joint explains a push's relative motion (:func:`explain_by_joint`).
+
+    Fields:
+        q: (T,) the joint coordinate fitted in every frame (radians or metres, 0 in the
+            first frame; NaN where fewer than 3 points are seen in it and the first).
+        rms_joint: RMS distance (m) of the child's points from where the joint carries
+            them.
+        rms_free: the same for the best free rigid motion per frame (the noise floor).
+        motion: RMS displacement (m) of the child's points relative to the parent.
+    """
+
+    q: np.ndarray
+    rms_joint: float
+    rms_free: float
+    motion: float
+
+
+def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    """The rotation matrix of ``angle`` about the unit ``axis`` (Rodrigues)."""
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+
+
+def explain_by_joint(
+    parent_traj: np.ndarray,
+    child_traj: np.ndarray,
+    joint_type: str,
+    axis: np.ndarray,
+    point: np.ndarray | None = None,
+    *,
+    config: JointFittingConfig | None = None,
+) -> JointExplanation | None:
+    """Fits one coordinate of a given joint to the child's motion relative to the parent.
+
+    The joint's axis (and, revolute, a point on it) is known, e.g. from an earlier push:
+    what is left to fit per frame is one angle (revolute: the closed-form rotation about
+    the axis that best maps the first frame's points, projected on the plane normal to
+    it, onto the frame's) or one displacement (prismatic: the mean displacement along the
+    axis). Unlike a free fit of the joint (a circle through arcs of a few millimetres is
+    ill-conditioned), this stays exact for a joint that barely moved, which is why it is
+    the test of an earlier joint against a push that hardly actuated it.
+
+    Args:
+        parent_traj, child_traj: (M, T, 3) the two bodies' point trajectories (NaN where
+            missing), the same frame as ``axis`` and ``point``.
+        joint_type: "revolute" or "prismatic".
+        axis: (3,) the joint's axis direction.
+        point: (3,) a point on a revolute axis.
+        config: the fitting parameters (``min_points``, the registration's trimming).
+
+    Returns:
+        A :class:`JointExplanation`, or None when the parent's motion is unknown in every
+        frame or fewer than ``min_points`` child points are seen in the first frame.
+
+    Raises:
+        ValueError: for another joint type, or an axis (point) that is not finite.
+    """
+    config = config or JointFittingConfig()
+    if joint_type not in ("revolute", "prismatic"):
+        raise ValueError(f"joint_type: expected revolute or prismatic, got {joint_type!r}")
+    a = np.asarray(axis, dtype=np.float64)
+    if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) < 1e-12:
+        raise ValueError(f"axis: expected a finite non-zero (3,) direction, got {axis}")
+    a = a / np.linalg.norm(a)
+    o = np.zeros(3)
+    if joint_type == "revolute":
+        o = np.asarray(point, dtype=np.float64) if point is not None else np.full(3, np.nan)
+        if o.shape != (3,) or not np.all(np.isfinite(o)):
+            raise ValueError(f"point: expected a finite (3,) point on the axis, got {point}")
+    poses = body_poses(parent_traj, config=config)
+    if not np.any(np.all(np.isfinite(poses), axis=(1, 2))):
+        return None
+    rel = relative_trajectories(child_traj, poses)
+    p0 = rel[:, 0]
+    seen0 = np.all(np.isfinite(p0), axis=1)
+    if seen0.sum() < int(config.min_points):
+        return None
+    T = rel.shape[1]
+    q = np.full(T, np.nan)
+    q[0] = 0.0
+    sq_joint = sq_free = sq_motion = 0.0
+    count = 0
+    for t in range(1, T):
+        seen = seen0 & np.all(np.isfinite(rel[:, t]), axis=1)
+        if seen.sum() < 3:
+            continue
+        x0, xt = p0[seen], rel[seen, t]
+        if joint_type == "revolute":
+            u0 = (x0 - o) - np.outer((x0 - o) @ a, a)
+            ut = (xt - o) - np.outer((xt - o) @ a, a)
+            q[t] = float(np.arctan2(np.sum(np.cross(u0, ut) @ a), np.sum(u0 * ut)))
+            pred = (x0 - o) @ _rotation(a, q[t]).T + o
+        else:
+            q[t] = float(np.mean((xt - x0) @ a))
+            pred = x0 + q[t] * a
+        try:
+            R, tr = kabsch(x0, xt)
+            free = x0 @ R.T + tr
+        except ValueError:
+            free = pred
+        sq_joint += float(((xt - pred) ** 2).sum())
+        sq_free += float(((xt - free) ** 2).sum())
+        sq_motion += float(((xt - x0) ** 2).sum())
+        count += int(seen.sum())
+    if count == 0:
+        return None
+    return JointExplanation(
+        q=q,
+        rms_joint=float(np.sqrt(sq_joint / count)),
+        rms_free=float(np.sqrt(sq_free / count)),
+        motion=float(np.sqrt(sq_motion / count)),
+    )
+
+
+def _explained_joints(previous, body_motions, trajs, pair_fits, static, config):
+    """(parent, child) -> (joint in the analysis frame, tree weight) for the earlier
+    joints that explain this push (see ``previous`` of :func:`analyze_kinematic_structure`).
+    """
+    tol = float(config.hypothesis_tolerance_m)
+    if previous is None or not previous.ok or tol <= 0 or body_motions.mode != "rgbd":
+        return {}
+    X_WC = body_motions.X_WC
+    if previous.frame == "world":
+        if X_WC is None or not config.to_world:
+            return {}
+        X_CW = np.linalg.inv(np.asarray(X_WC, dtype=np.float64))
+    elif config.to_world and X_WC is not None:
+        return {}  # a camera-frame model against a world-frame analysis
+    else:
+        X_CW = np.eye(4)
+    static_before = {b.id for b in previous.bodies if b.static}
+    out = {}
+    for old in previous.joints:
+        p, c = old.parent, old.child
+        if old.type not in ("revolute", "prismatic") or p not in static or p not in static_before:
+            continue
+        if c not in trajs or c in static:
+            continue
+        f = pair_fits.get((min(p, c), max(p, c)))
+        if f is not None and f.ok and f.type == old.type:
+            continue  # this push's own fit agrees: its fresh geometry is used
+        axis = X_CW[:3, :3] @ np.asarray(old.axis, dtype=np.float64)
+        point = None
+        if old.type == "revolute":
+            point = _transform_points(X_CW, np.asarray(old.point, dtype=np.float64))
+        e = explain_by_joint(trajs[p], trajs[c], old.type, axis, point, config=config.joint_fitting)
+        if e is None or not e.rms_joint <= e.rms_free + tol:
+            continue
+        q = e.q
+        finite = q[np.isfinite(q)]
+        own = f.type if (f is not None and f.ok) else "no fit"
+        out[(p, c)] = (
+            DiscoveredJoint(
+                parent=p,
+                child=c,
+                type=old.type,
+                confidences=np.asarray(old.confidences, dtype=np.float64),
+                axis=axis / np.linalg.norm(axis),
+                point=point if point is not None else np.full(3, np.nan),
+                q_range=np.array([min(0.0, finite.min()), max(0.0, finite.max())]),
+                q=q,
+                evidence=(
+                    f"the earlier {old.type} joint on body {p} explains this push "
+                    f"({e.rms_joint * 1000:.1f} mm RMS, a free rigid motion "
+                    f"{e.rms_free * 1000:.1f} mm; its own fit: {own})"
+                ),
+            ),
+            float(np.max(old.confidences)),
+        )
+    return out
+
+
 def analyze_kinematic_structure(
     body_motions: BodyMotions,
     *,
     config: KinematicsConfig | None = None,
     feature_ids=None,
+    previous: KinematicModel | None = None,
 ) -> StructureEstimate:
     """The kinematic structure of one interaction's bodies, with its evidence.
 
@@ -268,6 +469,15 @@ def analyze_kinematic_structure(
         config: the parameters.
         feature_ids: optional (N,) ids of the tracks' features (``FeatureTracks.ids``), so
             that ``DiscoveredBody.feature_ids`` carries real ids (else -1).
+        previous: optional model so far (body ids matched to these bodies, as the
+            interactive loop keeps them). Its revolute and prismatic joints on a static
+            body are tested against this push with their own axes
+            (:func:`explain_by_joint`, ``KinematicsConfig.hypothesis_tolerance_m``, rgbd
+            only): one that explains the motion competes for the tree with its earlier
+            confidence, where this push's own fit of the pair found another type (the
+            planar chain at benchmarks/tasks.py seed 8: the first link turned 3.5 deg,
+            "disconnected" for the free fit, and the tree put the second link's joint on
+            the base).
 
     Returns:
         A :class:`StructureEstimate`; its model has ``ok=False`` and a message when no body
@@ -383,6 +593,7 @@ def analyze_kinematic_structure(
     nothing_moved = len(static) == len(ids)
     message_nothing = "nothing moved: every body is static" if nothing_moved else ""
 
+    hypotheses = _explained_joints(previous, body_motions, trajs, pair_fits, static, config)
     # The kinematic tree. All static bodies are one rigid "world" group represented by the
     # root: a moving body's edge to it is its best non-disconnected relation to any static
     # body, and its joint is then fitted against the root itself.
@@ -397,6 +608,9 @@ def analyze_kinematic_structure(
         w = _tree_weight(f, _first_points(trajs[i]), _first_points(trajs[j]), config)
         if not graph.has_edge(a, b) or graph[a][b]["weight"] < w:
             graph.add_edge(a, b, weight=w)
+    for (_, c), (_, w) in hypotheses.items():
+        if not graph.has_edge(root, c) or graph[root][c]["weight"] < w:
+            graph.add_edge(root, c, weight=w)
     tree = nx.maximum_spanning_tree(graph, weight="weight")
     # Which static body a moving body hangs from: among the static bodies whose relation
     # to it is (nearly, within ``static_parent_window``) the best, the one that touches it
@@ -411,6 +625,8 @@ def analyze_kinematic_structure(
             f = pair_fits.get((min(s_id, m), max(s_id, m)))
             if f is not None and f.ok and f.type != "disconnected":
                 cands.append((float(f.confidences.max()), s_id))
+            if (s_id, m) in hypotheses:
+                cands.append((hypotheses[(s_id, m)][1], s_id))
         if not cands:
             continue
         best = max(c for c, _ in cands)
@@ -424,6 +640,7 @@ def analyze_kinematic_structure(
         static_joints.append(joints_static)
     joints: list[DiscoveredJoint] = list(static_joints)
     tree_fits: dict[tuple[int, int], JointFit] = {}
+    kept_joints: list[DiscoveredJoint] = []  # earlier joints that explain this push
     parent_of: dict[int, int] = {}
     for comp in sorted(nx.connected_components(tree), key=min):
         if root in comp:
@@ -435,6 +652,9 @@ def analyze_kinematic_structure(
             if parent == root and child in static_parent:
                 parent = static_parent[child]
             parent_of[child] = parent
+            if (parent, child) in hypotheses:
+                kept_joints.append(hypotheses[(parent, child)][0])
+                continue
             f = pair_fits.get((parent, child))  # already fitted in this orientation
             if f is None:
                 f = fit(parent, child)
@@ -481,6 +701,9 @@ def analyze_kinematic_structure(
             q = None if q is None else s * q
             q_range = s * q_range
         joints.append(dataclasses.replace(j, axis=axis, point=point, q=q, q_range=q_range))
+    for j in kept_joints:
+        point = _transform_points(X_out, j.point) if np.all(np.isfinite(j.point)) else j.point
+        joints.append(dataclasses.replace(j, axis=R_out @ j.axis, point=point))
     bodies = []
     for b in ids:
         p0 = trajs[b][:, 0]
@@ -501,6 +724,8 @@ def analyze_kinematic_structure(
         )
     if dropped_msg:
         parts.append(dropped_msg)
+    for j in kept_joints:
+        parts.append(f"body {j.child}: {j.evidence}")
     if message_nothing:
         parts.append(message_nothing)
     model = KinematicModel(
@@ -528,6 +753,7 @@ def estimate_kinematic_structure(
     *,
     config: KinematicsConfig | None = None,
     feature_ids=None,
+    previous: KinematicModel | None = None,
 ) -> KinematicModel:
     """The ``KinematicModel`` of one interaction (see :func:`analyze_kinematic_structure`).
 
@@ -535,6 +761,7 @@ def estimate_kinematic_structure(
         body_motions: the shape and motion of every body.
         config: the parameters.
         feature_ids: optional (N,) feature ids of the tracks.
+        previous: optional model so far, whose joints this push is tested against.
 
     Returns:
         The model (``ok=False`` with a message when there is too little evidence).
@@ -542,7 +769,9 @@ def estimate_kinematic_structure(
     Raises:
         ValueError: if ``body_motions`` is not a ``BodyMotions``.
     """
-    return analyze_kinematic_structure(body_motions, config=config, feature_ids=feature_ids).model
+    return analyze_kinematic_structure(
+        body_motions, config=config, feature_ids=feature_ids, previous=previous
+    ).model
 
 
 def _body_transform(old: DiscoveredBody, new: DiscoveredBody) -> np.ndarray | None:
@@ -809,7 +1038,9 @@ def update_kinematic_model(
         ValueError: on arguments of the wrong type.
     """
     config = config or KinematicsConfig()
-    new = estimate_kinematic_structure(new_motions, config=config, feature_ids=feature_ids)
+    new = estimate_kinematic_structure(
+        new_motions, config=config, feature_ids=feature_ids, previous=previous
+    )
     if previous is None:
         return new
     return merge_kinematic_models(

@@ -47,6 +47,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from perception.clustering import ClusteringConfig, cluster_affinity
 from perception.evidence import FeatureTracks, Segmentation
@@ -74,6 +75,7 @@ __all__ = [
     "SegmentationConfig",
     "edge_weights",
     "merge_rigid_clusters",
+    "prior_labels_from_points",
     "segment_rigid_bodies",
     "split_rigid_pieces",
 ]
@@ -178,6 +180,12 @@ class SegmentationConfig:
             disables.
         arm_share: see ``arm_margin_px``, in (0, 1].
         arm_max_features: see ``arm_margin_px`` (>= 1).
+        prior_radius_m: with earlier bodies given (``prior_bodies`` of
+            :func:`segment_rigid_bodies`), a feature lies on the earlier body with a
+            point within this distance of its first 3-D position, the nearest one.
+        rigid_merge_prior_tolerance_m: the rigid merge's test for two clusters on two
+            different earlier bodies (``prior_tolerance_m`` of
+            :func:`merge_rigid_clusters`).
     """
 
     min_cluster_size: int = 8
@@ -197,6 +205,8 @@ class SegmentationConfig:
     arm_margin_px: float = 16.0
     arm_share: float = 0.9
     arm_max_features: int = 14
+    prior_radius_m: float = 0.015
+    rigid_merge_prior_tolerance_m: float = 0.0015
 
     def __post_init__(self):
         if int(self.min_cluster_size) < 1:
@@ -227,6 +237,10 @@ class SegmentationConfig:
                 "rigid_merge_split_hypotheses: expected >= 0, got "
                 f"{self.rigid_merge_split_hypotheses}"
             )
+        for name in ("prior_radius_m", "rigid_merge_prior_tolerance_m"):
+            value = float(getattr(self, name))
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name}: expected a distance > 0 in m, got {value}")
         if int(self.arm_max_features) < 1:
             raise ValueError(f"arm_max_features: expected >= 1, got {self.arm_max_features}")
         if not 0.0 < float(self.arm_share) <= 1.0:
@@ -302,6 +316,7 @@ def segment_rigid_bodies(
     config: SegmentationConfig | None = None,
     rng: np.random.Generator | None = None,
     image: np.ndarray | None = None,
+    prior_bodies: dict | None = None,
 ) -> Segmentation:
     """Groups tracked features into rigid bodies (thesis 7.3-7.4).
 
@@ -323,6 +338,11 @@ def segment_rigid_bodies(
             (``numpy.random.default_rng(0)`` if None).
         image: optional (height, width, 3) uint8 first frame for the color
             predictor; replaces ``tracks.first_image``.
+        prior_bodies: optional earlier model's bodies, body id -> (M, 3) world points
+            where its features were last seen (what the robot knows from earlier
+            interactions); with the tracks' ``xyz`` and ``X_WC`` the rigid merge holds
+            clusters on two different earlier bodies to a tighter test (see
+            :func:`merge_rigid_clusters`, ``prior_labels``). None or empty: no prior.
 
     Returns:
         A ``Segmentation`` over all features of ``tracks``: labels 0.. for the
@@ -408,6 +428,9 @@ def segment_rigid_bodies(
         ),
     )
     if merge:
+        prior = None
+        if prior_bodies:
+            prior = prior_labels_from_points(sub, prior_bodies, radius=float(config.prior_radius_m))
         sub_labels = merge_rigid_clusters(
             sub,
             sub_labels,
@@ -417,6 +440,8 @@ def segment_rigid_bodies(
             relative=float(config.rigid_merge_relative),
             split_min_size=max(3, min_size),
             split_hypotheses=int(config.rigid_merge_split_hypotheses),
+            prior_labels=prior,
+            prior_tolerance_m=float(config.rigid_merge_prior_tolerance_m),
         )
     dragged = 0
     if sub.arm_distance_px is not None and float(config.arm_margin_px) > 0:
@@ -444,6 +469,51 @@ def segment_rigid_bodies(
             else f"no cluster of at least {min_size} features among {usable.size}"
         ),
     )
+
+
+def prior_labels_from_points(
+    tracks: FeatureTracks, prior_bodies: dict, *, radius: float = 0.015
+) -> np.ndarray | None:
+    """The earlier body each feature lies on: the body of the nearest of their points
+    (world) within ``radius`` of the feature's first known 3-D position.
+
+    Args:
+        tracks: the tracks (camera-frame ``xyz`` and ``X_WC`` needed).
+        prior_bodies: body id -> (M, 3) world points (non-finite rows ignored).
+        radius: metres (> 0).
+
+    Returns:
+        (N,) int body ids, -1 where no point is that close or the feature has no depth;
+        None when the tracks have no ``xyz`` or ``X_WC``.
+
+    Raises:
+        ValueError: for a radius that is not positive, or points not (M, 3).
+    """
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius: expected a distance > 0 in m, got {radius}")
+    if tracks.xyz is None or tracks.X_WC is None:
+        return None
+    ids, points = [], []
+    for body, p in prior_bodies.items():
+        p = np.asarray(p, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise ValueError(f"prior_bodies[{body}]: expected (M, 3) points, got {p.shape}")
+        p = p[np.all(np.isfinite(p), axis=1)]
+        points.append(p)
+        ids.append(np.full(len(p), int(body), dtype=np.int64))
+    out = np.full(tracks.num_features, -1, dtype=np.int64)
+    if not points or sum(len(p) for p in points) == 0:
+        return out
+    known = tracks.valid & np.all(np.isfinite(tracks.xyz), axis=2)
+    has = known.any(axis=1)
+    first = np.argmax(known, axis=1)
+    p_C = tracks.xyz[np.arange(tracks.num_features), first]
+    X = np.asarray(tracks.X_WC, dtype=np.float64)
+    p_W = p_C[has] @ X[:3, :3].T + X[:3, 3]
+    d, k = cKDTree(np.concatenate(points)).query(p_W, k=1)
+    body = np.concatenate(ids)[np.minimum(k, sum(len(p) for p in points) - 1)]
+    out[np.flatnonzero(has)] = np.where(d <= radius, body, -1)
+    return out
 
 
 def drop_arm_dragged(
@@ -519,24 +589,27 @@ def _tolerance2(pred: np.ndarray, x0: np.ndarray, threshold_m: float, relative: 
     return (threshold_m + relative * np.linalg.norm(pred - x0, axis=-1)) ** 2
 
 
-def _rigid_fit_inliers(
+def _rigid_motions(
     x0: np.ndarray,
     xk: np.ndarray,
     kn: np.ndarray,
     rows: np.ndarray,
     threshold_m: float,
     relative: float = 0.0,
-) -> np.ndarray:
-    """(len(rows),) True where one rigid motion of ``rows`` carries the point within the threshold.
+):
+    """The rigid motion of ``rows`` per compared frame, refitted once on its inliers.
 
-    ``x0`` (n, 3) reference points, ``xk`` (K, n, 3) points in the compared
-    frames, ``kn`` (K, n) where they are known. Per compared frame, the
-    least-squares (Kabsch) transform of the rows is fitted, refitted once on
-    its inliers (so that another body's points do not drag it), and a point is
-    an inlier when it is within the tolerance (:func:`_tolerance2`) in every
-    frame where it is known and the rows define a motion. A point known in no
-    such frame is an inlier (nothing speaks against it); see
-    :func:`_informative` for the points that carry evidence.
+    ``x0`` (n, 3) reference points, ``xk`` (K, n, 3) points in the compared frames, ``kn``
+    (K, n) where they are known. Per compared frame, the least-squares (Kabsch) transform
+    of the rows is fitted and refitted once on its inliers (the points it carries within
+    the tolerance, :func:`_tolerance2`, in every frame), so that another body's points do
+    not drag it.
+
+    Returns:
+        (R (1, K, 3, 3), t (1, K, 3), frame_ok (1, K), ok (len(rows),)): the motions, the
+        frames where the rows define one, and the rows the motion carries within the
+        tolerance in every frame where they are known (a row known in no such frame is
+        an inlier: nothing speaks against it).
     """
     w = kn[:, rows][None]  # (1, K, r)
     xr0, xrk = x0[rows], xk[:, rows]
@@ -551,7 +624,32 @@ def _rigid_fit_inliers(
             R1, t1, ok1 = _weighted_kabsch(xr0, xrk, w & ok[None, None], 3)
             R = np.where(ok1[..., None, None], R1, R)
             t = np.where(ok1[..., None], t1, t)
-    return ok
+    return R, t, frame_ok, ok
+
+
+def _rigid_fit_inliers(
+    x0: np.ndarray,
+    xk: np.ndarray,
+    kn: np.ndarray,
+    rows: np.ndarray,
+    threshold_m: float,
+    relative: float = 0.0,
+) -> np.ndarray:
+    """(len(rows),) True where one rigid motion of ``rows`` carries the point within the
+    threshold (see :func:`_rigid_motions`; :func:`_informative` gives the points that
+    carry evidence)."""
+    return _rigid_motions(x0, xk, kn, rows, threshold_m, relative)[3]
+
+
+def _rms_under(motion, x0: np.ndarray, xk: np.ndarray, kn: np.ndarray, rows: np.ndarray):
+    """RMS distance (m) between ``rows``' points and where ``motion`` (from
+    :func:`_rigid_motions`) carries them, over the frames where both are known (nan if
+    none)."""
+    R, t, frame_ok = motion[:3]
+    pred = np.einsum("hkij,nj->hkni", R, x0[rows]) + t[:, :, None, :]
+    res2 = ((pred[0] - xk[:, rows]) ** 2).sum(axis=-1)  # (K, r)
+    known = kn[:, rows] & frame_ok[0][:, None]
+    return float(np.sqrt(res2[known].mean())) if known.any() else float("nan")
 
 
 def split_rigid_pieces(
@@ -674,6 +772,8 @@ def merge_rigid_clusters(
     split_min_size: int = 8,
     split_hypotheses: int = 200,
     rng: np.random.Generator | None = None,
+    prior_labels: np.ndarray | None = None,
+    prior_tolerance_m: float = 0.0015,
 ) -> np.ndarray:
     """Merges clusters whose union still moves as one rigid body (rgbd tracks).
 
@@ -726,6 +826,23 @@ def merge_rigid_clusters(
         split_hypotheses: 3-point motion hypotheses per piece the split tries; 0:
             a non-rigid cluster is discarded whole.
         rng: the split's random samples (``numpy.random.default_rng(0)`` if None).
+        prior_labels: optional (N,) int, the body of an earlier interaction's model
+            each feature lies on (-1: none; :func:`prior_labels_from_points`). Two
+            clusters that lie on two different earlier bodies (each on the one that
+            holds at least half of its features with a prior label, and at least 3)
+            were seen to move apart before: they merge only if, besides the share
+            test, the smaller one's points stay within ``prior_tolerance_m`` (RMS, over
+            its points that its own motion carries) of where the larger one's own
+            rigid motion carries them, more than its own motion does. A link that
+            turned a few degrees about a hinge beside the static background fits one
+            rigid motion with it within the 1 cm tolerance (a rotation about the hinge
+            carries both), but not the background's own motion: the planar chain's
+            first link at benchmarks/tasks.py seed 8, turned 3.5 deg, 3.9 mm RMS off
+            the background's motion (1.0 mm off its own), merged with the background,
+            and its child's joint was put on the base. The tolerance is tight because
+            the prior says which pairs to doubt; pieces of one earlier body (a door cut
+            in two by the min-cut) are never held to it.
+        prior_tolerance_m: see ``prior_labels`` (> 0).
 
     Returns:
         (N,) labels with merged clusters, renumbered 0.. largest first (ties by
@@ -737,6 +854,14 @@ def merge_rigid_clusters(
     labels = np.asarray(labels, dtype=np.int64)
     if labels.shape != (tracks.num_features,):
         raise ValueError(f"labels: expected shape ({tracks.num_features},), got {labels.shape}")
+    if prior_labels is not None:
+        prior_labels = np.asarray(prior_labels, dtype=np.int64)
+        if prior_labels.shape != labels.shape:
+            raise ValueError(
+                f"prior_labels: expected shape {labels.shape}, got {prior_labels.shape}"
+            )
+    if not (np.isfinite(prior_tolerance_m) and prior_tolerance_m > 0):
+        raise ValueError(f"prior_tolerance_m: expected a distance > 0, got {prior_tolerance_m}")
     if tracks.xyz is None or labels.max(initial=-1) < 1:
         return labels
     known = tracks.valid & np.all(np.isfinite(tracks.xyz), axis=2)
@@ -762,6 +887,32 @@ def merge_rigid_clusters(
         ok = _rigid_fit_inliers(x0, xk, kn, rows, threshold_m, rel)
         inf = informative[rows]
         return ok, inf
+
+    def prior_of(rows) -> int | None:
+        """The earlier body most of ``rows`` lie on (None: no such body)."""
+        if prior_labels is None:
+            return None
+        p = prior_labels[rows]
+        p = p[p >= 0]
+        if p.size < 3:
+            return None
+        values, counts = np.unique(p, return_counts=True)
+        k = int(np.argmax(counts))
+        return int(values[k]) if counts[k] * 2 >= p.size else None
+
+    def moved_apart(ma, mb) -> bool:
+        """Whether the smaller cluster's points leave the larger one's own motion by
+        more than ``prior_tolerance_m`` beyond its own."""
+        small, large = (ma, mb) if informative[ma].sum() <= informative[mb].sum() else (mb, ma)
+        own_motion = _rigid_motions(x0, xk, kn, small, threshold_m, rel)
+        carried = small[own_motion[3] & informative[small]]
+        if carried.size < 3:
+            return False
+        other = _rigid_motions(x0, xk, kn, large, threshold_m, rel)
+        excess = _rms_under(other, x0, xk, kn, carried) - _rms_under(
+            own_motion, x0, xk, kn, carried
+        )
+        return bool(excess > prior_tolerance_m)
 
     first = True
     while True:
@@ -816,6 +967,15 @@ def merge_rigid_clusters(
                     score = min(
                         ok[: ma.size][ia].mean() / own[a], ok[ma.size :][ib].mean() / own[b]
                     )
+                    pa, pb = prior_of(ma), prior_of(mb)
+                    if (
+                        score >= share
+                        and pa is not None
+                        and pb is not None
+                        and pa != pb
+                        and moved_apart(ma, mb)
+                    ):
+                        continue
                 else:
                     score = 1.0  # nothing speaks against the pair
                 if score >= share and (best_score is None or score > best_score):

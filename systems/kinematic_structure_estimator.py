@@ -59,8 +59,10 @@ class KinematicStructureEstimator(LeafSystem):
 
     State: one abstract value holding the accumulated model. A periodic unrestricted update
     (every ``period`` seconds) looks at the input; when a *new* ``BodyMotions`` has arrived
-    (a different start time, frame count or end time), it estimates its structure and
-    accumulates it (:func:`perception.kinematics.merge_kinematic_models`). A ``BodyMotions``
+    (a different start time, frame count or end time), it estimates its structure, testing
+    the model so far's joints against it (``previous`` of
+    :func:`perception.kinematics.analyze_kinematic_structure`), and accumulates it
+    (:func:`perception.kinematics.merge_kinematic_models`). A ``BodyMotions``
     with the same start time as the last one is the same interaction with more frames: it
     replaces that interaction's contribution instead of being counted twice. Too little
     evidence is reported on the output, never raised.
@@ -114,7 +116,7 @@ class KinematicStructureEstimator(LeafSystem):
         before = current.before if same_interaction else current.model
         interactions = current.interactions + (0 if same_interaction else 1)
         try:
-            new = _estimate(motions, config=self._config)
+            new = _estimate(motions, config=self._config, previous=before)
         except ValueError as e:  # malformed evidence: a state, not a crash
             new = KinematicModel(bodies=(), joints=(), ok=False, message=f"bad evidence: {e}")
         if before is None or not before.ok:

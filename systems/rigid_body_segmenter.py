@@ -39,6 +39,7 @@ class RigidBodySegmenter(LeafSystem):
         name: RigidBodySegmenter
         input_ports:
         - tracks
+        - prior_bodies (optional)
         output_ports:
         - segmentation
 
@@ -51,6 +52,10 @@ class RigidBodySegmenter(LeafSystem):
             feature labelled -1: inside a running diagram too little evidence
             is a state, never an exception. No relative motion at all gives one
             body with ``no_relative_motion=True``.
+        prior_bodies: optional abstract ``dict`` body id -> (M, 3) world points: the
+            bodies of the model so far, where their features were last seen (see
+            ``segment_rigid_bodies``). Unconnected or empty: no prior. A value that is
+            not such a dict is reported on the output like any bad input.
 
     When it analyses: the output is computed on demand and cached by Drake
     until the ``tracks`` input changes. The segmentation of 500 features over
@@ -104,11 +109,15 @@ class RigidBodySegmenter(LeafSystem):
                 )
             ),
         )
+        self._prior = self.DeclareAbstractInputPort("prior_bodies", AbstractValue.Make({}))
         self._segmentation = self.DeclareAbstractOutputPort(
             "segmentation",
             lambda: AbstractValue.Make(_empty_segmentation("no tracks yet")),
             self._calc,
-            prerequisites_of_calc={self.input_port_ticket(self._tracks.get_index())},
+            prerequisites_of_calc={
+                self.input_port_ticket(self._tracks.get_index()),
+                self.input_port_ticket(self._prior.get_index()),
+            },
         )
 
     def _calc(self, context, output) -> None:
@@ -124,6 +133,16 @@ class RigidBodySegmenter(LeafSystem):
         if tracks.num_features == 0:
             output.set_value(_empty_segmentation("no tracked features yet"))
             return
+        prior = self._prior.Eval(context) if self._prior.HasValue(context) else {}
+        if not isinstance(prior, dict):
+            output.set_value(
+                _empty_segmentation(
+                    f"prior_bodies: expected a dict of body id -> points, got "
+                    f"{type(prior).__name__}",
+                    tracks.ids,
+                )
+            )
+            return
         try:
             seg = segment_rigid_bodies(
                 tracks,
@@ -131,6 +150,7 @@ class RigidBodySegmenter(LeafSystem):
                 baseline=self._baseline,
                 config=self._config,
                 rng=np.random.default_rng(self._seed),
+                prior_bodies=prior,
             )
         except ValueError as e:  # too little evidence, reported on the port
             seg = _empty_segmentation(f"cannot segment yet: {e}", tracks.ids)

@@ -409,6 +409,7 @@ def test_one_interaction_end_to_end_on_a_small_scene():
         _small_scenario(320, 240),
         config=ExploreConfig(max_pushes=1, tracker=TrackerConfig(max_features=150)),
     )
+    assert ip.prior_bodies() == {}  # nothing seen to move yet: no prior for the segmenter
     records = ip.run()
     (rec,) = records
     assert rec.phase == "done", rec.status
@@ -429,6 +430,11 @@ def test_one_interaction_end_to_end_on_a_small_scene():
         assert ip.link_points_W  # perceived links to aim the next push at
         assert set(ip.link_points_W) >= {int(b) for b in np.unique(rec.labels[rec.labels >= 0])}
         assert isinstance(ip.plan_next(), PushCommand)
+    if ip.model.ok and any(not b.static for b in ip.model.bodies):
+        # The next push's segmentation knows the bodies found, where they were last seen.
+        prior = ip.prior_bodies()
+        assert set(prior) >= {int(b) for b in np.unique(rec.labels[rec.labels >= 0])}
+        assert all(p.ndim == 2 and p.shape[1] == 3 for p in prior.values())
 
 
 def test_a_body_hidden_while_the_body_it_rests_on_slid_is_matched_where_it_was_carried():

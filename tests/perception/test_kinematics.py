@@ -20,6 +20,7 @@ from perception.kinematics import (
     KinematicsConfig,
     analyze_kinematic_structure,
     estimate_kinematic_structure,
+    explain_by_joint,
     merge_kinematic_models,
     update_kinematic_model,
 )
@@ -294,6 +295,73 @@ def test_evidence_accumulates_over_interactions():
     assert merge_kinematic_models(model, empty).joints == model.joints
     assert merge_kinematic_models(empty, model) is model
     assert update_kinematic_model(None, second_scene.motions).ok
+
+
+def test_an_earlier_joint_explains_a_push_that_barely_moved_it():
+    """Push 1 opens the door 50 deg; push 2 turns it 5 deg, too little for a free fit (a
+    circle through arcs of a few mm: "disconnected", with evidence against the joint).
+    Tested with its own axis, the earlier joint explains push 2 and stays, its range
+    widened; with the test off the door came out free."""
+    rng = np.random.default_rng(6)
+    first = estimate_kinematic_structure(cabinet_scene(rng, background=False, drawer=0.0).motions)
+    hinge = joint_of(first, 2)
+    assert hinge.type == "revolute"
+    nudge = cabinet_scene(rng, background=False, drawer=0.0, door=0.1).motions
+    off = KinematicsConfig(hypothesis_tolerance_m=0.0)
+    assert joint_of(estimate_kinematic_structure(nudge), 2).type == "disconnected"
+    assert joint_of(update_kinematic_model(first, nudge, config=off), 2).type == "disconnected"
+    est = analyze_kinematic_structure(nudge, previous=first)
+    kept = joint_of(est.model, 2)
+    assert kept.type == "revolute" and kept.parent == 1
+    assert np.allclose(kept.axis, hinge.axis) and np.allclose(kept.point, hinge.point)
+    assert np.degrees(kept.q_range[1]) == pytest.approx(5.0, abs=0.3)
+    assert "explains this push" in kept.evidence and "body 2" in est.model.message
+    model = update_kinematic_model(first, nudge)
+    door = joint_of(model, 2)
+    assert door.type == "revolute"
+    assert np.degrees(door.q_range[1] - door.q_range[0]) > 50.0  # 50 deg, then 5 more
+    # A joint this push's own fit agrees with is fitted afresh, not kept.
+    again = cabinet_scene(rng, background=False, drawer=0.0, door=0.5).motions
+    assert (
+        "explains"
+        not in joint_of(analyze_kinematic_structure(again, previous=first).model, 2).evidence
+    )
+    # Monocular motions are not tested (no metric residual).
+    mono = dataclasses.replace(nudge, mode="monocular")
+    assert "explains" not in analyze_kinematic_structure(mono, previous=first).model.message
+
+
+def test_explain_by_joint_fits_one_coordinate_of_a_known_joint():
+    rng = np.random.default_rng(3)
+    n, frames = 40, 20
+    axis = np.array([0.0, 0.0, 1.0])
+    hinge = np.array([0.1, 0.0, 0.0])
+    parent = np.repeat(box_cloud(rng, n, np.zeros(3), [0.2, 0.2, 0.02])[:, None], frames, 1)
+    pts = box_cloud(rng, n, hinge + np.array([0.1, 0.0, 0.0]), [0.15, 0.05, 0.02])
+    q_true = np.linspace(0.0, 0.3, frames)
+    child = np.stack(
+        [(pts - hinge) @ rotation(axis, q).T + hinge for q in q_true], axis=1
+    ) + rng.normal(0.0, 0.0005, (n, frames, 3))
+    e = explain_by_joint(parent, child, "revolute", axis, hinge)
+    assert np.allclose(e.q, q_true, atol=0.005)
+    assert e.rms_joint < e.rms_free + 0.0005 and e.motion > 0.003  # 0.5 mm noise
+    # The same motion about an axis 5 cm away is explained far worse (a turn of a few
+    # degrees could not tell: 5 cm x 0.05 rad is 2.5 mm).
+    wrong = explain_by_joint(parent, child, "revolute", axis, hinge + [0.0, 0.05, 0.0])
+    assert wrong.rms_joint > e.rms_joint + 0.002
+    # Prismatic: the displacement along the axis.
+    slide = parent[:, :1] + np.linspace(0.0, 0.01, frames)[None, :, None] * [1.0, 0.0, 0.0]
+    p = explain_by_joint(parent, slide + [0.0, 0.0, 0.1], "prismatic", [2.0, 0.0, 0.0])
+    assert p.q[-1] == pytest.approx(0.01) and p.rms_joint < 1e-9
+    assert explain_by_joint(parent, child[:3], "revolute", axis, hinge) is None
+    with pytest.raises(ValueError, match="joint_type"):
+        explain_by_joint(parent, child, "rigid", axis, hinge)
+    with pytest.raises(ValueError, match="axis"):
+        explain_by_joint(parent, child, "revolute", [0.0, 0.0, 0.0], hinge)
+    with pytest.raises(ValueError, match="point"):
+        explain_by_joint(parent, child, "revolute", axis, None)
+    with pytest.raises(ValueError, match="hypothesis_tolerance_m"):
+        KinematicsConfig(hypothesis_tolerance_m=-1.0)
 
 
 def _synthetic_model(scene_name: str, seed: int):

@@ -16,6 +16,7 @@ from perception.segmentation import (
     drop_arm_dragged,
     edge_weights,
     merge_rigid_clusters,
+    prior_labels_from_points,
     segment_rigid_bodies,
     split_rigid_pieces,
 )
@@ -470,13 +471,14 @@ def test_drop_arm_dragged_keeps_the_largest_body_and_renumbers():
         SegmentationConfig(arm_margin_px=-1.0)
 
 
-def _door_sequence(seed):
-    """The synthetic cabinet door turning 0.5 rad about its hinge, rgbd tracks (1 mm noise)."""
+def _door_sequence(seed, turn=0.5):
+    """The synthetic cabinet door turning ``turn`` rad about its hinge, rgbd tracks (1 mm
+    noise)."""
     rng = np.random.default_rng(seed)
     scene = synthetic.door_scene(rng, features_per_body=150)
     frames = 30
     motion = synthetic.SyntheticMotion(
-        t=np.arange(frames) / 30.0, q={"hinge": np.linspace(0.0, 0.5, frames)}
+        t=np.arange(frames) / 30.0, q={"hinge": np.linspace(0.0, turn, frames)}
     )
     return synthetic.generate(
         scene,
@@ -518,6 +520,71 @@ def test_rigid_merge_moves_features_near_a_hinge_to_the_body_that_carries_them()
             config=SegmentationConfig(rigid_merge=True, rigid_merge_reassign_passes=passes),
         )
         assert adjusted_rand_index(truth, seg.labels) == pytest.approx(expected)
+
+
+def test_rigid_merge_keeps_apart_bodies_that_moved_apart_before():
+    """A door nudged 1.7 deg beside its frame: one rotation about the hinge carries both
+    within the 1 cm tolerance, and they merge. Known from an earlier push to be two
+    bodies (prior labels), the door's points are held to the frame's own motion (a few
+    mm off it): they stay apart. Pieces of one earlier body still merge, and so do two
+    pieces on two earlier bodies that move as one."""
+    seq = _door_sequence(11, turn=0.03)
+    truth = seq.labels.copy()
+    kw = {"reassign_passes": 0}
+    merged = merge_rigid_clusters(seq.tracks, truth, **kw)
+    assert np.unique(merged[merged >= 0]).size == 1
+    apart = merge_rigid_clusters(seq.tracks, truth, prior_labels=truth, **kw)
+    assert adjusted_rand_index(truth, apart) == 1.0
+    one_body = merge_rigid_clusters(seq.tracks, truth, prior_labels=np.zeros_like(truth), **kw)
+    assert np.array_equal(one_body, merged)
+    # The door (opened 0.5 rad) in two halves, each on its own earlier body: they move
+    # as one and merge.
+    wide = _door_sequence(12)
+    rows = np.flatnonzero(wide.labels == 1)
+    u = wide.tracks.uv[rows, 0, 0]
+    halves = wide.labels.copy()
+    halves[rows[u > np.median(u)]] = 2
+    out = merge_rigid_clusters(wide.tracks, halves, prior_labels=halves, **kw)
+    assert adjusted_rand_index(wide.labels, out) == 1.0
+    # A generous tolerance lets the nudged door merge again.
+    loose = merge_rigid_clusters(
+        seq.tracks, truth, prior_labels=truth, prior_tolerance_m=0.05, **kw
+    )
+    assert np.array_equal(loose, merged)
+    with pytest.raises(ValueError, match="prior_labels"):
+        merge_rigid_clusters(seq.tracks, truth, prior_labels=truth[:-1])
+    with pytest.raises(ValueError, match="prior_tolerance_m"):
+        merge_rigid_clusters(seq.tracks, truth, prior_tolerance_m=0.0)
+
+
+def test_segment_rigid_bodies_takes_the_earlier_bodies_as_world_points():
+    seq = _door_sequence(11, turn=0.03)
+    truth = seq.labels.copy()
+    tracks = seq.tracks
+    X = np.asarray(tracks.X_WC)
+    p_W = tracks.xyz[:, 0] @ X[:3, :3].T + X[:3, 3]
+    bodies = {7: p_W[truth == 0], 9: p_W[truth == 1]}
+    prior = prior_labels_from_points(tracks, bodies, radius=0.005)
+    assert np.array_equal(prior, np.where(truth == 0, 7, 9))
+    far = prior_labels_from_points(tracks, {3: p_W[truth == 0] + [0.0, 0.0, 1.0]})
+    assert np.all(far == -1)
+    assert prior_labels_from_points(dataclasses.replace(tracks, xyz=None), bodies) is None
+    with pytest.raises(ValueError, match="radius"):
+        prior_labels_from_points(tracks, bodies, radius=0.0)
+    with pytest.raises(ValueError, match=r"prior_bodies\[7\]"):
+        prior_labels_from_points(tracks, {7: np.zeros((4, 2))})
+
+    def labels_given(tracks, *, rng=None):
+        return (truth[:, None] == truth[None, :]).astype(float)
+
+    config = SegmentationConfig(rigid_merge=True, rigid_merge_reassign_passes=0)
+    kw = {"predictors": (labels_given,), "baseline": (), "config": config}
+    assert segment_rigid_bodies(tracks, **kw).num_bodies == 1
+    seg = segment_rigid_bodies(tracks, prior_bodies=bodies, **kw)
+    assert seg.num_bodies == 2 and adjusted_rand_index(truth, seg.labels) == 1.0
+    assert segment_rigid_bodies(tracks, prior_bodies={}, **kw).num_bodies == 1
+    with pytest.raises(ValueError, match="prior_radius_m"):
+        SegmentationConfig(prior_radius_m=0.0)
 
 
 def test_rigid_merge_reassignment_moves_nothing_when_the_labels_are_right():

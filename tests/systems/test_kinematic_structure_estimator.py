@@ -63,6 +63,26 @@ def test_accumulates_interactions_on_new_body_motions():
     assert dut.num_interactions(context) == 2
 
 
+def test_tests_the_model_so_far_against_a_push_that_barely_moved_a_joint():
+    """The door opened 50 deg, then nudged 5 deg (a free fit calls that "disconnected"):
+    the estimator hands the model so far to the structure estimate, whose hinge explains
+    the nudge, and the door stays revolute."""
+    rng = np.random.default_rng(6)
+    first = cabinet_scene(rng, background=False, drawer=0.0).motions
+    nudge = shifted(cabinet_scene(rng, background=False, drawer=0.0, door=0.1).motions, 5.0)
+    dut = KinematicStructureEstimator(period=0.1)
+    context = dut.CreateDefaultContext()
+    sim = Simulator(dut, context)
+    dut.get_input_port(0).FixValue(context, first)
+    sim.AdvanceTo(0.05)
+    dut.get_input_port(0).FixValue(context, nudge)
+    sim.AdvanceTo(0.25)
+    model = dut.get_output_port(0).Eval(context)
+    assert dut.num_interactions(context) == 2
+    assert joint_types(model)[2] == "revolute", model.message
+    assert "explains this push" in model.message
+
+
 def test_growing_interaction_replaces_its_own_contribution():
     rng = np.random.default_rng(1)
     full = cabinet_scene(rng, background=False, drawer=0.0, num_frames=30).motions

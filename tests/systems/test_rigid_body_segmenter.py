@@ -8,6 +8,7 @@ from perception.evidence import FeatureTracks, Segmentation
 from perception.predictors import relative_motion
 from perception.segmentation import DEFAULT_PREDICTORS, SegmentationConfig
 from systems.rigid_body_segmenter import RigidBodySegmenter
+from tests.perception.test_segmentation import _door_sequence
 
 CAMERA_POSITION = np.array([0.6, -0.8, 0.75])
 
@@ -43,9 +44,38 @@ def _tracks(seed=0, num=50, frames=30):
 
 def test_ports():
     dut = RigidBodySegmenter()
-    assert dut.num_input_ports() == 1 and dut.num_output_ports() == 1
+    assert dut.num_input_ports() == 2 and dut.num_output_ports() == 1
     assert dut.get_input_port(0).get_name() == "tracks"
+    assert dut.get_input_port(1).get_name() == "prior_bodies"
     assert dut.get_output_port(0).get_name() == "segmentation"
+
+
+def test_prior_bodies_keep_a_nudged_door_apart_from_its_frame():
+    """The door turned 1.7 deg merges with its frame; given the two bodies of an earlier
+    model (world points), it stays apart. The prior is optional; a wrong value is a
+    state on the output."""
+    seq = _door_sequence(11, turn=0.03)
+    truth = seq.labels.copy()
+
+    def labels_given(tracks, *, rng=None):
+        return (truth[:, None] == truth[None, :]).astype(float)
+
+    dut = RigidBodySegmenter(
+        predictors=(labels_given,),
+        baseline=(),
+        config=SegmentationConfig(rigid_merge=True, rigid_merge_reassign_passes=0),
+    )
+    context = dut.CreateDefaultContext()
+    dut.get_input_port(0).FixValue(context, seq.tracks)
+    assert dut.get_output_port(0).Eval(context).num_bodies == 1
+    X = np.asarray(seq.tracks.X_WC)
+    p_W = seq.tracks.xyz[:, 0] @ X[:3, :3].T + X[:3, 3]
+    dut.get_input_port(1).FixValue(context, {0: p_W[truth == 0], 1: p_W[truth == 1]})
+    seg = dut.get_output_port(0).Eval(context)
+    assert seg.ok and seg.num_bodies == 2
+    dut.get_input_port(1).FixValue(context, [p_W])
+    bad = dut.get_output_port(0).Eval(context)
+    assert not bad.ok and "prior_bodies" in bad.message
 
 
 def test_unconnected_input_reports_not_ok():
