@@ -627,20 +627,6 @@ def _rigid_motions(
     return R, t, frame_ok, ok
 
 
-def _rigid_fit_inliers(
-    x0: np.ndarray,
-    xk: np.ndarray,
-    kn: np.ndarray,
-    rows: np.ndarray,
-    threshold_m: float,
-    relative: float = 0.0,
-) -> np.ndarray:
-    """(len(rows),) True where one rigid motion of ``rows`` carries the point within the
-    threshold (see :func:`_rigid_motions`; :func:`_informative` gives the points that
-    carry evidence)."""
-    return _rigid_motions(x0, xk, kn, rows, threshold_m, relative)[3]
-
-
 def _rms_under(motion, x0: np.ndarray, xk: np.ndarray, kn: np.ndarray, rows: np.ndarray):
     """RMS distance (m) between ``rows``' points and where ``motion`` (from
     :func:`_rigid_motions`) carries them, over the frames where both are known (nan if
@@ -671,7 +657,7 @@ def split_rigid_pieces(
     eight nearest in the reference frame: a body's points lie together), are scored by
     the points they carry within the tolerance (:func:`_tolerance2`) in every frame where
     the point is known; the best one's inliers, refitted once
-    (:func:`_rigid_fit_inliers`), are a piece when there are at least ``min_size`` of
+    (:func:`_rigid_motions`), are a piece when there are at least ``min_size`` of
     them, and the search goes on in the points left.
 
     Args:
@@ -719,7 +705,7 @@ def split_rigid_pieces(
         inliers = left[fits[best]]
         if inliers.size < 3:
             break
-        inliers = inliers[_rigid_fit_inliers(x0, xk, kn, inliers, threshold_m, relative)]
+        inliers = inliers[_rigid_motions(x0, xk, kn, inliers, threshold_m, relative)[3]]
         if inliers.size < int(min_size):
             break
         pieces.append(inliers)
@@ -742,7 +728,7 @@ def _reassign_to_best_fit(x0, xk, kn, labels, at_ref, threshold_m):
         members = np.flatnonzero((labels == c) & at_ref)
         if members.size < 3:
             continue
-        fit = _rigid_fit_inliers(x0, xk, kn, members, threshold_m)
+        fit = _rigid_motions(x0, xk, kn, members, threshold_m)[3]
         w = kn[:, members[fit]][None]  # fit the motion on the cluster's inliers
         R, t, frame_ok = _weighted_kabsch(x0[members[fit]], xk[:, members[fit]], w, 3)
         pred = np.einsum("hkij,nj->hkni", R, x0[rows]) + t[:, :, None, :]
@@ -884,7 +870,7 @@ def merge_rigid_clusters(
     rel = float(relative)
 
     def fit_share(rows):
-        ok = _rigid_fit_inliers(x0, xk, kn, rows, threshold_m, rel)
+        ok = _rigid_motions(x0, xk, kn, rows, threshold_m, rel)[3]
         inf = informative[rows]
         return ok, inf
 
