@@ -591,8 +591,8 @@ class AnalysisDiagram:
     Attributes:
         diagram: the built diagram; exported inputs ``tracks``, ``prior_bodies``,
             ``body_motions``, ``link_points_W``, ``interaction``; exported outputs
-            ``segmentation``,
-            ``body_motions``, ``kinematic_model``, ``sdf``, ``sdf_message``, ``command``.
+            ``segmentation``, ``body_motions``, ``kinematic_model``, ``sdf``,
+            ``sdf_message``, ``command``.
         simulator: its simulator (only advanced to fire the structure estimator's update).
         context: the root context.
         segmenter, shape_motion, kinematics, builder, planner: the systems.

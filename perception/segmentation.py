@@ -502,7 +502,7 @@ def prior_labels_from_points(
         points.append(p)
         ids.append(np.full(len(p), int(body), dtype=np.int64))
     out = np.full(tracks.num_features, -1, dtype=np.int64)
-    if not points or sum(len(p) for p in points) == 0:
+    if sum(len(p) for p in points) == 0:
         return out
     known = tracks.valid & np.all(np.isfinite(tracks.xyz), axis=2)
     has = known.any(axis=1)
@@ -511,8 +511,7 @@ def prior_labels_from_points(
     X = np.asarray(tracks.X_WC, dtype=np.float64)
     p_W = p_C[has] @ X[:3, :3].T + X[:3, 3]
     d, k = cKDTree(np.concatenate(points)).query(p_W, k=1)
-    body = np.concatenate(ids)[np.minimum(k, sum(len(p) for p in points) - 1)]
-    out[np.flatnonzero(has)] = np.where(d <= radius, body, -1)
+    out[np.flatnonzero(has)] = np.where(d <= radius, np.concatenate(ids)[k], -1)
     return out
 
 

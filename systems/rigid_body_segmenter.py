@@ -58,13 +58,13 @@ class RigidBodySegmenter(LeafSystem):
             not such a dict is reported on the output like any bad input.
 
     When it analyses: the output is computed on demand and cached by Drake
-    until the ``tracks`` input changes. The segmentation of 500 features over
+    until the ``tracks`` or ``prior_bodies`` input changes. The segmentation of 500 features over
     300 frames takes seconds, so it must not run every frame; with a cached
     output it runs exactly when a downstream consumer (the shape-and-motion
     estimator, evaluated by the orchestrator at the end of an interaction)
-    asks for it, and at most once per new ``FeatureTracks`` value. The random
-    generator is re-seeded from ``seed`` for every computation, so the same
-    tracks always give the same segmentation.
+    asks for it, and at most once per new ``FeatureTracks`` (or prior) value. The
+    random generator is re-seeded from ``seed`` for every computation, so the same
+    tracks and prior always give the same segmentation.
 
     Args:
         predictors: the pairwise predictors (default: the thesis's six).
