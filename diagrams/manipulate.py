@@ -365,7 +365,15 @@ def run_closed_loop(
         on_push=on_push,
     )
     result = loops[planner](
-        model, loop.estimate, loop.execute, target, budget=budget, config=mpc_config
+        model,
+        loop.estimate,
+        loop.execute,
+        target,
+        budget=budget,
+        config=mpc_config,
+        # The depth points now: contacts whose fingertip path meets a handle or another
+        # surface first, uncertainly, are avoided (TargetMpcConfig.path_look_ahead).
+        scene_points=ip.clearance_points,
     )
     blind = [
         k + 1

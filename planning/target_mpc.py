@@ -210,6 +210,22 @@ class TargetMpcConfig:
             cupboard's door pushed closed from its edge had its pre-push pose in the
             corner of the picture cube beside it, and every descent landed on the cube
             (tasks seed 0 with the park), m.
+        path_look_ahead, path_margin, path_tool_height, path_tolerance, path_min_points:
+            with the scene's points (``scene_points_W`` of :func:`select_contact`, e.g.
+            the depth points), a candidate is refused when its fingertip would meet
+            something it may or may not touch before the contact: ``path_min_points`` or
+            more points more than ``path_tolerance`` in front of the contact, within
+            ``path_look_ahead`` of it along the push, and either above the fingertip's
+            line in the band the rod sweeps (up to ``path_tool_height`` above the
+            fingertip centre, within the fingertip radius plus ``path_margin`` to the
+            side) or within ``path_margin`` of the sphere's own surface (a graze). A
+            surface well inside the sphere's path is not refused: the first touch is
+            found there (:func:`first_touch`). Drawers seed 2 with the park (session
+            18): a contact under the bar handle had the rod meet the bar 36 mm early,
+            the drawer closed twice the planned 26 mm and the retract, rising under the
+            bar, dragged it 43 mm open again; two contacts above the bar, grazing its top
+            (15.5 mm from the push line), had the push counted from the bar and end short
+            of the face. When every candidate is refused so, the test is dropped, m.
         drag_guard: if True a push is also shortened so that the joints it may drag along
             (the other joints of the model) stay within their observed range plus margin
             (see :func:`drag_limit`): on the planar chain task a push on one joint moved the
@@ -279,6 +295,11 @@ class TargetMpcConfig:
     parent_push_mass_ratio: float = 0.5
     obstacle_margin: float = 0.005
     obstacle_min_height: float = 0.01
+    path_look_ahead: float = 0.06
+    path_margin: float = 0.003
+    path_tool_height: float = 0.06
+    path_tolerance: float = 0.005
+    path_min_points: int = 2
     drag_guard: bool = True
     drag_prior: float = 0.8
     drag_safety: float = 1.25
@@ -289,6 +310,10 @@ class TargetMpcConfig:
             raise ValueError(f"horizon: expected an integer >= 1, got {self.horizon}")
         if int(self.max_stalls) < 1 or int(self.max_stalls) != self.max_stalls:
             raise ValueError(f"max_stalls: expected an integer >= 1, got {self.max_stalls}")
+        if int(self.path_min_points) < 1 or int(self.path_min_points) != self.path_min_points:
+            raise ValueError(
+                f"path_min_points: expected an integer >= 1, got {self.path_min_points}"
+            )
         if int(self.unseen_after) < 1 or int(self.unseen_after) != self.unseen_after:
             raise ValueError(f"unseen_after: expected an integer >= 1, got {self.unseen_after}")
         positive = (
@@ -330,6 +355,10 @@ class TargetMpcConfig:
             "drag_prior",
             "obstacle_margin",
             "obstacle_min_height",
+            "path_look_ahead",
+            "path_margin",
+            "path_tool_height",
+            "path_tolerance",
         )
         for name in non_negative:
             v = float(getattr(self, name))
@@ -1032,6 +1061,37 @@ def _among_obstacles(pre: np.ndarray, obstacles: np.ndarray, config) -> np.ndarr
     return np.asarray(counts) >= 2
 
 
+def _meets_first(
+    contact: np.ndarray, u: np.ndarray, points: np.ndarray, config: TargetMpcConfig
+) -> np.ndarray:
+    """(M,) whether the fingertip pushed along ``u[i]`` onto ``contact[i]`` would meet
+    ``config.path_min_points`` or more of ``points`` it may or may not touch before the
+    contact: in the band its rod sweeps above it, or grazing its sphere (see
+    ``TargetMpcConfig.path_look_ahead``)."""
+    out = np.zeros(len(contact), dtype=bool)
+    if len(points) < config.path_min_points or len(contact) == 0:
+        return out
+    r, margin = config.fingertip_radius, config.path_margin
+    reach = math.hypot(config.path_look_ahead, config.path_tool_height + r + margin)
+    near = cKDTree(points).query_ball_point(contact, reach)
+    z = np.array([0.0, 0.0, 1.0])
+    for i, idx in enumerate(near):
+        if len(idx) < config.path_min_points:
+            continue
+        rel = points[idx] - contact[i]
+        side = np.cross(z, u[i])
+        if np.linalg.norm(side) < 1e-9:  # a vertical push: any side
+            side = np.array([1.0, 0.0, 0.0])
+        side /= np.linalg.norm(side)
+        up = np.cross(u[i], side)
+        t, lateral, height = rel @ u[i], rel @ side, rel @ up
+        ahead = (t < -config.path_tolerance) & (t >= -config.path_look_ahead)
+        rod = (height > r) & (height <= config.path_tool_height) & (np.abs(lateral) <= r + margin)
+        graze = np.abs(np.hypot(lateral, height) - r) <= margin
+        out[i] = np.count_nonzero(ahead & (rod | graze)) >= config.path_min_points
+    return out
+
+
 def _inside_boxes(points: np.ndarray, boxes, inflate: float) -> np.ndarray:
     """(N,) True where a point is inside any of the oriented boxes grown by ``inflate``."""
     inside = np.zeros(len(points), dtype=bool)
@@ -1039,6 +1099,23 @@ def _inside_boxes(points: np.ndarray, boxes, inflate: float) -> np.ndarray:
         local = (points - p) @ R
         inside |= np.all(np.abs(local) < half + inflate, axis=1)
     return inside
+
+
+def _check_scene_points(points) -> np.ndarray:
+    """``scene_points_W`` as an (N, 3) array (N = 0 for None); ValueError when bad."""
+    if points is None:
+        return np.zeros((0, 3))
+    try:
+        points = np.asarray(points, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"scene_points_W: expected (N, 3) points in m, got {type(points).__name__}"
+        ) from None
+    if points.size == 0:
+        return np.zeros((0, 3))
+    if points.ndim != 2 or points.shape[1] != 3 or not np.all(np.isfinite(points)):
+        raise ValueError(f"scene_points_W: expected finite (N, 3) points, got shape {points.shape}")
+    return points
 
 
 def _pushed_side(
@@ -1067,6 +1144,7 @@ def select_contact(
     config: TargetMpcConfig | None = None,
     *,
     other_side: bool = False,
+    scene_points_W=None,
 ) -> tuple[ContactChoice | None, str]:
     """Chooses the contact point and push direction that move a joint most efficiently.
 
@@ -1078,6 +1156,10 @@ def select_contact(
         config: the planner parameters (reach, heights, alignment, projection).
         other_side: push the side of the joint that ``parent_push_mass_ratio`` does not
             choose, where there is one (see ``TargetMpcConfig.parent_push_mass_ratio``).
+        scene_points_W: None, or (N, 3) points of the scene in the world (e.g. the depth
+            points above the table): candidates whose fingertip path would meet one of
+            them first, uncertainly (see ``TargetMpcConfig.path_look_ahead``), are
+            refused unless every candidate is.
 
     Returns:
         ``(choice, "")``, or ``(None, why)`` when no candidate can be pushed (the reason
@@ -1169,6 +1251,13 @@ def select_contact(
         if np.any(blocked):
             rejected["pre-push point on a static object"] = int(np.count_nonzero(blocked))
         ok &= ~blocked
+    scene = _check_scene_points(scene_points_W)
+    if np.any(ok) and len(scene):
+        blocked = np.zeros(len(p_B), dtype=bool)
+        blocked[ok] = _meets_first(contact[ok], u[ok], scene, config)
+        if np.any(blocked) and not np.all(blocked[ok]):
+            rejected["fingertip path meets another surface first"] = int(np.count_nonzero(blocked))
+            ok &= ~blocked
     if not np.any(ok):
         detail = ", ".join(f"{n} {why}" for why, n in rejected.items()) or "none sampled"
         return None, (
@@ -1725,6 +1814,7 @@ def plan_push(
     config: TargetMpcConfig | None = None,
     *,
     budget_left: int | None = None,
+    scene_points_W=None,
 ) -> PushPlan:
     """Plans the next push toward a target configuration (receding-horizon MPC).
 
@@ -1737,6 +1827,7 @@ def plan_push(
         state: what was learned so far (efficiencies, stalls); a fresh one by default.
         config: the planner parameters.
         budget_left: pushes still allowed (None: unlimited); 0 gives "budget spent".
+        scene_points_W: None, or (N, 3) points of the scene (see :func:`select_contact`).
 
     Returns:
         The :class:`PushPlan`: "reached" once every target joint is within
@@ -1748,11 +1839,13 @@ def plan_push(
     """
     config = config or TargetMpcConfig()
     return _settled(
-        _plan_push(model, q, target, state or MpcState(), config, budget_left), model, config
+        _plan_push(model, q, target, state or MpcState(), config, budget_left, scene_points_W),
+        model,
+        config,
     )
 
 
-def _plan_push(model, q, target, state, config, budget_left) -> PushPlan:
+def _plan_push(model, q, target, state, config, budget_left, scene=None) -> PushPlan:
     target = check_target(model, target)
     q = _check_q(model, q, target)
     errors = _errors(q, target)
@@ -1766,27 +1859,31 @@ def _plan_push(model, q, target, state, config, budget_left) -> PushPlan:
             message=f"the push budget is spent; errors: {_report_errors(model, errors)}",
             **base,
         )
-    plan, dragged = _plan_joint(model, q, target, state, config, joint, errors, base)
+    plan, dragged = _plan_joint(model, q, target, state, config, joint, errors, base, scene)
     if dragged:
         # The joint with the largest error cannot be pushed without dragging another out
         # of its range: serve the next one (often the dragged joint itself).
         scaled = _scaled(model, errors, config)
         others = [n for n in target if n != joint and scaled[n] > config.aim_fraction]
         for other in sorted(others, key=lambda n: -scaled[n]):
-            alt, _ = _plan_joint(model, q, target, state, config, other, errors, base)
+            alt, _ = _plan_joint(model, q, target, state, config, other, errors, base, scene)
             if alt.status == "moving":
                 return replace(alt, message=f"{alt.message} ({plan.message})")
     return plan
 
 
-def _plan_joint(model, q, target, state, config, joint, errors, base) -> tuple[PushPlan, bool]:
+def _plan_joint(
+    model, q, target, state, config, joint, errors, base, scene=None
+) -> tuple[PushPlan, bool]:
     """The plan for one joint, and whether only the drag guard blocked it."""
     info = model.joints[joint]
     sign = 1 if errors[joint] > 0 else -1
     other = bool(state.other_side.get(joint, False))
-    contact, why = select_contact(model, q, joint, sign, config, other_side=other)
+    contact, why = select_contact(
+        model, q, joint, sign, config, other_side=other, scene_points_W=scene
+    )
     if contact is None and other:  # e.g. the parent's face toward the push is out of reach
-        contact, why = select_contact(model, q, joint, sign, config)
+        contact, why = select_contact(model, q, joint, sign, config, scene_points_W=scene)
     if contact is None:
         return PushPlan(status="infeasible", message=why, joint=joint, **base), False
     # The other side's efficiency is its own: a stalled side says nothing about it.
@@ -2082,6 +2179,7 @@ def reactive_plan(
     config: TargetMpcConfig | None = None,
     *,
     budget_left: int | None = None,
+    scene_points_W=None,
 ) -> PushPlan:
     """The baseline's next push: same joint and contact choice, distance ``k * |error|``.
 
@@ -2092,10 +2190,12 @@ def reactive_plan(
     Args, Returns and Raises: as :func:`plan_push`.
     """
     config = config or TargetMpcConfig()
-    return _settled(_reactive_plan(model, q, target, config, budget_left), model, config)
+    return _settled(
+        _reactive_plan(model, q, target, config, budget_left, scene_points_W), model, config
+    )
 
 
-def _reactive_plan(model, q, target, config, budget_left) -> PushPlan:
+def _reactive_plan(model, q, target, config, budget_left, scene=None) -> PushPlan:
     target = check_target(model, target)
     q = _check_q(model, q, target)
     errors = _errors(q, target)
@@ -2107,7 +2207,7 @@ def _reactive_plan(model, q, target, config, budget_left) -> PushPlan:
         return PushPlan(status="budget spent", message="the push budget is spent", **base)
     info = model.joints[joint]
     sign = 1 if errors[joint] > 0 else -1
-    contact, why = select_contact(model, q, joint, sign, config)
+    contact, why = select_contact(model, q, joint, sign, config, scene_points_W=scene)
     if contact is None:
         return PushPlan(status="infeasible", message=why, joint=joint, **base)
     k = config.reactive_gain_m_per_rad if info.type == "revolute" else config.reactive_gain_m_per_m
@@ -2214,7 +2314,9 @@ def _was_observed(outcome, joint: str) -> bool | None:
     return None
 
 
-def _run_loop(model, estimate_q, execute, target, budget, config, planner) -> ManipulationResult:
+def _run_loop(
+    model, estimate_q, execute, target, budget, config, planner, scene_points=None
+) -> ManipulationResult:
     if int(budget) != budget or budget < 0:
         raise ValueError(f"budget: expected an integer number of pushes >= 0, got {budget}")
     config = config or TargetMpcConfig()
@@ -2223,7 +2325,15 @@ def _run_loop(model, estimate_q, execute, target, budget, config, planner) -> Ma
     state = MpcState()
     history = []
     while True:
-        plan = planner(model, q, target, state, config, budget_left=int(budget) - len(history))
+        plan = planner(
+            model,
+            q,
+            target,
+            state,
+            config,
+            budget_left=int(budget) - len(history),
+            scene_points_W=None if scene_points is None else scene_points(),
+        )
         if plan.status != "moving":
             break
         outcome = execute(plan.command)
@@ -2261,6 +2371,7 @@ def manipulate(
     *,
     budget: int = 20,
     config: TargetMpcConfig | None = None,
+    scene_points: Callable[[], np.ndarray | None] | None = None,
 ) -> ManipulationResult:
     """Closed-loop MPC manipulation: plan -> execute -> re-estimate -> update, repeated.
 
@@ -2276,6 +2387,10 @@ def manipulate(
         target: a target string or mapping (see :func:`check_target`).
         budget: the most pushes to make.
         config: the planner parameters.
+        scene_points: None, or called before each plan for the scene's points now ((N, 3)
+            world points, e.g. the depth points above the table, or None): contacts whose
+            fingertip path would meet one of them first are avoided (see
+            :func:`select_contact`).
 
     Returns:
         The :class:`ManipulationResult`; ``reason`` says whether the target was reached,
@@ -2284,7 +2399,9 @@ def manipulate(
     Raises:
         ValueError: an invalid target, budget or estimate.
     """
-    return _run_loop(model_plant, estimate_q, execute, target, budget, config, plan_push)
+    return _run_loop(
+        model_plant, estimate_q, execute, target, budget, config, plan_push, scene_points
+    )
 
 
 def reactive_push(
@@ -2295,6 +2412,7 @@ def reactive_push(
     *,
     budget: int = 20,
     config: TargetMpcConfig | None = None,
+    scene_points: Callable[[], np.ndarray | None] | None = None,
 ) -> ManipulationResult:
     """The reactive baseline in the same closed loop as :func:`manipulate`.
 
@@ -2303,7 +2421,11 @@ def reactive_push(
     estimate, no range constraint. Args, Returns and Raises as :func:`manipulate`.
     """
 
-    def planner(model, q, target, state, config, *, budget_left):
-        return reactive_plan(model, q, target, config, budget_left=budget_left)
+    def planner(model, q, target, state, config, *, budget_left, scene_points_W):
+        return reactive_plan(
+            model, q, target, config, budget_left=budget_left, scene_points_W=scene_points_W
+        )
 
-    return _run_loop(model_plant, estimate_q, execute, target, budget, config, planner)
+    return _run_loop(
+        model_plant, estimate_q, execute, target, budget, config, planner, scene_points
+    )

@@ -180,6 +180,93 @@ def test_drawer_contact_along_the_axis(drawer):
     assert c.normal_W @ DRAWER_AXIS_W == pytest.approx(1.0)
 
 
+def _bar(x, y0, y1, z0, z1, step=0.005):
+    """Points on a bar's surface: the box x, [y0, y1] x [z0, z1] seen as a grid."""
+    ys, zs = np.meshgrid(np.arange(y0, y1 + 1e-9, step), np.arange(z0, z1 + 1e-9, step))
+    return np.stack([np.full(ys.size, x), ys.ravel(), zs.ravel()], 1)
+
+
+def test_drawer_contact_avoids_a_handle_the_rod_or_the_sphere_would_meet_first(drawer):
+    from planning.target_mpc import _meets_first
+
+    config = TargetMpcConfig()
+    q = {"slide": 0.1}
+    face_x = 0.6 - 0.1
+    plain, _ = select_contact(drawer, q, "slide", -1, config)
+    zc = plain.contact_point_W[2]
+    # The drawer's face itself (at the contact) and a stray point are no obstacle.
+    face = _bar(face_x, -0.125, 0.125, 0.01, 0.09, step=0.01)
+    stray = np.array([[face_x - 0.03, plain.contact_point_W[1], 0.06]])
+    same, _ = select_contact(drawer, q, "slide", -1, config, scene_points_W=np.r_[face, stray])
+    assert same.contact_point_W == pytest.approx(plain.contact_point_W)
+    # A bar handle 4.5 cm in front of the face, 2.5-3.5 cm above the contact, y in
+    # [-0.06, 0.06]: the rod above the fingertip would meet it first.
+    bar = _bar(face_x - 0.045, -0.06, 0.06, zc + 0.025, zc + 0.035)
+    u = plain.direction_W[None]
+    assert _meets_first(plain.contact_point_W[None], u, bar, config)[0]
+    c, _ = select_contact(drawer, q, "slide", -1, config, scene_points_W=np.r_[face, bar])
+    assert c.rejected["fingertip path meets another surface first"] > 0
+    assert not _meets_first(c.contact_point_W[None], u, bar, config)[0]
+    assert c.gain == pytest.approx(plain.gain)  # the same face, beside or at the bar
+    beside = abs(c.contact_point_W[1]) >= 0.06 + config.fingertip_radius + config.path_margin
+    at_bar = abs(c.contact_point_W[2] - zc - 0.03) <= config.fingertip_radius - config.path_margin
+    assert beside or at_bar
+    # A contact 15.5 mm above the bar's top grazes it: refused; 8 mm above: a sure touch
+    # (first_touch finds it), kept.
+    top = np.array([[face_x - 0.045, 0.0, zc]])
+    graze = np.array([[face_x, 0.0, zc + 0.0155]])
+    hit = np.array([[face_x, 0.0, zc + 0.008]])
+    top3 = np.repeat(top, 3, axis=0)
+    assert _meets_first(graze, u, top3, config)[0]
+    assert not _meets_first(hit, u, top3, config)[0]
+    # Beyond the look-ahead or behind the contact: no obstacle.
+    far = _bar(face_x - 0.08, -0.06, 0.06, zc + 0.025, zc + 0.035)
+    behind = _bar(face_x + 0.02, -0.06, 0.06, zc + 0.025, zc + 0.035)
+    assert not _meets_first(plain.contact_point_W[None], u, np.r_[far, behind], config)[0]
+    # A bar across the whole face at every height: every candidate meets it, the test is
+    # dropped and the choice is the plain one.
+    wall = _bar(face_x - 0.03, -0.2, 0.2, 0.0, 0.12)
+    c, _ = select_contact(drawer, q, "slide", -1, config, scene_points_W=wall)
+    assert c.contact_point_W == pytest.approx(plain.contact_point_W)
+    assert "fingertip path meets another surface first" not in c.rejected
+    # None or no points: as without.
+    for empty in (None, np.zeros((0, 3))):
+        c, _ = select_contact(drawer, q, "slide", -1, config, scene_points_W=empty)
+        assert c.contact_point_W == pytest.approx(plain.contact_point_W)
+    with pytest.raises(ValueError, match="scene_points_W"):
+        select_contact(drawer, q, "slide", -1, config, scene_points_W=[[0.0, np.nan, 0.0]])
+    with pytest.raises(ValueError, match="path_min_points"):
+        TargetMpcConfig(path_min_points=0)
+    with pytest.raises(ValueError, match="path_margin"):
+        TargetMpcConfig(path_margin=-0.001)
+
+
+def test_the_loop_avoids_a_handle_in_the_scene_points(drawer):
+    """``manipulate`` and ``reactive_push`` ask ``scene_points`` before each plan."""
+    zc = select_contact(drawer, {"slide": 0.1}, "slide", -1)[0].contact_point_W[2]
+    bar = _bar(0.6 - 0.1 - 0.045, -0.06, 0.06, zc + 0.025, zc + 0.035)
+    for loop in (manipulate, reactive_push):
+        calls = []
+        real = SimulatedDrawer(0.1, 1.0, np.random.default_rng(0))
+        commands = []
+
+        def execute(command, real=real, commands=commands):
+            commands.append(command)
+            real.execute(command)
+
+        def scene(calls=calls, real=real):
+            calls.append(1)
+            return bar + np.array([0.1 - real.q, 0.0, 0.0])
+
+        result = loop(drawer, real.estimate, execute, "slide=7cm", budget=6, scene_points=scene)
+        assert result.reached and len(calls) == len(commands) + 1
+        for command in commands:
+            blocked = abs(command.contact_point_W[1]) < 0.06 + 0.018 and (
+                abs(command.contact_point_W[2] - zc - 0.03) > 0.012
+            )
+            assert not blocked, command.contact_point_W
+
+
 def test_opening_the_drawer_needs_a_pull_and_is_refused(drawer):
     c, why = select_contact(drawer, {"slide": 0.05}, "slide", 1)
     assert c is None and "pulling is not planned" in why
