@@ -151,8 +151,10 @@ class TargetConfigurationPlanner(LeafSystem):
         model (input, abstract, optional): a revised :class:`TargetModel` (None or
             unconnected: the one given to the constructor).
         scene_points (input, abstract, optional): (N, 3) world points of the surfaces the
-            camera shows (e.g. ``ClearanceCloud``'s ``depth_points``), for the first-touch
-            correction of the contact point (see :class:`TargetPlannerConfig`).
+            camera shows (e.g. ``ClearanceCloud``'s ``depth_points``): contacts whose
+            fingertip path would meet one of them first, uncertainly, are avoided
+            (:func:`planning.target_mpc.select_contact`), and the contact point moves to
+            the first surface they show along the push (see :class:`TargetPlannerConfig`).
         observation (input, abstract, optional): the re-perception of the last push (the
             ``ConfigurationEstimator``'s ``observation``: ``t``, ``status``, ``details``);
             a push whose joint it says was not re-perceived teaches the planner nothing but
@@ -266,21 +268,24 @@ class TargetConfigurationPlanner(LeafSystem):
             return None, f"no estimate yet for the target joints {missing}"
         return q, ""
 
-    def _touched(self, plan: PushPlan, context) -> PushPlan:
-        """The plan with its contact point moved to the first surface the scene shows."""
-        c = self._config
-        if c.touch_look_ahead_m <= 0 or plan.command is None:
-            return plan
+    def _scene(self, context) -> np.ndarray | None:
+        """The finite points on ``scene_points``, or None (unconnected, None, unusable)."""
         if not self._scene_port.HasValue(context):
-            return plan
+            return None
         points = self._scene_port.Eval(context)
         if points is None:
-            return plan
+            return None
         try:
             points = np.asarray(points, dtype=float).reshape(-1, 3)
         except (TypeError, ValueError):
-            return plan  # unusable evidence: the model's contact point stands
-        points = points[np.isfinite(points).all(axis=1)]
+            return None  # unusable evidence: the model's contact point stands
+        return points[np.isfinite(points).all(axis=1)]
+
+    def _touched(self, plan: PushPlan, points) -> PushPlan:
+        """The plan with its contact point moved to the first surface ``points`` show."""
+        c = self._config
+        if c.touch_look_ahead_m <= 0 or plan.command is None or points is None:
+            return plan
         command = first_touch(
             plan.command, points, radius=c.touch_radius_m, look_ahead=c.touch_look_ahead_m
         )
@@ -338,8 +343,17 @@ class TargetConfigurationPlanner(LeafSystem):
         mpc = s.mpc
         if s.phase == "settling" and s.plan is not None:
             mpc = update_after_push(mpc, s.plan, q, c.mpc, observed=self._observed(s, context))
+        scene = self._scene(context)
         try:
-            plan = plan_push(model, q, self._target, mpc, c.mpc, budget_left=c.budget - mpc.pushes)
+            plan = plan_push(
+                model,
+                q,
+                self._target,
+                mpc,
+                c.mpc,
+                budget_left=c.budget - mpc.pushes,
+                scene_points_W=scene,
+            )
         except ValueError as e:  # e.g. a revised model whose range excludes the target
             plan = PushPlan(status="infeasible", message=str(e), q=q, target=self._target)
         status = PlannerStatus(
@@ -351,7 +365,7 @@ class TargetConfigurationPlanner(LeafSystem):
         )
         if plan.status != "moving":
             return _State(phase="finished", mpc=mpc, plan=plan, status=status)
-        plan = self._touched(plan, context)
+        plan = self._touched(plan, scene)
         status = dataclasses.replace(status, plan=plan)
         return _State(
             phase="executing", mpc=mpc, plan=plan, t_issue=t, seen_busy=False, status=status

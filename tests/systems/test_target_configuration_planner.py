@@ -185,6 +185,39 @@ def test_scene_points_move_the_contact_to_the_first_surface(door):
         TargetPlannerConfig(touch_look_ahead_m=-0.1)
 
 
+def test_scene_points_steer_the_contact_away_from_what_the_rod_would_meet(door):
+    """A bar 3 cm in front of the planned contact and 2.8 cm above it (where the rod above
+    the fingertip passes): the planner pushes elsewhere on the leaf."""
+    from planning.target_mpc import TargetMpcConfig, _meets_first
+
+    dut, simulator, context = _setup(door)
+    dut.GetInputPort("q_estimate").FixValue(context, {"hinge": 0.0})
+    dut.GetInputPort("done").FixValue(context, False)
+    simulator.Initialize()
+    plain = _outputs(dut, context)[0]
+    c, d = plain.contact_point_W, plain.direction_W
+    side = np.cross([0.0, 0.0, 1.0], d)
+    bar = np.array(
+        [
+            c - 0.03 * d + 0.028 * np.array([0, 0, 1.0]) + s * side
+            for s in (-0.02, -0.01, 0, 0.01, 0.02)
+        ]
+    )
+    dut, simulator, context = _setup(door)
+    dut.GetInputPort("q_estimate").FixValue(context, {"hinge": 0.0})
+    dut.GetInputPort("done").FixValue(context, False)
+    dut.GetInputPort("scene_points").FixValue(context, bar)
+    simulator.Initialize()
+    command, status = _outputs(dut, context)
+    config = TargetMpcConfig()
+    assert _meets_first(c[None], d[None], bar, config)[0]
+    assert not _meets_first(command.contact_point_W[None], command.direction_W[None], bar, config)[
+        0
+    ]
+    assert np.linalg.norm(command.contact_point_W - c) > 0.01
+    assert "fingertip path meets another surface first" in status.plan.contact.rejected
+
+
 def test_vector_estimate_and_budget(door):
     dut, simulator, context = _setup(door, budget=1, replan_delay=0.1, min_wait=0.1)
     dut.GetInputPort("q_estimate").FixValue(context, np.array([0.0]))
