@@ -372,7 +372,7 @@ def run_closed_loop(
         budget=budget,
         config=mpc_config,
         # The depth points now: contacts whose fingertip path meets a handle or another
-        # surface first, uncertainly, are avoided (TargetMpcConfig.path_look_ahead).
+        # surface before the contact are avoided (TargetMpcConfig.path_look_ahead).
         scene_points=ip.clearance_points,
     )
     blind = [

@@ -213,19 +213,23 @@ class TargetMpcConfig:
         path_look_ahead, path_margin, path_tool_height, path_tolerance, path_min_points:
             with the scene's points (``scene_points_W`` of :func:`select_contact`, e.g.
             the depth points), a candidate is refused when its fingertip would meet
-            something it may or may not touch before the contact: ``path_min_points`` or
-            more points more than ``path_tolerance`` in front of the contact, within
-            ``path_look_ahead`` of it along the push, and either above the fingertip's
-            line in the band the rod sweeps (up to ``path_tool_height`` above the
-            fingertip centre, within the fingertip radius plus ``path_margin`` to the
-            side) or within ``path_margin`` of the sphere's own surface (a graze). A
-            surface well inside the sphere's path is not refused: the first touch is
-            found there (:func:`first_touch`). Drawers seed 2 with the park (session
-            18): a contact under the bar handle had the rod meet the bar 36 mm early,
-            the drawer closed twice the planned 26 mm and the retract, rising under the
-            bar, dragged it 43 mm open again; two contacts above the bar, grazing its top
-            (15.5 mm from the push line), had the push counted from the bar and end short
-            of the face. When every candidate is refused so, the test is dropped, m.
+            something before the contact: ``path_min_points`` or more points more than
+            ``path_tolerance`` in front of the contact, within ``path_look_ahead`` of it
+            along the push, and either within the fingertip radius plus ``path_margin``
+            of its line or above it in the band the rod sweeps (up to
+            ``path_tool_height`` above the fingertip centre, as wide as the sphere plus
+            the margin). A clear path is preferred to one :func:`first_touch` must
+            correct: the depth points are thinned to one per centimetre voxel, which
+            makes a thin part's extent up to 5 mm short and its points few, and
+            first_touch, which needs three within 18 mm of the line, missed the end of a
+            drawer's bar handle 5 mm beside the line (drawers seed 5: the drawer closed
+            66 mm for a 20 mm push). Drawers seed 2 with the park (session 18): a contact
+            under the bar handle had the rod meet the bar 36 mm early, the drawer closed
+            twice the planned 26 mm and the retract, rising under the bar, dragged it
+            43 mm open again; two contacts above the bar, grazing its top (15.5 mm from
+            the push line), had the push counted from the bar and end short of the face.
+            When every candidate is refused so, the test is dropped; ``path_look_ahead``
+            0 turns it off, m.
         drag_guard: if True a push is also shortened so that the joints it may drag along
             (the other joints of the model) stay within their observed range plus margin
             (see :func:`drag_limit`): on the planar chain task a push on one joint moved the
@@ -296,7 +300,7 @@ class TargetMpcConfig:
     obstacle_margin: float = 0.005
     obstacle_min_height: float = 0.01
     path_look_ahead: float = 0.06
-    path_margin: float = 0.003
+    path_margin: float = 0.006
     path_tool_height: float = 0.06
     path_tolerance: float = 0.005
     path_min_points: int = 2
@@ -1065,9 +1069,8 @@ def _meets_first(
     contact: np.ndarray, u: np.ndarray, points: np.ndarray, config: TargetMpcConfig
 ) -> np.ndarray:
     """(M,) whether the fingertip pushed along ``u[i]`` onto ``contact[i]`` would meet
-    ``config.path_min_points`` or more of ``points`` it may or may not touch before the
-    contact: in the band its rod sweeps above it, or grazing its sphere (see
-    ``TargetMpcConfig.path_look_ahead``)."""
+    ``config.path_min_points`` or more of ``points`` before the contact: in the band its
+    rod sweeps above it or in its sphere's (see ``TargetMpcConfig.path_look_ahead``)."""
     out = np.zeros(len(contact), dtype=bool)
     if len(points) < config.path_min_points or len(contact) == 0:
         return out
@@ -1087,8 +1090,8 @@ def _meets_first(
         t, lateral, height = rel @ u[i], rel @ side, rel @ up
         ahead = (t < -config.path_tolerance) & (t >= -config.path_look_ahead)
         rod = (height > r) & (height <= config.path_tool_height) & (np.abs(lateral) <= r + margin)
-        graze = np.abs(np.hypot(lateral, height) - r) <= margin
-        out[i] = np.count_nonzero(ahead & (rod | graze)) >= config.path_min_points
+        sphere = np.hypot(lateral, height) <= r + margin
+        out[i] = np.count_nonzero(ahead & (rod | sphere)) >= config.path_min_points
     return out
 
 
@@ -1158,7 +1161,7 @@ def select_contact(
             choose, where there is one (see ``TargetMpcConfig.parent_push_mass_ratio``).
         scene_points_W: None, or (N, 3) points of the scene in the world (e.g. the depth
             points above the table): candidates whose fingertip path would meet one of
-            them first, uncertainly (see ``TargetMpcConfig.path_look_ahead``), are
+            them before the contact (see ``TargetMpcConfig.path_look_ahead``) are
             refused unless every candidate is.
 
     Returns:

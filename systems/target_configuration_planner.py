@@ -152,7 +152,7 @@ class TargetConfigurationPlanner(LeafSystem):
             unconnected: the one given to the constructor).
         scene_points (input, abstract, optional): (N, 3) world points of the surfaces the
             camera shows (e.g. ``ClearanceCloud``'s ``depth_points``): contacts whose
-            fingertip path would meet one of them first, uncertainly, are avoided
+            fingertip path would meet one of them before the contact are avoided
             (:func:`planning.target_mpc.select_contact`), and the contact point moves to
             the first surface they show along the push (see :class:`TargetPlannerConfig`).
         observation (input, abstract, optional): the re-perception of the last push (the

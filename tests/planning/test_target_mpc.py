@@ -186,7 +186,7 @@ def _bar(x, y0, y1, z0, z1, step=0.005):
     return np.stack([np.full(ys.size, x), ys.ravel(), zs.ravel()], 1)
 
 
-def test_drawer_contact_avoids_a_handle_the_rod_or_the_sphere_would_meet_first(drawer):
+def test_drawer_contact_avoids_a_handle_the_fingertip_would_meet_first(drawer):
     from planning.target_mpc import _meets_first
 
     config = TargetMpcConfig()
@@ -207,18 +207,14 @@ def test_drawer_contact_avoids_a_handle_the_rod_or_the_sphere_would_meet_first(d
     c, _ = select_contact(drawer, q, "slide", -1, config, scene_points_W=np.r_[face, bar])
     assert c.rejected["fingertip path meets another surface first"] > 0
     assert not _meets_first(c.contact_point_W[None], u, bar, config)[0]
-    assert c.gain == pytest.approx(plain.gain)  # the same face, beside or at the bar
-    beside = abs(c.contact_point_W[1]) >= 0.06 + config.fingertip_radius + config.path_margin
-    at_bar = abs(c.contact_point_W[2] - zc - 0.03) <= config.fingertip_radius - config.path_margin
-    assert beside or at_bar
-    # A contact 15.5 mm above the bar's top grazes it: refused; 8 mm above: a sure touch
-    # (first_touch finds it), kept.
-    top = np.array([[face_x - 0.045, 0.0, zc]])
-    graze = np.array([[face_x, 0.0, zc + 0.0155]])
-    hit = np.array([[face_x, 0.0, zc + 0.008]])
-    top3 = np.repeat(top, 3, axis=0)
-    assert _meets_first(graze, u, top3, config)[0]
-    assert not _meets_first(hit, u, top3, config)[0]
+    assert c.gain == pytest.approx(plain.gain)  # the same face, clear of the bar
+    # The sphere's path (the bar's top 8 or 15.5 mm above the push line: a hit or a graze
+    # that first_touch, from points thinned to one per centimetre, may miss) and the rod's
+    # band (25 mm above) meet it; 22 mm to the side of the line, nothing does.
+    top3 = np.repeat([[face_x - 0.045, 0.0, zc]], 3, axis=0)
+    for dz in (0.008, 0.0155, 0.025):
+        assert _meets_first(np.array([[face_x, 0.0, zc - dz]]), u, top3, config)[0]
+    assert not _meets_first(np.array([[face_x, 0.022, zc]]), u, top3, config)[0]
     # Beyond the look-ahead or behind the contact: no obstacle.
     far = _bar(face_x - 0.08, -0.06, 0.06, zc + 0.025, zc + 0.035)
     behind = _bar(face_x + 0.02, -0.06, 0.06, zc + 0.025, zc + 0.035)
@@ -261,10 +257,9 @@ def test_the_loop_avoids_a_handle_in_the_scene_points(drawer):
         result = loop(drawer, real.estimate, execute, "slide=7cm", budget=6, scene_points=scene)
         assert result.reached and len(calls) == len(commands) + 1
         for command in commands:
-            blocked = abs(command.contact_point_W[1]) < 0.06 + 0.018 and (
-                abs(command.contact_point_W[2] - zc - 0.03) > 0.012
-            )
-            assert not blocked, command.contact_point_W
+            beside = abs(command.contact_point_W[1]) > 0.06 + 0.021
+            clear = command.contact_point_W[2] < zc + 0.025 - 0.021
+            assert beside or clear, command.contact_point_W
 
 
 def test_opening_the_drawer_needs_a_pull_and_is_refused(drawer):

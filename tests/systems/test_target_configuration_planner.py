@@ -160,8 +160,14 @@ def test_observation_says_whether_a_stall_teaches_anything(door):
 def test_scene_points_move_the_contact_to_the_first_surface(door):
     """A surface standing 3 cm in front of the model's contact point (a handle), seen in
     the scene points, is where the push starts; farther than the look-ahead, or nothing
-    on the input, and the contact point stays."""
-    dut, simulator, context = _setup(door, touch_radius_m=0.018, touch_look_ahead_m=0.06)
+    on the input, and the contact point stays. (The contact choice's own path test, which
+    would push elsewhere, is off: ``path_look_ahead`` 0.)"""
+    from planning.target_mpc import TargetMpcConfig
+
+    touch = dict(
+        touch_radius_m=0.018, touch_look_ahead_m=0.06, mpc=TargetMpcConfig(path_look_ahead=0.0)
+    )
+    dut, simulator, context = _setup(door, **touch)
     dut.GetInputPort("q_estimate").FixValue(context, {"hinge": 0.0})
     dut.GetInputPort("done").FixValue(context, False)
     simulator.Initialize()
@@ -169,7 +175,7 @@ def test_scene_points_move_the_contact_to_the_first_surface(door):
     c, d = plain.contact_point_W, plain.direction_W
     handle = c - 0.03 * d + np.array([[0, 0, 0], [0.002, 0, 0], [0, 0.002, 0], [0, 0, 0.002]])
     for points, shift in ((handle, 0.03), (c - 0.09 * d + 0 * handle, 0.0), (None, 0.0)):
-        dut, simulator, context = _setup(door, touch_radius_m=0.018, touch_look_ahead_m=0.06)
+        dut, simulator, context = _setup(door, **touch)
         dut.GetInputPort("q_estimate").FixValue(context, {"hinge": 0.0})
         dut.GetInputPort("done").FixValue(context, False)
         dut.GetInputPort("scene_points").FixValue(context, points)
