@@ -19,7 +19,8 @@ tracked as well as 30 Hz on the scissors):
    baseline planner instead (``ipm explore``) costs 5-10 pushes per trial and finds the
    right structure too rarely today; the scripted pushes isolate manipulation from the
    exploration policy. No model joint for one of the task's joints: the trial fails
-   ("no model").
+   ("no model"). The estimate after the discovery is checked against its last view, as
+   ``ipm manipulate`` does (:func:`diagrams.manipulate.reread_exploration`).
 3. The task's true targets are put into the model's coordinates once, at the start
    (``q0 + s (target - q_true_now)``, ``s`` the sign between the discovered and the true
    axis): the only use of the truth before the loop, like a user saying "30 degrees more".
@@ -210,6 +211,7 @@ def run_trial(
     from diagrams.interactive_perception import ExploreConfig, build_interactive_perception
     from diagrams.manipulate import (
         initial_estimate,
+        reread_exploration,
         run_closed_loop,
         true_joint_alignment,
     )
@@ -274,14 +276,19 @@ def run_trial(
         station=ip.station, plant_context=plant.GetMyContextFromRoot(ip.context)
     )
 
-    def aligned():
+    def aligned(reread=False):
         """(planning model, its configuration estimate, model joint -> (true joint, sign),
         model link -> true body) of the model perceived so far; ValueError when there is
-        none. Evaluation only."""
+        none. ``reread``: the estimate checked against the last view, as ``ipm manipulate``
+        (:func:`diagrams.manipulate.reread_exploration`). Evaluation only."""
         if not ip.model.ok:
             raise ValueError(ip.model.message)
         model = target_model_from_kinematic_model(ip.model)
         q0 = initial_estimate(ip.model, model, ip.records[-1].tracks)
+        if reread:
+            _, model, q0, notes = reread_exploration(ip.model, model, q0, ip.records[-1])
+            for note in notes if verbose else ():
+                print(f"    discovery: {note}", flush=True)
         ids = ground_truth_body_names(ip.records, truth())
         links = {f"body_{i}": name for i, name in ids.items()}
         return model, q0, true_joint_alignment(model, q0, links, truth()), links
@@ -307,7 +314,7 @@ def run_trial(
             targets_true[tj.joint] = 0.5 * (q_init[tj.joint] + float(truth().joint(tj.joint).q))
     t_start = truth()
     try:
-        model, q0, align, link_truth = aligned()
+        model, q0, align, link_truth = aligned(reread=True)
     except ValueError as e:
         return done("no model", str(e))
     mine = {}  # true joint -> (model joint, sign)

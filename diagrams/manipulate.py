@@ -73,6 +73,7 @@ __all__ = [
     "link_truth_from_pushes",
     "load_target_model",
     "observe_change",
+    "reread_exploration",
     "run",
     "run_closed_loop",
     "true_joint_alignment",
@@ -209,6 +210,112 @@ def initial_estimate(
         if name in q and j.q is not None and np.any(np.isfinite(j.q)):
             q[name] = float(np.median(j.q[np.isfinite(j.q)][-int(tail_frames) :]))
     return q
+
+
+def reread_exploration(
+    kinematic_model,
+    target_model,
+    q0: dict,
+    record,
+    config=None,
+    *,
+    disagreement_m: float = 0.01,
+    disagreement_deg: float = 4.0,
+):
+    """The estimate after exploring, checked against the last interaction's end view.
+
+    :func:`initial_estimate` reads a joint from the tail of its perceived coordinate, which
+    stops where the shape-and-motion estimate lost the link's pose; the features may still
+    have been tracked long after (cupboard seed 6 with the park: the door's coordinate was
+    finite in 43 of the push's 190 frames and read 46.7 mm, its features tracked to the end,
+    and the door had slid 169.6 mm; the plan then put the modelled door 128 mm from the
+    real one and pushed it 108 mm beyond its range). The last interaction is read again as
+    the closed loop reads each push (:func:`planning.reperception.observe_interaction`,
+    from the model's configuration at its start to the parked arm's last view), for the
+    joints that interaction revised (their coordinate covers its frames, from 0 where the
+    model's geometry is). Where that reading is from the last view (``read`` "span") and
+    differs from the estimate by more than ``disagreement_m`` or ``disagreement_deg``
+    (about twice a task's tolerance: the two readings agree within a millimetre or a few
+    tenths of a degree otherwise), it replaces the estimate, and the joint's observed
+    range grows to include it (the view saw the joint there).
+
+    Args:
+        kinematic_model: the accumulated ``KinematicModel``.
+        target_model: its :class:`~planning.target_mpc.TargetModel`.
+        q0: :func:`initial_estimate`'s estimate.
+        record: the last ``InteractionRecord`` (its ``tracks``, ``approach_tracks``,
+            ``last_rgb``, ``last_depth``, ``last_arm``, ``command``), or None.
+        config: the re-perception parameters.
+        disagreement_m, disagreement_deg: see above (> 0).
+
+    Returns:
+        ``(kinematic_model, target_model, q, notes)``: the models (new ones where a range
+        grew), the estimate and one line per joint replaced.
+
+    Raises:
+        ValueError: a disagreement that is not a positive number.
+    """
+    from perception.object_model import joint_name
+    from planning.target_mpc import target_model_from_kinematic_model
+
+    for name, value in (("disagreement_m", disagreement_m), ("disagreement_deg", disagreement_deg)):
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name}: expected a positive number, got {value}")
+    q = dict(q0)
+    if record is None or getattr(record, "last_depth", None) is None:
+        return kinematic_model, target_model, q, []
+    tracks, approach = record.tracks, getattr(record, "approach_tracks", None)
+    if tracks is None or approach is None or tracks.num_frames < 2:
+        return kinematic_model, target_model, q, []
+    revised = {
+        joint_name(j.parent, j.child): j
+        for j in kinematic_model.joints
+        if j.q is not None
+        and len(j.q) == tracks.num_frames
+        and joint_name(j.parent, j.child) in target_model.joints
+    }
+    if not revised:
+        return kinematic_model, target_model, q, []
+    before = {**q, **{name: 0.0 for name in revised}}
+    command = getattr(record, "command", None)
+    link = int(getattr(command, "link", -1)) if command is not None else -1
+    view = CameraView(record.last_rgb, record.last_depth, record.last_arm)
+    again, details, _ = observe_interaction(
+        target_model,
+        before,
+        approach,
+        tracks,
+        config,
+        pushed=pushed_body(target_model, link) if link >= 0 else None,
+        final_view=view,
+    )
+    notes, grown = [], {}
+    for name, joint in revised.items():
+        d = details.get(name, {})
+        if not (d.get("observed") and d.get("read") == "span"):
+            continue
+        value = float(again[name])
+        limit = disagreement_m if joint.type == "prismatic" else math.radians(disagreement_deg)
+        if abs(value - float(q[name])) <= limit:
+            continue
+        unit, scale = ("mm", 1000.0) if joint.type == "prismatic" else ("deg", 180.0 / math.pi)
+        notes.append(
+            f"{name}: the last view reads {value * scale:.1f} {unit} where the tracked "
+            f"coordinate stopped at {float(q[name]) * scale:.1f} {unit} "
+            f"({d.get('found_again')} features found again)"
+        )
+        q[name] = value
+        lo, hi = (float(v) for v in joint.q_range)
+        if not lo <= value <= hi:
+            grown[id(joint)] = np.array([min(lo, value), max(hi, value)])
+    if grown:
+        joints = tuple(
+            dataclasses.replace(j, q_range=grown[id(j)]) if id(j) in grown else j
+            for j in kinematic_model.joints
+        )
+        kinematic_model = dataclasses.replace(kinematic_model, joints=joints)
+        target_model = target_model_from_kinematic_model(kinematic_model)
+    return kinematic_model, target_model, q, notes
 
 
 # --------------------------------------------------------------------------- closed loop
@@ -665,9 +772,12 @@ def _manipulate(args, obj, pose, text, model, target, out: Path, staging: Path) 
             model = target_model_from_kinematic_model(ip.model)
         except ValueError as e:
             raise ValueError(f"exploring found no movable joint ({e})") from e
+        last = ip.records[-1] if ip.records else None
+        q0 = initial_estimate(ip.model, model, None if last is None else last.tracks)
+        _, model, q0, notes = reread_exploration(ip.model, model, q0, last)
+        for note in notes:
+            print(f"  explore: {note}", flush=True)
         target = _check_target(model, text)
-        last = ip.records[-1].tracks if ip.records else None
-        q0 = initial_estimate(ip.model, model, last)
     else:
         q0 = {name: 0.0 for name in model.joints}
         model.set_configuration(q0)

@@ -892,6 +892,68 @@ def test_a_link_hidden_through_the_push_is_read_from_the_first_and_last_views(do
         observe_interaction(door, q, approach, push, final_view=CameraView(rgb1, depth1[:10]))
 
 
+def test_the_estimate_after_exploring_is_checked_against_the_last_view():
+    """The cupboard at tasks seed 6 (session 18): the shape-and-motion estimate lost the
+    door's pose early in the discovery push, its perceived coordinate stopped at 47 of
+    170 mm, and the plan put the modelled door 128 mm from the real one. Here the leaf
+    turned 9 deg while its coordinate stopped at 2 deg: the last view reads 9 deg, which
+    replaces the estimate and widens the observed range; a coordinate that agrees, or no
+    view, leaves both as they were."""
+    from diagrams.manipulate import initial_estimate, reread_exploration
+    from perception.evidence import PushCommand
+    from planning.target_mpc import target_model_from_kinematic_model
+    from tests.planning.test_target_mpc import _discovered_door
+
+    rng = np.random.default_rng(11)
+    textures = (_smooth_texture(rng, (170, 320)), _smooth_texture(rng, (900, 800)))
+    turn = math.radians(9.0)
+    rgb0, depth0, X_WC, leaf0 = _render_door(0.0, textures)
+    rgb1, depth1, _, leaf1 = _render_door(turn, textures)
+    record = SimpleNamespace(
+        tracks=_view_tracks(rgb0, depth0, X_WC, leaf0 | leaf1),
+        approach_tracks=_view_tracks(rgb0, depth0, X_WC, np.zeros_like(leaf0)),
+        last_rgb=rgb1,
+        last_depth=depth1,
+        last_arm=np.zeros_like(leaf1),
+        command=PushCommand(
+            contact_point_W=[0.75, 0.18, 0.05], direction_W=[0, 1, 0], distance=0.05, link=1
+        ),
+    )
+    door = _discovered_door()
+
+    def explored(q_tail):
+        joint = dataclasses.replace(
+            door.joints[0], q=np.array([0.0, q_tail]), q_range=np.array([0.0, q_tail])
+        )
+        km = dataclasses.replace(door, joints=(joint,))
+        model = target_model_from_kinematic_model(km)
+        return km, model, initial_estimate(km, model, record.tracks)
+
+    km, model, q0 = explored(math.radians(2.0))
+    assert q0["joint_0_1"] == pytest.approx(math.radians(1.0))  # the median of 0 and 2
+    km1, model1, q1, notes = reread_exploration(km, model, q0, record)
+    assert q1["joint_0_1"] == pytest.approx(turn, abs=math.radians(0.3))
+    assert len(notes) == 1 and "joint_0_1" in notes[0] and "stopped at 1.0 deg" in notes[0]
+    assert model1 is not model and model1.joints["joint_0_1"].upper == pytest.approx(
+        q1["joint_0_1"]
+    )
+    assert km1.joints[0].q_range[1] == pytest.approx(q1["joint_0_1"])
+    # Within the disagreement allowed (the median of 0 and 18 deg): as it was.
+    km, model, q0 = explored(math.radians(18.0))
+    same = reread_exploration(km, model, q0, record)
+    assert same[0] is km and same[1] is model and same[2] == q0 and same[3] == []
+    # No view at the end, or a coordinate from an earlier interaction: as it was.
+    km, model, q0 = explored(math.radians(2.0))
+    blind = SimpleNamespace(**{**vars(record), "last_depth": None})
+    assert reread_exploration(km, model, q0, blind)[2] == q0
+    assert reread_exploration(km, model, q0, None)[2] == q0
+    longer = dataclasses.replace(km.joints[0], q=np.array([0.0, 0.01, math.radians(2.0)]))
+    older = dataclasses.replace(km, joints=(longer,))
+    assert reread_exploration(older, model, q0, record)[2] == q0
+    with pytest.raises(ValueError, match="disagreement_deg"):
+        reread_exploration(km, model, q0, record, disagreement_deg=0.0)
+
+
 def test_closed_loop_reads_a_hidden_link_from_the_interactions_last_view(door):
     """``run_closed_loop`` gives the re-perception each interaction's last view (color,
     depth, arm mask): a push whose window never saw the leaf still moves the estimate."""
