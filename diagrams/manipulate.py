@@ -197,10 +197,7 @@ def initial_estimate(
         raise ValueError(f"tail_frames: expected an integer >= 1, got {tail_frames!r}")
     from perception.object_model import joint_name
 
-    q = {name: 0.0 for name in target_model.joints}
-    target_model.set_configuration(q)
-    for body in target_model.floating_bodies:
-        q[body] = target_model.body_pose_W(body).GetAsMatrix4()
+    q = target_model.model_configuration()
     if last_tracks is not None and target_model.floating_bodies:
         moved, _, _ = observe_change(target_model, q, last_tracks, config)
         for body in target_model.floating_bodies:
@@ -233,7 +230,8 @@ def reread_exploration(
     the closed loop reads each push (:func:`planning.reperception.observe_interaction`,
     from the model's configuration at its start to the parked arm's last view), for the
     joints that interaction revised (their coordinate covers its frames, from 0 where the
-    model's geometry is). Where that reading is from the last view (``read`` "span") and
+    model's geometry is; floating links at the model's pose). Where that reading is from
+    the last view (``read`` "span") and
     differs from the estimate by more than ``disagreement_m`` or ``disagreement_deg``
     (about twice a task's tolerance: the two readings agree within a millimetre or a few
     tenths of a degree otherwise), it replaces the estimate, and the joint's observed
@@ -276,7 +274,13 @@ def reread_exploration(
     }
     if not revised:
         return kinematic_model, target_model, q, []
-    before = {**q, **{name: 0.0 for name in revised}}
+    # The configuration at the interaction's start, where the model's geometry is: the
+    # revised joints at 0 and the floating links at the model's pose. The estimate's
+    # floating links are at their pose after the push (drawers seeds 2 and 3: the drawer
+    # floated, the cabinet hung from it, and with the drawer 140 mm out the cabinet's
+    # reading from 0 was -137 mm for +140).
+    start = target_model.model_configuration()
+    before = {**q, **{name: start[name] for name in [*revised, *target_model.floating_bodies]}}
     command = getattr(record, "command", None)
     link = int(getattr(command, "link", -1)) if command is not None else -1
     view = CameraView(record.last_rgb, record.last_depth, record.last_arm)

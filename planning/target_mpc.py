@@ -796,6 +796,16 @@ class TargetModel:
             else:
                 joint.set_translation(self._context, value)
 
+    def model_configuration(self) -> dict:
+        """The configuration the model was built at (where its geometry is): every joint
+        at 0, every floating body at its default pose ``X_WB`` (4x4), in the real world.
+        Unlike :meth:`body_pose_W`, it does not depend on the configuration last set."""
+        q = {name: 0.0 for name in self._joints}
+        for name, body in self._floating.items():
+            X_PB = self._plant.GetDefaultFloatingBaseBodyPose(body)
+            q[name] = (self._X_WP @ X_PB).GetAsMatrix4()
+        return q
+
     def body_pose_W(self, body_name: str) -> RigidTransform:
         """Pose of a body in the real world at the configuration last set."""
         body = self._plant.GetBodyByName(body_name)

@@ -954,6 +954,56 @@ def test_the_estimate_after_exploring_is_checked_against_the_last_view():
         reread_exploration(km, model, q0, record, disagreement_deg=0.0)
 
 
+def test_the_last_view_is_read_from_where_the_model_was_built(monkeypatch):
+    """Drawers seeds 2 and 3 (session 18): the drawer floated and the cabinet hung from it.
+    Read again from the estimate's floating pose (after the push) with the joint at its
+    start, the cabinet's slide read -137 mm for +140. The reading starts where the model's
+    geometry is: the revised joint at 0, the floating link at its model pose."""
+    import diagrams.manipulate as manipulate
+    from diagrams.manipulate import reread_exploration
+    from perception.evidence import DiscoveredJoint, PushCommand
+    from planning.target_mpc import target_model_from_kinematic_model
+    from tests.planning.test_target_mpc import _discovered_door
+
+    door = _discovered_door()
+    free = DiscoveredJoint(parent=-1, child=0, type="disconnected", confidences=[0, 0, 0, 1.0])
+    hinge = dataclasses.replace(door.joints[0], q=np.array([0.0, 0.2]))
+    km = dataclasses.replace(
+        door,
+        bodies=(dataclasses.replace(door.bodies[0], static=False), door.bodies[1]),
+        joints=(free, hinge),
+    )
+    model = target_model_from_kinematic_model(km)
+    assert model.floating_bodies == ("body_0",)
+    built = model.model_configuration()
+    moved = np.array(built["body_0"])
+    moved[:3, 3] += [0.0, 0.14, 0.0]  # the floating link's estimate after the push
+    model.set_configuration({"joint_0_1": 0.2, "body_0": moved})
+    assert np.allclose(model.model_configuration()["body_0"], built["body_0"])  # as built
+    seen = []
+
+    def observe(model, before, approach, tracks, config=None, **kw):
+        seen.append(before)
+        return dict(before), {}, None
+
+    monkeypatch.setattr(manipulate, "observe_interaction", observe)
+    record = SimpleNamespace(
+        tracks=SimpleNamespace(num_frames=2),
+        approach_tracks=SimpleNamespace(num_frames=2),
+        last_rgb=np.zeros((4, 4, 3), np.uint8),
+        last_depth=np.zeros((4, 4), np.float32),
+        last_arm=np.zeros((4, 4), bool),
+        command=PushCommand(
+            contact_point_W=[0.75, 0.18, 0.05], direction_W=[0, 1, 0], distance=0.05, link=1
+        ),
+    )
+    q0 = {"joint_0_1": 0.2, "body_0": moved}
+    assert reread_exploration(km, model, q0, record)[2] == q0  # nothing read: as it was
+    (before,) = seen
+    assert before["joint_0_1"] == 0.0
+    assert np.allclose(before["body_0"], built["body_0"])
+
+
 def test_closed_loop_reads_a_hidden_link_from_the_interactions_last_view(door):
     """``run_closed_loop`` gives the re-perception each interaction's last view (color,
     depth, arm mask): a push whose window never saw the leaf still moves the estimate."""
