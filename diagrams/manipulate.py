@@ -231,11 +231,12 @@ def reread_exploration(
     from the model's configuration at its start to the parked arm's last view), for the
     joints that interaction revised (their coordinate covers its frames, from 0 where the
     model's geometry is; floating links at the model's pose). Where that reading is from
-    the last view (``read`` "span") and
-    differs from the estimate by more than ``disagreement_m`` or ``disagreement_deg``
-    (about twice a task's tolerance: the two readings agree within a millimetre or a few
-    tenths of a degree otherwise), it replaces the estimate, and the joint's observed
-    range grows to include it (the view saw the joint there).
+    the last view (``read`` "span"), differs from the estimate by more than
+    ``disagreement_m`` or ``disagreement_deg`` (about twice a task's tolerance: the two
+    readings agree within a millimetre or a few tenths of a degree otherwise) and goes
+    beyond the coordinate's farthest tracked value, the same way (or the coordinate never
+    moved by that much), it replaces the estimate, and the joint's observed range grows
+    to include it (the view saw the joint there).
 
     Args:
         kinematic_model: the accumulated ``KinematicModel``.
@@ -301,6 +302,15 @@ def reread_exploration(
         value = float(again[name])
         limit = disagreement_m if joint.type == "prismatic" else math.radians(disagreement_deg)
         if abs(value - float(q[name])) <= limit:
+            continue
+        # The coordinate's farthest tracked value: a view that reads the joint short of
+        # it, or the other way, contradicts what the tracking saw (the reading's search
+        # reaches 8 cm or 25 deg from the windows' estimate: drawers seed 3 read 74 mm
+        # of a 146 mm discovery slide; a joint's 17 mm read -47 mm from 8 features).
+        tracked = np.asarray(joint.q, dtype=float)
+        tracked = tracked[np.isfinite(tracked)]
+        reach = float(tracked[np.argmax(np.abs(tracked))]) if len(tracked) else 0.0
+        if abs(reach) > limit and not (value * reach > 0 and abs(value) > abs(reach)):
             continue
         unit, scale = ("mm", 1000.0) if joint.type == "prismatic" else ("deg", 180.0 / math.pi)
         notes.append(

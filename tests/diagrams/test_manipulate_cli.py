@@ -897,8 +897,8 @@ def test_the_estimate_after_exploring_is_checked_against_the_last_view():
     door's pose early in the discovery push, its perceived coordinate stopped at 47 of
     170 mm, and the plan put the modelled door 128 mm from the real one. Here the leaf
     turned 9 deg while its coordinate stopped at 2 deg: the last view reads 9 deg, which
-    replaces the estimate and widens the observed range; a coordinate that agrees, or no
-    view, leaves both as they were."""
+    replaces the estimate and widens the observed range; a coordinate that agrees, one
+    that went farther or the other way, or no view, leaves both as they were."""
     from diagrams.manipulate import initial_estimate, reread_exploration
     from perception.evidence import PushCommand
     from planning.target_mpc import target_model_from_kinematic_model
@@ -923,7 +923,7 @@ def test_the_estimate_after_exploring_is_checked_against_the_last_view():
 
     def explored(q_tail):
         joint = dataclasses.replace(
-            door.joints[0], q=np.array([0.0, q_tail]), q_range=np.array([0.0, q_tail])
+            door.joints[0], q=np.array([0.0, q_tail]), q_range=np.sort([0.0, q_tail])
         )
         km = dataclasses.replace(door, joints=(joint,))
         model = target_model_from_kinematic_model(km)
@@ -942,6 +942,11 @@ def test_the_estimate_after_exploring_is_checked_against_the_last_view():
     km, model, q0 = explored(math.radians(18.0))
     same = reread_exploration(km, model, q0, record)
     assert same[0] is km and same[1] is model and same[2] == q0 and same[3] == []
+    # Short of where the tracking saw the leaf (30 deg), or the other way (-6 deg): the
+    # view contradicts the tracking, and the estimate is kept.
+    for tracked in (30.0, -6.0):
+        km, model, q0 = explored(math.radians(tracked))
+        assert reread_exploration(km, model, q0, record)[2:] == (q0, [])
     # No view at the end, or a coordinate from an earlier interaction: as it was.
     km, model, q0 = explored(math.radians(2.0))
     blind = SimpleNamespace(**{**vars(record), "last_depth": None})
