@@ -163,7 +163,12 @@ def build_manipulation_diagram(
         q0: the configuration estimate at the start (model coordinates; default: joints
             at 0, floating bodies at the model's pose).
         config: the tracker's and the controller's parameters (``tracker``,
-            ``controller``).
+            ``controller``, ``park``). Default: ``ExploreConfig(park=True)``, as
+            ``ipm manipulate``: the arm parks out of the camera's view after each push and
+            the estimator also reads each interaction from its first frame to the parked
+            view. Held after the retract, the arm hides part of the pushed link at the
+            push's end (scissors from the catalog model to -12 deg: the estimate 2.05 deg
+            short of the truth held, 1.03 deg parked).
         planner_config: the planner's timing, budget and MPC parameters. Its
             ``touch_radius_m`` and ``touch_look_ahead_m`` are replaced, as the Python loop
             sets them: the fingertip's radius plus ``reperception.touch_margin_m``, and
@@ -186,7 +191,7 @@ def build_manipulation_diagram(
         ValueError: a bad scenario, model, target (unknown joint, outside the observed
             range, bad units) or configuration.
     """
-    config = config or ExploreConfig()
+    config = ExploreConfig(park=True) if config is None else config
     if not isinstance(config, ExploreConfig):
         raise ValueError(f"config: expected an ExploreConfig, got {type(config).__name__}")
     rep = reperception or ReperceptionConfig()

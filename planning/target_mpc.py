@@ -125,6 +125,10 @@ __all__ = [
 STATUSES = ("moving", "reached", "infeasible", "budget spent")
 
 
+# How the object-model writer names a perceived body's link.
+_PERCEIVED_BODY = re.compile(r"body_(\d+)")
+
+
 @dataclass(frozen=True, kw_only=True)
 class TargetMpcConfig:
     """Parameters of the target-configuration MPC.
@@ -946,10 +950,25 @@ class TargetModel:
         return out
 
     def body_id(self, body_name: str) -> int:
-        """The perceived body id of ``body_<id>`` links (as the object-model writer names
-        them), else -1."""
-        m = re.fullmatch(r"body_(\d+)", body_name)
-        return int(m.group(1)) if m else -1
+        """The id a push command's ``link`` names the body by.
+
+        ``body_<id>`` links (as the object-model writer names them) keep their perceived
+        body id. The other links of a model (a catalog or user model: ``scissors_link_a``)
+        are numbered after the largest such id, in the model's order, so that the
+        re-perception learns which body a push acts on from the command
+        (:func:`planning.reperception.pushed_body`) for every model. -1 for another link
+        without contact candidates (none can be pushed).
+        """
+        m = _PERCEIVED_BODY.fullmatch(body_name)
+        if m:
+            return int(m.group(1))
+        names = [b for b in self._candidates if not _PERCEIVED_BODY.fullmatch(b)]
+        if body_name not in names:
+            return -1
+        perceived = [
+            int(m.group(1)) for b in self._candidates if (m := _PERCEIVED_BODY.fullmatch(b))
+        ]
+        return max(perceived, default=-1) + 1 + names.index(body_name)
 
 
 def target_model_from_kinematic_model(

@@ -786,6 +786,30 @@ def test_floating_base_pose_moves_the_contacts(door):
         select_contact(free, {"hinge": 0.2, "body_0": 2 * np.eye(4)}, "hinge", 1)
 
 
+def test_every_pushable_link_has_an_id_the_command_names_it_by():
+    """A catalog or user model's links (not ``body_<id>``) are numbered after the largest
+    perceived id, so the re-perception learns the pushed body from the command."""
+    from planning.reperception import pushed_body
+
+    named = _build(
+        DOOR_SDF.format(cx=0.66, length=0.3, upper=DOOR_UPPER)
+        .replace("body_0", "frame")
+        .replace("body_1", "leaf")
+    )
+    c, why = select_contact(named, {"hinge": 0.2}, "hinge", 1)
+    assert c is not None, why
+    assert c.body == "leaf"
+    ids = {b: named.body_id(b) for b in named.bodies_with_candidates}
+    assert sorted(ids.values()) == list(range(len(ids))) and ids["leaf"] >= 0
+    assert {pushed_body(named, i) for i in ids.values()} == set(ids)
+    assert named.body_id("nope") == -1 and pushed_body(named, -1) is None
+    # Mixed: perceived ids are kept and the other links come after the largest.
+    mixed = _build(DOOR_SDF.format(cx=0.66, length=0.3, upper=DOOR_UPPER).replace("body_0", "post"))
+    assert mixed.bodies_with_candidates == ("post", "body_1")
+    assert mixed.body_id("body_1") == 1 and mixed.body_id("post") == 2
+    assert pushed_body(mixed, 1) == "body_1" and pushed_body(mixed, 2) == "post"
+
+
 @pytest.mark.slow
 def test_station_office_door_closed_loop():
     """The MPC through the real push controller and physics (about a minute).

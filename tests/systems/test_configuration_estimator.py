@@ -250,8 +250,9 @@ def test_the_one_diagram_loop_is_wired_and_steps(tmp_path):
 @pytest.mark.slow
 def test_the_one_diagram_loop_reaches_a_target_on_scissors(tmp_path):
     """Scissors free on the table to -12 degrees of their pivot (a few minutes), with every
-    joint change re-perceived from the camera inside the diagram: the truth is within 2
-    degrees of the target, and the estimate the planner stopped on within 2.5 of the truth."""
+    joint change re-perceived from the camera inside the diagram (the arm parks out of view
+    after each push, the diagram's default): the truth is within 2 degrees of the target,
+    and the estimate the planner stopped on within 1.5 of the truth."""
     from diagrams.manipulation_diagram import build_manipulation_diagram
     from diagrams.scenario import CameraConfig, ObjectPlacement, Scenario
     from systems.target_configuration_planner import TargetPlannerConfig
@@ -276,7 +277,8 @@ def test_the_one_diagram_loop_reaches_a_target_on_scissors(tmp_path):
     assert abs(q - math.radians(-12.0)) <= math.radians(2.0)
     # The goal, in the simulator's truth.
     assert abs(q_true - math.radians(-12.0)) <= math.radians(2.0), math.degrees(q_true)
-    # The estimate lags the truth here by about 2 deg (the last pushes' turns re-perceived
-    # short): -11.51 against -13.30 deg at 37d6477, -11.31 against -13.36 once the contact
-    # choice avoided uncertain fingertip paths (session 18).
-    assert abs(q - q_true) <= math.radians(2.5), (math.degrees(q), math.degrees(q_true))
+    # The estimate lags the truth by 1.03 deg here (-11.36 against -12.38): link_a, which
+    # stays still, is registered 0.08, 0.30 and 0.64 deg turned with link_b in the three
+    # pushes (link_b's features near the pivot inside link_a's box). With the arm held
+    # after the retract (session 18) the lag was 2.05 deg.
+    assert abs(q - q_true) <= math.radians(1.5), (math.degrees(q), math.degrees(q_true))
