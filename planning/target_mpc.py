@@ -172,6 +172,14 @@ class TargetMpcConfig:
             1 stops at the tolerance's edge.
         max_slack: the most a side's pushes are extended by the travel that stalls with
             nothing moving showed free (``MpcState.slack``), m.
+        same_face_m, same_face_deg: a contact within this distance (m, body frame) of the
+            contact a side's face was learned at, on a face whose normal is within this
+            angle (deg), is the same face: it shares that face's efficiency, free travel
+            and responses (``MpcState.faces``). Another face of the same side starts
+            afresh: scissors (tasks seed 5) pushed on one arm of the free blade learned
+            19.5 mm of free travel and an efficiency of 0.34 there; both taken to the
+            blade's other arm, pushed the other way, made a 50 mm push that turned the
+            joint 15.9 deg for the 11.4 wanted.
         still_m, still_deg: in a stall, a floating body that moved less than this (m; deg
             of rotation) counts as still (with all of them still, the push did not
             engage).
@@ -281,6 +289,8 @@ class TargetMpcConfig:
     unseen_after: int = 2
     aim_fraction: float = 0.5
     max_slack: float = 0.02
+    same_face_m: float = 0.05
+    same_face_deg: float = 30.0
     still_m: float = 0.003
     still_deg: float = 1.0
     sample_spacing: float = 0.01
@@ -352,6 +362,7 @@ class TargetMpcConfig:
             "efficiency_uncertainty",
             "stall_fraction",
             "max_slack",
+            "same_face_m",
             "still_m",
             "still_deg",
             "pre_push_offset",
@@ -393,6 +404,10 @@ class TargetMpcConfig:
             )
         if not (math.isfinite(self.drag_safety) and self.drag_safety >= 1):
             raise ValueError(f"drag_safety: expected a finite factor >= 1, got {self.drag_safety}")
+        if not 0 <= self.same_face_deg <= 180:
+            raise ValueError(
+                f"same_face_deg: expected an angle in [0, 180], got {self.same_face_deg}"
+            )
         if not 0 < self.aim_fraction <= 1:
             raise ValueError(f"aim_fraction: expected a share in (0, 1], got {self.aim_fraction}")
         for name in ("plane_keep_fraction", "face_alignment"):
@@ -1063,6 +1078,7 @@ class ContactChoice:
             lowest fingertip height when the link is thinner), world, m.
         direction_W: (3,) unit push direction, world.
         normal_W: (3,) outward normal of the face pushed, world.
+        normal_B: (3,) the same normal in the body frame.
         gain: ``|dp/dq|`` along the direction, m per rad or m per m.
         sign: +1 or -1, the sign of the joint motion this push causes.
         num_candidates: how many candidates were considered.
@@ -1075,6 +1091,7 @@ class ContactChoice:
     contact_point_W: np.ndarray
     direction_W: np.ndarray
     normal_W: np.ndarray
+    normal_B: np.ndarray
     gain: float
     sign: int
     num_candidates: int
@@ -1319,6 +1336,7 @@ def select_contact(
             contact_point_W=contact[i],
             direction_W=u[i],
             normal_W=n_W[i],
+            normal_B=n_B[i].copy(),
             gain=float(gain[i]),
             sign=int(sign),
             num_candidates=len(p_B),
@@ -1525,15 +1543,14 @@ class MpcState:
     """What the closed loop has learned so far.
 
     Fields:
-        efficiency: joint name -> estimated push efficiency.
-        observations: joint name -> number of efficiency observations.
+        efficiency: face key (see ``PushPlan.face_key``) -> estimated push efficiency.
+        observations: face key -> number of efficiency observations.
         stalls: joint name -> consecutive pushes that did (almost) not move the joint.
         other_side: joint name -> True to push the side of the joint that
             ``parent_push_mass_ratio`` does not choose (toggled by a stall in which the
             tool moved, or one that could not extend the push further).
-        slack: efficiency key (see ``PushPlan.efficiency_key``) -> the travel past the
-            modelled surface that stalls with nothing moving showed free, m: the next
-            pushes on that side are that much longer.
+        slack: face key -> the travel past the modelled surface that stalls with nothing
+            moving showed free, m: the next pushes on that face are that much longer.
         drag: efficiency key -> {other joint -> (low, high)}: the hull of the observed
             ratios of the other joint's motion to the pushed joint's in pushes that moved
             it (see ``TargetMpcConfig.drag_guard``).
@@ -1544,10 +1561,15 @@ class MpcState:
             the whole interval (a drawer whose front the arm hid moved 5.1 mm in each of
             three such pushes, counted as stalls, and passed its target by 7.5 mm).
         blind: joint name -> pushes in a row on it that were not re-perceived.
-        responses: efficiency key -> ``((distance, motion), ...)``: each re-perceived
+        responses: face key -> ``((distance, motion), ...)``: each re-perceived
             push's commanded distance (m, with its free travel) and the motion of its
             joint the way it was pushed (rad or m); the drag guard bounds a longer push's
             motion by them (see :func:`longest_guarded_push`).
+        faces: efficiency key -> ``((p_B, normal_B), ...)``: the faces of that side
+            pushed so far, each as its latest contact point and outward normal in the
+            pushed body's frame; the first face's key is the efficiency key itself, the
+            i-th's (from 2) ``"<efficiency key> face <i>"`` (see
+            ``TargetMpcConfig.same_face_m``).
         pushes: pushes made so far.
     """
 
@@ -1560,6 +1582,7 @@ class MpcState:
     unseen: dict = field(default_factory=dict)
     blind: dict = field(default_factory=dict)
     responses: dict = field(default_factory=dict)
+    faces: dict = field(default_factory=dict)
     pushes: int = 0
 
 
@@ -1585,9 +1608,13 @@ class PushPlan:
         horizon_q: the QP's predicted joint values over the horizon (first = q).
         contact: the contact choice.
         efficiency: the efficiency used.
-        efficiency_key: the key of ``MpcState.efficiency`` it came from and the push's
-            outcome goes to: the joint's name, or ``"<joint> via <body>"`` when the other
-            side of the joint is pushed (see ``MpcState.other_side``).
+        efficiency_key: the side of the joint pushed: the joint's name, or
+            ``"<joint> via <body>"`` when the other side of the joint is pushed (see
+            ``MpcState.other_side``); what the push drags along is learned under it
+            (``MpcState.drag``).
+        face_key: the face of that side pushed, the key of ``MpcState.efficiency``,
+            ``slack`` and ``responses`` the push's numbers came from and its outcome goes
+            to (see ``MpcState.faces``).
         joint_type: the pushed joint's type ("revolute" or "prismatic"; "" when no push).
     """
 
@@ -1607,6 +1634,7 @@ class PushPlan:
     contact: ContactChoice | None = None
     efficiency: float = float("nan")
     efficiency_key: str | None = None
+    face_key: str | None = None
     joint_type: str = ""
 
     def __post_init__(self):
@@ -1704,6 +1732,39 @@ def _report_errors(model, errors) -> str:
 def _pessimistic(eta: float, n: int, config: TargetMpcConfig) -> float:
     factor = 1.0 + config.efficiency_uncertainty / math.sqrt(n + 1)
     return max(eta, min(eta * factor, config.efficiency_bounds[1] * factor))
+
+
+def _face_name(key: str, i: int) -> str:
+    """The memory key of the i-th face of side ``key`` (see ``MpcState.faces``)."""
+    return key if i == 0 else f"{key} face {i + 1}"
+
+
+def _match_face(state: MpcState, key: str, contact: ContactChoice | None, config) -> int:
+    """The index of the face of side ``key`` that ``contact`` is on (the number of faces
+    seen: a new one)."""
+    faces = state.faces.get(key, ())
+    if contact is None:
+        return 0
+    cos = math.cos(math.radians(config.same_face_deg))
+    for i, (p_B, n_B) in enumerate(faces):
+        near = np.linalg.norm(np.asarray(contact.p_B) - p_B) <= config.same_face_m
+        if near and float(np.dot(contact.normal_B, n_B)) >= cos - 1e-12:
+            return i
+    return len(faces)
+
+
+def _face_efficiency(state: MpcState, key: str, face: str, config) -> tuple[float, int]:
+    """The efficiency estimate of a face and its number of observations.
+
+    A face not observed yet starts from the larger of ``initial_efficiency`` and the
+    side's other faces' estimates, with no observations (the pessimistic factor of a first
+    push): a lower efficiency learned at another face would lengthen its pushes.
+    """
+    if face in state.efficiency:
+        return float(state.efficiency[face]), int(state.observations.get(face, 0))
+    names = {_face_name(key, i) for i in range(len(state.faces.get(key, ())))} | {key}
+    known = [float(state.efficiency[k]) for k in names if k in state.efficiency]
+    return max([config.initial_efficiency, *known]), 0
 
 
 def _settled(plan: PushPlan, model: TargetModel, config: TargetMpcConfig) -> PushPlan:
@@ -1922,8 +1983,10 @@ def _plan_joint(
     key = joint
     if contact.body != _pushed_side(model, info, config)[0]:
         key = f"{joint} via {contact.body}"
-    eta = float(state.efficiency.get(key, config.initial_efficiency))
-    eta_p = _pessimistic(eta, int(state.observations.get(key, 0)), config)
+    # So is each face's: free travel and efficiency are the contact's (see same_face_m).
+    face = _face_name(key, _match_face(state, key, contact, config))
+    eta, n_obs = _face_efficiency(state, key, face, config)
+    eta_p = _pessimistic(eta, n_obs, config)
     margin = config.margin(info.type)
     lower, upper = info.lower - margin, info.upper + margin
     tol = config.tolerance(info.type)
@@ -1982,7 +2045,7 @@ def _plan_joint(
             ), False
     # Travel that earlier pushes on this side showed free (nothing moved) comes first;
     # the joint moves only with the push beyond it, and the arm reaches max_push_distance.
-    slack = min(float(state.slack.get(key, 0.0)), config.max_slack)
+    slack = min(float(state.slack.get(face, 0.0)), config.max_slack)
     distance = min(distance, config.max_push_distance - slack)
     if config.drag_guard:
         kw = dict(key=key, state=state, config=config)
@@ -1996,7 +2059,7 @@ def _plan_joint(
         # a longer one (the chain, seed 1: 0.92 deg from 9.9 mm, then 4.41 deg from
         # 17.3 mm, 1.6 times its pessimistic motion, which dragged the other joint 0.7 deg
         # beyond its range plus margin).
-        responses = state.responses.get(key, ())
+        responses = state.responses.get(face, ())
         if responses:
             total = longest_guarded_push(motion, contact.gain, responses, config)
             longest = total - slack
@@ -2060,6 +2123,7 @@ def _plan_joint(
         contact=contact,
         efficiency=eta,
         efficiency_key=key,
+        face_key=face,
         joint_type=info.type,
         **base,
     ), False
@@ -2114,8 +2178,8 @@ def update_after_push(
     ratio = moved / plan.unit_motion if plan.unit_motion != 0 else 0.0
     lo, hi = config.efficiency_bounds
     key = plan.efficiency_key or joint
-    n = int(state.observations.get(key, 0))
-    eta = float(state.efficiency.get(key, config.initial_efficiency))
+    face = plan.face_key or key
+    eta, n = _face_efficiency(state, key, face, config)
     stalls = dict(state.stalls)
     other_side = dict(state.other_side)
     slack = dict(state.slack)
@@ -2134,13 +2198,17 @@ def update_after_push(
             if math.isfinite(reach):
                 unseen[joint] = (lo_u + min(0.0, reach), hi_u + max(0.0, reach))
         elif _tool_moved(plan, q_observed, config):
+            # The push moved the tool instead of the joint: that says which side to push,
+            # not how efficiently this side moves the joint once the tool holds still (the
+            # efficiency floor it taught made the next push on that side 50 mm long).
+            learn = False
             other_side[joint] = not other_side.get(joint, False)
         else:
             learn = False
             distance = plan.command.distance if plan.command is not None else plan.slack
             free = min(config.max_slack, distance - config.min_push_distance)
             if free > plan.slack + 1e-9:
-                slack[key] = free
+                slack[face] = free
             else:
                 # This side showed no more free travel: try the other side, and come back
                 # to this one a push deeper. A push of about ``min_push_distance`` shows
@@ -2149,11 +2217,11 @@ def update_after_push(
                 # seed 9: three 5 mm pushes on the leaf's far face that ended where its
                 # modelled surface begins, 2.01 deg off).
                 other_side[joint] = not other_side.get(joint, False)
-                slack[key] = min(config.max_slack, plan.slack + config.min_push_distance)
+                slack[face] = min(config.max_slack, plan.slack + config.min_push_distance)
     responses = dict(state.responses)
     if observed is not False and plan.command is not None:
         way = 1.0 if plan.unit_motion >= 0 else -1.0
-        responses[key] = (*responses.get(key, ()), (float(plan.command.distance), way * moved))
+        responses[face] = (*responses.get(face, ()), (float(plan.command.distance), way * moved))
     drag = dict(state.drag)
     # A drag ratio needs a pushed motion well above the re-perception's noise (the office
     # door at tasks seed 2: a spurious slide's 1-2 mm of noise over a 0.95 deg push read as
@@ -2172,8 +2240,18 @@ def update_after_push(
     efficiency, observations = dict(state.efficiency), dict(state.observations)
     if learn:
         k = max(1.0 / (n + 1), config.efficiency_min_gain)
-        efficiency[key] = eta + k * (float(np.clip(ratio, lo, hi)) - eta)
-        observations[key] = n + 1
+        efficiency[face] = eta + k * (float(np.clip(ratio, lo, hi)) - eta)
+        observations[face] = n + 1
+    faces = dict(state.faces)
+    if plan.contact is not None:
+        seen = list(faces.get(key, ()))
+        i = _match_face(state, key, plan.contact, config)
+        entry = (
+            np.array(plan.contact.p_B, dtype=float),
+            np.array(plan.contact.normal_B, dtype=float),
+        )
+        seen[i : i + 1] = [entry]
+        faces[key] = tuple(seen)
     return replace(
         state,
         efficiency=efficiency,
@@ -2185,6 +2263,7 @@ def update_after_push(
         unseen=unseen,
         blind=blind,
         responses=responses,
+        faces=faces,
         pushes=state.pushes + 1,
     )
 

@@ -499,7 +499,8 @@ def test_budget_spent_and_already_reached(door):
 def test_after_a_stall_the_other_side_of_a_free_joint_is_pushed():
     """Pushing one blade of a pair of scissors turned the whole tool: the joint stalled.
     The planner then pushes the other body (the floating parent, the other way) with an
-    efficiency of its own, keeps to it while it works, and stops after it stalls too."""
+    efficiency of its own, keeps to it while it works, and stops after it stalls too. The
+    stalls that moved the tool teach no efficiency."""
     even = _build(FREE_DRAWER_SDF.replace("<mass>0.2</mass>", "<mass>6</mass>"))
     config = TargetMpcConfig(max_reach=1.5)
     c, _ = select_contact(even, {"slide": 0.1}, "slide", -1, config)
@@ -532,7 +533,8 @@ def test_after_a_stall_the_other_side_of_a_free_joint_is_pushed():
     assert plan.status == "reached"
     assert bodies[0] == "body_1" and set(bodies[1:]) == {"body_0"}  # it keeps to it
     assert state.efficiency["slide via body_0"] == pytest.approx(1.0)
-    assert state.efficiency["slide"] < 0.2  # the stalled side's estimate is its own
+    # The stall that moved the tool says which side to push, not the side's efficiency.
+    assert "slide" not in state.efficiency and list(state.observations) == ["slide via body_0"]
     assert not state.slack  # the pushes engaged: no free travel
     plan, bodies, _ = run(set())
     assert plan.status == "infeasible" and bodies == ["body_1", "body_0", "body_1"]
@@ -634,6 +636,46 @@ def test_a_short_push_that_moved_nothing_is_deepened_next_time(door):
     assert again.status == "moving" and again.contact.body == plan.contact.body
     assert again.command.distance == pytest.approx(2 * config.min_push_distance)
     assert again.q_pessimistic == pytest.approx(plan.q_pessimistic)  # beyond the slack
+
+
+def test_free_travel_and_efficiency_belong_to_the_face_pushed(door):
+    """Scissors, tasks seed 5: one arm of the free blade showed 19.5 mm of free travel and
+    an efficiency of 0.34; both taken to the blade's other arm, pushed the other way, made
+    a 50 mm push that turned the joint 15.9 deg for the 11.4 wanted. Another face of the
+    same side starts afresh (no free travel, no lower efficiency than the prior, the first
+    push's pessimistic factor); each face keeps its own."""
+    config = TargetMpcConfig()
+    q = {"hinge": 0.6}
+    state = MpcState()
+    opening = plan_push(door, q, "hinge=80deg", state, config)
+    assert opening.face_key == opening.efficiency_key == "hinge"
+    state = update_after_push(state, opening, q, config)  # nothing moved: free travel
+    free = state.slack["hinge"]
+    assert free > 0
+    again = plan_push(door, q, "hinge=80deg", state, config)
+    assert again.face_key == "hinge" and again.slack == pytest.approx(free)
+    q = {"hinge": 0.6 + 0.3 * again.unit_motion}  # a weak face: efficiency 0.3
+    state = update_after_push(state, again, q, config)
+    assert state.efficiency["hinge"] == pytest.approx(0.3)
+    down = {"hinge": q["hinge"] - math.radians(8.0)}
+    closing = plan_push(door, q, down, state, config)
+    assert closing.status == "moving" and closing.face_key == "hinge face 2"
+    assert closing.contact.normal_B @ opening.contact.normal_B < 0  # the leaf's other face
+    assert closing.slack == 0.0 and closing.efficiency == config.initial_efficiency
+    # With the first face's memory the push would be longer, by the free travel too.
+    inherited = MpcState(efficiency={"hinge": 0.3}, observations={"hinge": 1}, slack=state.slack)
+    longer = plan_push(door, q, down, inherited, config)
+    assert longer.command.distance > closing.command.distance + free
+    moved = {"hinge": q["hinge"] + closing.unit_motion}
+    state = update_after_push(state, closing, moved, config)
+    assert state.efficiency["hinge face 2"] == pytest.approx(1.0)
+    assert state.efficiency["hinge"] == pytest.approx(0.3) and len(state.faces["hinge"]) == 2
+    # Back on the first face: its free travel and efficiency again.
+    back = plan_push(door, moved, "hinge=80deg", state, config)
+    assert back.face_key == "hinge" and back.slack == pytest.approx(free)
+    assert back.efficiency == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="same_face_deg"):
+        TargetMpcConfig(same_face_deg=200.0)
 
 
 def test_pushes_not_re_perceived_bound_the_next_ones_by_what_they_may_have_moved(drawer):
