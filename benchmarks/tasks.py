@@ -24,8 +24,13 @@ tracked as well as 30 Hz on the scissors):
 3. The task's true targets are put into the model's coordinates once, at the start
    (``q0 + s (target - q_true_now)``, ``s`` the sign between the discovered and the true
    axis): the only use of the truth before the loop, like a user saying "30 degrees more".
-   A target outside the model's observed range is refused ("outside range": the model has
-   not seen the joint go there).
+   A target outside the model's observed range would be refused, as ``ipm manipulate``
+   refuses it: the model has not seen the joint go there. Then the joint gets another
+   scripted discovery push toward the end of the range the target lies beyond (at most
+   ``EXTRA_DISCOVERY`` of them), as a user would explore more; when the range still
+   misses the target the trial fails ("outside range"). Sessions 18-19 counted three such
+   trials (seed 3 of the office door, the stapler and the pliers) by the joint's true
+   value, within the tolerance with no push made.
 4. **Closed loop** (:func:`diagrams.manipulate.run_closed_loop`): plan with the discovered
    model (MPC or reactive), push with the PushController, re-perceive the joint changes from
    the features tracked during the push (:func:`planning.reperception.observe_change`),
@@ -42,7 +47,8 @@ tracked as well as 30 Hz on the scissors):
    sessions 10-13 were measured so; the default changed in session 16).
 
 Scored against the truth: success (final TRUE error <= 2 degrees or 5 mm on every task
-joint), the final true error (of the worst joint), pushes used, wall time, and the largest
+joint, in a trial whose manipulation ran: never "no model", "outside range" or "error"),
+the final true error (of the worst joint), pushes used, wall time, and the largest
 overshoot of a true joint value beyond the observed range plus the MPC's margin (degrees
 or mm; should be 0).
 
@@ -177,6 +183,15 @@ class Trial:
     overshoot: float  # beyond observed range + margin, rad or m (>= 0)
     joint_type: str
     message: str = ""
+    discovery_pushes: int = 0  #: the scripted discovery pushes made
+
+
+#: A task joint whose target lies outside its observed range after the discovery gets at
+#: most this many more discovery pushes.
+EXTRA_DISCOVERY = 2
+
+#: Outcomes of a trial whose manipulation did not run: never a success.
+NOT_RUN = ("no model", "outside range", "error")
 
 
 def _set_joint(ip, obj_key: str, joint: str, value: float) -> None:
@@ -255,6 +270,8 @@ def run_trial(
     mpc = TargetMpcConfig()
     margin = mpc.margin(kind)
 
+    discovered = {}  # "pushes": the discovery's, once it is over
+
     def done(outcome, message="", **kw):
         t = truth()
         errs = [target - float(t.joint(name).q) for name, target in targets_true.items()]
@@ -264,11 +281,12 @@ def run_trial(
             seed=seed,
             planner=planner,
             outcome=outcome,
-            success=all(abs(e) <= mpc.tolerance(kind) for e in errs),
+            success=outcome not in NOT_RUN and all(abs(e) <= mpc.tolerance(kind) for e in errs),
             error=err,
             wall_s=time.perf_counter() - wall0,
             joint_type=kind,
             message=message,
+            discovery_pushes=discovered.get("pushes", len(ip.records)),
             **{"pushes": 0, "overshoot": 0.0, **kw},
         )
 
@@ -312,34 +330,59 @@ def run_trial(
     for tj in spec.joints:
         if tj.target is None:  # midway along the joint's discovery motion
             targets_true[tj.joint] = 0.5 * (q_init[tj.joint] + float(truth().joint(tj.joint).q))
-    t_start = truth()
-    try:
-        model, q0, align, link_truth = aligned(reread=True)
-    except ValueError as e:
-        return done("no model", str(e))
-    mine = {}  # true joint -> (model joint, sign)
-    for name, (true_name, sign) in align.items():
-        if true_name in targets_true and true_name not in mine:
-            mine[true_name] = (name, sign)
-    missing = [n for n in targets_true if n not in mine]
-    if missing:
-        found = {
-            n: (j.type, link_truth.get(j.parent), link_truth.get(j.child))
-            for n, j in model.joints.items()
-        }
-        return done("no model", f"no model joint is {missing}: {found}")
-    q_true0 = {n: float(t_start.joint(n).q) for n in targets_true}
-    target = {}
-    for true_name, (name, sign) in mine.items():
-        target[name] = q0[name] + sign * (targets_true[true_name] - q_true0[true_name])
-        info = model.joints[name]
-        if not info.lower <= target[name] <= info.upper:
-            return done(
-                "outside range",
-                f"{name} ({true_name}): target {target[name]:.3f} outside the observed "
-                f"[{info.lower:.3f}, {info.upper:.3f}]",
-            )
+    for extra in range(EXTRA_DISCOVERY + 1):
+        t_start = truth()
+        try:
+            model, q0, align, link_truth = aligned(reread=True)
+        except ValueError as e:
+            return done("no model", str(e))
+        mine = {}  # true joint -> (model joint, sign)
+        for name, (true_name, sign) in align.items():
+            if true_name in targets_true and true_name not in mine:
+                mine[true_name] = (name, sign)
+        missing = [n for n in targets_true if n not in mine]
+        if missing:
+            found = {
+                n: (j.type, link_truth.get(j.parent), link_truth.get(j.child))
+                for n, j in model.joints.items()
+            }
+            return done("no model", f"no model joint is {missing}: {found}")
+        q_true0 = {n: float(t_start.joint(n).q) for n in targets_true}
+        target, outside = {}, None
+        for true_name, (name, sign) in mine.items():
+            target[name] = q0[name] + sign * (targets_true[true_name] - q_true0[true_name])
+            info = model.joints[name]
+            if outside is None and not info.lower <= target[name] <= info.upper:
+                # The true joint's way toward the range's end beyond which the target lies.
+                way = sign if target[name] > info.upper else -sign
+                outside = (
+                    true_name,
+                    way,
+                    (
+                        f"{name} ({true_name}): target {target[name]:.3f} outside the observed "
+                        f"[{info.lower:.3f}, {info.upper:.3f}]"
+                    ),
+                )
+        if outside is None:
+            break
+        if extra == EXTRA_DISCOVERY:
+            return done("outside range", outside[2])
         if verbose:
+            print(f"    discovery: {outside[2]}: one more discovery push", flush=True)
+        tj = next(tj for tj in spec.joints if tj.joint == outside[0])
+        command, _, _ = aim_push(
+            adapter,
+            key,
+            tj.joint,
+            distance=tj.distance,
+            max_turn_deg=tj.turn_deg,
+            toward=float(np.sign(outside[1])),
+        )
+        ip.run_interaction(command)
+    discovered["pushes"] = len(ip.records)
+    if verbose:
+        for true_name, (name, sign) in mine.items():
+            info = model.joints[name]
             print(
                 f"    discovery: {name} estimate {_fmt(q0[name], kind)} is {true_name} "
                 f"{_fmt(q_true0[true_name], kind)} (sign {sign:+.0f}), observed range "

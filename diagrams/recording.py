@@ -193,7 +193,10 @@ def _boundary_point(points: np.ndarray, through: np.ndarray, d: np.ndarray) -> n
 
 
 def push_direction(
-    joint: JointGroundTruth, child: BodyGroundTruth, points_W: np.ndarray
+    joint: JointGroundTruth,
+    child: BodyGroundTruth,
+    points_W: np.ndarray,
+    toward: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The horizontal direction that works ``joint`` and the point to push at.
 
@@ -201,10 +204,15 @@ def push_direction(
         joint: the joint (ground truth, world frame).
         child: its child body.
         points_W: (N, 3) surface points of the child, world frame, m.
+        toward: +1 to move the joint toward its upper limit, -1 toward its lower; None:
+            toward the farther one.
 
     Returns:
         (d, p): unit horizontal direction and the aimed point on the child, m.
     """
+    if toward not in (None, 1, -1):
+        raise ValueError(f"toward: expected +1, -1 or None, got {toward!r}")
+    way = _toward_range(joint) if toward is None else float(toward)
     height_ok = (points_W[:, 2] >= 0.02) & (points_W[:, 2] <= 0.30)
     pts = points_W[height_ok] if np.count_nonzero(height_ok) >= 3 else points_W
     centre = pts.mean(axis=0)
@@ -212,14 +220,14 @@ def push_direction(
         a = joint.axis_W / np.linalg.norm(joint.axis_W)
         r = pts - joint.point_W
         r = r - np.outer(r @ a, a)
-        m = np.cross(a, r) * _toward_range(joint)
+        m = np.cross(a, r) * way
         m_h = m.copy()
         m_h[:, 2] = 0.0
         score = np.linalg.norm(m_h, axis=1)  # |r| * |horizontal part of the motion|
         k = int(np.argmax(score))
         return _horizontal(m_h[k]), pts[k]
     if joint.type == "prismatic":
-        d = _horizontal(joint.axis_W * _toward_range(joint))
+        d = _horizontal(joint.axis_W * way)
         return d, centre
     d = _horizontal(child.X_WB[:3, 3] if np.linalg.norm(child.X_WB[:2, 3]) > 0 else centre)
     return d, centre
@@ -243,6 +251,7 @@ def aim_push(
     distance: float = 0.15,
     max_force: float = 15.0,
     max_turn_deg: float = 40.0,
+    toward: float | None = None,
 ) -> tuple[PushCommand, np.ndarray, str]:
     """The fingertip push that works ``joint_name`` at the current configuration.
 
@@ -255,6 +264,8 @@ def aim_push(
         max_turn_deg: a revolute push is shortened to about this turn of the joint
             (distance = lever x angle), so that a lid or a screen is not slammed shut
             (which hides its features).
+        toward: +1 to move the joint toward its upper limit, -1 toward its lower; None:
+            toward the farther one.
 
     Returns:
         (command, p_W, how): the command, the aimed point on the child (for a force) and
@@ -270,7 +281,7 @@ def aim_push(
         raise ValueError(f"joint_name: {joint_name!r} is rigid; no push moves it")
     child = truth.body(joint.child)
     points = link_points_W(pd.station, pd.plant_context, child.name)
-    d, p = push_direction(joint, child, points)
+    d, p = push_direction(joint, child, points, toward)
     radius = PushControllerConfig().fingertip_radius
     offset = PushControllerConfig().pre_push_offset
     for body_name, p_BH in obj.hook_points.values():
@@ -280,7 +291,7 @@ def aim_push(
         hook_W = X_WB[:3, :3] @ np.asarray(p_BH) + X_WB[:3, 3]
         out_W = X_WB[:3, :3] @ np.array([0.0, -1.0, 0.0])  # bar handles stand at -y
         if joint.type == "revolute":
-            d, _ = push_direction(joint, child, hook_W[None, :])
+            d, _ = push_direction(joint, child, hook_W[None, :], toward)
         if d @ out_W > 0.5:
             distance = _limit_turn(joint, hook_W, distance, max_turn_deg)
             contact = hook_W + (radius + offset) * d

@@ -50,3 +50,10 @@ def test_summarize_names_an_unreadable_file(tmp_path, capsys):
 def test_trial_round_trips_through_json():
     t = _trial("scissors", 3, "diagram", True, 0.013)
     assert tasks.Trial(**json.loads(json.dumps(dataclasses.asdict(t)))) == t
+
+
+def test_a_line_written_before_discovery_pushes_were_counted_still_loads():
+    line = dataclasses.asdict(_trial("pliers", 3, "mpc", True, 0.01))
+    del line["discovery_pushes"]
+    assert tasks.Trial(**line).discovery_pushes == 0
+    assert "outside range" in tasks.NOT_RUN and "reached" not in tasks.NOT_RUN

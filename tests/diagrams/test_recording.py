@@ -125,9 +125,15 @@ def test_push_direction_turns_a_door_about_its_hinge():
     at_top = dataclasses.replace(hinge, q=1.4)  # near the upper limit: turn back
     d, _ = push_direction(at_top, truth.body("panel"), pts)
     np.testing.assert_allclose(d, [0, -1, 0], atol=1e-9)
+    d, _ = push_direction(at_top, truth.body("panel"), pts, toward=1)  # asked: on up
+    np.testing.assert_allclose(d, [0, 1, 0], atol=1e-9)
     slide = _joint("s", "prismatic", "frame", "panel", (0, -1, 0), q=0.0)
     d, _ = push_direction(slide, truth.body("panel"), pts)
     np.testing.assert_allclose(d, [0, -1, 0], atol=1e-9)
+    d, _ = push_direction(slide, truth.body("panel"), pts, toward=-1)
+    np.testing.assert_allclose(d, [0, 1, 0], atol=1e-9)
+    with pytest.raises(ValueError, match="toward"):
+        push_direction(slide, truth.body("panel"), pts, toward=0.5)
 
 
 def test_moving_groups_and_label_consistency():
