@@ -120,6 +120,15 @@ class ReperceptionConfig:
             is not the default because its readings were not compared over enough pushes.
         serial_refit: refit observed joints in series together, to all their children's
             features (see :func:`_refine_serial_joints`); False: one by one only.
+        unmix_free_parents: once the joints are fitted, the features given to a joint's
+            floating parent (by its box) that the child's fitted motion carries within
+            ``inlier_m``, and closer by a quarter of it than the parent's fitted motion
+            does, go to the child; the parent is fitted again without them and the joint with them
+            (:func:`_unmix_free_parents`). A blade's box is widened to ``box_min_half_m``
+            and holds the other blade's features near the pivot, which turn the still
+            blade's fit with the pushed one: the one-diagram scissors test's estimate
+            lagged the truth by 1.03 deg, 0.42 with this (benchmarks/results/tasks.md,
+            session 19). Off by default until the tasks' ten seeds are run with it.
         model_clearance_m: the controller's clearance cloud also gets points this far
             apart on the model's link boxes at the current estimate
             (:meth:`planning.target_mpc.TargetModel.surface_points_W`): the camera does not
@@ -157,6 +166,7 @@ class ReperceptionConfig:
     rigid_turns: str = "parent"
     rigid_rms_ratio: float = 1.12
     serial_refit: bool = True
+    unmix_free_parents: bool = False
     depth_jump_m: float = 0.01
     touch_margin_m: float = 0.003
     model_clearance_m: float = 0.01
@@ -541,8 +551,76 @@ def observe_change(
         config,
         pushed=pushed,
     )
+    if config.unmix_free_parents:
+        _unmix_free_parents(model, q_before, q_after, p0, p1, features_of, details, config)
     model.set_configuration(q_before)
     return q_after, details, labels_all
+
+
+def _body_motion(model, body: str, q_before, q_after) -> np.ndarray:
+    """The world motion ``X_WB(q_after) X_WB(q_before)^-1`` of a link, 4x4."""
+    model.set_configuration(q_before)
+    X0 = model.body_pose_W(body).GetAsMatrix4()
+    model.set_configuration(q_after)
+    X1 = model.body_pose_W(body).GetAsMatrix4()
+    return X1 @ np.linalg.inv(X0)
+
+
+def _moved_by(T: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """How far the motion ``T`` leaves each feature from its last position, m."""
+    return np.linalg.norm(p0 @ T[:3, :3].T + T[:3, 3] - p1, axis=1)
+
+
+def _unmix_free_parents(model, q_before, q_after, p0, p1, features_of, details, config):
+    """Gives a floating parent's features that its child's motion explains to the child.
+
+    For each observed joint whose parent is a floating body observed by its own rigid fit
+    (not fitted from a push on it, not held): the parent's features that the child's
+    fitted motion carries within ``inlier_m``, and closer by a quarter of it than the
+    parent's fitted motion does, are the child's: its features near the pivot, inside the
+    parent's widened box, each within ``inlier_m`` of the parent's motion too, pull the
+    parent's least-squares fit along with the child. The parent's motion is fitted again
+    without them and the joint's change with the child's features and them; both are kept
+    when each still has ``min_features`` inliers. ``q_after`` and ``details`` are updated
+    in place (``unmixed``: the features moved over). Without the margin, blades that slid
+    as one (a joint change within the noise) gave about half the parent's features to the
+    child, and the rest, a biased half, turned the parent's fit by 0.2-0.3 deg.
+    """
+    for name in _topological_joints(model):
+        info = model.joints[name]
+        parent, child = info.parent, info.child
+        record, own_record = details.get(name, {}), details.get(parent, {})
+        if parent not in model.floating_bodies or not record.get("observed"):
+            continue
+        if record.get("side") == "parent" or not own_record.get("observed"):
+            continue
+        if "by_joint" in own_record or "held" in own_record:
+            continue
+        own = features_of(parent)
+        if len(own) < config.min_features:
+            continue
+        off_parent = _moved_by(_body_motion(model, parent, q_before, q_after), p0[own], p1[own])
+        off_child = _moved_by(_body_motion(model, child, q_before, q_after), p0[own], p1[own])
+        go = (off_child + 0.25 * config.inlier_m < off_parent) & (off_child <= config.inlier_m)
+        keep = own[~go]
+        if not go.any() or len(keep) < config.min_features:
+            continue
+        try:
+            T, rms, n = _robust_rigid(p0[keep], p1[keep], config)
+        except ValueError:
+            continue
+        if n < config.min_features:
+            continue
+        trial = dict(q_after)
+        trial[parent] = T @ np.asarray(q_before[parent], dtype=float)
+        sel = np.union1d(features_of(child), own[go])
+        fit = _fit_joint_change(model, name, q_before, trial, p0[sel], p1[sel], config)
+        if fit is None or fit[2] < config.min_features:
+            continue
+        q_after[parent], q_after[name] = trial[parent], fit[0]
+        own_record.update(features=int(len(keep)), inliers=int(n), rms_m=rms)
+        own_record["unmixed"] = int(np.count_nonzero(go))
+        record.update(inliers=int(fit[2]), rms_m=fit[1], unmixed=int(np.count_nonzero(go)))
 
 
 def _full_configuration(model, q) -> dict:

@@ -631,6 +631,69 @@ def test_a_pushed_free_parent_turned_about_a_pivot_a_few_mm_off(tmp_path):
         ReperceptionConfig(rigid_rms_ratio=0.9)
 
 
+BLADES_YAW = math.radians(40.0)
+BLADES_SDF = f"""<?xml version="1.0"?>
+<sdf version="1.9"><model name="blades">
+  <link name="body_0">
+    <inertial><mass>0.1</mass></inertial>
+    <collision name="a"><pose>0.55 0 0.004 0 0 0</pose>
+      <geometry><box><size>0.24 0.012 0.008</size></box></geometry></collision>
+  </link>
+  <link name="body_1">
+    <inertial><mass>0.1</mass></inertial>
+    <collision name="b">
+      <pose>{0.55 + 0.1 * math.cos(BLADES_YAW)} {0.1 * math.sin(BLADES_YAW)} 0.004
+        0 0 {BLADES_YAW}</pose>
+      <geometry><box><size>0.3 0.012 0.008</size></box></geometry></collision>
+  </link>
+  <joint name="joint_0_1" type="revolute"><parent>body_0</parent><child>body_1</child>
+    <pose relative_to="body_1">0.55 0 0 0 0 0</pose>
+    <axis><xyz>0 0 1</xyz><limit><lower>-1</lower><upper>1</upper></limit></axis>
+  </joint>
+</model></sdf>
+"""
+
+
+def test_a_free_parents_box_gives_back_the_childs_features_near_the_pivot(tmp_path):
+    """Scissors: the still blade's box (widened to box_min_half_m) holds the turned
+    blade's features near the pivot, and they turn the still blade's fit with the other:
+    the joint read short (the one-diagram scissors test lagged 1.03 deg). With
+    ``unmix_free_parents`` the features the child's motion carries better go to the child;
+    when the blades moved as one, the joint stays."""
+    model = load_target_model(_write(tmp_path, BLADES_SDF))
+    pivot = np.array([0.55, 0.0, 0.0])
+    d = np.array([math.cos(BLADES_YAW), math.sin(BLADES_YAW), 0.0])
+    n = np.array([-d[1], d[0], 0.0])
+    change = math.radians(-8.0)
+    q0 = {"joint_0_1": 0.0, "body_0": np.eye(4)}
+    unmix = ReperceptionConfig(unmix_free_parents=True)
+    lags = {False: [], True: []}
+    for seed in range(3):
+        rng = np.random.default_rng(seed + 2)
+        a = np.stack(
+            [rng.uniform(0.44, 0.66, 60), rng.uniform(-0.004, 0.004, 60), np.full(60, 0.008)], 1
+        )
+        t, w = rng.uniform(-0.04, 0.24, 60), rng.uniform(-0.004, 0.004, 60)
+        b = pivot + [0, 0, 0.008] + t[:, None] * d + w[:, None] * n
+        p0 = np.concatenate([a, b])
+        p1 = np.concatenate([a, _rotz(b, pivot, change)]) + rng.normal(0, 0.0003, p0.shape)
+        tracks = _tracks(p0, p1, _camera())
+        q1, details, labels = observe_change(model, q0, tracks)
+        assert np.count_nonzero(labels[60:] == 0) >= 5  # the child's, in the parent's box
+        lags[False].append(abs(q1["joint_0_1"] - change))
+        q2, details, _ = observe_change(model, q0, tracks, unmix)
+        assert details["body_0"]["unmixed"] >= 5 and details["joint_0_1"]["unmixed"] >= 5
+        lags[True].append(abs(q2["joint_0_1"] - change))
+        R = np.asarray(q2["body_0"])[:3, :3]  # the still blade's yaw (its roll is loose:
+        assert abs(math.atan2(R[1, 0], R[0, 0])) < math.radians(0.06)  # 8 mm wide)
+        # Both blades slid 5 mm together: no joint change.
+        slid = p0 + [0.005, 0.0, 0.0] + rng.normal(0, 0.0003, p0.shape)
+        q3, _, _ = observe_change(model, q0, _tracks(p0, slid, _camera()), unmix)
+        assert q3["joint_0_1"] == pytest.approx(0.0, abs=math.radians(0.1))
+    assert max(lags[True]) < math.radians(0.1) < max(lags[False])
+    assert sum(lags[True]) < 0.3 * sum(lags[False])
+
+
 HEAVY_PARENT_SDF = """<?xml version="1.0"?>
 <sdf version="1.9"><model name="free_cabinet">
   <link name="body_0">
