@@ -242,6 +242,17 @@ class TargetMpcConfig:
             the push line), had the push counted from the bar and end short of the face.
             When every candidate is refused so, the test is dropped; ``path_look_ahead``
             0 turns it off, m.
+        path_skip_pushed_face: if True the path test leaves out the points within
+            ``path_tolerance`` of the pushed face's plane (through the contact, with the
+            face's normal): pushed obliquely, the fingertip's path (a cylinder about the
+            line through the contact) crosses the pushed face itself, whose depth points
+            then count as an obstacle. The stapler at tasks seed 3 (37bbe71): with its
+            arm's outer face, 24 deg oblique to the push, refused, the only contact left
+            was the arm's end face by the hinge (gain 47 mm), three pushes there stalled
+            and the joint was given up 16.7 deg short; with this the third push went to
+            the outer face and the task ended 0.02 deg off in 6 pushes
+            (benchmarks/results/tasks.md, session 21). Off by default until the tasks'
+            ten seeds are run with it.
         drag_guard: if True a push is also shortened so that the joints it may drag along
             (the other joints of the model) stay within their observed range plus margin
             (see :func:`drag_limit`): on the planar chain task a push on one joint moved the
@@ -318,6 +329,7 @@ class TargetMpcConfig:
     path_tool_height: float = 0.06
     path_tolerance: float = 0.005
     path_min_points: int = 2
+    path_skip_pushed_face: bool = False
     drag_guard: bool = True
     drag_prior: float = 0.8
     drag_safety: float = 1.25
@@ -1112,7 +1124,11 @@ def _among_obstacles(pre: np.ndarray, obstacles: np.ndarray, config) -> np.ndarr
 
 
 def _meets_first(
-    contact: np.ndarray, u: np.ndarray, points: np.ndarray, config: TargetMpcConfig
+    contact: np.ndarray,
+    u: np.ndarray,
+    points: np.ndarray,
+    config: TargetMpcConfig,
+    normals: np.ndarray | None = None,
 ) -> np.ndarray:
     """(M,) whether the fingertip pushed along ``u[i]`` onto ``contact[i]`` would meet
     ``config.path_min_points`` or more of ``points`` before the contact: in the band its
@@ -1137,7 +1153,10 @@ def _meets_first(
         ahead = (t < -config.path_tolerance) & (t >= -config.path_look_ahead)
         rod = (height > r) & (height <= config.path_tool_height) & (np.abs(lateral) <= r + margin)
         sphere = np.hypot(lateral, height) <= r + margin
-        out[i] = np.count_nonzero(ahead & (rod | sphere)) >= config.path_min_points
+        meets = ahead & (rod | sphere)
+        if normals is not None and config.path_skip_pushed_face:
+            meets &= np.abs(rel @ normals[i]) > config.path_tolerance
+        out[i] = np.count_nonzero(meets) >= config.path_min_points
     return out
 
 
@@ -1303,7 +1322,7 @@ def select_contact(
     scene = _check_scene_points(scene_points_W)
     if np.any(ok) and len(scene):
         blocked = np.zeros(len(p_B), dtype=bool)
-        blocked[ok] = _meets_first(contact[ok], u[ok], scene, config)
+        blocked[ok] = _meets_first(contact[ok], u[ok], scene, config, n_W[ok])
         if np.any(blocked) and not np.all(blocked[ok]):
             rejected["fingertip path meets another surface first"] = int(np.count_nonzero(blocked))
             ok &= ~blocked

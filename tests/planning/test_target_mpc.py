@@ -237,6 +237,26 @@ def test_drawer_contact_avoids_a_handle_the_fingertip_would_meet_first(drawer):
         TargetMpcConfig(path_margin=-0.001)
 
 
+def test_an_oblique_push_meets_its_own_face_unless_the_face_is_left_out():
+    """Pushed 30 deg oblique to a flat face, the fingertip's path crosses the face's own
+    depth points (one per centimetre) beside the contact; with ``path_skip_pushed_face``
+    they are the face being pushed, not an obstacle, and a bar in front still is."""
+    from planning.target_mpc import _meets_first
+
+    n = np.array([-1.0, 0.0, 0.0])  # the face x = 0.5, facing -x
+    a = math.radians(30.0)
+    u = np.array([[math.cos(a), math.sin(a), 0.0]])
+    contact = np.array([[0.5, 0.0, 0.03]])
+    face = _bar(0.5, -0.1, 0.1, 0.0, 0.06, step=0.01)
+    bar = _bar(0.5 - 0.03, -0.03, 0.03, 0.045, 0.05)
+    plain, skip = TargetMpcConfig(), TargetMpcConfig(path_skip_pushed_face=True)
+    assert _meets_first(contact, u, face, plain, n[None])[0]
+    assert not _meets_first(contact, u, face, skip, n[None])[0]
+    assert _meets_first(contact, u, np.r_[face, bar], skip, n[None])[0]
+    # Head on, the face's points lie at the contact, never ahead of it.
+    assert not _meets_first(contact, -n[None], face, plain, n[None])[0]
+
+
 def test_the_loop_avoids_a_handle_in_the_scene_points(drawer):
     """``manipulate`` and ``reactive_push`` ask ``scene_points`` before each plan."""
     zc = select_contact(drawer, {"slide": 0.1}, "slide", -1)[0].contact_point_W[2]
