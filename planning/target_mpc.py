@@ -180,6 +180,15 @@ class TargetMpcConfig:
             19.5 mm of free travel and an efficiency of 0.34 there; both taken to the
             blade's other arm, pushed the other way, made a 50 mm push that turned the
             joint 15.9 deg for the 11.4 wanted.
+        new_face_borrows_observations: if True a face not pushed yet whose efficiency
+            is another face's higher estimate gets that face's pessimistic factor, not a
+            first push's: the range check then doubled an efficiency that was already the
+            side's highest. The office door at tasks seed 2 (37bbe71): its first push,
+            5.7 mm on one face, turned the leaf 4.09 deg for the 1.93 planned (2.0, the
+            upper bound, learned); the leaf's other face then took 2.0 times the first
+            push's factor 2, a 5 mm push's pessimistic motion was 6.8 deg for 6.1 deg left
+            below the range's end plus margin, and the joint was given up 2.2 deg off.
+            Off by default until the tasks' ten seeds are run with it.
         still_m, still_deg: in a stall, a floating body that moved less than this (m; deg
             of rotation) counts as still (with all of them still, the push did not
             engage).
@@ -302,6 +311,7 @@ class TargetMpcConfig:
     max_slack: float = 0.02
     same_face_m: float = 0.05
     same_face_deg: float = 30.0
+    new_face_borrows_observations: bool = False
     still_m: float = 0.003
     still_deg: float = 1.0
     sample_spacing: float = 0.01
@@ -1772,18 +1782,26 @@ def _match_face(state: MpcState, key: str, contact: ContactChoice | None, config
     return len(faces)
 
 
-def _face_efficiency(state: MpcState, key: str, face: str, config) -> tuple[float, int]:
+def _face_efficiency(
+    state: MpcState, key: str, face: str, config, *, for_range: bool = False
+) -> tuple[float, int]:
     """The efficiency estimate of a face and its number of observations.
 
     A face not observed yet starts from the larger of ``initial_efficiency`` and the
     side's other faces' estimates, with no observations (the pessimistic factor of a first
-    push): a lower efficiency learned at another face would lengthen its pushes.
+    push): a lower efficiency learned at another face would lengthen its pushes. With
+    ``for_range`` and ``config.new_face_borrows_observations``, an estimate taken from
+    another face comes with that face's observations (see the option).
     """
     if face in state.efficiency:
         return float(state.efficiency[face]), int(state.observations.get(face, 0))
     names = {_face_name(key, i) for i in range(len(state.faces.get(key, ())))} | {key}
-    known = [float(state.efficiency[k]) for k in names if k in state.efficiency]
-    return max([config.initial_efficiency, *known]), 0
+    known = {k: float(state.efficiency[k]) for k in names if k in state.efficiency}
+    best = max(known, key=known.get, default=None)
+    if best is None or known[best] <= config.initial_efficiency:
+        return config.initial_efficiency, 0
+    borrow = for_range and config.new_face_borrows_observations
+    return known[best], int(state.observations.get(best, 0)) if borrow else 0
 
 
 def _settled(plan: PushPlan, model: TargetModel, config: TargetMpcConfig) -> PushPlan:
@@ -2004,7 +2022,7 @@ def _plan_joint(
         key = f"{joint} via {contact.body}"
     # So is each face's: free travel and efficiency are the contact's (see same_face_m).
     face = _face_name(key, _match_face(state, key, contact, config))
-    eta, n_obs = _face_efficiency(state, key, face, config)
+    eta, n_obs = _face_efficiency(state, key, face, config, for_range=True)
     eta_p = _pessimistic(eta, n_obs, config)
     margin = config.margin(info.type)
     lower, upper = info.lower - margin, info.upper + margin

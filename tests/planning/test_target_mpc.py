@@ -698,6 +698,32 @@ def test_free_travel_and_efficiency_belong_to_the_face_pushed(door):
         TargetMpcConfig(same_face_deg=200.0)
 
 
+def test_a_new_face_may_borrow_the_observations_of_the_estimate_it_takes(door):
+    """The office door, tasks seed 2: one face's push turned the leaf twice as far as
+    planned (the upper bound, 2.0, learned); the other face took 2.0 and a first push's
+    pessimistic factor 2, and a 5 mm push risked leaving the range. With
+    ``new_face_borrows_observations`` it takes that face's factor (one observation:
+    1 + 1 / sqrt(2)); what it learns is still its own."""
+    q = {"hinge": 0.8}
+    plain, borrow = TargetMpcConfig(), TargetMpcConfig(new_face_borrows_observations=True)
+    motion = {}
+    for name, config in (("plain", plain), ("borrow", borrow)):
+        state = MpcState()
+        opening = plan_push(door, q, "hinge=85deg", state, config)
+        moved = {"hinge": q["hinge"] + 2.5 * opening.unit_motion}
+        state = update_after_push(state, opening, moved, config)
+        assert state.efficiency["hinge"] == pytest.approx(2.0)
+        closing = plan_push(door, moved, "hinge=40deg", state, config)
+        assert closing.status == "moving" and closing.face_key == "hinge face 2"
+        assert closing.efficiency == pytest.approx(2.0) and closing.slack == 0.0
+        motion[name] = (closing.q_pessimistic - moved["hinge"]) / closing.unit_motion
+        after = {"hinge": moved["hinge"] + closing.unit_motion}
+        state = update_after_push(state, closing, after, config)
+        assert state.efficiency["hinge face 2"] == pytest.approx(1.0)  # its own, afresh
+    assert motion["plain"] == pytest.approx(4.0)
+    assert motion["borrow"] == pytest.approx(2.0 * (1.0 + 1.0 / math.sqrt(2.0)))
+
+
 def test_pushes_not_re_perceived_bound_the_next_ones_by_what_they_may_have_moved(drawer):
     """A drawer whose front the arm hid moved 5.1 mm in each of three pushes that were not
     re-perceived (counted as stalls) and passed its target by 7.5 mm (tasks seed 3). A
