@@ -1142,7 +1142,9 @@ def _meets_first(
 ) -> np.ndarray:
     """(M,) whether the fingertip pushed along ``u[i]`` onto ``contact[i]`` would meet
     ``config.path_min_points`` or more of ``points`` before the contact: in the band its
-    rod sweeps above it or in its sphere's (see ``TargetMpcConfig.path_look_ahead``)."""
+    rod sweeps above it or in its sphere's (see ``TargetMpcConfig.path_look_ahead``).
+    ``normals`` (M, 3): the pushed faces' outward normals; with
+    ``config.path_skip_pushed_face`` the points on each face's plane are left out."""
     out = np.zeros(len(contact), dtype=bool)
     if len(points) < config.path_min_points or len(contact) == 0:
         return out
